@@ -1,0 +1,1 @@
+"""KneeMKO desktop application (Qt only; asks solver/ for all the biomechanics)."""

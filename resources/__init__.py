@@ -1,0 +1,1 @@
+"""Data shipped with KneeMKO: presets, demo study, meshes (read with importlib.resources)."""

@@ -1,0 +1,1 @@
+"""Presets: stiffness matrices, marker sets, joint geometry."""

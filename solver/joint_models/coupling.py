@@ -1,0 +1,73 @@
+"""Coupling-curve knee (R2017; Walker, Rovick, Robertson 1988, J Biomech 21:965).
+
+Walker's polynomials give adduction, internal rotation, proximal and anterior
+displacement as functions of flexion ``th`` (degrees, flexion positive). The
+project's sign reading (R2017's own adaptation is not published), with
+``th = -theta1`` since theta1 is extension-positive:
+
+    theta2 = f_AA(-theta1)      theta3 = f_IER(-theta1)      d1 = 0
+    d2 = -f_AP(-theta1)         d3 = -f_PD(-theta1)
+
+Walker's translations describe the femur relative to the tibia, hence the minus
+signs for the tibia relative to the femur. U already carries clinical signs for
+both sides, so a left knee uses the same curves. At 45 deg of flexion this gives
+adduction +1.9 deg, internal rotation +11.3 deg, anterior +4.8 mm, proximal +1.6 mm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.polynomial import polynomial as P
+
+from ..kinematics import U_TO_SI
+from .base import FREE, IMPOSED, KneeModel
+
+#: Walker 1988 polynomial coefficients, lowest order first, in flexion degrees.
+WALKER = {
+    "AA": (0.0, 0.0791, -5.733e-4, -7.682e-6, 5.759e-8),  # deg
+    "IER": (0.0, 0.3695, -2.958e-3, 7.666e-6),  # deg
+    "PD": (0.0, -0.0683, 8.804e-4, -3.75e-6),  # mm, femur relative to tibia
+    "AP": (0.0, -0.1283, 4.796e-4),  # mm, femur relative to tibia
+}
+# U index, curve, sign applied to the curve value.
+_MAP = ((1, "AA", 1.0), (2, "IER", 1.0), (4, "AP", -1.0), (5, "PD", -1.0))
+
+
+def coupled_secondary(theta1):
+    """Secondary DoFs [AA, IER, LM, AP, PD] (deg, mm) imposed at extension angle theta1 (deg)."""
+    th = -np.asarray(theta1, dtype=float)
+    out = np.zeros(th.shape + (5,))
+    for idx, name, sign in _MAP:
+        out[..., idx - 1] = sign * P.polyval(th, WALKER[name])
+    return out
+
+
+def _derivative(theta1):
+    """d(secondary)/d(theta1) (..., 5)."""
+    th = -np.asarray(theta1, dtype=float)
+    out = np.zeros(th.shape + (5,))
+    for idx, name, sign in _MAP:
+        out[..., idx - 1] = -sign * P.polyval(th, P.polyder(WALKER[name]))
+    return out
+
+
+class CouplingCurves(KneeModel):
+    """Model C: LM impeded and AA, IER, AP, PD functions of flexion (5 hard equations)."""
+
+    code = "coupling"
+    label = "Coupling curves (Walker 1988)"
+    dof_status = (FREE, IMPOSED, IMPOSED, IMPOSED, IMPOSED, IMPOSED)
+    relative_dofs = 1
+    source = "R2017; Walker, Rovick, Robertson 1988 (J Biomech 21:965)."
+    n_general = 5
+
+    def needs_kinematics(self):
+        return True
+
+    def general_rows(self, kinematics, x, U=None, J=None):
+        if U is None:
+            U, J = kinematics.U_and_jacobian(x)
+        val = (U[:, 1:] - coupled_secondary(U[:, 0])) * U_TO_SI[1:]
+        jac = (J[:, 1:, :] - _derivative(U[:, 0])[..., None] * J[:, 0:1, :]) \
+            * U_TO_SI[1:, None]
+        return val, jac

@@ -1,0 +1,231 @@
+"""Knee joint kinematics U(Q) and its analytic Jacobian (METHOD Sections 1 and 4).
+
+``U = [theta1 EF, theta2 AA, theta3 IER, d1 LM, d2 AP, d3 PD]`` in degrees and
+millimetres, Grood & Suntay JCS: e1 = femur Z, e3 = tibia Y, e2 = unit(e3 x e1),
+mobile ZXY sequence. Signs: extension +, adduction +, internal rotation +,
+lateral +, anterior +, proximal +. For a left knee the same formulas are used
+and theta2, theta3 and d1 are negated so every name keeps its clinical meaning.
+
+The full model vector is ``x = [Q_thigh, Q_shank]`` (24 numbers), seen as the
+eight 3-vectors ``X = (u_t, rP_t, rD_t, w_t, u_s, rP_s, rD_s, w_s)``. The femur
+axes (frame with Z = w, origin D, B'), the tibia axes (frame with X = u,
+origin P, B, optionally aligned) and the displacement ``p = rP_s - rD_t`` are all
+*linear* in X, which keeps the Jacobian short: derivatives are taken with respect
+to these seven 3-vectors and mapped back through one constant 7x8 matrix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .natural_coordinates import SegmentParameters, proximal_frame, frame
+
+DOF_NAMES = ("EF", "AA", "IER", "LM", "AP", "PD")
+DOF_UNITS = ("deg", "deg", "deg", "mm", "mm", "mm")
+RAD2DEG = 180.0 / np.pi
+M2MM = 1000.0
+#: Multiplying U by this gives SI units (rad, m).
+U_TO_SI = np.array([1 / RAD2DEG] * 3 + [1 / M2MM] * 3)
+#: The DoFs negated for a left knee.
+LEFT_SIGNS = np.array([1.0, -1.0, -1.0, -1.0, 1.0, 1.0])
+
+
+def _basis_coefficients(M):
+    """8-vectors of the columns of ``[u v w] M`` over one segment's (u, rP, rD, w)."""
+    # column j of [u v w] M = u M0j + (rP - rD) M1j + w M2j
+    return np.stack([M[0], M[1], -M[1], M[2]], axis=-1)  # (3 columns, 4)
+
+
+def rotation_sequence_zxy(R):
+    """Angles (rad) of ``R = Rz(t1) Rx(t2) Ry(t3)``, shape (..., 3)."""
+    t1 = np.arctan2(-R[..., 0, 1], R[..., 1, 1])
+    t2 = np.arcsin(np.clip(R[..., 2, 1], -1.0, 1.0))
+    t3 = np.arctan2(-R[..., 2, 0], R[..., 2, 2])
+    return np.stack([t1, t2, t3], axis=-1)
+
+
+def rotation_from_zxy(angles):
+    """Rotation matrix ``Rz(t1) Rx(t2) Ry(t3)`` from angles (rad) (..., 3) -> (..., 3, 3)."""
+    a = np.asarray(angles, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    one, zero = np.ones_like(c[..., 0]), np.zeros_like(c[..., 0])
+    Rz = np.stack([c[..., 0], -s[..., 0], zero, s[..., 0], c[..., 0], zero, zero, zero, one], -1)
+    Rx = np.stack([one, zero, zero, zero, c[..., 1], -s[..., 1], zero, s[..., 1], c[..., 1]], -1)
+    Ry = np.stack([c[..., 2], zero, s[..., 2], zero, one, zero, -s[..., 2], zero, c[..., 2]], -1)
+    shape = a.shape[:-1] + (3, 3)
+    return Rz.reshape(shape) @ Rx.reshape(shape) @ Ry.reshape(shape)
+
+
+def nearest_rotation(M):
+    """Closest rotation matrix to ``M`` (..., 3, 3) in the Frobenius sense (SVD)."""
+    Uu, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(Uu @ Vt))
+    D = np.ones(M.shape[:-2] + (3,))
+    D[..., 2] = d
+    return (Uu * D[..., None, :]) @ Vt
+
+
+@dataclass
+class KneeKinematics:
+    """Everything needed to turn ``x = [Q_thigh, Q_shank]`` into knee kinematics U.
+
+    Parameters
+    ----------
+    thigh, shank : SegmentParameters
+    side : {"right", "left"}
+    alignment : array (3, 3)
+        ``A`` of R2016 Eq 5: the tibia frame is ``R_t A``. Identity: no alignment.
+    """
+
+    thigh: SegmentParameters
+    shank: SegmentParameters
+    side: str = "right"
+    alignment: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self):
+        if self.side not in ("right", "left"):
+            raise ValueError(f"knee side must be 'right' or 'left', got {self.side!r}")
+        self.alignment = np.asarray(self.alignment, dtype=float)
+        Bp_inv = np.linalg.inv(self.thigh.B_prime())
+        Mt = np.linalg.inv(self.shank.B()) @ self.alignment
+        L = np.zeros((7, 8))
+        L[0:3, 0:4] = _basis_coefficients(Bp_inv)  # femur X, Y, Z
+        L[3:6, 4:8] = _basis_coefficients(Mt)  # tibia X, Y, Z
+        L[6, 5], L[6, 2] = 1.0, -1.0  # p = rP_shank - rD_thigh
+        #: Constant map from the eight 3-vectors of x to (f0, f1, f2, t0, t1, t2, p).
+        self.linear_map = L
+        self.signs = LEFT_SIGNS if self.side == "left" else np.ones(6)
+
+    # ------------------------------------------------------------------ frames
+    def femur_frame(self, x):
+        """Femur rotation and origin (thigh D) from x (..., 24)."""
+        return proximal_frame(np.asarray(x)[..., :12], self.thigh)
+
+    def tibia_frame(self, x):
+        """Tibia rotation (aligned) and origin (shank P) from x (..., 24)."""
+        R, o = frame(np.asarray(x)[..., 12:], self.shank)
+        return R @ self.alignment, o
+
+    def with_alignment_from(self, x_calibration):
+        """A copy whose alignment makes the tibia frame coincide with the femur frame in
+        the calibration pose(s) ``x_calibration`` (..., 24) (R2016 Eq 5; mean over frames)."""
+        x = np.atleast_2d(x_calibration)
+        Rf, _ = proximal_frame(x[..., :12], self.thigh)
+        Rt, _ = frame(x[..., 12:], self.shank)
+        A = nearest_rotation(np.nanmean(np.swapaxes(Rt, -1, -2) @ Rf, axis=0))
+        return KneeKinematics(self.thigh, self.shank, self.side, A)
+
+    # -------------------------------------------------------------- kinematics
+    def U(self, x):
+        """Knee kinematics (..., 6) in degrees and millimetres."""
+        return self.U_and_jacobian(x, jacobian=False)[0]
+
+    def U_and_jacobian(self, x, jacobian=True):
+        """Knee kinematics U (..., 6) and, if asked, its analytic Jacobian dU/dx (..., 6, 24).
+
+        The Jacobian is in degrees and millimetres per metre of natural coordinates.
+        """
+        x = np.asarray(x, dtype=float)
+        X = x.reshape(x.shape[:-1] + (8, 3))
+        V = np.einsum("ia,...ad->...id", self.linear_map, X)
+        f0, f1, f2, t0, t1, t2, p = (V[..., i, :] for i in range(7))
+        dot = lambda a, b: np.sum(a * b, -1)  # noqa: E731
+
+        R01, R11, R21, R20, R22 = dot(f0, t1), dot(f1, t1), dot(f2, t1), dot(f2, t0), dot(f2, t2)
+        th1 = np.arctan2(-R01, R11)
+        th2 = np.arcsin(np.clip(R21, -1.0, 1.0))
+        th3 = np.arctan2(-R20, R22)
+
+        a, b = f2, t1  # e1, e3
+        c = np.cross(b, a)
+        cn = np.linalg.norm(c, axis=-1)
+        axc = np.cross(a, c)
+        den = dot(axc, b)
+        cxb = np.cross(c, b)
+        d1 = dot(cxb, p) / den
+        d3 = dot(axc, p) / den
+        d2 = dot(c, p) * cn / den
+
+        U = np.stack([th1 * RAD2DEG, th2 * RAD2DEG, th3 * RAD2DEG,
+                      d1 * M2MM, d2 * M2MM, d3 * M2MM], axis=-1) * self.signs
+        if not jacobian:
+            return U, None
+
+        # Gradients with respect to the seven 3-vectors (f0, f1, f2, t0, t1, t2, p).
+        G = np.zeros(x.shape[:-1] + (6, 7, 3))
+        s1 = (R01**2 + R11**2)[..., None]
+        G[..., 0, 0, :] += (-R11[..., None] / s1) * t1
+        G[..., 0, 4, :] += (-R11[..., None] / s1) * f0
+        G[..., 0, 1, :] += (R01[..., None] / s1) * t1
+        G[..., 0, 4, :] += (R01[..., None] / s1) * f1
+        k2 = (1.0 / np.sqrt(np.maximum(1.0 - R21**2, 1e-300)))[..., None]
+        G[..., 1, 2, :] += k2 * t1
+        G[..., 1, 4, :] += k2 * f2
+        s3 = (R20**2 + R22**2)[..., None]
+        G[..., 2, 2, :] += (-R22[..., None] / s3) * t0 + (R20[..., None] / s3) * t2
+        G[..., 2, 3, :] += (-R22[..., None] / s3) * f2
+        G[..., 2, 5, :] += (R20[..., None] / s3) * f2
+
+        # Displacements: gradients w.r.t. (a, b, c, p), then c = b x a pushed onto a and b.
+        def grads(ga, gb, gc, gp):
+            ga = ga + np.cross(gc, b)
+            gb = gb + np.cross(a, gc)
+            return ga, gb, gp
+
+        D = den[..., None]
+        # den = (a x c) . b
+        den_a, den_b, den_c = np.cross(c, b), axc, np.cross(b, a)
+        z = np.zeros_like(a)
+        # d1 = ((c x b) . p) / den
+        N1 = dot(cxb, p)[..., None]
+        n1_c, n1_b, n1_p = np.cross(b, p), np.cross(p, c), cxb
+        ga, gb, gp = grads((-N1 / D) * den_a / D, (n1_b - N1 / D * den_b) / D,
+                           (n1_c - N1 / D * den_c) / D, n1_p / D)
+        G[..., 3, 2, :], G[..., 3, 4, :], G[..., 3, 6, :] = ga, gb, gp
+        # d3 = ((a x c) . p) / den
+        N3 = dot(axc, p)[..., None]
+        n3_a, n3_c, n3_p = np.cross(c, p), np.cross(p, a), axc
+        ga, gb, gp = grads((n3_a - N3 / D * den_a) / D, (z - N3 / D * den_b) / D,
+                           (n3_c - N3 / D * den_c) / D, n3_p / D)
+        G[..., 5, 2, :], G[..., 5, 4, :], G[..., 5, 6, :] = ga, gb, gp
+        # d2 = (c . p) |c| / den
+        N2 = dot(c, p)[..., None]
+        m = cn[..., None]
+        s = N2 * m / D
+        gc = (m * p + N2 * c / m) / D - s * den_c / D
+        ga, gb, gp = grads(-s * den_a / D, -s * den_b / D, gc, m * c / D)
+        G[..., 4, 2, :], G[..., 4, 4, :], G[..., 4, 6, :] = ga, gb, gp
+
+        G *= (np.array([RAD2DEG] * 3 + [M2MM] * 3) * self.signs)[:, None, None]
+        J = np.einsum("...uid,ia->...uad", G, self.linear_map)
+        return U, J.reshape(x.shape[:-1] + (6, 24))
+
+    def x_from_U(self, x_thigh, U):
+        """Shank natural coordinates placing the knee at U relative to a given thigh.
+
+        Parameters
+        ----------
+        x_thigh : array (..., 12)
+        U : array (..., 6), degrees and millimetres, clinical signs.
+
+        Returns
+        -------
+        x : array (..., 24), ``[x_thigh, Q_shank]`` with ``U(x) == U``.
+        """
+        from .natural_coordinates import Q_from_frame
+
+        U = np.asarray(U, dtype=float) * self.signs
+        Rf, oD = proximal_frame(x_thigh, self.thigh)
+        Rrel = rotation_from_zxy(U[..., :3] / RAD2DEG)
+        Rt_aligned = Rf @ Rrel
+        Rt = Rt_aligned @ self.alignment.T
+        e1 = Rf[..., :, 2]
+        e3 = Rt_aligned[..., :, 1]
+        c = np.cross(e3, e1)
+        e2 = c / np.linalg.norm(c, axis=-1, keepdims=True)
+        d = U[..., 3:] / M2MM
+        p = d[..., 0:1] * e1 + d[..., 1:2] * e2 + d[..., 2:3] * e3
+        Qs = Q_from_frame(Rt, oD + p, self.shank)
+        return np.concatenate([np.broadcast_to(x_thigh, Qs.shape), Qs], axis=-1)

@@ -1,0 +1,416 @@
+"""The batched constrained Gauss-Newton (KKT) solver of MKO (METHOD Section 3).
+
+Every frame (and every parameter set of a batch) is one problem
+
+    min_x  1/2 sum_m w_m |r_m - a_m . X|^2 + 1/2 e(x)^T W e(x)
+    s.t.   Phi_r(x) = 0 (rigid bodies),  Phi_k(x) = 0 (hard knee constraints)
+
+solved by Newton steps on the Lagrangian (KKT) system with multipliers. All
+problems are solved at once with numpy; nothing loops over frames.
+
+Why it is fast: the marker term and every *bilinear* constraint (rigid bodies,
+hinge, contacts, ligaments) have Hessians of the form ``G (x) I3`` with ``G`` 8x8,
+so the Hessian of the Lagrangian (exact, multipliers included) is ``G (x) I3`` and
+its inverse costs one 8x8 inversion. The KKT system is then reduced to the
+multipliers by a Schur complement (at most 18 unknowns). Soft terms (elastic knee,
+R2017 ligaments) enter as compliant constraints: ``mu = W (J dx + e)`` adds rows
+``J dx - W^-1 mu = -e`` to the same Schur complement, which keeps the Hessian
+Kronecker. Coupling curves (through U(x)) and soft terms use Gauss-Newton, i.e.
+their own curvature is dropped; convergence is checked, not assumed.
+
+Every structured step is verified against the full KKT equations; a problem whose
+8x8 block is singular (a segment with fewer than four markers, first iteration) is
+solved with the dense KKT matrix instead (SVD, with a rank check that flags
+under-determined frames).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .kinematics import nearest_rotation
+from .natural_coordinates import Q_from_frame
+
+# Frame status codes.
+CONVERGED = 0
+UNDERDETERMINED = 1
+NOT_CONVERGED = 2
+DIVERGED = 3
+SINGULAR = 4
+NO_DATA = 5
+STATUS_TEXT = {
+    CONVERGED: "converged",
+    UNDERDETERMINED: "under-determined: too few visible markers for this knee model",
+    NOT_CONVERGED: "not converged within the iteration limit",
+    DIVERGED: "diverged (non-finite values)",
+    SINGULAR: "singular KKT system (under-determined or degenerate marker layout)",
+    NO_DATA: "no marker data in this frame",
+}
+
+
+class SolveCancelled(Exception):
+    """Raised when the cancel check returns True; nothing partial is returned."""
+
+
+@dataclass
+class SolverOptions:
+    """Stopping rules and batching.
+
+    Attributes
+    ----------
+    max_iterations : int
+        Per problem. Soft terms converge linearly, hence a generous default.
+    step_tolerance : float
+        Converged when the largest change of x is below this (m).
+    constraint_tolerance : float
+        ... and every hard constraint is satisfied to this (m or rad).
+    chunk_size : int
+        Problems solved together; also the granularity of progress and cancel.
+    """
+
+    max_iterations: int = 60
+    step_tolerance: float = 1e-10
+    constraint_tolerance: float = 1e-9
+    chunk_size: int = 16384
+
+
+@dataclass
+class SolveResult:
+    """Solution and per-problem diagnostics.
+
+    Arrays have a leading run dimension when the joint model carries several
+    parameter sets (shape (R, F, ...)), otherwise shape (F, ...).
+    """
+
+    x: np.ndarray  # (..., 24) natural coordinates [thigh, shank]; NaN where not solved
+    U: np.ndarray  # (..., 6) knee kinematics (deg, mm)
+    status: np.ndarray  # (...,) status codes
+    iterations: np.ndarray  # (...,)
+    rms_mm: np.ndarray  # (...,) marker RMS residual
+    max_violation: np.ndarray  # (...,) largest hard-constraint violation (m or rad)
+    visible: np.ndarray = field(default=None)  # (F, 2) visible markers per segment
+
+    @property
+    def converged(self):
+        return self.status == CONVERGED
+
+    def reason(self, index):
+        """Text of the status of one problem (index into the frame / run arrays)."""
+        return STATUS_TEXT[int(self.status[index])]
+
+    def summary(self):
+        """Counts of each status."""
+        codes, counts = np.unique(self.status, return_counts=True)
+        return {STATUS_TEXT[int(c)]: int(n) for c, n in zip(codes, counts)}
+
+
+# --------------------------------------------------------------------------- helpers
+def solvable(n_thigh, n_shank, relative_dofs):
+    """Whether a frame's visible marker counts can determine both segments.
+
+    A segment alone needs three non-collinear markers. A joint leaving 3 relative
+    DoFs (a point) lets one segment do with two; a joint leaving at most one lets
+    one segment do with one, or both with two. Degenerate layouts (collinear
+    markers) pass this test and are caught by the rank check of the dense path.
+    """
+    n_thigh, n_shank = np.asarray(n_thigh), np.asarray(n_shank)
+    lo, hi = np.minimum(n_thigh, n_shank), np.maximum(n_thigh, n_shank)
+    if relative_dofs >= 6:
+        return lo >= 3
+    if relative_dofs >= 3:
+        return (lo >= 2) & (hi >= 3)
+    return ((lo >= 1) & (hi >= 3)) | (lo >= 2)
+
+
+def initial_guess(mb, markers):
+    """Marker-based start: a weighted least-squares rigid fit (Kabsch/SVD) per segment.
+
+    Frames where a segment has fewer than three visible markers take that segment
+    from the nearest frame where it has three.
+
+    Parameters
+    ----------
+    mb : MultibodyModel
+    markers : array (F, m, 3), metres, NaN for missing
+
+    Returns
+    -------
+    x0 : array (F, 24)
+    """
+    F = markers.shape[0]
+    x0 = np.full((F, 24), np.nan)
+    vis = np.all(np.isfinite(markers), axis=-1)
+    for seg, params in enumerate(mb.segments):
+        idx = mb.segment_markers(seg)
+        local = mb.marker_local[idx] @ params.B().T  # SCS coordinates, origin P
+        r = np.where(vis[:, idx, None], markers[:, idx], 0.0)
+        w = vis[:, idx] * mb.marker_weights[idx]
+        sw = w.sum(1)
+        ok = (vis[:, idx].sum(1) >= 3) & (sw > 0)
+        sw_safe = np.where(sw > 0, sw, 1.0)[:, None]
+        cl = (w @ local) / sw_safe
+        cr = np.einsum("fm,fmd->fd", w, r) / sw_safe
+        Hm = np.einsum("fm,fmi,fmj->fij", w, local[None] - cl[:, None], r - cr[:, None])
+        R = nearest_rotation(np.swapaxes(Hm, 1, 2) + 1e-300)
+        t = cr - np.einsum("fij,fj->fi", R, cl)
+        Q = Q_from_frame(R, t, params)
+        if not ok.any():
+            ok = sw > 0  # best effort: two-marker fit
+        good = np.flatnonzero(ok)
+        if good.size:
+            nearest = good[np.clip(np.searchsorted(good, np.arange(F)), 0, good.size - 1)]
+            prev = good[np.clip(np.searchsorted(good, np.arange(F)) - 1, 0, good.size - 1)]
+            pick = np.where(np.abs(prev - np.arange(F)) < np.abs(nearest - np.arange(F)),
+                            prev, nearest)
+            Q = Q[pick]
+        x0[:, 12 * seg:12 * seg + 12] = Q
+    return x0
+
+
+class _Structure:
+    """Constant pieces of the problem for one (multi-body model, joint model) pair."""
+
+    def __init__(self, mb, joint):
+        kin = mb.kinematics
+        self.mb, self.joint, self.kin = mb, joint, kin
+        rig, bil = mb.rigid_rows(), joint.bilinear_rows(kin)
+        self.alpha = np.vstack([rig.alpha, bil.alpha])
+        self.delta = np.vstack([rig.delta, bil.delta])
+        self.target = np.concatenate([rig.target, bil.target])
+        self.scale = np.concatenate([rig.scale, bil.scale])
+        self.csym = np.einsum("ja,jb->jab", self.alpha, self.delta)
+        self.csym = self.csym + np.swapaxes(self.csym, 1, 2)
+        lin = joint.linear_rows(kin)
+        self.lin, self.lin_target, self.lin_scale = lin.alpha, lin.target, lin.scale
+        self.nb, self.nl = len(self.target), len(self.lin_target)
+        self.amark = mb.marker_vectors()
+
+    def rows(self, x, run):
+        """All constraint rows at x (P, 24): values, Jacobian, compliance, hard violation."""
+        P = x.shape[0]
+        X = x.reshape(P, 8, 3)
+        aX = np.einsum("ja,pad->pjd", self.alpha, X)
+        dX = np.einsum("ja,pad->pjd", self.delta, X)
+        vb = np.sum(aX * dX, -1) - self.target
+        Jb = (self.alpha[None, :, :, None] * dX[:, :, None, :]
+              + self.delta[None, :, :, None] * aX[:, :, None, :]).reshape(P, self.nb, 24)
+        vals, jacs = [vb], [Jb]
+        viol = [np.abs(vb) / self.scale]
+        if self.nl:
+            vl = x @ self.lin.T - self.lin_target
+            vals.append(vl)
+            jacs.append(np.broadcast_to(self.lin, (P,) + self.lin.shape))
+            viol.append(np.abs(vl) / self.lin_scale)
+        U = J = None
+        if self.joint.needs_kinematics():
+            U, J = self.kin.U_and_jacobian(x)
+        gen = self.joint.general_rows(self.kin, x, U, J)
+        if gen is not None:
+            vals.append(gen[0])
+            jacs.append(gen[1])
+            viol.append(np.abs(gen[0]))
+        n_hard = sum(v.shape[1] for v in vals)
+        soft = self.joint.soft_rows(self.kin, x, run, U, J)
+        if soft is not None:
+            vals.append(soft[0])
+            jacs.append(soft[1])
+        r = np.concatenate(vals, axis=1)
+        A = np.concatenate(jacs, axis=1)
+        C = None
+        if soft is not None:
+            C = np.zeros((P, r.shape[1], r.shape[1]))
+            C[:, n_hard:, n_hard:] = soft[2]
+        return r, A, C, np.max(np.concatenate(viol, axis=1), axis=1), soft
+
+
+def _dense_step(G, g, A, C, r):
+    """Solve the full KKT system [[G (x) I3, A^T], [A, -C]] [dx; nu] = [-g; -r] by SVD.
+
+    Returns dx, nu and a mask of problems whose KKT matrix is numerically singular.
+    """
+    P, nr = A.shape[0], A.shape[1]
+    n = 24 + nr
+    K = np.zeros((P, n, n))
+    K[:, :24, :24] = np.einsum("pab,de->padbe", G, np.eye(3)).reshape(P, 24, 24)
+    K[:, :24, 24:] = np.swapaxes(A, 1, 2)
+    K[:, 24:, :24] = A
+    if C is not None:
+        K[:, 24:, 24:] = -np.minimum(C, 1e12)
+    rhs = np.concatenate([-g, -r], axis=1)
+    # Scale rows and columns so the rank test does not depend on units.
+    d = 1.0 / np.sqrt(np.maximum(np.max(np.abs(K), axis=2), 1e-300))
+    Ks = d[:, :, None] * K * d[:, None, :]
+    Uu, s, Vt = np.linalg.svd(Ks)
+    singular = s[:, -1] <= 1e-11 * s[:, 0]
+    inv_s = np.where(s > 1e-11 * s[:, :1], 1.0 / np.where(s > 0, s, 1.0), 0.0)
+    y = np.einsum("pji,pj->pi", Vt, inv_s * np.einsum("pji,pj->pi", Uu, d * rhs))
+    sol = d * y
+    return sol[:, :24], sol[:, 24:], singular
+
+
+def _kkt_step(G, g, A, C, r):
+    """Structured KKT step (Schur complement on the multipliers) with verification.
+
+    Returns dx (P, 24), nu (P, nr), and a mask of problems the structured path could
+    not solve accurately (to be redone densely).
+    """
+    P, nr = A.shape[0], A.shape[1]
+    with np.errstate(all="ignore"):
+        try:
+            Ginv = np.linalg.inv(G)
+        except np.linalg.LinAlgError:
+            return None, None, np.ones(P, bool)
+        Hg = (Ginv @ g.reshape(P, 8, 3)).reshape(P, 24)
+        Y = np.einsum("pab,prbd->prad", Ginv, A.reshape(P, nr, 8, 3)).reshape(P, nr, 24)
+        S = A @ np.swapaxes(Y, 1, 2)
+        if C is not None:
+            S = S + C
+        rhs = r - np.einsum("prx,px->pr", A, Hg)
+        try:
+            nu = np.linalg.solve(S, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return None, None, np.ones(P, bool)
+        dx = -Hg - np.einsum("prx,pr->px", Y, nu)
+        # Verify against the unreduced KKT equations.
+        Gdx = (G @ dx.reshape(P, 8, 3)).reshape(P, 24)
+        Atnu = np.einsum("prx,pr->px", A, nu)
+        res1 = np.max(np.abs(Gdx + Atnu + g), axis=1)
+        sc1 = np.max(np.abs(Gdx), 1) + np.max(np.abs(Atnu), 1) + np.max(np.abs(g), 1)
+        Adx = np.einsum("prx,px->pr", A, dx)
+        Cnu = np.einsum("prs,ps->pr", C, nu) if C is not None else 0.0
+        res2 = np.max(np.abs(Adx - Cnu + r), axis=1)
+        sc2 = np.max(np.abs(Adx), 1) + np.max(np.abs(r), 1) + np.max(np.abs(Cnu), 1) \
+            if C is not None else np.max(np.abs(Adx), 1) + np.max(np.abs(r), 1)
+        bad = ~(np.isfinite(res1) & np.isfinite(res2)
+                & (res1 <= 1e-7 * sc1 + 1e-300) & (res2 <= 1e-7 * sc2 + 1e-300))
+    return dx, nu, bad
+
+
+# ------------------------------------------------------------------------ main entry
+def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None):
+    """Fit the multi-body model with a knee joint model to every frame at once.
+
+    Parameters
+    ----------
+    mb : MultibodyModel
+    joint : KneeModel
+        Calibrated joint model. If it carries R parameter sets (``joint.n_runs``),
+        every frame is solved for every set.
+    markers : array (F, m, 3)
+        Measured marker positions in metres, in ``mb.marker_names`` order; NaN for
+        missing samples (those markers get zero weight in that frame).
+    x0 : array (F, 24) or (R, F, 24), optional
+        Warm start; default: a marker-based rigid fit per segment.
+    options : SolverOptions, optional
+    progress : callable(fraction, message), optional
+        Called after each iteration of each chunk.
+    cancel : callable() -> bool, optional
+        Checked between iterations; True raises :class:`SolveCancelled`.
+
+    Returns
+    -------
+    SolveResult
+    """
+    opts = options or SolverOptions()
+    markers = np.asarray(markers, dtype=float)
+    if markers.ndim != 3 or markers.shape[1:] != (len(mb.marker_names), 3):
+        raise ValueError(f"markers must have shape (frames, {len(mb.marker_names)}, 3), "
+                         f"got {markers.shape}")
+    F, R = markers.shape[0], joint.n_runs
+    st = _Structure(mb, joint)
+    vis = np.all(np.isfinite(markers), axis=-1)
+    counts = np.stack([vis[:, mb.marker_segment == s].sum(1) for s in (0, 1)], axis=1)
+    frame_ok = solvable(counts[:, 0], counts[:, 1], joint.relative_dofs)
+
+    if x0 is None:
+        x0 = initial_guess(mb, markers)
+    x0 = np.broadcast_to(np.asarray(x0, float), (R, F, 24)).reshape(R * F, 24)
+
+    w = vis * mb.marker_weights
+    r0 = np.where(vis[..., None], markers, 0.0)
+    total = R * F
+    x_out = np.full((total, 24), np.nan)
+    status = np.full(total, NOT_CONVERGED)
+    iters = np.zeros(total, int)
+    rms = np.full(total, np.nan)
+    viol = np.full(total, np.nan)
+    frame_of = np.arange(total) % F
+    run_of = np.arange(total) // F
+    status[~frame_ok[frame_of]] = UNDERDETERMINED
+    status[(counts.sum(1) == 0)[frame_of]] = NO_DATA
+    todo = np.flatnonzero(frame_ok[frame_of] & np.all(np.isfinite(x0), axis=1))
+    status[np.flatnonzero(frame_ok[frame_of] & ~np.all(np.isfinite(x0), axis=1))] = \
+        UNDERDETERMINED
+
+    n_chunks = max(1, -(-todo.size // opts.chunk_size))
+    for c in range(n_chunks):
+        ids = todo[c * opts.chunk_size:(c + 1) * opts.chunk_size]
+        if ids.size == 0:
+            continue
+        fi, ri = frame_of[ids], run_of[ids]
+        wc = w[fi]
+        M = np.einsum("pm,ma,mb->pab", wc, st.amark, st.amark)
+        b0 = np.einsum("pm,ma,pmd->pad", wc, st.amark, r0[fi]).reshape(-1, 24)
+        ridge = 1e-13 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(8)
+        x = x0[ids].copy()
+        lam = np.zeros((ids.size, st.nb))
+        active = np.ones(ids.size, bool)
+        done_status = np.full(ids.size, NOT_CONVERGED)
+        it_count = np.zeros(ids.size, int)
+        for it in range(opts.max_iterations):
+            if cancel is not None and cancel():
+                raise SolveCancelled("solve cancelled")
+            a = np.flatnonzero(active)
+            if a.size == 0:
+                break
+            xa = x[a]
+            g = (M[a] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[a]
+            r, A, C, hard_viol, _ = st.rows(xa, ri[a])
+            G = M[a] + np.einsum("pj,jab->pab", lam[a], st.csym) + ridge[a]
+            dx, nu, bad = _kkt_step(G, g, A, C, r)
+            if dx is None:
+                dx, nu = np.zeros_like(xa), np.zeros((a.size, A.shape[1]))
+            sing = np.zeros(a.size, bool)
+            if bad.any():
+                b = np.flatnonzero(bad)
+                dxb, nub, sb = _dense_step(G[b], g[b], A[b], None if C is None else C[b], r[b])
+                dx[b], nu[b], sing[b] = dxb, nub, sb
+            x[a] = xa + dx
+            lam[a] = nu[:, :st.nb]
+            it_count[a] += 1
+            step = np.max(np.abs(dx), axis=1)
+            finite = np.all(np.isfinite(x[a]), axis=1)
+            conv = (step <= opts.step_tolerance) & (hard_viol <= opts.constraint_tolerance)
+            done_status[a[sing]] = SINGULAR
+            done_status[a[~finite]] = DIVERGED
+            done_status[a[conv & finite & ~sing]] = CONVERGED
+            active[a[sing | ~finite | conv]] = False
+            if progress is not None:
+                progress((c + (it + 1) / opts.max_iterations) / n_chunks,
+                         f"iteration {it + 1}, {int(active.sum())} problems still active")
+        # Final diagnostics at the solution.
+        ok = done_status == CONVERGED
+        xs = np.where(ok[:, None], x, np.nan)
+        e = r0[fi] - st.amark[None] @ np.nan_to_num(x).reshape(-1, 8, 3)
+        nvis = np.maximum(vis[fi].sum(1), 1)
+        rms[ids] = np.where(ok, np.sqrt(np.sum(vis[fi] * np.sum(e**2, -1), 1) / nvis) * 1e3,
+                            np.nan)
+        _, _, _, hv, _ = st.rows(np.nan_to_num(x), ri)
+        viol[ids] = np.where(np.all(np.isfinite(x), 1), hv, np.nan)
+        x_out[ids] = xs
+        status[ids] = done_status
+        iters[ids] = it_count
+        if progress is not None:
+            progress((c + 1) / n_chunks, f"chunk {c + 1} of {n_chunks} solved")
+
+    U = np.full((total, 6), np.nan)
+    good = status == CONVERGED
+    if good.any():
+        U[good] = mb.kinematics.U(x_out[good])
+    shape = (R, F) if R > 1 else (F,)
+    return SolveResult(
+        x=x_out.reshape(shape + (24,)), U=U.reshape(shape + (6,)),
+        status=status.reshape(shape), iterations=iters.reshape(shape),
+        rms_mm=rms.reshape(shape), max_violation=viol.reshape(shape), visible=counts)
