@@ -129,7 +129,7 @@ class KneeKinematics:
         """
         x = np.asarray(x, dtype=float)
         X = x.reshape(x.shape[:-1] + (8, 3))
-        V = np.einsum("ia,...ad->...id", self.linear_map, X)
+        V = self.linear_map @ X
         f0, f1, f2, t0, t1, t2, p = (V[..., i, :] for i in range(7))
         dot = lambda a, b: np.sum(a * b, -1)  # noqa: E731
 
@@ -199,7 +199,7 @@ class KneeKinematics:
         G[..., 4, 2, :], G[..., 4, 4, :], G[..., 4, 6, :] = ga, gb, gp
 
         G *= (np.array([RAD2DEG] * 3 + [M2MM] * 3) * self.signs)[:, None, None]
-        J = np.einsum("...uid,ia->...uad", G, self.linear_map)
+        J = np.swapaxes(np.swapaxes(G, -1, -2) @ self.linear_map, -1, -2)
         return U, J.reshape(x.shape[:-1] + (6, 24))
 
     def x_from_U(self, x_thigh, U):

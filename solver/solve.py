@@ -68,12 +68,23 @@ class SolverOptions:
         ... and every hard constraint is satisfied to this (m or rad).
     chunk_size : int
         Problems solved together; also the granularity of progress and cancel.
+    backtrack_below : float
+        Steps smaller than this (m) are accepted without the merit test.
+    max_step : float
+        Trust region: a longer step (m, or unit-vector change) is cut to this length.
+        A joint model may ask for a tighter one (``trust_radius``).
+    curvature_below : float
+        The constraints' curvature (multiplier terms) enters the Hessian once the
+        previous step is below this (m); Gauss-Newton before.
     """
 
     max_iterations: int = 60
     step_tolerance: float = 1e-10
     constraint_tolerance: float = 1e-9
     chunk_size: int = 16384
+    backtrack_below: float = np.inf
+    max_step: float = 0.1
+    curvature_below: float = 1e-3
 
 
 @dataclass
@@ -169,6 +180,23 @@ def initial_guess(mb, markers):
     return x0
 
 
+def _start_on_path(mb, joint, x0):
+    """Move the shank of a marker-based start onto the joint's one-DoF path.
+
+    For mechanisms with nearby assembly branches, a start that already satisfies the
+    constraints on the calibrated branch keeps Newton there. The thigh and the
+    flexion angle are kept from the marker-based start.
+    """
+    ok = np.all(np.isfinite(x0), axis=1)
+    out = x0.copy()
+    if ok.any():
+        kin = mb.kinematics
+        U = kin.U(x0[ok])
+        U[:, 1:] = joint.path(U[:, 0])
+        out[ok] = kin.x_from_U(x0[ok, :12], U)
+    return out
+
+
 class _Structure:
     """Constant pieces of the problem for one (multi-body model, joint model) pair."""
 
@@ -186,13 +214,15 @@ class _Structure:
         self.lin, self.lin_target, self.lin_scale = lin.alpha, lin.target, lin.scale
         self.nb, self.nl = len(self.target), len(self.lin_target)
         self.amark = mb.marker_vectors()
+        self.amark_outer = np.einsum("ma,mb->mab", self.amark, self.amark).reshape(-1, 64)
+        self.csym_flat = self.csym.reshape(self.nb, 64)
 
     def rows(self, x, run):
         """All constraint rows at x (P, 24): values, Jacobian, compliance, hard violation."""
         P = x.shape[0]
         X = x.reshape(P, 8, 3)
-        aX = np.einsum("ja,pad->pjd", self.alpha, X)
-        dX = np.einsum("ja,pad->pjd", self.delta, X)
+        aX = self.alpha @ X
+        dX = self.delta @ X
         vb = np.sum(aX * dX, -1) - self.target
         Jb = (self.alpha[None, :, :, None] * dX[:, :, None, :]
               + self.delta[None, :, :, None] * aX[:, :, None, :]).reshape(P, self.nb, 24)
@@ -218,11 +248,27 @@ class _Structure:
             jacs.append(soft[1])
         r = np.concatenate(vals, axis=1)
         A = np.concatenate(jacs, axis=1)
+        viol = np.concatenate(viol, axis=1)
         C = None
         if soft is not None:
             C = np.zeros((P, r.shape[1], r.shape[1]))
             C[:, n_hard:, n_hard:] = soft[2]
-        return r, A, C, np.max(np.concatenate(viol, axis=1), axis=1), soft
+        energy = soft[3] if soft is not None else np.zeros(P)
+        return r, A, C, viol, energy
+
+    def hard_scales(self, n_general):
+        """Scale of each hard row (violation = |value| / scale)."""
+        return np.concatenate([self.scale, self.lin_scale, np.ones(n_general)])
+
+
+def _mv(A, v):
+    """Batched matrix-vector product (P, n, k) x (P, k) -> (P, n)."""
+    return (A @ v[..., None])[..., 0]
+
+
+def _mtv(A, v):
+    """Batched transposed product (P, n, k) x (P, n) -> (P, k)."""
+    return (v[:, None, :] @ A)[:, 0, :]
 
 
 def _dense_step(G, g, A, C, r):
@@ -261,31 +307,26 @@ def _kkt_step(G, g, A, C, r):
         try:
             Ginv = np.linalg.inv(G)
         except np.linalg.LinAlgError:
-            return None, None, np.ones(P, bool)
+            return None, None, np.ones(P, bool), None
         Hg = (Ginv @ g.reshape(P, 8, 3)).reshape(P, 24)
-        Y = np.einsum("pab,prbd->prad", Ginv, A.reshape(P, nr, 8, 3)).reshape(P, nr, 24)
+        Y = (Ginv[:, None] @ A.reshape(P, nr, 8, 3)).reshape(P, nr, 24)
         S = A @ np.swapaxes(Y, 1, 2)
         if C is not None:
             S = S + C
-        rhs = r - np.einsum("prx,px->pr", A, Hg)
+        rhs = r - _mv(A, Hg)
         try:
             nu = np.linalg.solve(S, rhs[..., None])[..., 0]
         except np.linalg.LinAlgError:
-            return None, None, np.ones(P, bool)
-        dx = -Hg - np.einsum("prx,pr->px", Y, nu)
-        # Verify against the unreduced KKT equations.
-        Gdx = (G @ dx.reshape(P, 8, 3)).reshape(P, 24)
-        Atnu = np.einsum("prx,pr->px", A, nu)
-        res1 = np.max(np.abs(Gdx + Atnu + g), axis=1)
-        sc1 = np.max(np.abs(Gdx), 1) + np.max(np.abs(Atnu), 1) + np.max(np.abs(g), 1)
-        Adx = np.einsum("prx,px->pr", A, dx)
-        Cnu = np.einsum("prs,ps->pr", C, nu) if C is not None else 0.0
-        res2 = np.max(np.abs(Adx - Cnu + r), axis=1)
-        sc2 = np.max(np.abs(Adx), 1) + np.max(np.abs(r), 1) + np.max(np.abs(Cnu), 1) \
-            if C is not None else np.max(np.abs(Adx), 1) + np.max(np.abs(r), 1)
-        bad = ~(np.isfinite(res1) & np.isfinite(res2)
-                & (res1 <= 1e-7 * sc1 + 1e-300) & (res2 <= 1e-7 * sc2 + 1e-300))
-    return dx, nu, bad
+            return None, None, np.ones(P, bool), None
+        dx = -Hg - _mtv(Y, nu)
+        # Verify: the 8x8 inverse is accurate and the reduced equations hold. Together
+        # they imply the unreduced KKT equations hold.
+        e_inv = np.max(np.abs(G @ Ginv - np.eye(8)), axis=(1, 2))
+        Snu = _mv(S, nu)
+        res2 = np.max(np.abs(Snu - rhs), axis=1)
+        sc2 = np.max(np.abs(Snu), axis=1) + np.max(np.abs(rhs), axis=1)
+        bad = ~(np.isfinite(res2) & (e_inv <= 1e-8) & (res2 <= 1e-9 * sc2 + 1e-300))
+    return dx, nu, bad, (S, rhs, Hg, Y)
 
 
 # ------------------------------------------------------------------------ main entry
@@ -326,6 +367,8 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
 
     if x0 is None:
         x0 = initial_guess(mb, markers)
+        if hasattr(joint, "path") and getattr(joint, "path_table", None) is not None:
+            x0 = _start_on_path(mb, joint, x0)
     x0 = np.broadcast_to(np.asarray(x0, float), (R, F, 24)).reshape(R * F, 24)
 
     w = vis * mb.marker_weights
@@ -351,14 +394,25 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             continue
         fi, ri = frame_of[ids], run_of[ids]
         wc = w[fi]
-        M = np.einsum("pm,ma,mb->pab", wc, st.amark, st.amark)
-        b0 = np.einsum("pm,ma,pmd->pad", wc, st.amark, r0[fi]).reshape(-1, 24)
+        hard_scale = st.hard_scales(joint.n_general)
+        M = (wc @ st.amark_outer).reshape(-1, 8, 8)
+        b0 = (st.amark.T @ (wc[..., None] * r0[fi])).reshape(-1, 24)
         ridge = 1e-13 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(8)
         x = x0[ids].copy()
+        x_old = x.copy()
         lam = np.zeros((ids.size, st.nb))
         active = np.ones(ids.size, bool)
         done_status = np.full(ids.size, NOT_CONVERGED)
         it_count = np.zeros(ids.size, int)
+        prev_step = np.full(ids.size, np.inf)
+        # Globalisation: backtracking on the exact-penalty merit f + mu sum|Phi|/scale,
+        # evaluated where the next iteration needs the rows anyway. Full Newton steps
+        # are always accepted once they are small (quadratic convergence, no Maratos
+        # stalling); large ones must decrease the merit, otherwise they are halved.
+        f_old = np.full(ids.size, np.inf)
+        l1_old = np.zeros(ids.size)
+        mu = np.zeros(ids.size)
+        t_step = np.ones(ids.size)
         for it in range(opts.max_iterations):
             if cancel is not None and cancel():
                 raise SolveCancelled("solve cancelled")
@@ -366,10 +420,41 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             if a.size == 0:
                 break
             xa = x[a]
+            r, A, C, hv, energy = st.rows(xa, ri[a])
+            em = r0[fi[a]] - st.amark @ xa.reshape(-1, 8, 3)
+            f_new = 0.5 * np.sum(wc[a] * np.sum(em**2, -1), 1) + energy
+            l1_new = np.sum(hv, 1)
+            with np.errstate(invalid="ignore"):
+                worse = (f_new + mu[a] * l1_new > f_old[a] + mu[a] * l1_old[a]) \
+                    | ~np.isfinite(f_new + l1_new)
+            reject = worse & (prev_step[a] > opts.backtrack_below) & (t_step[a] > 1e-4)
+            it_count[a] += 1
+            if reject.any():
+                rj = a[reject]
+                t_step[rj] *= 0.5
+                x[rj] = x_old[rj] + 0.5 * (x[rj] - x_old[rj])
+                prev_step[rj] *= 0.5
+                keep = ~reject
+                a, xa, r, A, hv = a[keep], xa[keep], r[keep], A[keep], hv[keep]
+                C = None if C is None else C[keep]
+                f_new, l1_new = f_new[keep], l1_new[keep]
+                if a.size == 0:
+                    continue
             g = (M[a] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[a]
-            r, A, C, hard_viol, _ = st.rows(xa, ri[a])
-            G = M[a] + np.einsum("pj,jab->pab", lam[a], st.csym) + ridge[a]
-            dx, nu, bad = _kkt_step(G, g, A, C, r)
+            # Exact Lagrangian Hessian near the solution (quadratic convergence); far from
+            # it the multipliers are poor estimates that can make G indefinite, so the
+            # Gauss-Newton Hessian (markers only) is used there.
+            near = (prev_step[a] <= opts.curvature_below)[:, None]
+            G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
+            dx, nu, bad, parts = _kkt_step(G, g, A, C, r)
+            if parts is not None:
+                max_step = joint.trust_radius or opts.max_step
+                big = np.flatnonzero(~bad & (np.max(np.abs(dx), axis=1) > max_step))
+                if big.size:
+                    # Trust region: a long step is cut to max_step along its direction.
+                    # Starts satisfy the constraints (marker fit or joint path), so the
+                    # cut steps stay close to the joint's manifold.
+                    dx[big] *= (max_step / np.max(np.abs(dx[big]), axis=1))[:, None]
             if dx is None:
                 dx, nu = np.zeros_like(xa), np.zeros((a.size, A.shape[1]))
             sing = np.zeros(a.size, bool)
@@ -377,12 +462,23 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
                 b = np.flatnonzero(bad)
                 dxb, nub, sb = _dense_step(G[b], g[b], A[b], None if C is None else C[b], r[b])
                 dx[b], nu[b], sing[b] = dxb, nub, sb
+            n_hard = hv.shape[1]
+            mu[a] = np.maximum(mu[a], 2.0 * np.max(np.abs(nu[:, :n_hard]) * hard_scale, axis=1))
+            f_old[a], l1_old[a] = f_new, l1_new
+            x_old[a] = xa
             x[a] = xa + dx
+            t_step[a] = 1.0
             lam[a] = nu[:, :st.nb]
-            it_count[a] += 1
             step = np.max(np.abs(dx), axis=1)
             finite = np.all(np.isfinite(x[a]), axis=1)
-            conv = (step <= opts.step_tolerance) & (hard_viol <= opts.constraint_tolerance)
+            # Remaining error estimated from the contraction rate of the last two steps,
+            # so a frame need not take one more step just to see it is tiny.
+            with np.errstate(invalid="ignore"):
+                rate = np.minimum(step / prev_step[a], 0.99)
+            remaining = np.where(np.isfinite(prev_step[a]) & (rate < 0.5),
+                                 step * rate / (1.0 - rate), np.inf)
+            prev_step[a] = step
+            conv = (step <= opts.step_tolerance) | (remaining <= 0.1 * opts.step_tolerance)
             done_status[a[sing]] = SINGULAR
             done_status[a[~finite]] = DIVERGED
             done_status[a[conv & finite & ~sing]] = CONVERGED
@@ -390,14 +486,18 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             if progress is not None:
                 progress((c + (it + 1) / opts.max_iterations) / n_chunks,
                          f"iteration {it + 1}, {int(active.sum())} problems still active")
-        # Final diagnostics at the solution.
+        # Final diagnostics at the solution; hard constraints must hold there.
+        with np.errstate(all="ignore"):
+            _, _, _, hv, _ = st.rows(np.nan_to_num(x), ri)
+            hv = np.max(hv, axis=1)
+        done_status[(done_status == CONVERGED) & ~(hv <= opts.constraint_tolerance)] = \
+            NOT_CONVERGED
         ok = done_status == CONVERGED
         xs = np.where(ok[:, None], x, np.nan)
-        e = r0[fi] - st.amark[None] @ np.nan_to_num(x).reshape(-1, 8, 3)
+        e = r0[fi] - st.amark @ np.nan_to_num(x).reshape(-1, 8, 3)
         nvis = np.maximum(vis[fi].sum(1), 1)
         rms[ids] = np.where(ok, np.sqrt(np.sum(vis[fi] * np.sum(e**2, -1), 1) / nvis) * 1e3,
                             np.nan)
-        _, _, _, hv, _ = st.rows(np.nan_to_num(x), ri)
         viol[ids] = np.where(np.all(np.isfinite(x), 1), hv, np.nan)
         x_out[ids] = xs
         status[ids] = done_status

@@ -96,9 +96,12 @@ class KneeModel:
 
     n_general = 0
     n_soft = 0
+    #: Trust radius (m) of the solver's steps, if the model needs a tighter one.
+    trust_radius = None
 
     def soft_rows(self, kinematics, x, run, U=None, J=None):
-        """Soft rows: residuals (P, r), Jacobian (P, r, 24), compliance ``W^-1`` (P, r, r).
+        """Soft rows: residuals (P, r), Jacobian (P, r, 24), compliance ``W^-1`` (P, r, r)
+        and the soft energy ``1/2 e^T W e`` (P,).
 
         ``run`` (P,) says which parameter set each problem uses. Returns None if the
         model has no soft term.

@@ -91,7 +91,9 @@ class Elastic(KneeModel):
             Winv = Sinv / w[:, None, None]
         # A run with w = 0 has no penalty: an infinite compliance decouples its rows.
         Winv = np.where(np.isfinite(Winv), Winv, 1e300)
-        return e, J[:, 1:, :], Winv
+        S5 = self.S[np.zeros_like(run)] if len(self.S) == 1 else self.S[run]
+        energy = 0.5 * w * np.einsum("pi,pij,pj->p", e, S5[:, 1:, 1:], e)
+        return e, J[:, 1:, :], Winv, energy
 
     def energy(self, U, run=0):
         """Deformation energy ``1/2 w (U - U0)^T S (U - U0)`` (EF excluded) of U (..., 6)."""

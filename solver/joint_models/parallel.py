@@ -69,6 +69,68 @@ def _ligament_vectors(kin, g, names):
     return [_femur_point(kin, g.femur[k]) - _tibia_point(kin, g.tibia[k]) for k in names]
 
 
+def assembly_path(kin, rows, U_cal, lo=-160.0, hi=40.0, step=1.0):
+    """The mechanism's one-DoF path: secondary DoFs as functions of theta1 (deg).
+
+    Solved by continuation from the calibration pose outwards (blocks of 10 deg, each
+    started from the previous block's end) so that the branch the mechanism was
+    assembled on is followed; the generic geometry has a second branch nearby.
+
+    Returns
+    -------
+    table : array (n, 6)
+        Rows [theta1, AA, IER, LM, AP, PD]; rows where the closure failed are dropped.
+    """
+    from ..natural_coordinates import Q_from_proximal_frame
+
+    x_thigh = Q_from_proximal_frame(np.eye(3), np.zeros(3), kin.thigh)
+
+    def residual(U):
+        x = kin.x_from_U(np.broadcast_to(x_thigh, U.shape[:-1] + (12,)), U)
+        X = x.reshape(x.shape[:-1] + (8, 3))
+        return (np.sum((rows.alpha @ X) * (rows.delta @ X), -1) - rows.target) / rows.scale
+
+    def close(theta, U_start):
+        U = np.repeat(U_start[None], len(theta), axis=0)
+        U[:, 0] = theta
+        h = 1e-6
+        for _ in range(40):
+            f = residual(U)
+            J = np.stack([(residual(U + h * np.eye(6)[k + 1]) - f) / h for k in range(5)], -1)
+            with np.errstate(all="ignore"):
+                try:
+                    d = np.linalg.solve(J, -f[..., None])[..., 0]
+                except np.linalg.LinAlgError:
+                    d = np.linalg.lstsq(J[0], -f[0], rcond=None)[0][None] * 0
+            U[:, 1:] += np.clip(d, -2.0, 2.0)
+            if np.max(np.abs(d)) < 1e-10:
+                break
+        ok = np.all(np.abs(residual(U)) < 1e-9, axis=1)
+        return U, ok
+
+    c = float(np.clip(U_cal[0], lo, hi))
+    out = []
+    for direction in (+1, -1):
+        U_start = np.array(U_cal, float)
+        a = c
+        while (direction > 0 and a < hi) or (direction < 0 and a > lo):
+            b = np.clip(a + direction * 10.0, lo, hi)
+            theta = np.arange(a, b + direction * step / 2, direction * step)
+            # March inside the block from its start for a reliable branch.
+            U, ok = close(theta, U_start)
+            if not ok.all():
+                U, ok = U[:np.argmin(ok)] if not ok[0] else U[:0], ok[:0]
+                out.append(U)
+                break
+            out.append(U)
+            U_start = U[-1].copy()
+            a = float(b)
+    table = np.concatenate(out, axis=0)
+    table = table[np.argsort(table[:, 0])]
+    _, keep = np.unique(table[:, 0], return_index=True)
+    return table[keep]
+
+
 def _measure(alpha, delta, x_cal):
     X = np.atleast_2d(x_cal).reshape(-1, 8, 3)
     return float(np.mean(np.sum((alpha @ X) * (delta @ X), -1)))
@@ -90,6 +152,7 @@ class ParallelMechanism(KneeModel):
     radii: dict | None = None
     lengths: dict | None = None
     geometry: KneeGeometry | None = field(default=None, repr=False)
+    path_table: np.ndarray | None = field(default=None, repr=False)
 
     code = "parallel"
     label = "Parallel mechanism (R2016)"
@@ -98,6 +161,9 @@ class ParallelMechanism(KneeModel):
     source = ("Duprey, Cheze, Dumas 2010 (J Biomech 43:2858); R2016; geometry Gasparutto "
               "et al. 2015 (J Biomech 48:1141).")
     hard_ligaments = ("ACL", "PCL", "MCL")
+    # The generic mechanism has a second assembly branch about 15 deg of internal
+    # rotation away; long first steps from a marker-based start can jump to it.
+    trust_radius = 0.02
 
     def _geometry(self, kin):
         return self.geometry or KneeGeometry.generic(kin.side, self.scale)
@@ -108,7 +174,22 @@ class ParallelMechanism(KneeModel):
                  for s, (a, d) in zip(("medial", "lateral"), _contact_vectors(kinematics, g))}
         lengths = {k: np.sqrt(_measure(a, a, x_calibration))
                    for k, a in zip(LIGAMENTS, _ligament_vectors(kinematics, g, LIGAMENTS))}
-        return type(self)(**{**self.__dict__, "radii": radii, "lengths": lengths, "geometry": g})
+        out = type(self)(**{**self.__dict__, "radii": radii, "lengths": lengths, "geometry": g,
+                            "path_table": None})
+        U_cal = np.mean(kinematics.U(np.atleast_2d(x_calibration)), axis=0)
+        out.path_table = assembly_path(kinematics, out._five_rows(kinematics), U_cal)
+        return out
+
+    def _five_rows(self, kin):
+        """The five hard rows of the R2016 mechanism (two contacts, ACL, PCL, MCL)."""
+        return ParallelMechanism.bilinear_rows(self, kin)
+
+    def path(self, theta1):
+        """Secondary DoFs (..., 5) of the assembled mechanism at extension angles theta1 (deg),
+        interpolated in the table computed at calibration (used as the solver's start)."""
+        t = self.path_table
+        th = np.asarray(theta1, float)
+        return np.stack([np.interp(th, t[:, 0], t[:, k]) for k in range(1, 6)], axis=-1)
 
     def _check(self):
         if self.radii is None or self.lengths is None:
@@ -184,8 +265,10 @@ class ParallelMechanismSoft(ParallelMechanism):
         e = l - np.array([self.lengths[k] for k in names])
         Jac = (A[None, :, :, None] * (d / l[..., None])[:, :, None, :]).reshape(
             x.shape[0], len(names), 24)
-        Winv = np.diag(1.0 / np.array([self.weights[k] for k in names]))
-        return e, Jac, np.broadcast_to(Winv, (x.shape[0],) + Winv.shape)
+        wk = np.array([self.weights[k] for k in names])
+        Winv = np.diag(1.0 / wk)
+        energy = 0.5 * (e**2) @ wk
+        return e, Jac, np.broadcast_to(Winv, (x.shape[0],) + Winv.shape), energy
 
     @property
     def soft_count(self):
