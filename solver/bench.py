@@ -1,0 +1,88 @@
+"""``kneemko bench``: solver speed measured side by side with a per-frame SLSQP baseline.
+
+For each knee model, a 1000-frame synthetic trial (2 mm marker noise) is solved by
+the batched solver (median of 5 runs, wall time / frames) and 50 of its frames by
+scipy's SLSQP one frame at a time (same tolerance; time per frame extrapolated).
+Both run in the same process, one after the other, so their ratio is meaningful
+on a noisy machine even when the absolute times are not.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+
+import numpy as np
+
+from .joint_models import MODELS
+from .solve import solve
+from .synthetic import make_trial
+
+GOAL_US_PER_FRAME = 50.0
+GOAL_SPEEDUP = 100.0
+
+
+def _median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+def bench_model(code, n_frames=1000, n_baseline=50, repeats=5, seed=3):
+    """Time one model; returns a dict of measurements."""
+    from .reference_solution import solve_frame_slsqp
+
+    trial = make_trial(code, n_frames, seed=seed, noise_mm=2.0)
+    solve(trial.model, trial.joint, trial.markers[:8])  # warm caches and imports
+    res = None
+
+    def run():
+        nonlocal res
+        res = solve(trial.model, trial.joint, trial.markers)
+
+    t_batch = _median_time(run, repeats)
+    from .solve import initial_guess
+
+    x0 = initial_guess(trial.model, trial.markers[:n_baseline])
+    t = time.perf_counter()
+    for f in range(n_baseline):
+        solve_frame_slsqp(trial.model, trial.joint, trial.markers[f], x0[f])
+    t_base = (time.perf_counter() - t) / n_baseline
+    us = t_batch / n_frames * 1e6
+    return {
+        "model": code,
+        "frames": n_frames,
+        "us_per_frame": us,
+        "slsqp_us_per_frame": t_base * 1e6,
+        "speedup": t_base * 1e6 / us,
+        "converged": int(np.sum(res.converged)),
+        "mean_iterations": float(np.mean(res.iterations)),
+        "meets_goal": bool(us <= GOAL_US_PER_FRAME and t_base * 1e6 / us >= GOAL_SPEEDUP),
+    }
+
+
+def run_bench(models=None, as_json=False, out=print):
+    """Run the benchmark and print a table (or one JSON object)."""
+    models = list(models or MODELS)
+    rows = []
+    for code in models:
+        rows.append(bench_model(code))
+        if not as_json:
+            r = rows[-1]
+            out(f"{r['model']:<14} {r['us_per_frame']:8.1f} us/frame   SLSQP "
+                f"{r['slsqp_us_per_frame']:9.0f} us/frame   x{r['speedup']:7.0f}   "
+                f"converged {r['converged']}/{r['frames']}  iterations "
+                f"{r['mean_iterations']:.2f}  {'ok' if r['meets_goal'] else 'MISSES GOAL'}")
+    result = {
+        "machine": {"python": platform.python_version(), "processor": platform.machine(),
+                    "numpy": np.__version__},
+        "goal": {"us_per_frame": GOAL_US_PER_FRAME, "speedup": GOAL_SPEEDUP},
+        "solver": rows,
+    }
+    if as_json:
+        out(json.dumps(result, indent=1))
+    return result
