@@ -20,7 +20,7 @@ import numpy as np
 
 from .kinematics import KneeKinematics
 from .model import MultibodyModel
-from .natural_coordinates import SegmentParameters, Q_from_bone_frame, local_coordinates
+from .natural_coordinates import Q_from_bone_frame, SegmentParameters, local_coordinates
 
 
 class CalibrationError(ValueError):

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .natural_coordinates import SegmentParameters, proximal_frame, frame
+from .natural_coordinates import SegmentParameters, frame, proximal_frame
 
 DOF_NAMES = ("EF", "AA", "IER", "LM", "AP", "PD")
 DOF_UNITS = ("deg", "deg", "deg", "mm", "mm", "mm")
@@ -30,6 +30,13 @@ M2MM = 1000.0
 U_TO_SI = np.array([1 / RAD2DEG] * 3 + [1 / M2MM] * 3)
 #: The DoFs negated for a left knee.
 LEFT_SIGNS = np.array([1.0, -1.0, -1.0, -1.0, 1.0, 1.0])
+
+
+def _cross(a, b):
+    """Cross product of (..., 3) arrays (np.cross has a large fixed cost on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _basis_coefficients(M):
@@ -139,11 +146,11 @@ class KneeKinematics:
         th3 = np.arctan2(-R20, R22)
 
         a, b = f2, t1  # e1, e3
-        c = np.cross(b, a)
+        c = _cross(b, a)
         cn = np.linalg.norm(c, axis=-1)
-        axc = np.cross(a, c)
+        axc = _cross(a, c)
         den = dot(axc, b)
-        cxb = np.cross(c, b)
+        cxb = _cross(c, b)
         d1 = dot(cxb, p) / den
         d3 = dot(axc, p) / den
         d2 = dot(c, p) * cn / den
@@ -170,23 +177,23 @@ class KneeKinematics:
 
         # Displacements: gradients w.r.t. (a, b, c, p), then c = b x a pushed onto a and b.
         def grads(ga, gb, gc, gp):
-            ga = ga + np.cross(gc, b)
-            gb = gb + np.cross(a, gc)
+            ga = ga + _cross(gc, b)
+            gb = gb + _cross(a, gc)
             return ga, gb, gp
 
         D = den[..., None]
         # den = (a x c) . b
-        den_a, den_b, den_c = np.cross(c, b), axc, np.cross(b, a)
+        den_a, den_b, den_c = _cross(c, b), axc, _cross(b, a)
         z = np.zeros_like(a)
         # d1 = ((c x b) . p) / den
         N1 = dot(cxb, p)[..., None]
-        n1_c, n1_b, n1_p = np.cross(b, p), np.cross(p, c), cxb
+        n1_c, n1_b, n1_p = _cross(b, p), _cross(p, c), cxb
         ga, gb, gp = grads((-N1 / D) * den_a / D, (n1_b - N1 / D * den_b) / D,
                            (n1_c - N1 / D * den_c) / D, n1_p / D)
         G[..., 3, 2, :], G[..., 3, 4, :], G[..., 3, 6, :] = ga, gb, gp
         # d3 = ((a x c) . p) / den
         N3 = dot(axc, p)[..., None]
-        n3_a, n3_c, n3_p = np.cross(c, p), np.cross(p, a), axc
+        n3_a, n3_c, n3_p = _cross(c, p), _cross(p, a), axc
         ga, gb, gp = grads((n3_a - N3 / D * den_a) / D, (z - N3 / D * den_b) / D,
                            (n3_c - N3 / D * den_c) / D, n3_p / D)
         G[..., 5, 2, :], G[..., 5, 4, :], G[..., 5, 6, :] = ga, gb, gp

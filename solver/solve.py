@@ -68,8 +68,6 @@ class SolverOptions:
         ... and every hard constraint is satisfied to this (m or rad).
     chunk_size : int
         Problems solved together; also the granularity of progress and cancel.
-    backtrack_below : float
-        Steps smaller than this (m) are accepted without the merit test.
     max_step : float
         Trust region: a longer step (m, or unit-vector change) is cut to this length.
         A joint model may ask for a tighter one (``trust_radius``).
@@ -82,9 +80,8 @@ class SolverOptions:
     step_tolerance: float = 1e-10
     constraint_tolerance: float = 1e-9
     chunk_size: int = 16384
-    backtrack_below: float = np.inf
     max_step: float = 0.1
-    curvature_below: float = 1e-3
+    curvature_below: float = 1e-2
 
 
 @dataclass
@@ -216,22 +213,44 @@ class _Structure:
         self.amark = mb.marker_vectors()
         self.amark_outer = np.einsum("ma,mb->mab", self.amark, self.amark).reshape(-1, 64)
         self.csym_flat = self.csym.reshape(self.nb, 64)
+        # Nonzeros of alpha and delta (rigid rows touch two of the eight 3-vectors at
+        # most): the Jacobian is assembled from these few terms, not dense products.
+        self.jac_terms = [(j, k, float(self.alpha[j, k]), float(self.delta[j, k]))
+                          for j in range(self.nb) for k in range(8)
+                          if self.alpha[j, k] != 0.0 or self.delta[j, k] != 0.0]
 
     def rows(self, x, run):
-        """All constraint rows at x (P, 24): values, Jacobian, compliance, hard violation."""
+        """Every row at x (P, 24).
+
+        Returns
+        -------
+        r : (P, nr) values (hard rows first, then soft residuals)
+        At : (P, 24, nr) their Jacobian, transposed (column j is row j's gradient), the
+            layout in which the Kronecker Hessian is applied with one matmul
+        Winv : (P, ns, ns) compliance of the soft rows, or None
+        viol : (P, n_hard) hard-row violations in m or rad
+        energy : (P,) soft energy
+        """
         P = x.shape[0]
         X = x.reshape(P, 8, 3)
         aX = self.alpha @ X
         dX = self.delta @ X
         vb = np.sum(aX * dX, -1) - self.target
-        Jb = (self.alpha[None, :, :, None] * dX[:, :, None, :]
-              + self.delta[None, :, :, None] * aX[:, :, None, :]).reshape(P, self.nb, 24)
-        vals, jacs = [vb], [Jb]
+        # Gradient of (alpha.X).(delta.X): alpha (x) (delta X) + delta (x) (alpha X).
+        Jb = np.zeros((P, 8, 3, self.nb))
+        for j, k, ca, cd in self.jac_terms:
+            if ca and cd:
+                Jb[:, k, :, j] = ca * dX[:, j] + cd * aX[:, j]
+            elif ca:
+                Jb[:, k, :, j] = ca * dX[:, j]
+            else:
+                Jb[:, k, :, j] = cd * aX[:, j]
+        vals, jacs = [vb], [Jb.reshape(P, 24, self.nb)]
         viol = [np.abs(vb) / self.scale]
         if self.nl:
             vl = x @ self.lin.T - self.lin_target
             vals.append(vl)
-            jacs.append(np.broadcast_to(self.lin, (P,) + self.lin.shape))
+            jacs.append(np.broadcast_to(self.lin.T, (P,) + self.lin.T.shape))
             viol.append(np.abs(vl) / self.lin_scale)
         U = J = None
         if self.joint.needs_kinematics():
@@ -239,51 +258,48 @@ class _Structure:
         gen = self.joint.general_rows(self.kin, x, U, J)
         if gen is not None:
             vals.append(gen[0])
-            jacs.append(gen[1])
+            jacs.append(np.swapaxes(gen[1], 1, 2))
             viol.append(np.abs(gen[0]))
-        n_hard = sum(v.shape[1] for v in vals)
         soft = self.joint.soft_rows(self.kin, x, run, U, J)
+        Winv, energy = None, np.zeros(P)
         if soft is not None:
             vals.append(soft[0])
-            jacs.append(soft[1])
+            jacs.append(np.swapaxes(soft[1], 1, 2))
+            Winv, energy = soft[2], soft[3]
         r = np.concatenate(vals, axis=1)
-        A = np.concatenate(jacs, axis=1)
-        viol = np.concatenate(viol, axis=1)
-        C = None
-        if soft is not None:
-            C = np.zeros((P, r.shape[1], r.shape[1]))
-            C[:, n_hard:, n_hard:] = soft[2]
-        energy = soft[3] if soft is not None else np.zeros(P)
-        return r, A, C, viol, energy
+        At = np.concatenate(jacs, axis=2)
+        return r, At, Winv, np.concatenate(viol, axis=1), energy
 
-    def hard_scales(self, n_general):
-        """Scale of each hard row (violation = |value| / scale)."""
-        return np.concatenate([self.scale, self.lin_scale, np.ones(n_general)])
-
-
-def _mv(A, v):
-    """Batched matrix-vector product (P, n, k) x (P, k) -> (P, n)."""
-    return (A @ v[..., None])[..., 0]
-
-
-def _mtv(A, v):
-    """Batched transposed product (P, n, k) x (P, n) -> (P, k)."""
-    return (v[:, None, :] @ A)[:, 0, :]
+    def violation(self, x):
+        """Largest hard-row violation (m or rad) at x (P, 24), without Jacobians."""
+        X = x.reshape(-1, 8, 3)
+        v = np.abs(np.sum((self.alpha @ X) * (self.delta @ X), -1) - self.target) / self.scale
+        out = np.max(v, axis=1)
+        if self.nl:
+            out = np.maximum(out, np.max(np.abs(x @ self.lin.T - self.lin_target)
+                                         / self.lin_scale, axis=1))
+        if self.joint.n_general:
+            U, J = self.kin.U_and_jacobian(x)
+            out = np.maximum(out, np.max(np.abs(self.joint.general_rows(self.kin, x, U, J)[0]),
+                                         axis=1))
+        return out
 
 
-def _dense_step(G, g, A, C, r):
+def _dense_step(G, g, At, Winv, r):
     """Solve the full KKT system [[G (x) I3, A^T], [A, -C]] [dx; nu] = [-g; -r] by SVD.
 
-    Returns dx, nu and a mask of problems whose KKT matrix is numerically singular.
+    ``C`` is zero for hard rows and ``W^-1`` for the trailing soft rows. Returns dx, nu
+    and a mask of problems whose KKT matrix is numerically singular.
     """
-    P, nr = A.shape[0], A.shape[1]
+    P, nr = At.shape[0], At.shape[2]
     n = 24 + nr
     K = np.zeros((P, n, n))
     K[:, :24, :24] = np.einsum("pab,de->padbe", G, np.eye(3)).reshape(P, 24, 24)
-    K[:, :24, 24:] = np.swapaxes(A, 1, 2)
-    K[:, 24:, :24] = A
-    if C is not None:
-        K[:, 24:, 24:] = -np.minimum(C, 1e12)
+    K[:, :24, 24:] = At
+    K[:, 24:, :24] = np.swapaxes(At, 1, 2)
+    if Winv is not None:
+        ns = Winv.shape[1]
+        K[:, n - ns:, n - ns:] = -np.minimum(Winv, 1e12)
     rhs = np.concatenate([-g, -r], axis=1)
     # Scale rows and columns so the rank test does not depend on units.
     d = 1.0 / np.sqrt(np.maximum(np.max(np.abs(K), axis=2), 1e-300))
@@ -296,37 +312,39 @@ def _dense_step(G, g, A, C, r):
     return sol[:, :24], sol[:, 24:], singular
 
 
-def _kkt_step(G, g, A, C, r):
-    """Structured KKT step (Schur complement on the multipliers) with verification.
+def _kkt_step(G, g, At, Winv, r):
+    """Structured KKT step: Schur complement on the multipliers, with verification.
 
-    Returns dx (P, 24), nu (P, nr), and a mask of problems the structured path could
-    not solve accurately (to be redone densely).
+    With H = G (x) I3: ``(A H^-1 A^T + C) nu = r - A H^-1 g`` and
+    ``dx = -H^-1 (g + A^T nu)``. Returns dx (P, 24), nu (P, nr) and a mask of problems
+    the structured path could not solve accurately (to be redone densely).
     """
-    P, nr = A.shape[0], A.shape[1]
+    P, nr = At.shape[0], At.shape[2]
     with np.errstate(all="ignore"):
         try:
             Ginv = np.linalg.inv(G)
         except np.linalg.LinAlgError:
-            return None, None, np.ones(P, bool), None
+            return None, None, np.ones(P, bool)
         Hg = (Ginv @ g.reshape(P, 8, 3)).reshape(P, 24)
-        Y = (Ginv[:, None] @ A.reshape(P, nr, 8, 3)).reshape(P, nr, 24)
-        S = A @ np.swapaxes(Y, 1, 2)
-        if C is not None:
-            S = S + C
-        rhs = r - _mv(A, Hg)
+        YT = (Ginv @ At.reshape(P, 8, 3 * nr)).reshape(P, 24, nr)  # H^-1 A^T
+        S = np.swapaxes(At, 1, 2) @ YT
+        if Winv is not None:
+            ns = Winv.shape[1]
+            S[:, nr - ns:, nr - ns:] += Winv
+        rhs = r - (Hg[:, None, :] @ At)[:, 0, :]
         try:
             nu = np.linalg.solve(S, rhs[..., None])[..., 0]
         except np.linalg.LinAlgError:
-            return None, None, np.ones(P, bool), None
-        dx = -Hg - _mtv(Y, nu)
+            return None, None, np.ones(P, bool)
+        dx = -Hg - (YT @ nu[..., None])[..., 0]
         # Verify: the 8x8 inverse is accurate and the reduced equations hold. Together
         # they imply the unreduced KKT equations hold.
         e_inv = np.max(np.abs(G @ Ginv - np.eye(8)), axis=(1, 2))
-        Snu = _mv(S, nu)
-        res2 = np.max(np.abs(Snu - rhs), axis=1)
-        sc2 = np.max(np.abs(Snu), axis=1) + np.max(np.abs(rhs), axis=1)
-        bad = ~(np.isfinite(res2) & (e_inv <= 1e-8) & (res2 <= 1e-9 * sc2 + 1e-300))
-    return dx, nu, bad, (S, rhs, Hg, Y)
+        Snu = (S @ nu[..., None])[..., 0]
+        res = np.max(np.abs(Snu - rhs), axis=1)
+        scale = np.max(np.abs(Snu), axis=1) + np.max(np.abs(rhs), axis=1)
+        bad = ~(np.isfinite(res) & (e_inv <= 1e-8) & (res <= 1e-9 * scale + 1e-300))
+    return dx, nu, bad
 
 
 # ------------------------------------------------------------------------ main entry
@@ -394,25 +412,16 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             continue
         fi, ri = frame_of[ids], run_of[ids]
         wc = w[fi]
-        hard_scale = st.hard_scales(joint.n_general)
         M = (wc @ st.amark_outer).reshape(-1, 8, 8)
         b0 = (st.amark.T @ (wc[..., None] * r0[fi])).reshape(-1, 24)
         ridge = 1e-13 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(8)
         x = x0[ids].copy()
-        x_old = x.copy()
         lam = np.zeros((ids.size, st.nb))
         active = np.ones(ids.size, bool)
         done_status = np.full(ids.size, NOT_CONVERGED)
         it_count = np.zeros(ids.size, int)
         prev_step = np.full(ids.size, np.inf)
-        # Globalisation: backtracking on the exact-penalty merit f + mu sum|Phi|/scale,
-        # evaluated where the next iteration needs the rows anyway. Full Newton steps
-        # are always accepted once they are small (quadratic convergence, no Maratos
-        # stalling); large ones must decrease the merit, otherwise they are halved.
-        f_old = np.full(ids.size, np.inf)
-        l1_old = np.zeros(ids.size)
-        mu = np.zeros(ids.size)
-        t_step = np.ones(ids.size)
+        max_step = joint.trust_radius or opts.max_step
         for it in range(opts.max_iterations):
             if cancel is not None and cancel():
                 raise SolveCancelled("solve cancelled")
@@ -420,56 +429,32 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             if a.size == 0:
                 break
             xa = x[a]
-            r, A, C, hv, energy = st.rows(xa, ri[a])
-            em = r0[fi[a]] - st.amark @ xa.reshape(-1, 8, 3)
-            f_new = 0.5 * np.sum(wc[a] * np.sum(em**2, -1), 1) + energy
-            l1_new = np.sum(hv, 1)
-            with np.errstate(invalid="ignore"):
-                worse = (f_new + mu[a] * l1_new > f_old[a] + mu[a] * l1_old[a]) \
-                    | ~np.isfinite(f_new + l1_new)
-            reject = worse & (prev_step[a] > opts.backtrack_below) & (t_step[a] > 1e-4)
-            it_count[a] += 1
-            if reject.any():
-                rj = a[reject]
-                t_step[rj] *= 0.5
-                x[rj] = x_old[rj] + 0.5 * (x[rj] - x_old[rj])
-                prev_step[rj] *= 0.5
-                keep = ~reject
-                a, xa, r, A, hv = a[keep], xa[keep], r[keep], A[keep], hv[keep]
-                C = None if C is None else C[keep]
-                f_new, l1_new = f_new[keep], l1_new[keep]
-                if a.size == 0:
-                    continue
+            r, At, Winv, hv, _ = st.rows(xa, ri[a])
             g = (M[a] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[a]
             # Exact Lagrangian Hessian near the solution (quadratic convergence); far from
             # it the multipliers are poor estimates that can make G indefinite, so the
             # Gauss-Newton Hessian (markers only) is used there.
             near = (prev_step[a] <= opts.curvature_below)[:, None]
             G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
-            dx, nu, bad, parts = _kkt_step(G, g, A, C, r)
-            if parts is not None:
-                max_step = joint.trust_radius or opts.max_step
-                big = np.flatnonzero(~bad & (np.max(np.abs(dx), axis=1) > max_step))
-                if big.size:
-                    # Trust region: a long step is cut to max_step along its direction.
-                    # Starts satisfy the constraints (marker fit or joint path), so the
-                    # cut steps stay close to the joint's manifold.
-                    dx[big] *= (max_step / np.max(np.abs(dx[big]), axis=1))[:, None]
+            dx, nu, bad = _kkt_step(G, g, At, Winv, r)
             if dx is None:
-                dx, nu = np.zeros_like(xa), np.zeros((a.size, A.shape[1]))
+                dx, nu = np.zeros_like(xa), np.zeros(r.shape)
             sing = np.zeros(a.size, bool)
             if bad.any():
                 b = np.flatnonzero(bad)
-                dxb, nub, sb = _dense_step(G[b], g[b], A[b], None if C is None else C[b], r[b])
-                dx[b], nu[b], sing[b] = dxb, nub, sb
-            n_hard = hv.shape[1]
-            mu[a] = np.maximum(mu[a], 2.0 * np.max(np.abs(nu[:, :n_hard]) * hard_scale, axis=1))
-            f_old[a], l1_old[a] = f_new, l1_new
-            x_old[a] = xa
-            x[a] = xa + dx
-            t_step[a] = 1.0
-            lam[a] = nu[:, :st.nb]
+                dx[b], nu[b], sing[b] = _dense_step(G[b], g[b], At[b],
+                                                    None if Winv is None else Winv[b], r[b])
             step = np.max(np.abs(dx), axis=1)
+            big = step > max_step
+            if big.any():
+                # Trust region: a long step is cut to max_step along its direction. Starts
+                # satisfy the constraints (marker fit or joint path), so the cut steps stay
+                # close to the joint's manifold.
+                dx[big] *= (max_step / step[big])[:, None]
+                step[big] = max_step
+            x[a] = xa + dx
+            lam[a] = nu[:, :st.nb]
+            it_count[a] += 1
             finite = np.all(np.isfinite(x[a]), axis=1)
             # Remaining error estimated from the contraction rate of the last two steps,
             # so a frame need not take one more step just to see it is tiny.
@@ -488,8 +473,7 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
                          f"iteration {it + 1}, {int(active.sum())} problems still active")
         # Final diagnostics at the solution; hard constraints must hold there.
         with np.errstate(all="ignore"):
-            _, _, _, hv, _ = st.rows(np.nan_to_num(x), ri)
-            hv = np.max(hv, axis=1)
+            hv = st.violation(np.nan_to_num(x))
         done_status[(done_status == CONVERGED) & ~(hv <= opts.constraint_tolerance)] = \
             NOT_CONVERGED
         ok = done_status == CONVERGED

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import FREE, IMPOSED, KneeModel, Rows, RDS, RPS, US, WT, unit
+from .base import FREE, IMPOSED, RDS, RPS, US, WT, KneeModel, Rows, unit
 from .spherical import Spherical
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..resources import load_json
-from .base import FREE, IMPOSED, PENALISED, KneeModel, Rows, RDT, RPS, unit
+from .base import FREE, IMPOSED, PENALISED, RDT, RPS, KneeModel, Rows, unit
 
 LIGAMENTS = ("ACL", "PCL", "MCL", "LCL")
 

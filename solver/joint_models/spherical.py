@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .base import FREE, IMPOSED, KneeModel, Rows, RDT, RPS
+from .base import FREE, IMPOSED, RDT, RPS, KneeModel, Rows
 
 
 class Spherical(KneeModel):

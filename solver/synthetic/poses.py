@@ -24,7 +24,7 @@ from ..joint_models import make_model
 from ..joint_models.coupling import coupled_secondary
 from ..kinematics import KneeKinematics, rotation_from_zxy
 from ..model import MultibodyModel
-from ..natural_coordinates import SegmentParameters, Q_from_proximal_frame, points_from_Q
+from ..natural_coordinates import Q_from_proximal_frame, SegmentParameters, points_from_Q
 from ..stiffness import r2016_neutral_pose
 
 THIGH_MARKERS = ("T1", "T2", "T3", "T4", "LE", "ME")
