@@ -65,12 +65,13 @@ def bench_model(code, n_frames=1000, n_baseline=50, repeats=5, seed=3):
     }
 
 
-def run_bench(models=None, as_json=False, out=print):
+def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frames=50,
+              repeats=5):
     """Run the benchmark and print a table (or one JSON object)."""
     models = list(models or MODELS)
     rows = []
     for code in models:
-        rows.append(bench_model(code))
+        rows.append(bench_model(code, frames, baseline_frames, repeats))
         if not as_json:
             r = rows[-1]
             out(f"{r['model']:<14} {r['us_per_frame']:8.1f} us/frame   SLSQP "

@@ -19,6 +19,10 @@ def _parser():
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--models", default="all",
                    help="comma-separated model codes (default: all)")
+    b.add_argument("--frames", type=int, default=1000, help="frames of the synthetic trial")
+    b.add_argument("--baseline-frames", type=int, default=50,
+                   help="frames solved one by one by the SLSQP baseline")
+    b.add_argument("--repeats", type=int, default=5, help="batched solves (median is kept)")
     return p
 
 
@@ -35,7 +39,12 @@ def main(argv=None):
             print(f"kneemko bench: unknown model(s) {', '.join(unknown)}; expected "
                   f"{', '.join(MODELS)}", file=sys.stderr)
             return 2
-        run_bench(models, as_json=args.json)
+        if min(args.frames, args.baseline_frames, args.repeats) < 1:
+            print("kneemko bench: --frames, --baseline-frames and --repeats must be >= 1",
+                  file=sys.stderr)
+            return 2
+        run_bench(models, as_json=args.json, frames=args.frames,
+                  baseline_frames=min(args.baseline_frames, args.frames), repeats=args.repeats)
         return 0
     from app.main import run_gui
 

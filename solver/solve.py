@@ -383,11 +383,19 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
     counts = np.stack([vis[:, mb.marker_segment == s].sum(1) for s in (0, 1)], axis=1)
     frame_ok = solvable(counts[:, 0], counts[:, 1], joint.relative_dofs)
 
-    if x0 is None:
-        x0 = initial_guess(mb, markers)
+    def marker_start():
+        start = initial_guess(mb, markers)
         if hasattr(joint, "path") and getattr(joint, "path_table", None) is not None:
-            x0 = _start_on_path(mb, joint, x0)
-    x0 = np.broadcast_to(np.asarray(x0, float), (R, F, 24)).reshape(R * F, 24)
+            start = _start_on_path(mb, joint, start)
+        return start
+
+    x0 = marker_start() if x0 is None else x0
+    x0 = np.array(np.broadcast_to(np.asarray(x0, float), (R, F, 24))).reshape(R * F, 24)
+    # A warm start with gaps (frames a previous solve could not do) falls back to the
+    # marker-based start there.
+    missing = ~np.all(np.isfinite(x0), axis=1)
+    if missing.any():
+        x0[missing] = marker_start()[np.arange(R * F)[missing] % F]
 
     w = vis * mb.marker_weights
     r0 = np.where(vis[..., None], markers, 0.0)
@@ -463,7 +471,7 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             remaining = np.where(np.isfinite(prev_step[a]) & (rate < 0.5),
                                  step * rate / (1.0 - rate), np.inf)
             prev_step[a] = step
-            conv = (step <= opts.step_tolerance) | (remaining <= 0.1 * opts.step_tolerance)
+            conv = (step <= opts.step_tolerance) | (remaining <= opts.step_tolerance)
             done_status[a[sing]] = SINGULAR
             done_status[a[~finite]] = DIVERGED
             done_status[a[conv & finite & ~sing]] = CONVERGED
