@@ -235,7 +235,8 @@ def points_from_Q(Q, n):
     Returns an array (..., m, 3).
     """
     a = point_vector(n)  # (m, 4)
-    X = np.asarray(Q, dtype=float).reshape(Q.shape[:-1] + (4, 3))
+    Q = np.asarray(Q, dtype=float)
+    X = Q.reshape(Q.shape[:-1] + (4, 3))
     return np.einsum("mk,...kd->...md", a, X)
 
 

@@ -115,10 +115,13 @@ class StiffnessMatrix:
         """
         ev, vec = np.linalg.eigh(self.reduced)
         floor = min_eigenvalue * max(abs(ev[-1]), 1.0)
+        if ev[0] >= floor:  # already SPD: nothing to change
+            return StiffnessMatrix(self.values.copy(), self.provenance.copy(), self.name)
         R = (vec * np.maximum(ev, floor)) @ vec.T
         R = 0.5 * (R + R.T)
         V, P = self.values.copy(), self.provenance.copy()
-        changed = ~np.isclose(R, V[REDUCED, REDUCED], rtol=1e-12, atol=0)
+        changed = ~np.isclose(R, V[REDUCED, REDUCED], rtol=1e-9,
+                              atol=1e-12 * np.max(np.abs(V[REDUCED, REDUCED])))
         V[REDUCED, REDUCED] = R
         sub = P[REDUCED, REDUCED]
         sub[changed] = USER

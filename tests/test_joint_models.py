@@ -409,8 +409,6 @@ def test_nearest_spd_projection():
     assert T.provenance[0, 1] == PUBLISHED
 
 
-@pytest.mark.xfail(strict=True, reason="solver bug: nearest_spd of an SPD matrix marks "
-                   "unchanged zero coefficients (AP-PD) 'user' and makes them ~1e-15")
 def test_nearest_spd_of_an_spd_matrix_keeps_provenance():
     S = StiffnessMatrix.r2016()
     T = S.nearest_spd()
@@ -509,9 +507,6 @@ def test_left_knee_geometry_is_mirrored():
                                atol=1e-8)
 
 
-@pytest.mark.xfail(strict=True, reason="solver bug: assembly_path drops a whole 10-deg block "
-                   "when its closure fails part-way (inverted conditional), so the table stops "
-                   "at -120 deg although the mechanism closes down to -125 deg")
 def test_parallel_path_table_keeps_the_closed_part_of_a_block():
     from solver.joint_models.parallel import assembly_path
 
@@ -519,7 +514,10 @@ def test_parallel_path_table_keeps_the_closed_part_of_a_block():
     kin, joint = tr.model.kinematics, tr.joint
     rows = joint._five_rows(kin)
     table = joint.path_table
-    # Continuing from the table's first row, the closure succeeds 5 deg further.
+    # A block whose closure fails part-way keeps the part that closed: the generic
+    # mechanism closes down to -125 deg, in the middle of the -120..-130 block.
+    assert table[:, 0].min() == pytest.approx(-125.0)
+    # ... and nothing is lost: continuing from the table's end closes at most to the
+    # same limit.
     ext = assembly_path(kin, rows, table[0], lo=table[0, 0] - 5.0, hi=table[0, 0] + 1e-9)
-    assert ext[0, 0] == pytest.approx(table[0, 0] - 5.0)
-    assert table[:, 0].min() <= ext[0, 0]
+    assert ext[:, 0].min() >= table[0, 0] - 1.0

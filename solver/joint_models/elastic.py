@@ -68,12 +68,13 @@ class Elastic(KneeModel):
                 "elastic model: the reduced 5x5 stiffness matrix (EF removed) is not positive "
                 f"definite (smallest eigenvalue {ev[bad]:.4g}"
                 + (f", parameter set {bad}" if R > 1 else "") + ")")
-        # Compliance W^-1 = S5^-1 / w per run (w = 0: no soft term, handled by the solver).
-        self._Sinv = np.linalg.inv(reduced)
+        # Compliance W^-1 = S5^-1 / w per run. A run with w = 0 has no penalty: its soft
+        # rows get a zero residual, a zero Jacobian and a unit compliance, which makes
+        # their multipliers exactly zero (the run is then model None).
+        w_safe = np.where(self.w > 0, self.w, 1.0)
+        self._Winv = np.linalg.inv(reduced) / w_safe[:, None, None]  # broadcasts (R, 5, 5)
+        self._Winv[self.w == 0] = np.eye(5)
         self.relative_dofs = 6 if np.all(self.w == 0) else 1
-
-    def _pick(self, arr, run):
-        return arr[0] if len(arr) == 1 else arr[run]
 
     def needs_kinematics(self):
         return True
@@ -83,16 +84,23 @@ class Elastic(KneeModel):
             return None
         if U is None:
             U, J = kinematics.U_and_jacobian(x)
-        U0 = self.U0[np.zeros_like(run)] if len(self.U0) == 1 else self.U0[run]
-        e = U[:, 1:] - U0[:, 1:]
-        w = self.w[np.zeros_like(run)] if len(self.w) == 1 else self.w[run]
-        Sinv = self._Sinv[np.zeros_like(run)] if len(self._Sinv) == 1 else self._Sinv[run]
-        with np.errstate(divide="ignore"):
-            Winv = Sinv / w[:, None, None]
-        # A run with w = 0 has no penalty: an infinite compliance decouples its rows.
-        Winv = np.where(np.isfinite(Winv), Winv, 1e300)
-        S5 = self.S[np.zeros_like(run)] if len(self.S) == 1 else self.S[run]
-        energy = 0.5 * w * np.einsum("pi,pij,pj->p", e, S5[:, 1:, 1:], e)
+        P = x.shape[0]
+        single = self.n_runs == 1
+        U0 = self.U0[0] if len(self.U0) == 1 else self.U0[run]
+        e = U[:, 1:] - U0[..., 1:]
+        if single:
+            Winv = np.broadcast_to(self._Winv[0], (P, 5, 5))
+            energy = 0.5 * self.w[0] * np.sum((e @ self.S[0, 1:, 1:]) * e, axis=1)
+        else:
+            pick = lambda arr: arr[0 if len(arr) == 1 else run]  # noqa: E731
+            Winv = np.broadcast_to(pick(self._Winv), (P, 5, 5))
+            S5 = np.broadcast_to(pick(self.S)[..., 1:, 1:], (P, 5, 5))
+            w = np.broadcast_to(pick(self.w), (P,))
+            energy = 0.5 * w * np.einsum("pi,pij,pj->p", e, S5, e)
+            off = w == 0
+            if off.any():
+                e, J = e.copy(), J.copy()
+                e[off], J[off] = 0.0, 0.0
         return e, J[:, 1:, :], Winv, energy
 
     def energy(self, U, run=0):

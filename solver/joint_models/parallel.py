@@ -119,8 +119,7 @@ def assembly_path(kin, rows, U_cal, lo=-160.0, hi=40.0, step=1.0):
             # March inside the block from its start for a reliable branch.
             U, ok = close(theta, U_start)
             if not ok.all():
-                U, ok = U[:np.argmin(ok)] if not ok[0] else U[:0], ok[:0]
-                out.append(U)
+                out.append(U[:np.argmin(ok)])  # the part closed before the first failure
                 break
             out.append(U)
             U_start = U[-1].copy()
