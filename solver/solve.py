@@ -159,10 +159,11 @@ def initial_guess(mb, markers):
         ok = (vis[:, idx].sum(1) >= 3) & (sw > 0)
         sw_safe = np.where(sw > 0, sw, 1.0)[:, None]
         cl = (w @ local) / sw_safe
-        cr = np.einsum("fm,fmd->fd", w, r) / sw_safe
-        Hm = np.einsum("fm,fmi,fmj->fij", w, local[None] - cl[:, None], r - cr[:, None])
-        R = nearest_rotation(np.swapaxes(Hm, 1, 2) + 1e-300)
-        t = cr - np.einsum("fij,fj->fi", R, cl)
+        cr = (w[:, None, :] @ r)[:, 0] / sw_safe
+        # Cross-covariance sum_m w (r - cr)(l - cl)^T; its polar factor is the rotation.
+        Hm = np.swapaxes(r - cr[:, None], 1, 2) @ (w[..., None] * (local[None] - cl[:, None]))
+        R = nearest_rotation(Hm + 1e-300)
+        t = cr - (R @ cl[..., None])[..., 0]
         Q = Q_from_frame(R, t, params)
         if not ok.any():
             ok = sw > 0  # best effort: two-marker fit
@@ -236,42 +237,49 @@ class _Structure:
         aX = self.alpha @ X
         dX = self.delta @ X
         vb = np.sum(aX * dX, -1) - self.target
-        # Gradient of (alpha.X).(delta.X): alpha (x) (delta X) + delta (x) (alpha X).
-        Jb = np.zeros((P, 8, 3, self.nb))
-        for j, k, ca, cd in self.jac_terms:
-            if ca and cd:
-                Jb[:, k, :, j] = ca * dX[:, j] + cd * aX[:, j]
-            elif ca:
-                Jb[:, k, :, j] = ca * dX[:, j]
-            else:
-                Jb[:, k, :, j] = cd * aX[:, j]
-        vals, jacs = [vb], [Jb.reshape(P, 24, self.nb)]
-        viol = [np.abs(vb) / self.scale]
-        if self.nl:
-            vl = x @ self.lin.T - self.lin_target
-            vals.append(vl)
-            jacs.append(np.broadcast_to(self.lin.T, (P,) + self.lin.T.shape))
-            viol.append(np.abs(vl) / self.lin_scale)
         U = J = None
         if self.joint.needs_kinematics():
             U, J = self.kin.U_and_jacobian(x)
         gen = self.joint.general_rows(self.kin, x, U, J)
+        soft = self.joint.soft_rows(self.kin, x, run, U, J)
+        ng = 0 if gen is None else gen[0].shape[1]
+        ns = 0 if soft is None else soft[0].shape[1]
+        nr = self.nb + self.nl + ng + ns
+        # One buffer for the transposed Jacobian, filled block by block.
+        At = np.zeros((P, 8, 3, nr))
+        # Gradient of (alpha.X).(delta.X): alpha (x) (delta X) + delta (x) (alpha X).
+        for j, k, ca, cd in self.jac_terms:
+            if ca and cd:
+                At[:, k, :, j] = ca * dX[:, j] + cd * aX[:, j]
+            elif ca:
+                At[:, k, :, j] = ca * dX[:, j]
+            else:
+                At[:, k, :, j] = cd * aX[:, j]
+        At = At.reshape(P, 24, nr)
+        vals = [vb]
+        viol = [np.abs(vb) / self.scale]
+        col = self.nb
+        if self.nl:
+            vl = x @ self.lin.T - self.lin_target
+            vals.append(vl)
+            At[:, :, col:col + self.nl] = self.lin.T
+            viol.append(np.abs(vl) / self.lin_scale)
+            col += self.nl
         if gen is not None:
             vals.append(gen[0])
-            jacs.append(np.swapaxes(gen[1], 1, 2))
+            At[:, :, col:col + ng] = np.swapaxes(gen[1], 1, 2)
             viol.append(np.abs(gen[0]))
-        soft = self.joint.soft_rows(self.kin, x, run, U, J)
+            col += ng
         Winv, energy = None, np.zeros(P)
         if soft is not None:
             vals.append(soft[0])
-            jacs.append(np.swapaxes(soft[1], 1, 2))
+            At[:, :, col:col + ns] = np.swapaxes(soft[1], 1, 2)
             Winv, energy = soft[2], soft[3]
         r = np.concatenate(vals, axis=1)
-        At = np.concatenate(jacs, axis=2)
         return r, At, Winv, np.concatenate(viol, axis=1), energy
 
-    def violation(self, x):
-        """Largest hard-row violation (m or rad) at x (P, 24), without Jacobians."""
+    def violation(self, x, U=None, J=None):
+        """Largest hard-row violation (m or rad) at x (P, 24); U, J if already computed."""
         X = x.reshape(-1, 8, 3)
         v = np.abs(np.sum((self.alpha @ X) * (self.delta @ X), -1) - self.target) / self.scale
         out = np.max(v, axis=1)
@@ -279,7 +287,8 @@ class _Structure:
             out = np.maximum(out, np.max(np.abs(x @ self.lin.T - self.lin_target)
                                          / self.lin_scale, axis=1))
         if self.joint.n_general:
-            U, J = self.kin.U_and_jacobian(x)
+            if U is None:
+                U, J = self.kin.U_and_jacobian(x)
             out = np.maximum(out, np.max(np.abs(self.joint.general_rows(self.kin, x, U, J)[0]),
                                          axis=1))
         return out
@@ -312,6 +321,27 @@ def _dense_step(G, g, At, Winv, r):
     return sol[:, :24], sol[:, 24:], singular
 
 
+def _spd_solve(S, b):
+    """Solve S x = b for a batch (P, n, n) by Cholesky, or by LU if some S is not SPD.
+
+    The Schur complement is SPD whenever the Hessian block is; numpy has no batched
+    triangular solve, so the two substitutions loop over the n (<= 20) unknowns,
+    each step vectorised over the batch.
+    """
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return np.linalg.solve(S, b[..., None])[..., 0]
+    n = b.shape[1]
+    y = np.empty_like(b)
+    for i in range(n):
+        y[:, i] = (b[:, i] - np.einsum("pk,pk->p", L[:, i, :i], y[:, :i])) / L[:, i, i]
+    x = np.empty_like(b)
+    for i in range(n - 1, -1, -1):
+        x[:, i] = (y[:, i] - np.einsum("pk,pk->p", L[:, i + 1:, i], x[:, i + 1:])) / L[:, i, i]
+    return x
+
+
 def _kkt_step(G, g, At, Winv, r):
     """Structured KKT step: Schur complement on the multipliers, with verification.
 
@@ -333,7 +363,7 @@ def _kkt_step(G, g, At, Winv, r):
             S[:, nr - ns:, nr - ns:] += Winv
         rhs = r - (Hg[:, None, :] @ At)[:, 0, :]
         try:
-            nu = np.linalg.solve(S, rhs[..., None])[..., 0]
+            nu = _spd_solve(S, rhs)
         except np.linalg.LinAlgError:
             return None, None, np.ones(P, bool)
         dx = -Hg - (YT @ nu[..., None])[..., 0]
@@ -401,6 +431,7 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
     r0 = np.where(vis[..., None], markers, 0.0)
     total = R * F
     x_out = np.full((total, 24), np.nan)
+    U_out = np.full((total, 6), np.nan)
     status = np.full(total, NOT_CONVERGED)
     iters = np.zeros(total, int)
     rms = np.full(total, np.nan)
@@ -481,7 +512,9 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
                          f"iteration {it + 1}, {int(active.sum())} problems still active")
         # Final diagnostics at the solution; hard constraints must hold there.
         with np.errstate(all="ignore"):
-            hv = st.violation(np.nan_to_num(x))
+            xf = np.nan_to_num(x)
+            Uc, Jc = mb.kinematics.U_and_jacobian(xf, jacobian=joint.n_general > 0)
+            hv = st.violation(xf, Uc, Jc)
         done_status[(done_status == CONVERGED) & ~(hv <= opts.constraint_tolerance)] = \
             NOT_CONVERGED
         ok = done_status == CONVERGED
@@ -492,15 +525,13 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
                             np.nan)
         viol[ids] = np.where(np.all(np.isfinite(x), 1), hv, np.nan)
         x_out[ids] = xs
+        U_out[ids] = np.where(ok[:, None], Uc, np.nan)
         status[ids] = done_status
         iters[ids] = it_count
         if progress is not None:
             progress((c + 1) / n_chunks, f"chunk {c + 1} of {n_chunks} solved")
 
-    U = np.full((total, 6), np.nan)
-    good = status == CONVERGED
-    if good.any():
-        U[good] = mb.kinematics.U(x_out[good])
+    U = U_out
     shape = (R, F) if R > 1 else (F,)
     return SolveResult(
         x=x_out.reshape(shape + (24,)), U=U.reshape(shape + (6,)),

@@ -22,7 +22,8 @@ def make_model(code, **params):
     try:
         cls = MODELS[code]
     except KeyError:
-        raise ValueError(f"unknown knee model {code!r}; expected one of {', '.join(MODELS)}") from None
+        raise ValueError(
+            f"unknown knee model {code!r}; expected one of {', '.join(MODELS)}") from None
     return cls(**params)
 
 

@@ -33,6 +33,9 @@ WALKER = {
 _MAP = ((1, "AA", 1.0), (2, "IER", 1.0), (4, "AP", -1.0), (5, "PD", -1.0))
 
 
+_DERIV = {name: P.polyder(c) for name, c in WALKER.items()}
+
+
 def coupled_secondary(theta1):
     """Secondary DoFs [AA, IER, LM, AP, PD] (deg, mm) imposed at extension angle theta1 (deg)."""
     th = -np.asarray(theta1, dtype=float)
@@ -47,7 +50,7 @@ def _derivative(theta1):
     th = -np.asarray(theta1, dtype=float)
     out = np.zeros(th.shape + (5,))
     for idx, name, sign in _MAP:
-        out[..., idx - 1] = -sign * P.polyval(th, P.polyder(WALKER[name]))
+        out[..., idx - 1] = -sign * P.polyval(th, _DERIV[name])
     return out
 
 
