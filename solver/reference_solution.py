@@ -297,7 +297,8 @@ def solve_frame_slsqp(mb, joint, markers_frame, x0, ftol=1e-14, maxiter=500, run
     nonlinear_jacobian : {"fd", "model"}
         See :class:`ReferenceProblem`.
     problem : ReferenceProblem, optional
-        A prebuilt problem (saves rebuilding it frame after frame).
+        A prebuilt problem (saves rebuilding it frame after frame); it then defines the
+        model, knee model, ``run`` and ``nonlinear_jacobian``.
 
     Returns
     -------
@@ -322,22 +323,22 @@ def solve_frame_slsqp(mb, joint, markers_frame, x0, ftol=1e-14, maxiter=500, run
     f = pb.objective(markers_frame, x)
     nit = nfev = calls = 0
     res = None
-    for _ in range(1 + max(0, int(restarts))):
+    for call in range(1 + max(0, int(restarts))):
         res = minimize(fun, x, jac=True, method="SLSQP", constraints=[cons],
                        options={"ftol": ftol, "maxiter": maxiter})
         calls += 1
         nit += int(res.nit)
         nfev += int(res.nfev)
         x_new = np.asarray(res.x, float)
-        f_new = pb.objective(markers_frame, x_new)
         if not np.all(np.isfinite(x_new)):
+            x, f = x_new, np.nan
             break
-        moved = np.max(np.abs(x_new - x))
+        f_new = pb.objective(markers_frame, x_new)
+        moved = float(np.max(np.abs(x_new - x)))
         improved = f_new < f * (1.0 - 1e-15)
         x, f = x_new, f_new
-        if res.success and (moved <= 1e-12 or not improved) and calls > 1:
-            break
-        if calls > 1 and moved <= 1e-13:
+        # A restart that neither moves x nor lowers f confirms the previous result.
+        if call > 0 and (moved <= 1e-12 or (res.success and not improved)):
             break
     viol = float(np.max(np.abs(pb.constraints(x)))) if np.all(np.isfinite(x)) else np.inf
     info = {"success": bool(res.success), "status": int(res.status), "message": str(res.message),
