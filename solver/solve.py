@@ -132,6 +132,21 @@ def solvable(n_thigh, n_shank, relative_dofs):
     return ((lo >= 1) & (hi >= 3)) | (lo >= 2)
 
 
+def _polar_rotation(H):
+    """Rotation factor of the polar decomposition of H (P, 3, 3): ``H (H^T H)^-1/2``,
+    reflection removed on the weakest direction. Faster than an SVD on small matrices;
+    accurate to ~1e-9, plenty for a starting guess."""
+    lam, V = np.linalg.eigh(np.swapaxes(H, 1, 2) @ H)
+    d = 1.0 / np.sqrt(np.maximum(lam, 1e-300))
+    d[:, 0] *= np.where(np.linalg.det(H) < 0, -1.0, 1.0)
+    R = H @ (V * d[:, None, :]) @ np.swapaxes(V, 1, 2)
+    # Three markers (planar) or fewer make H rank-deficient: the SVD handles those.
+    low = ~(lam[:, 0] > 1e-10 * np.maximum(lam[:, 2], 1e-300))
+    if low.any():
+        R[low] = nearest_rotation(H[low] + 1e-300)
+    return R
+
+
 def initial_guess(mb, markers):
     """Marker-based start: a weighted least-squares rigid fit (Kabsch/SVD) per segment.
 
@@ -162,7 +177,7 @@ def initial_guess(mb, markers):
         cr = (w[:, None, :] @ r)[:, 0] / sw_safe
         # Cross-covariance sum_m w (r - cr)(l - cl)^T; its polar factor is the rotation.
         Hm = np.swapaxes(r - cr[:, None], 1, 2) @ (w[..., None] * (local[None] - cl[:, None]))
-        R = nearest_rotation(Hm + 1e-300)
+        R = _polar_rotation(Hm)
         t = cr - (R @ cl[..., None])[..., 0]
         Q = Q_from_frame(R, t, params)
         if not ok.any():
@@ -321,16 +336,34 @@ def _dense_step(G, g, At, Winv, r):
     return sol[:, :24], sol[:, 24:], singular
 
 
-def _spd_solve(S, b):
+def _weak_segments(M, ratio=1e-8):
+    """Problems where a segment's marker block of M (4x4, PSD) is (nearly) singular.
+
+    det / (trace / 4)^4 is the product of the eigenvalues over the fourth power of
+    their mean: tiny exactly when the smallest eigenvalue is tiny relative to the rest.
+    """
+    P = M.shape[0]
+    blocks = np.concatenate([M[:, :4, :4], M[:, 4:, 4:]], axis=0)
+    tr = np.trace(blocks, axis1=1, axis2=2) / 4.0
+    weak = np.linalg.det(blocks) <= ratio * np.maximum(tr, 1e-300) ** 4
+    return weak[:P] | weak[P:]
+
+
+def _spd_solve(S, b, state):
     """Solve S x = b for a batch (P, n, n) by Cholesky, or by LU if some S is not SPD.
 
     The Schur complement is SPD whenever the Hessian block is; numpy has no batched
     triangular solve, so the two substitutions loop over the n (<= 20) unknowns,
-    each step vectorised over the batch.
+    each step vectorised over the batch. ``state["cholesky"]`` turns False after a
+    failure (an indefinite Lagrangian Hessian near the solution), so the rest of the
+    chunk goes straight to LU instead of failing again.
     """
+    if not state.get("cholesky", True):
+        return np.linalg.solve(S, b[..., None])[..., 0]
     try:
         L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
+        state["cholesky"] = False
         return np.linalg.solve(S, b[..., None])[..., 0]
     n = b.shape[1]
     y = np.empty_like(b)
@@ -342,7 +375,7 @@ def _spd_solve(S, b):
     return x
 
 
-def _kkt_step(G, g, At, Winv, r):
+def _kkt_step(G, g, At, Winv, r, state):
     """Structured KKT step: Schur complement on the multipliers, with verification.
 
     With H = G (x) I3: ``(A H^-1 A^T + C) nu = r - A H^-1 g`` and
@@ -363,7 +396,7 @@ def _kkt_step(G, g, At, Winv, r):
             S[:, nr - ns:, nr - ns:] += Winv
         rhs = r - (Hg[:, None, :] @ At)[:, 0, :]
         try:
-            nu = _spd_solve(S, rhs)
+            nu = _spd_solve(S, rhs, state)
         except np.linalg.LinAlgError:
             return None, None, np.ones(P, bool)
         dx = -Hg - (YT @ nu[..., None])[..., 0]
@@ -461,6 +494,7 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
         it_count = np.zeros(ids.size, int)
         prev_step = np.full(ids.size, np.inf)
         max_step = joint.trust_radius or opts.max_step
+        lin_state = {"cholesky": True}
         for it in range(opts.max_iterations):
             if cancel is not None and cancel():
                 raise SolveCancelled("solve cancelled")
@@ -475,7 +509,7 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             # Gauss-Newton Hessian (markers only) is used there.
             near = (prev_step[a] <= opts.curvature_below)[:, None]
             G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
-            dx, nu, bad = _kkt_step(G, g, At, Winv, r)
+            dx, nu, bad = _kkt_step(G, g, At, Winv, r, lin_state)
             if dx is None:
                 dx, nu = np.zeros_like(xa), np.zeros(r.shape)
             sing = np.zeros(a.size, bool)
@@ -517,6 +551,18 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             hv = st.violation(xf, Uc, Jc)
         done_status[(done_status == CONVERGED) & ~(hv <= opts.constraint_tolerance)] = \
             NOT_CONVERGED
+        # Where a segment's markers alone do not fix its pose (three or fewer, or
+        # collinear ones), uniqueness rests on the constraints: check the rank of the
+        # full KKT matrix at the solution, since the structured step cannot see it.
+        weak = _weak_segments(M) & (done_status == CONVERGED)
+        if weak.any():
+            b = np.flatnonzero(weak)
+            with np.errstate(all="ignore"):
+                r, At, Winv, _, _ = st.rows(x[b], ri[b])
+                g = (M[b] @ x[b].reshape(-1, 8, 3)).reshape(-1, 24) - b0[b]
+                G = M[b] + (lam[b] @ st.csym_flat).reshape(-1, 8, 8)
+                _, _, sing = _dense_step(G, g, At, Winv, r)
+            done_status[b[sing]] = SINGULAR
         ok = done_status == CONVERGED
         xs = np.where(ok[:, None], x, np.nan)
         e = r0[fi] - st.amark @ np.nan_to_num(x).reshape(-1, 8, 3)

@@ -288,9 +288,6 @@ def test_shank_with_two_markers_solved_with_spherical_or_hinge_knee(code):
     assert np.all(free.converged[np.setdiff1d(np.arange(60), frames)])
 
 
-@pytest.mark.xfail(strict=True, reason="solver bug: a spherical knee with two shank markers "
-                   "collinear with the knee centre leaves the shank's axial rotation free, "
-                   "yet the frame is reported CONVERGED with an arbitrary rotation")
 def test_degenerate_two_marker_shank_is_not_reported_converged():
     tr = trial("spherical", 10, seed=2)
     n = tr.model.marker_local.copy()
