@@ -1,0 +1,1 @@
+"""The bundled demo study (made by `kneemko demo`)."""
