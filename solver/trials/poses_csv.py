@@ -1,0 +1,180 @@
+"""Reference bone poses as CSV, and poses fitted to bone-pin marker clusters.
+
+CSV layout (one row per frame and segment, header required, ``#`` comment lines
+allowed before it)::
+
+    time_s,segment,r11,r12,r13,r21,r22,r23,r31,r32,r33,origin_x_mm,origin_y_mm,origin_z_mm
+
+- ``segment`` is ``thigh`` or ``shank``;
+- the rotation is either the nine elements of R (bone frame to global) row by row
+  (``r11 .. r33``) or a unit quaternion ``qw,qx,qy,qz`` (scalar first);
+- the origin columns end in ``_mm`` or ``_m`` and give the unit;
+- a missing pose is an empty or ``nan`` field.
+
+Both segments must share the same time stamps.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import tempfile
+
+import numpy as np
+
+from .trial import SEGMENTS, ReferencePoses, TrialError
+
+R_COLS = [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]
+Q_COLS = ["qw", "qx", "qy", "qz"]
+
+
+def quaternion_to_matrix(q):
+    """Rotation matrices (..., 3, 3) from unit quaternions (..., 4), scalar first."""
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], axis=-1).reshape(q.shape[:-1] + (3, 3))
+
+
+def read_poses_csv(path):
+    """Read reference poses from the documented CSV layout.
+
+    Raises
+    ------
+    TrialError
+        Missing file, missing columns, unknown segment, non-numeric values,
+        segments with different time stamps, or rotations that are not rotations.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            lines = [ln for ln in fh if not ln.lstrip().startswith("#") and ln.strip()]
+    except FileNotFoundError:
+        raise TrialError(path, "", "file not found") from None
+    except UnicodeDecodeError:
+        raise TrialError(path, "", "not a text CSV file (expected the reference-pose CSV "
+                         "layout: time_s,segment,r11..r33 or qw..qz,origin_*_mm)") from None
+    rows = list(csv.DictReader(io.StringIO("".join(lines))))
+    if not rows:
+        raise TrialError(path, "", "no data rows")
+    cols = set(rows[0])
+    rot = R_COLS if set(R_COLS) <= cols else Q_COLS if set(Q_COLS) <= cols else None
+    if rot is None:
+        raise TrialError(path, "header", "expected rotation columns r11..r33 (row by row) or "
+                         f"qw,qx,qy,qz; found {', '.join(sorted(cols))}")
+    unit = next((u for u in ("mm", "m") if {f"origin_{a}_{u}" for a in "xyz"} <= cols), None)
+    if unit is None:
+        raise TrialError(path, "header", "expected origin columns origin_x_mm, origin_y_mm, "
+                         "origin_z_mm (or _m)")
+    if not {"time_s", "segment"} <= cols:
+        raise TrialError(path, "header", "expected columns time_s and segment")
+    by_seg = {s: [] for s in SEGMENTS}
+    for k, row in enumerate(rows):
+        seg = (row["segment"] or "").strip().lower()
+        if seg not in by_seg:
+            raise TrialError(path, f"row {k + 2} segment",
+                             f"unknown segment {row['segment']!r}; expected thigh or shank")
+        try:
+            vals = [float(row[c]) if (row[c] or "").strip() else np.nan
+                    for c in ["time_s"] + rot + [f"origin_{a}_{unit}" for a in "xyz"]]
+        except ValueError as err:
+            raise TrialError(path, f"row {k + 2}", f"non-numeric value ({err})") from None
+        by_seg[seg].append(vals)
+    present = [s for s in SEGMENTS if by_seg[s]]
+    arrays = {s: np.array(by_seg[s]) for s in present}
+    times = [arrays[s][:, 0] for s in present]
+    if len(present) == 2 and (len(times[0]) != len(times[1])
+                              or not np.allclose(times[0], times[1])):
+        raise TrialError(path, "time_s", "thigh and shank rows must have the same time stamps")
+    time = times[0]
+    if np.any(np.diff(time) <= 0):
+        raise TrialError(path, "time_s", "time stamps must increase")
+    scale = 1e-3 if unit == "mm" else 1.0
+    rotation, origin = {}, {}
+    for s in present:
+        a = arrays[s]
+        R = (a[:, 1:10].reshape(-1, 3, 3) if rot is R_COLS
+             else quaternion_to_matrix(a[:, 1:5]))
+        ok = np.all(np.isfinite(R), axis=(1, 2))
+        err = np.abs(R[ok] @ np.swapaxes(R[ok], 1, 2) - np.eye(3)).max() if ok.any() else 0.0
+        if err > 1e-3 or (ok.any() and np.any(np.linalg.det(R[ok]) < 0)):
+            raise TrialError(path, f"{s} rotation", "rows are not rotation matrices "
+                             f"(orthonormality error {err:.2g}, expected < 1e-3)")
+        rotation[s] = R
+        origin[s] = a[:, -3:] * scale
+    return ReferencePoses(time, rotation, origin, source=f"CSV {os.path.basename(path)}")
+
+
+def write_poses_csv(path, poses, unit="mm", comment=None):
+    """Write reference poses (rotation row by row) atomically (temp file, then rename)."""
+    path = os.fspath(path)
+    scale = 1e3 if unit == "mm" else 1.0
+    header = ["time_s", "segment"] + R_COLS + [f"origin_{a}_{unit}" for a in "xyz"]
+    buf = io.StringIO()
+    if comment:
+        for line in str(comment).splitlines():
+            buf.write(f"# {line}\n")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for i, t in enumerate(poses.time):
+        for s in SEGMENTS:
+            if s not in poses.rotation:
+                continue
+            R, o = poses.rotation[s][i], poses.origin[s][i] * scale
+            w.writerow([repr(float(t)), s] + [repr(float(v)) for v in R.ravel()]
+                       + [repr(float(v)) for v in o])
+    _atomic_write_text(path, buf.getvalue())
+
+
+def _atomic_write_text(path, text):
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def fit_cluster_poses(local, markers):
+    """Rigid pose of a bone-pin cluster in every frame (least squares, SVD).
+
+    Parameters
+    ----------
+    local : array (k, 3)
+        Cluster markers in the bone frame (m).
+    markers : array (F, k, 3)
+        Measured cluster markers (m), NaN for missing.
+
+    Returns
+    -------
+    R : array (F, 3, 3), t : array (F, 3), residual_mm : array (F,)
+        NaN where fewer than three markers are visible.
+    """
+    from ..kinematics import nearest_rotation
+
+    local = np.asarray(local, float)
+    markers = np.asarray(markers, float)
+    vis = np.all(np.isfinite(markers), axis=2)
+    w = vis.astype(float)
+    n = w.sum(1)
+    ok = n >= 3
+    ns = np.where(n > 0, n, 1.0)[:, None]
+    r = np.where(vis[..., None], markers, 0.0)
+    cl = (w @ local) / ns
+    cr = (w[:, None, :] @ r)[:, 0] / ns
+    H = np.swapaxes(r - cr[:, None], 1, 2) @ (w[..., None] * (local[None] - cl[:, None]))
+    R = nearest_rotation(H + 1e-300)
+    t = cr - (R @ cl[..., None])[..., 0]
+    pred = np.einsum("fij,kj->fki", R, local) + t[:, None]
+    res = np.sqrt(np.sum(w * np.sum((pred - r) ** 2, -1), 1) / ns[:, 0]) * 1e3
+    R[~ok], t[~ok], res[~ok] = np.nan, np.nan, np.nan
+    return R, t, res
