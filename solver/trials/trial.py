@@ -53,6 +53,7 @@ class Provenance:
     units: str = ""  # how the units were determined
     warnings: list = field(default_factory=list)
     conditioning: list = field(default_factory=list)  # crop, filter, gap filling...
+    filled_samples: dict = field(default_factory=dict)  # marker -> samples filled
 
     def warn(self, message):
         """Record a warning (shown by ``kneemko inspect`` and the GUI)."""
