@@ -258,3 +258,28 @@ def test_trc_errors_name_the_file(tmp_path):
                  "60\t60\t1\t1\tinches\nFrame#\tTime\tA\n\t\tX1\tY1\tZ1\n1\t0\t1\t2\t3\n")
     with pytest.raises(TrialError, match="inches"):
         read_trc(p)
+
+
+def test_opensim_static_and_walk_build_a_model_and_solve(shared_data):
+    from dataclasses import replace
+
+    from solver.joint_models import make_model
+    from solver.solve import solve
+    from solver.trials.load import load_trial
+    from solver.trials.marker_sets import MarkerSet, build_model_from_static
+
+    static = load_trial(shared_data / "trc" / "subject01_static.trc")
+    walk = replace(load_trial(shared_data / "trc" / "subject01_walk1.trc"), static=static)
+    assert walk.segment_markers("thigh") == ["R.Thigh.Upper", "R.Thigh.Front", "R.Thigh.Rear"]
+    model, x_cal, notes = build_model_from_static(walk, MarkerSet.preset("opensim_gait2392"))
+    m = np.stack([walk.marker(lab) for lab in model.marker_names], 1)
+    # The aligned JCS reads zero rotation in the static pose.
+    np.testing.assert_allclose(model.kinematics.U(x_cal)[:, :3].mean(0), 0.0, atol=1e-6)
+    res = solve(model, make_model("none"), m)
+    assert res.converged.all()
+    assert res.rms_mm.max() < 3.0  # rigid clusters: small residuals
+    flexion = -res.U[:, 0]
+    assert 55.0 < flexion.max() < 75.0 and flexion.min() < 10.0  # level walking
+    sph = solve(model, make_model("spherical").calibrate(model.kinematics, x_cal), m)
+    assert sph.converged.all() and np.all(sph.U[:, 3:] == 0.0) or np.allclose(sph.U[:, 3:], 0,
+                                                                            atol=1e-9)

@@ -1,0 +1,167 @@
+"""Open any supported trial file, and describe what was loaded (``kneemko inspect``).
+
+Formats by extension: ``.c3d`` (ezc3d, read in a child process), ``.mat`` / ``.xml``
+(ISB soft tissue artefact format), ``.trc`` (OpenSim), ``.csv`` (reference poses
+only). Segments are assigned from a marker set: the one given, or the first preset
+whose markers are all in the file (right side tried before left).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .marker_sets import MarkerSet, assign_segments, find_preset
+from .trial import SEGMENTS, Trial, TrialError
+
+EXTENSIONS = {".c3d": "C3D", ".mat": "ISB STA (MATLAB)", ".xml": "ISB STA (XML)",
+              ".trc": "OpenSim TRC", ".csv": "reference poses CSV"}
+
+
+def load_trial(path, marker_set=None, side=None):
+    """Load a trial file; assign segments from ``marker_set`` or a matching preset.
+
+    Parameters
+    ----------
+    path : str or Path
+    marker_set : MarkerSet, str (preset name or file path) or None
+    side : "right", "left" or None (from the file or the matching preset)
+
+    Returns
+    -------
+    Trial (reference-pose CSV files give a Trial with no markers and a reference)
+
+    Raises
+    ------
+    TrialError
+    """
+    path = os.fspath(path)
+    ext = Path(path).suffix.lower()
+    if not os.path.exists(path):
+        raise TrialError(path, "", "file not found")
+    if ext not in EXTENSIONS:
+        raise TrialError(path, "", f"unsupported file type {ext or '(none)'}; expected one of "
+                         f"{', '.join(EXTENSIONS)}")
+    if ext == ".c3d":
+        from .c3d import c3d_to_trial, read_c3d
+
+        trial = c3d_to_trial(read_c3d(path), path, side=side or "right")
+    elif ext in (".mat", ".xml"):
+        from .isb_sta import load_isb_sta
+
+        trial = load_isb_sta(path)
+    elif ext == ".trc":
+        from .trc import read_trc
+
+        trial = read_trc(path)
+    else:
+        from .poses_csv import read_poses_csv
+
+        poses = read_poses_csv(path)
+        trial = Trial(np.zeros((len(poses.time), 0, 3)), (), poses.time, reference=poses)
+        trial.provenance.file, trial.provenance.format = path, "reference poses CSV"
+        return trial
+    if side is not None and side != trial.side:
+        from dataclasses import replace
+
+        trial = replace(trial, side=side)
+    if trial.segment_of:
+        return trial
+    if isinstance(marker_set, str):
+        marker_set = (MarkerSet.load(marker_set) if os.path.exists(marker_set)
+                      else MarkerSet.preset(marker_set))
+    if marker_set is None:
+        for s in ([side] if side else ["right", "left"]):
+            marker_set = find_preset(trial.labels, s)
+            if marker_set is not None:
+                if s != trial.side:
+                    from dataclasses import replace
+
+                    trial = replace(trial, side=s)
+                break
+    if marker_set is None:
+        trial.provenance.warn("no marker-set preset matches these labels: segments are not "
+                              "assigned (choose or make a marker set)")
+        return trial
+    trial = assign_segments(trial, marker_set)
+    trial.provenance.warn(f"segments assigned with marker set '{marker_set.name}'")
+    return trial
+
+
+def describe(trial: Trial):
+    """What was loaded, as a JSON-friendly dict (``kneemko inspect``)."""
+    p = trial.provenance
+    ref = trial.reference
+    per_seg = {s: trial.segment_markers(s) for s in SEGMENTS}
+    visible = np.all(np.isfinite(trial.markers), axis=2) if trial.markers.size else None
+    out = {
+        "file": p.file,
+        "format": p.format,
+        "frames": trial.n_frames,
+        "rate_hz": None if not np.isfinite(trial.rate) else round(trial.rate, 6),
+        "duration_s": float(trial.time[-1] - trial.time[0]) if trial.n_frames else 0.0,
+        "units": p.units,
+        "side": trial.side,
+        "lab": p.lab, "task": p.task,
+        "markers": list(trial.labels),
+        "markers_per_segment": per_seg,
+        "unassigned_markers": [lab for lab in trial.labels if lab not in trial.segment_of],
+        "frames_with_enough_markers": {
+            s: int(np.sum(visible[:, [trial.labels.index(lab) for lab in per_seg[s]]].sum(1)
+                          >= 3)) if visible is not None and per_seg[s] else 0
+            for s in SEGMENTS},
+        "landmarks": sorted(trial.landmarks),
+        "static_trial": None if trial.static is None else trial.static.provenance.file,
+        "reference": None if ref is None else {
+            "segments": sorted(ref.rotation), "frames": ref.n_frames,
+            "rate_hz": None if not np.isfinite(ref.rate) else round(ref.rate, 6),
+            "source": ref.source,
+            "frames_with_both_poses": int(np.sum(np.all(
+                [np.all(np.isfinite(ref.rotation[s]), axis=(1, 2)) for s in ref.rotation],
+                axis=0))),
+        },
+        "events": [{"label": lab, "time_s": float(t)} for lab, t in trial.events],
+        "gaps": trial.gap_report(),
+        "conditioning": list(p.conditioning),
+        "warnings": list(p.warnings),
+        "acknowledgement": p.acknowledgement,
+    }
+    return out
+
+
+def format_description(d):
+    """Human-readable text of :func:`describe`'s dict."""
+    lines = [f"{d['file']}  ({d['format']})",
+             f"  frames {d['frames']}, rate {d['rate_hz']} Hz, duration {d['duration_s']:.3f} s, "
+             f"{d['side']} knee" + (f", task {d['task']}" if d["task"] else "")
+             + (f", lab {d['lab']}" if d["lab"] else ""),
+             f"  units: {d['units'] or 'n/a'}"]
+    for s in SEGMENTS:
+        m = d["markers_per_segment"][s]
+        lines.append(f"  {s}: {len(m)} markers ({', '.join(m) or 'none'}), "
+                     f"{d['frames_with_enough_markers'][s]} frames with >= 3 visible")
+    if d["unassigned_markers"]:
+        lines.append(f"  other markers: {len(d['unassigned_markers'])}")
+    if d["landmarks"]:
+        lines.append(f"  landmarks: {', '.join(d['landmarks'])}")
+    r = d["reference"]
+    lines.append("  reference poses: " + ("none" if r is None else
+                 f"{', '.join(r['segments'])}, {r['frames']} frames at {r['rate_hz']} Hz "
+                 f"({r['source']}), {r['frames_with_both_poses']} with both poses"))
+    if d["events"]:
+        lines.append("  events: " + ", ".join(f"{e['label']} {e['time_s']:.3f} s"
+                                              for e in d["events"]))
+    gaps = {k: v for k, v in d["gaps"].items() if v["missing"]}
+    lines.append(f"  gaps: {'none' if not gaps else ''}")
+    for k, v in gaps.items():
+        lines.append(f"    {k}: {v['missing']} missing samples in {v['gaps']} gaps, "
+                     f"longest {v['longest_gap']}")
+    for c in d["conditioning"]:
+        lines.append(f"  conditioning: {c}")
+    for w in d["warnings"]:
+        lines.append(f"  warning: {w}")
+    if d["acknowledgement"]:
+        lines.append(f"  please acknowledge: {d['acknowledgement']}")
+    return "\n".join(lines)
