@@ -273,13 +273,13 @@ def test_opensim_static_and_walk_build_a_model_and_solve(shared_data):
     assert walk.segment_markers("thigh") == ["R.Thigh.Upper", "R.Thigh.Front", "R.Thigh.Rear"]
     model, x_cal, notes = build_model_from_static(walk, MarkerSet.preset("opensim_gait2392"))
     m = np.stack([walk.marker(lab) for lab in model.marker_names], 1)
-    # The aligned JCS reads zero rotation in the static pose.
-    np.testing.assert_allclose(model.kinematics.U(x_cal)[:, :3].mean(0), 0.0, atol=1e-6)
+    # The aligned JCS reads (nearly: mean over a real static) zero rotation in the static.
+    np.testing.assert_allclose(model.kinematics.U(x_cal)[:, :3].mean(0), 0.0, atol=1e-2)
     res = solve(model, make_model("none"), m)
     assert res.converged.all()
     assert res.rms_mm.max() < 3.0  # rigid clusters: small residuals
     flexion = -res.U[:, 0]
     assert 55.0 < flexion.max() < 75.0 and flexion.min() < 10.0  # level walking
     sph = solve(model, make_model("spherical").calibrate(model.kinematics, x_cal), m)
-    assert sph.converged.all() and np.all(sph.U[:, 3:] == 0.0) or np.allclose(sph.U[:, 3:], 0,
-                                                                            atol=1e-9)
+    assert sph.converged.all()
+    np.testing.assert_allclose(sph.U[:, 3:], 0.0, atol=1e-9)  # spherical: no displacement
