@@ -283,3 +283,37 @@ def test_opensim_static_and_walk_build_a_model_and_solve(shared_data):
     sph = solve(model, make_model("spherical").calibrate(model.kinematics, x_cal), m)
     assert sph.converged.all()
     np.testing.assert_allclose(sph.U[:, 3:], 0.0, atol=1e-9)  # spherical: no displacement
+
+
+# -------------------------------------------------------------------- validation
+def _assigned_trial():
+    labels = ["TH1", "TH2", "TH3", "S1", "S2", "S3"]
+    t = make_trial(labels, F=20)
+    t.segment_of = {lab: ("thigh" if lab.startswith("T") else "shank") for lab in labels}
+    t.provenance.file = "walk.c3d"
+    return t
+
+
+def test_validation_messages_name_file_and_problem():
+    from solver.trials.validate import validate_for_mko
+
+    t = _assigned_trial()
+    assert validate_for_mko(t) == []
+    t.markers[:, 4] = np.nan
+    with pytest.raises(TrialError, match=r"walk.c3d.*S2 have no data"):
+        validate_for_mko(t)
+    t = _assigned_trial()
+    t.markers[::2, 0] = np.nan
+    t.markers[1::2, 1] = np.nan
+    with pytest.raises(TrialError, match="thigh never has 3 visible markers"):
+        validate_for_mko(t)
+    t = _assigned_trial()
+    t.markers[:5, 3] = np.nan
+    assert "shank: 5 of 20 frames" in validate_for_mko(t)[0]
+    t.reference = ReferencePoses(np.array([5.0, 6.0]), {}, {})
+    with pytest.raises(TrialError, match="no overlap"):
+        validate_for_mko(t)
+    t = _assigned_trial()
+    t.segment_of = {}
+    with pytest.raises(TrialError, match="no marker is assigned to the thigh"):
+        validate_for_mko(t)
