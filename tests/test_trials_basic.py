@@ -317,3 +317,32 @@ def test_validation_messages_name_file_and_problem():
     t.segment_of = {}
     with pytest.raises(TrialError, match="no marker is assigned to the thigh"):
         validate_for_mko(t)
+
+
+def test_pin_cluster_reference_carries_the_static_segment_frames():
+    from solver.natural_coordinates import SegmentParameters, frame
+    from solver.synthetic import make_trial as pose_trial
+    from solver.trials.reference import reference_from_pin_clusters
+
+    tr = pose_trial("none", 30, seed=8)
+    # Pins: three points rigidly fixed in each segment (local coordinates n).
+    n_pins = np.array([[0.3, 0.5, 0.2], [-0.2, 0.4, 0.3], [0.1, 0.2, -0.4]])
+    from solver.natural_coordinates import points_from_Q
+
+    labels, cols = [], []
+    for s, seg in enumerate(("thigh", "shank")):
+        p = points_from_Q(tr.x_true[:, 12 * s:12 * s + 12], n_pins)
+        cols.append(p)
+        labels += [f"{seg}_pin{k}" for k in range(3)]
+    trial = Trial(np.concatenate(cols, 1), labels, np.arange(30) / 100.0)
+    static_x = tr.x_true[0]
+    static_pins = {seg: points_from_Q(static_x[12 * s:12 * s + 12], n_pins)
+                   for s, seg in enumerate(("thigh", "shank"))}
+    pins = {seg: [f"{seg}_pin{k}" for k in range(3)] for seg in ("thigh", "shank")}
+    ref = reference_from_pin_clusters(trial, pins, static_x, static_pins)
+    for s, seg in enumerate(("thigh", "shank")):
+        Q = tr.x_true[:, 12 * s:12 * s + 12]
+        R, o = frame(Q, SegmentParameters.from_Q(Q[0]))
+        np.testing.assert_allclose(ref.rotation[seg], R, atol=1e-10)
+        np.testing.assert_allclose(ref.origin[seg], o, atol=1e-10)
+        assert np.all(ref.residual_mm[seg] < 1e-6)
