@@ -1,0 +1,1 @@
+"""The validation study: agreement statistics, sensitivity analysis, w sweep, study files."""
