@@ -1,0 +1,488 @@
+"""Reader of the ISB soft tissue artefact data-sharing format (METHOD Section 9).
+
+The ISB STA samples (Cereatti et al. 2017, J Biomech 62:5-13) come as one MATLAB
+file per trial (or the same content as XML, e.g. ``dataSample_OTTAWA_walking.xml``)::
+
+    <root>.info                    lab, task, reference source, sampling_frequency (text)
+    <root>.subjNN.info             subject description
+    <root>.subjNN.trialNN.R_thigh  (or L_thigh) and R_shank (or L_shank):
+        gRa    (F, 9)  bone (anatomical) rotation to global, row by row:
+                       R = gRa[i].reshape(3, 3) in C order
+        gta    (F, 3)  anatomical frame origin in global, mm
+        mrk.Mnn (F, 3) each skin marker in the bone's anatomical frame, mm
+        ALs.XX (3,)    anatomical landmarks in the anatomical frame, mm (some labs)
+    <root>.subjNN.trialNN.evt.Name  event frame numbers (1-based, MATLAB)
+    warning fields at any level    free text, "none" when there is nothing to say
+
+Global marker positions are ``R m + t``: the markers and the reference poses share
+their frames and time stamps. Frames where a bone pose is unknown are NaN and stay
+NaN. The reader converts mm to m, labels the markers ``thigh_Mnn`` / ``shank_Mnn``
+(unique across segments), takes the knee side from the segment names and the
+sampling rate from the info text ("120 Hz", "60 Hz downsample to 30Hz" -> 30 Hz,
+"30fps"). Everything it assumed is recorded in the trial's provenance.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from .trial import Provenance, ReferencePoses, Trial, TrialError
+
+#: The citation the data's authors ask for whenever the samples are used.
+ACKNOWLEDGEMENT = "Cereatti et al. 2017, J Biomech 62:5-13 (ISB STA data sharing)"
+
+_SEGMENT_RE = re.compile(r"^([RL])_(thigh|shank)$", re.IGNORECASE)
+_SIDE = {"R": "right", "L": "left"}
+#: Rotations further than this from orthonormal (max |R R^T - I|) are rejected.
+_ROTATION_TOLERANCE = 1e-4
+#: Values of a "warning" field that mean "nothing to report".
+_NO_WARNING = {"", "none", "no", "n/a", "na", "-"}
+
+
+# ----------------------------------------------------------------------------- reading
+def _from_mat(obj):
+    """Nested dicts / lists / arrays / str from scipy's mat_struct objects."""
+    if hasattr(obj, "_fieldnames"):
+        return {name: _from_mat(getattr(obj, name)) for name in obj._fieldnames}
+    if isinstance(obj, np.ndarray) and obj.dtype == object:
+        # Cell or struct arrays (several subjects as one struct array, ...).
+        return [_from_mat(o) for o in obj.flat]
+    if isinstance(obj, np.ndarray) and obj.dtype.kind in "US":
+        return str(obj) if obj.ndim == 0 else " ".join(str(s) for s in obj.flat)
+    return obj
+
+
+def _read_mat(path):
+    """Root struct of a .mat file, as nested dicts, and the variable name."""
+    import scipy.io
+
+    try:
+        data = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
+    except NotImplementedError as exc:  # MATLAB v7.3 (HDF5) files
+        raise TrialError(path, "", f"MATLAB v7.3 (HDF5) files are not supported ({exc}); "
+                         "re-save it in MATLAB with save(..., '-v7')") from None
+    except Exception as exc:  # scipy raises several types on foreign content
+        raise TrialError(path, "", "not a readable MATLAB .mat file "
+                         f"({type(exc).__name__}: {exc})") from None
+    variables = {k: _from_mat(v) for k, v in data.items() if not k.startswith("__")}
+    structs = {k: v for k, v in variables.items() if isinstance(v, dict)}
+    if not structs:
+        raise TrialError(path, "", "the file holds no MATLAB struct; expected one struct per "
+                         "trial in the ISB STA layout (info, subjNN.trialNN.R_thigh ...)")
+    if len(structs) > 1:
+        # Prefer the struct that looks like a trial container.
+        likely = {k: v for k, v in structs.items() if any(_is_subject(f) for f in v)}
+        if len(likely) != 1:
+            raise TrialError(path, "", "several structs in the file ("
+                             f"{', '.join(structs)}); expected one ISB STA trial")
+        structs = likely
+    name, root = next(iter(structs.items()))
+    return name, root
+
+
+def _xml_value(text):
+    """A leaf of the XML variant: a MATLAB matrix literal, a number or a string."""
+    t = (text or "").strip()
+    if t.startswith("[") and t.endswith("]"):
+        inner = t[1:-1].replace(",", " ").strip()
+        if not inner:
+            return np.empty(0)
+        rows = [r.split() for r in inner.split(";") if r.strip()]
+        if len({len(r) for r in rows}) != 1:
+            raise ValueError("rows of different lengths")
+        arr = np.array(rows, dtype=float)  # float() reads NaN and Inf
+        # Same squeezing as scipy.io.loadmat(squeeze_me=True), so both variants match.
+        arr = np.squeeze(arr)
+        return arr.item() if arr.ndim == 0 else arr
+    for cast in (int, float):
+        try:
+            return cast(t)
+        except ValueError:
+            pass
+    return t
+
+
+def _xml_tree(elem, where):
+    children = list(elem)
+    if not children:
+        try:
+            return _xml_value(elem.text)
+        except ValueError as exc:
+            raise ValueError(f"{where}: bad matrix ({exc})") from None
+    out = {}
+    for child in children:
+        value = _xml_tree(child, _join(where, child.tag))
+        if child.tag in out:  # repeated element: a list, like a struct array
+            prev = out[child.tag]
+            out[child.tag] = (prev if isinstance(prev, list) else [prev]) + [value]
+        else:
+            out[child.tag] = value
+    return out
+
+
+def _read_xml(path):
+    """Root element of the XML variant as nested dicts, and the root tag."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise TrialError(path, "", f"not a well-formed XML file ({exc})") from None
+    try:
+        tree = _xml_tree(root, "")  # field paths relative to the root, as for .mat
+    except ValueError as exc:
+        field, _, problem = str(exc).partition(": ")
+        raise TrialError(path, field or root.tag, problem) from None
+    if not isinstance(tree, dict):
+        raise TrialError(path, root.tag, "empty XML document; expected the ISB STA layout")
+    return root.tag, tree
+
+
+def _sniff_xml(path):
+    with open(path, "rb") as fh:
+        head = fh.read(64).lstrip(b"\xef\xbb\xbf \t\r\n")
+    return head.startswith(b"<")
+
+
+# ------------------------------------------------------------------------ navigation
+def _is_subject(name):
+    return str(name).lower().startswith("subj")
+
+
+def _is_trial(name):
+    return str(name).lower().startswith("trial")
+
+
+def _segments_in(node):
+    return {k: _SEGMENT_RE.match(k) for k in node if _SEGMENT_RE.match(k)} \
+        if isinstance(node, dict) else {}
+
+
+def _pick(path, node, where, test, wanted, kind, prov):
+    """Choose one child of ``node`` whose name passes ``test`` (the wanted one or the first)."""
+    names = [k for k in node if test(k) and isinstance(node[k], dict)]
+    if not names:
+        raise TrialError(path, where or "(root)",
+                         f"no {kind} struct (expected fields like {kind}01); found "
+                         f"{', '.join(node) or 'nothing'}")
+    if wanted is not None:
+        if wanted not in names:
+            raise TrialError(path, where or "(root)",
+                             f"no {kind} named {wanted!r}; the file has {', '.join(names)}")
+        return wanted
+    if len(names) > 1:
+        prov.warn(f"the file holds {len(names)} {kind}s ({', '.join(names)}); "
+                  f"{names[0]} was read")
+    return names[0]
+
+
+def _join(*parts):
+    return ".".join(p for p in parts if p)
+
+
+def _find_trial(path, root, subject, trial, prov):
+    """The struct holding the segments, and its dotted path in the file."""
+    if _segments_in(root):
+        return root, ""
+    s = _pick(path, root, "", _is_subject, subject, "subject", prov)
+    node, where = root[s], s
+    if _segments_in(node):
+        return node, where
+    t = _pick(path, node, where, _is_trial, trial, "trial", prov)
+    return node[t], _join(where, t)
+
+
+# ---------------------------------------------------------------------------- fields
+def _array(path, node, key, where, ncols, n_frames=None):
+    """A (F, ncols) float array from a field, un-squeezing single-frame files."""
+    field = _join(where, key)
+    if not isinstance(node, dict) or key not in node:
+        raise TrialError(path, field, f"missing; expected an array (frames, {ncols})")
+    try:
+        arr = np.array(node[key], dtype=float)
+    except (TypeError, ValueError):
+        raise TrialError(path, field, f"not numeric; expected an array (frames, {ncols})") \
+            from None
+    if arr.ndim == 1 and arr.size == ncols:  # squeeze_me turned one frame into a vector
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != ncols:
+        raise TrialError(path, field,
+                         f"expected an array (frames, {ncols}), got shape {arr.shape}")
+    if n_frames is not None and arr.shape[0] != n_frames:
+        raise TrialError(path, field, f"{arr.shape[0]} frames, but {n_frames} elsewhere in "
+                         "the trial (every gRa, gta and mrk array must have the same frames)")
+    return arr
+
+
+def _text(value):
+    if value is None:
+        return ""
+    if isinstance(value, (list, tuple)):
+        return "; ".join(_text(v) for v in value)
+    return str(value).strip()
+
+
+_RATE_RE = re.compile(r"(\d+(?:\.\d+)?)\s*(?:hz|fps|frames?\s*(?:/|per)\s*s)", re.IGNORECASE)
+
+
+def parse_rate(text):
+    """Sampling rate (Hz) from an ISB info text, or None when it cannot be read.
+
+    Rules: a rate is a number followed by "Hz" or "fps"; when the text says the data
+    were down- or re-sampled ("60 Hz downsample to 30Hz"), the rate after "to" is the
+    one of the stored frames; otherwise every rate named must agree. A bare number
+    ("120") is read as Hz.
+
+    Examples
+    --------
+    >>> parse_rate("120 Hz"), parse_rate("60 Hz downsample to 30Hz"), parse_rate("30fps")
+    (120.0, 30.0, 30.0)
+    """
+    t = _text(text)
+    if not t:
+        return None
+    m = re.search(r"(?:down|re|sub|up)[- ]?sampl\w*\s+(?:to|at)\s+(\d+(?:\.\d+)?)", t,
+                  re.IGNORECASE)
+    if m:
+        return float(m.group(1))
+    rates = {float(x) for x in _RATE_RE.findall(t)}
+    if len(rates) == 1:
+        return rates.pop()
+    if not rates and re.fullmatch(r"\d+(?:\.\d+)?", t):
+        return float(t)
+    return None
+
+
+def _warnings_of(node, where, out):
+    """Collect every non-trivial "warning" field of the file (any depth)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if k.lower() == "warning" and not isinstance(v, dict):
+                text = _text(v)
+                if text.lower() not in _NO_WARNING:
+                    out.append(f"{_join(where, k)}: {text}")
+            else:
+                _warnings_of(v, _join(where, k), out)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            _warnings_of(v, f"{where}[{i}]", out)
+    return out
+
+
+def _frame_ranges(idx):
+    """'79-87, 90' from sorted 0-based indices (printed 1-based like the file's events)."""
+    if len(idx) == 0:
+        return ""
+    parts, start, prev = [], idx[0], idx[0]
+    for i in list(idx[1:]) + [None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        parts.append(f"{start + 1}" if start == prev else f"{start + 1}-{prev + 1}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(parts)
+
+
+# ------------------------------------------------------------------------------ main
+def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
+    """Read one ISB STA data-sharing trial (.mat, or its .xml variant).
+
+    Parameters
+    ----------
+    path : str or path-like
+    subject, trial : str, optional
+        Which ``subjNN`` / ``trialNN`` struct to read (default: the first, with a
+        provenance warning when there are several).
+    side : {"right", "left"}, optional
+        Only needed when a trial holds both knees (R_ and L_ segments).
+    rate : float, optional
+        Sampling rate (Hz) to use instead of the one parsed from
+        ``info.sampling_frequency``; required when that text cannot be read.
+
+    Returns
+    -------
+    Trial
+        Global skin markers (m) labelled ``thigh_Mnn`` / ``shank_Mnn``, reference
+        poses (bone rotations, origins in m) at the same time stamps, landmarks
+        ``{name: (segment, xyz in the bone frame, m)}``, events ``(label, s)`` and
+        provenance (lab, task, reference source, acknowledgement, warnings).
+
+    Raises
+    ------
+    TrialError
+        Missing or unreadable file, no thigh/shank segments, a missing or misshapen
+        field, frame counts that differ, a gRa row that is not a rotation, or a rate
+        that cannot be determined.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise TrialError(path, "", "file not found")
+    is_xml = path.lower().endswith(".xml") or _sniff_xml(path)
+    fmt = "xml" if is_xml else "mat"
+    name, root = _read_xml(path) if is_xml else _read_mat(path)
+    prov = Provenance(file=path, format=f"ISB STA data sharing (.{fmt})",
+                      acknowledgement=ACKNOWLEDGEMENT)
+
+    node, where = _find_trial(path, root, subject, trial, prov)
+    found = _segments_in(node)
+    by_side = {}
+    for key, m in found.items():
+        by_side.setdefault(m.group(1).upper(), {})[m.group(2).lower()] = key
+    complete = {s: segs for s, segs in by_side.items() if len(segs) == 2}
+    if not complete:
+        raise TrialError(path, where or "(root)",
+                         "expected a thigh and a shank struct (R_thigh and R_shank, or "
+                         f"L_thigh and L_shank); found {', '.join(node) or 'nothing'}")
+    if side is not None:
+        letter = {"right": "R", "left": "L"}.get(side)
+        if letter not in complete:
+            raise TrialError(path, where, f"no {side} thigh and shank in this trial")
+    elif len(complete) > 1:
+        raise TrialError(path, where, "the trial holds both knees; pass side='right' or "
+                         "side='left'")
+    else:
+        letter = next(iter(complete))
+    knee_side = _SIDE[letter]
+    seg_keys = complete[letter]
+
+    # Bone poses, markers and landmarks per segment.
+    n_frames = None
+    rotation, origin, markers, labels, segment_of, landmarks = {}, {}, [], [], {}, {}
+    for seg in ("thigh", "shank"):
+        key = seg_keys[seg]
+        sw = _join(where, key)
+        snode = node[key]
+        if not isinstance(snode, dict):
+            raise TrialError(path, sw, "expected a struct with gRa, gta and mrk")
+        gRa = _array(path, snode, "gRa", sw, 9, n_frames)
+        n_frames = gRa.shape[0]
+        gta = _array(path, snode, "gta", sw, 3, n_frames)
+        R = gRa.reshape(-1, 3, 3)  # row by row (C order), METHOD Section 9
+        known = np.all(np.isfinite(gRa), axis=1) & np.all(np.isfinite(gta), axis=1)
+        if known.any():
+            Rk = R[known]
+            err = np.abs(Rk @ np.swapaxes(Rk, 1, 2) - np.eye(3)).max(axis=(1, 2))
+            det = np.linalg.det(Rk)
+            bad = np.flatnonzero((err > _ROTATION_TOLERANCE) | (det <= 0))
+            if bad.size:
+                f = int(np.flatnonzero(known)[bad[0]])
+                raise TrialError(path, _join(sw, "gRa"),
+                                 f"frame {f + 1} is not a rotation matrix (|R R^T - I| = "
+                                 f"{err[bad[0]]:.2g}, det = {det[bad[0]]:.3g}); expected "
+                                 "9 numbers per frame, row by row")
+        # A pose is known only when rotation and origin both are.
+        R = np.where(known[:, None, None], R, np.nan)
+        t = np.where(known[:, None], gta / 1000.0, np.nan)
+        rotation[seg], origin[seg] = R, t
+
+        mrk = snode.get("mrk")
+        if not isinstance(mrk, dict) or not mrk:
+            raise TrialError(path, _join(sw, "mrk"),
+                             "missing or empty; expected one (frames, 3) array per skin "
+                             "marker, in mm in the bone's anatomical frame")
+        for mname in mrk:
+            local = _array(path, mrk, mname, _join(sw, "mrk"), 3, n_frames) / 1000.0
+            label = f"{seg}_{mname}"
+            markers.append(np.einsum("fij,fj->fi", R, local) + t)
+            labels.append(label)
+            segment_of[label] = seg
+
+        als = snode.get("ALs")
+        if isinstance(als, dict):
+            for lname, value in als.items():
+                arr = np.asarray(value, dtype=float)
+                if arr.ndim == 2 and arr.shape[1] == 3:  # per-frame: use the mean
+                    prov.warn(f"{_join(sw, 'ALs', lname)} is given per frame; its mean "
+                              "over the trial is used")
+                    arr = np.nanmean(arr, axis=0)
+                if arr.shape != (3,):
+                    raise TrialError(path, _join(sw, "ALs", lname),
+                                     f"expected 3 coordinates (mm), got shape {arr.shape}")
+                landmarks.setdefault(lname, []).append((seg, arr / 1000.0))
+        elif als is not None:
+            raise TrialError(path, _join(sw, "ALs"), "expected a struct of landmarks")
+
+    # Landmark names stay as in the file unless two segments use the same one.
+    lm_out = {}
+    for lname, entries in landmarks.items():
+        if len(entries) == 1:
+            lm_out[lname] = entries[0]
+        else:
+            for seg, xyz in entries:
+                lm_out[f"{seg}_{lname}"] = (seg, xyz)
+
+    # Sampling rate and time stamps.
+    info = root.get("info") if isinstance(root.get("info"), dict) else {}
+    rate_text = _text(info.get("sampling_frequency"))
+    ref_source = _text(info.get("Reference_data_source"))
+    parsed = parse_rate(rate_text)
+    if rate is not None:
+        rate = float(rate)
+        prov.units = f"rate {rate:g} Hz given by the caller"
+        if parsed is not None and abs(parsed - rate) > 1e-9 * rate:
+            prov.warn(f"the caller's rate {rate:g} Hz differs from the file's "
+                      f"info.sampling_frequency {rate_text!r}")
+    elif parsed is None:
+        raise TrialError(path, "info.sampling_frequency",
+                         f"cannot read a sampling rate from {rate_text!r} (expected e.g. "
+                         "'120 Hz' or '60 Hz downsample to 30Hz'); pass rate=... to "
+                         "load_isb_sta")
+    else:
+        rate = parsed
+        prov.units = f"rate {rate:g} Hz from info.sampling_frequency {rate_text!r}"
+    if not (np.isfinite(rate) and rate > 0):
+        raise TrialError(path, "info.sampling_frequency", f"rate must be positive, got {rate}")
+    prov.units += "; positions mm in the file, converted to m; gRa read row by row"
+    ref_rate = parse_rate(ref_source)
+    if ref_rate is not None and abs(ref_rate - rate) > 1e-6 * rate:
+        # Markers and poses share frames in this format, so they cannot differ.
+        prov.warn(f"info.Reference_data_source says {ref_source!r} but the frames are at "
+                  f"{rate:g} Hz; the frames' rate is used for both")
+    time = np.arange(n_frames) / rate
+
+    # Events: MATLAB frame numbers (1-based); out-of-range ones are kept and flagged.
+    events = []
+    evt = node.get("evt")
+    if isinstance(evt, dict):
+        for ename, value in evt.items():
+            try:
+                frames = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
+            except (TypeError, ValueError):
+                raise TrialError(path, _join(where, "evt", ename),
+                                 "expected frame numbers") from None
+            for fr in frames[np.isfinite(frames)]:
+                events.append((ename, float((fr - 1) / rate)))
+                if not 1 <= fr <= n_frames:
+                    prov.warn(f"event {ename} at frame {fr:g} lies outside the trial's "
+                              f"frames 1-{n_frames}; kept at {(fr - 1) / rate:.3f} s")
+        events.sort(key=lambda e: e[1])
+
+    # Provenance: who, what, and what the file itself warns about.
+    lab_code = re.match(r"^dataSample_([A-Za-z0-9]+)_", os.path.basename(path)) \
+        or re.match(r"^dataSample_([A-Za-z0-9]+)_", name)
+    lab_bits = [b for b in (_text(info.get("Contact_person")),
+                            _text(info.get("Experiment_date_and_location"))) if b]
+    prov.lab = (lab_code.group(1) if lab_code else "") + \
+        (f" ({'; '.join(lab_bits)})" if lab_bits else "")
+    prov.lab = prov.lab.strip()
+    prov.task = _text(info.get("Motor_task_description"))
+    prov.reference_source = ref_source
+    acs = _text(info.get("Anatomical_coordinate_definition_adopted_for_each_segment"))
+    if acs:
+        prov.format += f"; anatomical frames: {acs}"
+    for w in _warnings_of(root, "", []):
+        prov.warn(f"file says: {w}")
+    for seg in ("thigh", "shank"):
+        unknown = np.flatnonzero(~np.all(np.isfinite(origin[seg]), axis=1))
+        if unknown.size:
+            prov.warn(f"{seg} pose unknown (NaN) in {unknown.size} of {n_frames} frames "
+                      f"({_frame_ranges(unknown)}); markers are NaN there too")
+
+    reference = ReferencePoses(time=time.copy(), rotation=rotation, origin=origin,
+                               source=ref_source)
+    return Trial(markers=np.stack(markers, axis=1), labels=labels, time=time,
+                 segment_of=segment_of, side=knee_side, reference=reference,
+                 landmarks=lm_out, events=events, provenance=prov)
