@@ -73,7 +73,7 @@ class Elastic(KneeModel):
         # their multipliers exactly zero (the run is then model None).
         w_safe = np.where(self.w > 0, self.w, 1.0)
         self._Winv = np.linalg.inv(reduced) / w_safe[:, None, None]  # broadcasts (R, 5, 5)
-        self._Winv[self.w == 0] = np.eye(5)
+        self._Winv[np.broadcast_to(self.w == 0, (len(self._Winv),))] = np.eye(5)
         self.relative_dofs = 6 if np.all(self.w == 0) else 1
 
     def needs_kinematics(self):

@@ -1,0 +1,183 @@
+"""Sensitivity of the elastic knee to its stiffness coefficients (R2016, METHOD Section 7).
+
+The 15 independent coefficients of the reduced 5x5 matrix (EF removed: 5 diagonal,
+10 off-diagonal) are perturbed with Gaussian marginals centred on their nominal
+values, sampled by Latin hypercube (scipy.stats.qmc) over ``candidates`` points in
+the order the design gives. Diagonal terms are truncated to positive values; a
+candidate whose reduced matrix is not positive definite is discarded; the first
+``runs`` SPD matrices in sampling order are kept (the kept set is then no longer a
+Latin hypercube). Each kept matrix is scaled by the trace (R2016 Eq 7):
+``S* tr(S) / tr(S*)``, traces of the reduced blocks, with the same w.
+
+Spread. R2016 says the perturbation covers "5000% of the initial value" without
+defining it; the project reads it as a standard deviation of 50 times |nominal|
+(``spread = 50``). A coefficient whose nominal value is 0 (the assumed AP-PD term)
+gets the absolute standard deviation ``spread * zero_spread * sqrt(S_ii S_jj)``
+(``zero_spread = 0.1``: one tenth of a unit correlation). Both are parameters.
+
+All runs go through the solver in one batched call (warm-started from the nominal
+solution), chunked by the solver for memory and for the cancel check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import norm, qmc
+
+from ..joint_models.elastic import Elastic
+from ..kinematics import DOF_NAMES
+from ..solve import CONVERGED, solve
+from ..stiffness import StiffnessMatrix, StiffnessMatrixError
+
+#: Index pairs (i, j), i <= j, of the 15 coefficients in the 6x6 matrix (U order).
+COEFFICIENTS = [(i, j) for i in range(1, 6) for j in range(i, 6)]
+COEFFICIENT_NAMES = [f"{DOF_NAMES[i]}-{DOF_NAMES[j]}" for i, j in COEFFICIENTS]
+
+
+@dataclass
+class SensitivitySettings:
+    """Settings of the sensitivity analysis (defaults: R2016 with the project's reading)."""
+
+    runs: int = 511
+    candidates: int = 1_600_000
+    spread: float = 50.0
+    zero_spread: float = 0.1
+    seed: int = 0
+    trace_scaling: bool = True
+
+    def check(self):
+        if self.runs < 1 or self.candidates < self.runs:
+            raise ValueError("sensitivity: need 1 <= runs <= candidates")
+        if not (self.spread > 0 and self.zero_spread >= 0):
+            raise ValueError("sensitivity: spread must be > 0 and zero_spread >= 0")
+
+
+@dataclass
+class StiffnessSample:
+    """The kept stiffness matrices and how they were drawn."""
+
+    matrices: np.ndarray  # (N, 6, 6), trace-scaled when asked
+    coefficients: np.ndarray  # (N, 15) sampled (before trace scaling)
+    candidates_examined: int
+    spd_fraction: float
+    sd: np.ndarray  # (15,) standard deviations used
+
+
+def coefficient_sd(S: StiffnessMatrix, spread, zero_spread):
+    """Standard deviation of each of the 15 coefficients (see the module docstring)."""
+    V = S.values
+    sd = np.empty(len(COEFFICIENTS))
+    for k, (i, j) in enumerate(COEFFICIENTS):
+        c = V[i, j]
+        sd[k] = spread * abs(c) if c != 0 else spread * zero_spread * np.sqrt(
+            abs(V[i, i] * V[j, j]))
+    return sd
+
+
+def sample_stiffness(S: StiffnessMatrix, settings: SensitivitySettings, chunk=20000):
+    """Draw the SPD stiffness matrices of the analysis (seeded, reproducible)."""
+    settings.check()
+    S.check_spd()
+    nominal = np.array([S.values[i, j] for i, j in COEFFICIENTS])
+    sd = coefficient_sd(S, settings.spread, settings.zero_spread)
+    diag = np.array([i == j for i, j in COEFFICIENTS])
+    design = qmc.LatinHypercube(d=len(COEFFICIENTS), seed=settings.seed).random(
+        settings.candidates)
+    # Diagonal terms: Gaussian truncated to positive values (inverse CDF on the kept tail).
+    lo = np.where(diag, norm.cdf(-nominal / np.where(sd > 0, sd, 1.0)), 0.0)
+    kept, examined = [], 0
+    n_found = 0
+    for start in range(0, settings.candidates, chunk):
+        u = design[start:start + chunk]
+        p = lo + u * (1.0 - lo)
+        x = nominal + sd * norm.ppf(np.clip(p, 1e-16, 1 - 1e-16))
+        R = np.zeros((len(x), 5, 5))
+        ii = np.array([i - 1 for i, _ in COEFFICIENTS])
+        jj = np.array([j - 1 for _, j in COEFFICIENTS])
+        R[:, ii, jj] = x
+        R[:, jj, ii] = x
+        spd = np.linalg.eigvalsh(R)[:, 0] > 0
+        need = settings.runs - n_found
+        idx = np.flatnonzero(spd)[:need]
+        if idx.size:
+            examined = start + idx[-1] + 1
+        kept.append(x[idx])
+        n_found += idx.size
+        if n_found >= settings.runs:
+            break
+    else:
+        examined = settings.candidates
+    coeffs = np.concatenate(kept, axis=0)
+    if len(coeffs) < settings.runs:
+        raise StiffnessMatrixError(
+            f"sensitivity: only {len(coeffs)} of {settings.candidates} candidates are positive "
+            f"definite; {settings.runs} were asked (reduce the spread or the runs)")
+    mats = np.broadcast_to(S.values, (len(coeffs), 6, 6)).copy()
+    ii = np.array([i for i, _ in COEFFICIENTS])
+    jj = np.array([j for _, j in COEFFICIENTS])
+    mats[:, ii, jj] = coeffs
+    mats[:, jj, ii] = coeffs
+    if settings.trace_scaling:
+        tr0 = np.trace(S.reduced)
+        tr = np.trace(mats[:, 1:, 1:], axis1=1, axis2=2)
+        mats[:, 1:, 1:] *= (tr0 / tr)[:, None, None]
+    return StiffnessSample(mats, coeffs, int(examined), float(len(coeffs) / max(examined, 1)),
+                           sd)
+
+
+@dataclass
+class SensitivityResult:
+    """Kinematics over the runs and their corridors (deg, mm)."""
+
+    U_runs: np.ndarray  # (N, F, 6), NaN where a run's frame did not converge
+    U_nominal: np.ndarray  # (F, 6)
+    mean: np.ndarray  # (F, 6)
+    sd: np.ndarray  # (F, 6)
+    converged_share: float
+    sample: StiffnessSample
+    settings: SensitivitySettings
+
+    def corridor(self, k=1.0):
+        """``mean -+ k sd`` (k = 1 or 1.96), each (F, 6)."""
+        return self.mean - k * self.sd, self.mean + k * self.sd
+
+    def max_sd(self):
+        """Largest sd over time per DoF (R2016: 1.4 deg for angles, 4.2 mm for AP)."""
+        return dict(zip(DOF_NAMES, np.nanmax(self.sd, axis=0)))
+
+
+def run_sensitivity(mb, nominal: Elastic, markers, settings=None, x_nominal=None,
+                    progress=None, cancel=None, options=None):
+    """Solve every frame with every sampled stiffness matrix, in one batched call.
+
+    Parameters
+    ----------
+    mb : MultibodyModel
+    nominal : Elastic
+        The nominal elastic model (its S, w and U0).
+    markers : array (F, m, 3)
+    settings : SensitivitySettings
+    x_nominal : array (F, 24), optional
+        Nominal solution used as warm start (solved here if not given).
+    progress, cancel : callables, as for :func:`solver.solve.solve`
+
+    Returns
+    -------
+    SensitivityResult
+    """
+    settings = settings or SensitivitySettings()
+    S = nominal.stiffness if isinstance(nominal.stiffness, StiffnessMatrix) else \
+        StiffnessMatrix(nominal.S[0])
+    sample = sample_stiffness(S, settings)
+    base = solve(mb, nominal, markers, options=options, cancel=cancel)
+    x0 = base.x if x_nominal is None else x_nominal
+    batch = Elastic(stiffness=sample.matrices, w=nominal.w[0], U0=nominal.U0[0])
+    res = solve(mb, batch, markers, x0=x0, options=options, progress=progress, cancel=cancel)
+    U = np.where((res.status == CONVERGED)[..., None], res.U, np.nan)
+    with np.errstate(invalid="ignore"):
+        mean = np.nanmean(U, axis=0)
+        sd = np.nanstd(U, axis=0, ddof=1)
+    return SensitivityResult(U, base.U, mean, sd, float(np.mean(res.status == CONVERGED)),
+                             sample, settings)
