@@ -521,3 +521,29 @@ def test_parallel_path_table_keeps_the_closed_part_of_a_block():
     # same limit.
     ext = assembly_path(kin, rows, table[0], lo=table[0, 0] - 5.0, hi=table[0, 0] + 1e-9)
     assert ext[:, 0].min() >= table[0, 0] - 1.0
+
+
+def test_parallel_calibration_on_several_poses_uses_one_and_assembles():
+    from solver.joint_models import make_model
+
+    tr = trial("parallel")
+    kin = tr.model.kinematics
+    # Several poses along the motion: lengths averaged over them would assemble nowhere.
+    j = make_model("parallel").calibrate(kin, tr.x_true[::5])
+    assert len(j.path_table) > 10
+    lo, hi = j.flexion_range
+    assert lo < -60.0 and hi > 0.0
+    rows = j.bilinear_rows(kin)
+    X = tr.x_true.reshape(-1, 8, 3)
+    vals = (np.sum((rows.alpha @ X) * (rows.delta @ X), -1) - rows.target) / rows.scale
+    # The chosen pose is one of the given ones: the mechanism closes exactly there.
+    assert np.min(np.max(np.abs(vals[::5]), axis=1)) < 1e-12
+
+
+def test_parallel_calibration_refuses_a_pose_where_it_cannot_assemble():
+    from solver.joint_models import make_model
+
+    tr = trial("parallel")
+    kin = tr.model.kinematics
+    with pytest.raises(ValueError, match="no finite calibration pose"):
+        make_model("parallel").calibrate(kin, np.full((2, 24), np.nan))

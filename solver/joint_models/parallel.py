@@ -168,16 +168,43 @@ class ParallelMechanism(KneeModel):
         return self.geometry or KneeGeometry.generic(kin.side, self.scale)
 
     def calibrate(self, kinematics, x_calibration):
+        """Measure radii and ligament lengths on ONE calibration pose.
+
+        Averaging lengths over several poses would give a mechanism that assembles in
+        none of them; given several poses, the one whose kinematics is closest to their
+        mean (the medoid) is used.
+
+        Raises
+        ------
+        ValueError
+            If the mechanism cannot be assembled around that pose.
+        """
         g = self._geometry(kinematics)
-        radii = {s: _measure(a, d, x_calibration)
+        x_cal = np.atleast_2d(np.asarray(x_calibration, float))
+        x_cal = x_cal[np.all(np.isfinite(x_cal), axis=1)]
+        if len(x_cal) == 0:
+            raise ValueError(f"{self.label}: no finite calibration pose")
+        if len(x_cal) > 1:
+            U = kinematics.U(x_cal)
+            x_cal = x_cal[[int(np.argmin(np.sum(((U - U.mean(0)) * [1, 1, 1, 1, 1, 1]) ** 2,
+                                                axis=1)))]]
+        radii = {s: _measure(a, d, x_cal)
                  for s, (a, d) in zip(("medial", "lateral"), _contact_vectors(kinematics, g))}
-        lengths = {k: np.sqrt(_measure(a, a, x_calibration))
+        lengths = {k: np.sqrt(_measure(a, a, x_cal))
                    for k, a in zip(LIGAMENTS, _ligament_vectors(kinematics, g, LIGAMENTS))}
         out = type(self)(**{**self.__dict__, "radii": radii, "lengths": lengths, "geometry": g,
                             "path_table": None})
-        U_cal = np.mean(kinematics.U(np.atleast_2d(x_calibration)), axis=0)
+        U_cal = kinematics.U(x_cal)[0]
         out.path_table = assembly_path(kinematics, out._five_rows(kinematics), U_cal)
+        if len(out.path_table) < 2:
+            raise ValueError(f"{self.label}: the mechanism cannot be assembled around the "
+                             f"calibration pose (flexion {-U_cal[0]:.1f} deg)")
         return out
+
+    @property
+    def flexion_range(self):
+        """Extension angles theta1 (deg) over which the calibrated mechanism assembles."""
+        return float(self.path_table[0, 0]), float(self.path_table[-1, 0])
 
     def _five_rows(self, kin):
         """The five hard rows of the R2016 mechanism (two contacts, ACL, PCL, MCL)."""
