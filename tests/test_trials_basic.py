@@ -346,3 +346,42 @@ def test_pin_cluster_reference_carries_the_static_segment_frames():
         np.testing.assert_allclose(ref.rotation[seg], R, atol=1e-10)
         np.testing.assert_allclose(ref.origin[seg], o, atol=1e-10)
         assert np.all(ref.residual_mm[seg] < 1e-6)
+
+
+def test_segments_from_markers_match_the_peer_library(shared_data):
+    """bioNC's Q_from_markers for the right thigh and shank (its tests' expected values).
+
+    Knee centre = mid-epicondyles, ankle centre = mid-malleoli, w = lateral - medial,
+    u = unit(v x w): the same construction. bioNC's hip centre comes from a pelvis
+    regression this project does not implement, so its value is given as a marker.
+    """
+    import csv
+
+    peer = shared_data / "peer_expected"
+    rows = list(csv.DictReader(open(peer / "right_side_lower_limb_static_2frames_markers_m.csv")))
+    labels = list(dict.fromkeys(r["marker"] for r in rows))
+    pts = np.zeros((2, len(labels), 3))
+    for r in rows:
+        pts[int(r["frame"]), labels.index(r["marker"])] = [float(r[k]) for k in
+                                                            ("x_m", "y_m", "z_m")]
+    exp = {}
+    for r in csv.DictReader(open(peer / "expected_Q_from_markers.csv")):
+        exp[(r["segment"], r["component"], r["axis"])] = (float(r["Q_frame0"]),
+                                                          float(r["Q_frame1"]))
+
+    def Q(seg):
+        return np.array([[exp[(seg, c, a)][f] for c in ("u", "rp", "rd", "w") for a in "xyz"]
+                         for f in (0, 1)])
+
+    hip = Q("THIGH")[:, 3:6]
+    t = Trial(np.concatenate([pts, hip[:, None]], 1), labels + ["HJC"], [0.0, 0.01])
+    ms = MarkerSet.from_dict({
+        "format": "kneemko-marker-set", "name": "bioNC right lower limb",
+        "tracking": {"thigh": ["RKNE", "RKNI", "HJC"], "shank": ["RANE", "RANI"]},
+        "landmarks": {"lateral_epicondyle": "RKNE", "medial_epicondyle": "RKNI",
+                      "lateral_malleolus": "RANE", "medial_malleolus": "RANI",
+                      "hip_centre": "HJC"},
+        "hip": {"method": "marker"}})
+    x, _ = segments_from_landmarks(t, ms)
+    np.testing.assert_allclose(x[:, :12], Q("THIGH"), atol=1e-6)
+    np.testing.assert_allclose(x[:, 12:], Q("SHANK"), atol=1e-6)
