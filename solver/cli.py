@@ -36,6 +36,23 @@ def _parser():
     i.add_argument("--fill-gaps", type=int, metavar="N", help="fill gaps up to N samples")
     i.add_argument("--lowpass", type=float, metavar="HZ",
                    help="zero-lag Butterworth low-pass cut-off")
+    for name, helptext in (("run", "run a study (or a trial carrying its own reference)"),
+                           ("sensitivity", "run the stiffness sensitivity analysis of a study"),
+                           ("sweep-w", "run the w sweep of the elastic model of a study")):
+        r = sub.add_parser(name, help=helptext)
+        r.add_argument("study", help="study file (.json) or a trial file (ISB .mat/.xml)")
+        r.add_argument("--models", default=None,
+                       help="all, or comma-separated codes (none,spherical,hinge,parallel,"
+                            "parallel_soft,coupling,elastic)")
+        r.add_argument("--out", default=None, help="results folder")
+        r.add_argument("--json", action="store_true",
+                       help="print the statistics as one JSON object on stdout")
+        r.add_argument("--runs", type=int, default=None, help="sensitivity runs (default 511)")
+        r.add_argument("--seed", type=int, default=None, help="sensitivity seed")
+        r.add_argument("--candidates", type=int, default=None,
+                       help="Latin hypercube candidates (default 1.6e6)")
+        r.add_argument("--w-range", nargs=3, type=float, metavar=("LO", "HI", "N"),
+                       help="w sweep: log range and number of values")
     d = sub.add_parser("demo", help="regenerate the bundled demo study")
     d.add_argument("--out", required=True, help="output folder")
     return p
@@ -71,6 +88,113 @@ def _inspect(args):
     return 0
 
 
+class _ProgressBar:
+    """A one-line progress bar on stderr (only when it is a terminal)."""
+
+    def __init__(self):
+        self.tty = sys.stderr.isatty()
+        self.last = -1
+
+    def __call__(self, fraction, message):
+        pct = int(100 * min(max(fraction, 0.0), 1.0))
+        if self.tty:
+            bar = "#" * (pct // 4) + "." * (25 - pct // 4)
+            sys.stderr.write(f"\r[{bar}] {pct:3d}% {message[:50]:<50}")
+            sys.stderr.flush()
+        elif pct // 10 != self.last // 10:
+            sys.stderr.write(f"{pct:3d}% {message}\n")
+        self.last = pct
+
+    def close(self):
+        if self.tty:
+            sys.stderr.write("\n")
+
+
+def _run(args):
+    """``kneemko run`` / ``sensitivity`` / ``sweep-w``."""
+    import json
+    import os
+
+    from .joint_models import MODELS
+    from .solve import SolveCancelled
+    from .study.results import write_results
+    from .study.run import run_study
+    from .study.study_file import Study
+    from .trials import TrialError
+
+    try:
+        study = (Study.load(args.study) if args.study.lower().endswith(".json")
+                 else Study.for_trial(args.study))
+        s = study.settings
+        if args.models and args.models != "all":
+            models = [m.strip() for m in args.models.split(",") if m.strip()]
+            bad = [m for m in models if m not in MODELS]
+            if bad:
+                raise TrialError("", "--models", f"unknown model(s) {', '.join(bad)}; expected "
+                                 f"{', '.join(MODELS)}")
+            s["models"] = models
+        elif args.models == "all":
+            s["models"] = list(MODELS)
+        if args.command == "sensitivity":
+            s["sensitivity"]["enabled"] = True
+        if args.command == "sweep-w":
+            s["w_sweep"]["enabled"] = True
+        for key, val in (("runs", args.runs), ("seed", args.seed),
+                         ("candidates", args.candidates)):
+            if val is not None:
+                s["sensitivity"][key] = val
+        if args.w_range:
+            s["w_sweep"].update(lo=args.w_range[0], hi=args.w_range[1], n=int(args.w_range[2]))
+        if (s["sensitivity"]["enabled"] or s["w_sweep"]["enabled"]) and \
+                "elastic" not in s["models"]:
+            s["models"].append("elastic")
+        name = s["name"] or os.path.splitext(os.path.basename(args.study))[0]
+        out = args.out or os.path.join(os.getcwd(), "kneemko_results", name)
+        bar = _ProgressBar()
+        try:
+            results = run_study(study, progress=bar)
+        finally:
+            bar.close()
+        folder = write_results(results, out)
+    except (TrialError, ValueError) as err:
+        print(f"kneemko {args.command}: {err}", file=sys.stderr)
+        return 1
+    except SolveCancelled:
+        print(f"kneemko {args.command}: cancelled", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"kneemko {args.command}: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps({"compared_with": results.compared_with,
+                          "statistics": results.statistics(),
+                          "converged_share": {c: float(r.result.converged.mean())
+                                              for c, r in results.runs.items()},
+                          "results": folder}, indent=1, default=_json_default))
+    else:
+        print(f"results written to {folder}")
+        for note in results.notes:
+            print(f"  note: {note}")
+        for code, run in results.runs.items():
+            conv = run.result.converged.mean()
+            line = f"  {code:<14} converged {100 * conv:5.1f}%"
+            if run.summary:
+                ro, di = run.summary["rotations"], run.summary["displacements"]
+                line += (f"  |bias| {ro['mean_abs_bias']:.2f} deg {di['mean_abs_bias']:.2f} mm"
+                         f"  RMSE {ro['mean_rmse']:.2f} deg {di['mean_rmse']:.2f} mm"
+                         f"  (vs {results.compared_with})")
+            print(line)
+    return 0
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(type(o))
+
+
 def main(argv=None):
     """Entry point of the ``kneemko`` console script."""
     args = _parser().parse_args(argv)
@@ -93,6 +217,8 @@ def main(argv=None):
         return 0
     if args.command == "inspect":
         return _inspect(args)
+    if args.command in ("run", "sensitivity", "sweep-w"):
+        return _run(args)
     if args.command == "demo":
         from .synthetic.demo import demo_main
 

@@ -80,3 +80,42 @@ def reference_from_rotation_group(rotations, translations, time, labels, thigh, 
         out_r[seg] = np.asarray(rotations)[:, k]
         out_o[seg] = np.asarray(translations)[:, k]
     return ReferencePoses(np.asarray(time, float), out_r, out_o, source="C3D ROTATION group")
+
+
+def segment_in_bone_frames(x_static, static_poses, static_time=None):
+    """Each segment's natural coordinates expressed in its bone frame, from a static trial.
+
+    Parameters
+    ----------
+    x_static : array (n, 24)
+        The model's segments in the static frames.
+    static_poses : ReferencePoses
+        Bone poses during the static trial (same frames, or the first n).
+
+    Returns
+    -------
+    dict segment -> (u_local, P_local, D_local, w_local), each (3,), averaged over frames.
+    """
+    x = np.atleast_2d(np.asarray(x_static, float))
+    n = min(len(x), static_poses.n_frames)
+    out = {}
+    for s, seg in enumerate(SEGMENTS):
+        R = static_poses.rotation[seg][:n]
+        o = static_poses.origin[seg][:n]
+        Q = x[:n, 12 * s:12 * s + 12]
+        Rt = np.swapaxes(R, 1, 2)
+        loc = [np.nanmean((Rt @ Q[:, 3 * k:3 * k + 3, None])[..., 0]
+                          - (0 if k in (0, 3) else (Rt @ o[..., None])[..., 0]), axis=0)
+               for k in range(4)]
+        out[seg] = tuple(loc)
+    return out
+
+
+def x_from_bone_frames(poses, local):
+    """Natural coordinates (F, 24) of the segments carried by bone poses."""
+    cols = []
+    for seg in SEGMENTS:
+        R, o = poses.rotation[seg], poses.origin[seg]
+        u, P, D, w = local[seg]
+        cols += [R @ u, (R @ P) + o, (R @ D) + o, R @ w]
+    return np.concatenate(cols, axis=-1)

@@ -1,0 +1,280 @@
+"""Run a study: load and condition the trial, build the model, solve every knee model,
+compare with the reference (or with a baseline model when there is none), and run the
+sensitivity analysis and the w sweep when asked.
+
+Comparison times: the reference's own time stamps. On the reference route the markers
+are taken at those times (the ISB files share them); on the static route the estimate
+is solved at the marker times and linearly interpolated to the reference times
+(:func:`solver.trials.interpolate_to`); reference frames outside the marker time
+range are left out and counted.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .. import __version__
+from ..joint_models import make_model
+from ..kinematics import DOF_NAMES
+from ..solve import SolverOptions, solve
+from ..trials import conditioning as cond
+from ..trials.load import describe, load_trial
+from ..trials.marker_sets import MarkerSet, build_model_from_static, find_preset
+from ..trials.poses_csv import read_poses_csv
+from ..trials.trial import TrialError, interpolate_to
+from ..trials.validate import validate_for_mko
+from .bland_altman import agreement_table, r2016_summary
+from .study_file import Study
+
+
+@dataclass
+class ModelRun:
+    """One knee model's solution and its agreement."""
+
+    code: str
+    label: str
+    dof_status: tuple
+    result: object  # SolveResult at the solve times
+    U: np.ndarray  # (Fc, 6) at the comparison times
+    agreement: dict | None = None
+    summary: dict | None = None
+    elapsed_s: float = 0.0
+
+
+@dataclass
+class Prepared:
+    """Everything the models need, built once per study."""
+
+    trial: object
+    model: object  # MultibodyModel
+    x_calibration: np.ndarray
+    markers: np.ndarray  # (Fs, m, 3) in model order
+    time_solve: np.ndarray
+    time_compare: np.ndarray
+    U_reference: np.ndarray | None  # (Fc, 6)
+    route: str
+    notes: list = field(default_factory=list)
+
+    def to_compare(self, U):
+        """Kinematics at the solve times -> at the comparison times."""
+        if self.time_compare is self.time_solve or (
+                len(self.time_compare) == len(self.time_solve)
+                and np.allclose(self.time_compare, self.time_solve)):
+            return U
+        return interpolate_to(self.time_solve, U, self.time_compare)
+
+
+@dataclass
+class StudyResults:
+    """What ``kneemko run`` writes and the GUI and reports read."""
+
+    name: str
+    settings: dict
+    trial_info: dict
+    time: np.ndarray  # comparison times (s)
+    U_reference: np.ndarray | None
+    compared_with: str  # "reference" or "model:<code>"
+    runs: dict
+    time_solve: np.ndarray = None  # times of the solved frames (s)
+    sensitivity: object | None = None
+    sweep: object | None = None
+    notes: list = field(default_factory=list)
+    version: str = __version__
+    date: str = ""
+
+    def statistics(self):
+        """{model: {dof: Agreement-as-dict}} (JSON-friendly)."""
+        return {code: {dof: a.to_dict() for dof, a in run.agreement.items()}
+                for code, run in self.runs.items() if run.agreement is not None}
+
+
+def _marker_set(study, trial):
+    spec = study.settings["marker_set"]
+    if spec is None:
+        return find_preset(trial.labels, trial.side)
+    if str(spec).startswith("preset:"):
+        return MarkerSet.preset(spec[len("preset:"):])
+    return MarkerSet.load(study.resolve("marker_set"))
+
+
+def _conditioned(study, trial):
+    c = study.settings["conditioning"]
+    if c.get("crop"):
+        trial = cond.crop_frames(trial, *c["crop"])
+    if c.get("between_events"):
+        trial = cond.crop_events(trial, *c["between_events"])
+    if c.get("fill_gaps"):
+        trial = cond.fill_gaps(trial, int(c["fill_gaps"]))
+    if c.get("lowpass_hz"):
+        trial = cond.lowpass(trial, float(c["lowpass_hz"]))
+    return trial
+
+
+def prepare(study: Study) -> Prepared:
+    """Load, condition and validate the trial, and build the multi-body model."""
+    s = study.settings
+    ms_spec = s["marker_set"]
+    ms_arg = None
+    if ms_spec is not None:
+        ms_arg = ms_spec[len("preset:"):] if str(ms_spec).startswith("preset:") else \
+            study.resolve("marker_set")
+    trial = load_trial(study.resolve("trial"), marker_set=ms_arg, side=s["side"])
+    if s["static"]:
+        trial = replace(trial, static=load_trial(study.resolve("static"), marker_set=ms_arg,
+                                                 side=trial.side))
+    ref_spec = s["reference"]
+    if ref_spec and ref_spec != "trial":
+        trial = replace(trial, reference=read_poses_csv(study.resolve("reference")))
+    elif ref_spec is None and trial.reference is not None and s["static"]:
+        pass  # a trial carrying its own reference keeps it
+    trial = _conditioned(study, trial)
+    notes = list(validate_for_mko(trial))
+    route = s["model_building"]["route"]
+    if route == "auto":
+        route = "static" if trial.static is not None else "reference"
+    if route == "reference":
+        from ..trials.reference_model import build_from_reference
+
+        if trial.reference is None:
+            raise TrialError(trial.provenance.file, "reference", "the reference route needs "
+                             "reference bone poses (or give a static trial)")
+        rm = build_from_reference(trial, knee_centre=s["model_building"]["knee_centre"])
+        notes += list(rm.notes)
+        return Prepared(trial, rm.model, rm.x_calibration, rm.markers, rm.time, rm.time,
+                        rm.U_reference, route, notes)
+    ms = _marker_set(study, trial)
+    if ms is None:
+        raise TrialError(trial.provenance.file, "marker_set", "no marker set matches the "
+                         "file's labels; name one in the study")
+    model, x_cal, n2 = build_model_from_static(trial, ms, align=s["model_building"]["align"])
+    notes += n2
+    markers = np.stack([trial.marker(lab) for lab in model.marker_names], axis=1)
+    U_ref, t_cmp = None, trial.time
+    if trial.reference is not None:
+        U_ref, t_cmp = _static_route_reference(study, trial, model, x_cal)
+        notes.append("reference kinematics: reference bone frames carrying the model's "
+                     "segments as calibrated in the static trial")
+    return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes)
+
+
+def _static_route_reference(study, trial, model, x_cal):
+    """Reference kinematics with the model's own points and frames (static route).
+
+    The static trial's reference poses give each segment's natural coordinates in its
+    bone frame; the dynamic reference poses then carry them.
+    """
+    from ..trials.reference import segment_in_bone_frames, x_from_bone_frames
+
+    if not study.settings["static_reference"]:
+        raise TrialError(study.path or trial.provenance.file, "static_reference",
+                         "comparing a static-calibrated model with reference poses needs the "
+                         "reference poses of the static trial (static_reference), to place "
+                         "the model's segments in the bone frames")
+    sref = read_poses_csv(study.resolve("static_reference"))
+    local = segment_in_bone_frames(x_cal, sref, trial.static.time if trial.static is not None
+                                   else None)
+    x_ref = x_from_bone_frames(trial.reference, local)
+    return model.kinematics.U(x_ref), trial.reference.time
+
+
+def joint_for(study: Study, code, kinematics, x_calibration):
+    """The calibrated joint model ``code`` with the study's parameters."""
+    s = study.settings
+    params = {}
+    if code in ("parallel", "parallel_soft"):
+        params["scale"] = float(s["parallel"]["scale"])
+    if code == "elastic":
+        params = {"stiffness": study.stiffness(), "w": float(s["elastic"]["w"]),
+                  "U0": np.asarray(s["elastic"]["U0"], float)}
+    return make_model(code, **params).calibrate(kinematics, x_calibration)
+
+
+def run_study(study: Study, models=None, progress=None, cancel=None, prepared=None):
+    """Run a study; returns :class:`StudyResults` (nothing is written here).
+
+    Parameters
+    ----------
+    models : list of str, optional
+        Overrides the study's models.
+    progress : callable(fraction, message), optional
+    cancel : callable() -> bool, optional
+    """
+    s = study.settings
+    p = prepared or prepare(study)
+    codes = list(models or s["models"])
+    opts = SolverOptions(**{k: v for k, v in s["solver"].items()})
+    runs = {}
+    n_steps = len(codes) + int(s["sensitivity"]["enabled"]) + int(s["w_sweep"]["enabled"])
+    for k, code in enumerate(codes):
+        def prog(f, msg, k=k, code=code):
+            if progress:
+                progress((k + f) / n_steps, f"{code}: {msg}")
+
+        joint = joint_for(study, code, p.model.kinematics, p.x_calibration)
+        t0 = _time.perf_counter()
+        res = solve(p.model, joint, p.markers, options=opts, progress=prog, cancel=cancel)
+        runs[code] = ModelRun(code, joint.label, joint.dof_status, res, p.to_compare(res.U),
+                              elapsed_s=_time.perf_counter() - t0)
+    if p.U_reference is not None:
+        compared_with, U_cmp = "reference", p.U_reference
+    else:
+        base = s["baseline"]
+        if base not in runs:
+            joint = joint_for(study, base, p.model.kinematics, p.x_calibration)
+            res = solve(p.model, joint, p.markers, options=opts, cancel=cancel)
+            U_base = p.to_compare(res.U)
+        else:
+            U_base = runs[base].U
+        compared_with, U_cmp = f"model:{base}", U_base
+    for run in runs.values():
+        if compared_with == f"model:{run.code}":
+            continue
+        run.agreement = agreement_table(run.U, U_cmp)
+        run.summary = r2016_summary(run.agreement)
+    sens = sweep = None
+    step = len(codes)
+    if s["sensitivity"]["enabled"]:
+        from .sensitivity import SensitivitySettings, run_sensitivity
+
+        cfg = s["sensitivity"]
+        st = SensitivitySettings(runs=int(cfg["runs"]), candidates=int(cfg["candidates"]),
+                                 spread=float(cfg["spread"]),
+                                 zero_spread=float(cfg["zero_spread"]), seed=int(cfg["seed"]))
+        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        x_nom = runs["elastic"].result.x if "elastic" in runs else None
+        sens = run_sensitivity(p.model, nominal, p.markers, st, x_nominal=x_nom, options=opts,
+                               progress=lambda f, m: progress and progress(
+                                   (step + f) / n_steps, f"sensitivity: {m}"), cancel=cancel)
+        step += 1
+    if s["w_sweep"]["enabled"]:
+        from .w_sweep import log_range, sweep_w
+
+        cfg = s["w_sweep"]
+        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        sweep = sweep_w(p.model, nominal, p.markers,
+                        log_range(float(cfg["lo"]), float(cfg["hi"]), int(cfg["n"])),
+                        options=opts, cancel=cancel,
+                        progress=lambda f, m: progress and progress(
+                            (step + f) / n_steps, f"w sweep: {m}"))
+        if p.U_reference is not None:
+            sweep.agreement = [agreement_table(p.to_compare(sweep.U[k]), p.U_reference)
+                               for k in range(len(sweep.w))]
+            sweep.summary = [r2016_summary(a) for a in sweep.agreement]
+    notes = list(p.notes)
+    if p.U_reference is None:
+        notes.append(f"no reference is available: each model is compared with the "
+                     f"{s['baseline']} model instead")
+    if progress:
+        progress(1.0, "done")
+    return StudyResults(
+        name=s["name"] or study.path, settings=study.to_dict(), trial_info=describe(p.trial),
+        time=p.time_compare, U_reference=p.U_reference, compared_with=compared_with,
+        runs=runs, sensitivity=sens, sweep=sweep, notes=notes, time_solve=p.time_solve,
+        date=_time.strftime("%Y-%m-%d %H:%M:%S"))
+
+
+__all__ = ["ModelRun", "Prepared", "StudyResults", "prepare", "run_study", "joint_for",
+           "DOF_NAMES"]
