@@ -65,8 +65,44 @@ def bench_model(code, n_frames=1000, n_baseline=50, repeats=5, seed=3):
     }
 
 
+def _shared_data():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def bench_study(path=None):
+    """Wall times of the 6-model study and of 511 sensitivity runs on a real trial.
+
+    Uses ../shared/data/isb_sta/dataSample_NTU_stepUp.mat (145 frames); returns None
+    with a message when it is absent.
+    """
+    from .study.run import joint_for, prepare, run_study
+    from .study.sensitivity import SensitivitySettings, run_sensitivity
+    from .study.study_file import Study
+
+    path = path or _shared_data() / "isb_sta" / "dataSample_NTU_stepUp.mat"
+    if not path.exists():
+        return {"skipped": f"{path} not found"}
+    study = Study.for_trial(path)
+    p = prepare(study)
+    t = time.perf_counter()
+    res = run_study(study, prepared=p)
+    t_study = time.perf_counter() - t
+    nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+    t = time.perf_counter()
+    sens = run_sensitivity(p.model, nominal, p.markers, SensitivitySettings(),
+                           x_nominal=res.runs["elastic"].result.x)
+    t_sens = time.perf_counter() - t
+    return {"trial": path.name, "frames": int(p.markers.shape[0]),
+            "study_models": len(res.runs), "study_s": t_study,
+            "sensitivity_runs": int(sens.U_runs.shape[0]), "sensitivity_s": t_sens,
+            "sensitivity_converged_share": sens.converged_share,
+            "sensitivity_goal_s": 10.0, "sensitivity_meets_goal": bool(t_sens < 10.0)}
+
+
 def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frames=50,
-              repeats=5):
+              repeats=5, study=True):
     """Run the benchmark and print a table (or one JSON object)."""
     models = list(models or MODELS)
     rows = []
@@ -84,6 +120,19 @@ def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frame
         "goal": {"us_per_frame": GOAL_US_PER_FRAME, "speedup": GOAL_SPEEDUP},
         "solver": rows,
     }
+    if study:
+        st = bench_study()
+        result["study"] = st
+        if not as_json:
+            if "skipped" in st:
+                out(f"study bench skipped: {st['skipped']}")
+            else:
+                out(f"{st['study_models']}-model study on {st['trial']} ({st['frames']} frames): "
+                    f"{st['study_s']:.2f} s")
+                out(f"{st['sensitivity_runs']} sensitivity runs on {st['trial']}: "
+                    f"{st['sensitivity_s']:.2f} s (goal < 10 s, "
+                    f"{'ok' if st['sensitivity_meets_goal'] else 'MISSES GOAL'}; converged "
+                    f"{100 * st['sensitivity_converged_share']:.1f}%)")
     if as_json:
         out(json.dumps(result, indent=1))
     return result

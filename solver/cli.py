@@ -23,6 +23,8 @@ def _parser():
     b.add_argument("--baseline-frames", type=int, default=50,
                    help="frames solved one by one by the SLSQP baseline")
     b.add_argument("--repeats", type=int, default=5, help="batched solves (median is kept)")
+    b.add_argument("--no-study", action="store_true",
+                   help="skip the study and sensitivity lines (real trial)")
     i = sub.add_parser("inspect", help="print what a trial file contains")
     i.add_argument("file", help="C3D, ISB STA (.mat/.xml), TRC, or reference-pose CSV")
     i.add_argument("--json", action="store_true", help="print one JSON object")
@@ -213,7 +215,8 @@ def main(argv=None):
                   file=sys.stderr)
             return 2
         run_bench(models, as_json=args.json, frames=args.frames,
-                  baseline_frames=min(args.baseline_frames, args.frames), repeats=args.repeats)
+                  baseline_frames=min(args.baseline_frames, args.frames), repeats=args.repeats,
+                  study=not args.no_study)
         return 0
     if args.command == "inspect":
         return _inspect(args)

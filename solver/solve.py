@@ -79,7 +79,7 @@ class SolverOptions:
     max_iterations: int = 60
     step_tolerance: float = 1e-10
     constraint_tolerance: float = 1e-9
-    chunk_size: int = 16384
+    chunk_size: int = 1024
     max_step: float = 0.1
     curvature_below: float = 1e-2
 

@@ -176,7 +176,11 @@ def run_sensitivity(mb, nominal: Elastic, markers, settings=None, x_nominal=None
     batch = Elastic(stiffness=sample.matrices, w=nominal.w[0], U0=nominal.U0[0])
     res = solve(mb, batch, markers, x0=x0, options=options, progress=progress, cancel=cancel)
     U = np.where((res.status == CONVERGED)[..., None], res.U, np.nan)
-    with np.errstate(invalid="ignore"):
+    import warnings
+
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        # Frames with no data in any run are NaN, on purpose.
+        warnings.simplefilter("ignore", RuntimeWarning)
         mean = np.nanmean(U, axis=0)
         sd = np.nanstd(U, axis=0, ddof=1)
     return SensitivityResult(U, base.U, mean, sd, float(np.mean(res.status == CONVERGED)),
