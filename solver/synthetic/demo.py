@@ -1,0 +1,186 @@
+"""The bundled demo study: a synthetic stair ascent written as a lab would deliver it.
+
+R2016's setting: the 10-marker set at 60 Hz, a static standing trial, and reference
+bone poses at 30 Hz with fluoroscopy-like error. Files (all small, under 2 MB):
+
+- ``static.c3d``, ``dynamic.c3d``: markers in mm (ezc3d through
+  :func:`solver.trials.c3d.write_c3d`), events in the dynamic trial;
+- ``reference_poses.csv``: the reference bone poses
+  (:func:`solver.trials.poses_csv.write_poses_csv`, rotations row by row, mm);
+- ``markerset.json``: a copy of the ``r2016_10_markers`` preset;
+- ``README.md``: what the files are, that they are synthetic, and the generator
+  settings (seed included) that regenerate them.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..resources import resource_path
+from .generator import MARKER_SETS, generate_trial
+
+#: Generator settings of the bundled demo (R2016: markers 60 Hz, fluoroscopy 30 Hz).
+DEMO_SETTINGS = dict(task="stair_ascent", seed=2016, n_cycles=2, rate=60.0, side="right",
+                     marker_set="r2016", sta_scale=1.0, noise_mm=0.5, reference_rate=30.0,
+                     reference_error=(0.5, 0.6), subject_scale=1.0, knee_model="none",
+                     static_s=1.0)
+DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "markerset.json",
+              "README.md")
+
+
+def _readme(gt):
+    s = gt.settings
+    tr = gt.trial
+    ref = tr.reference
+    peaks = gt.sta_peak_mm()
+    peak_text = ", ".join(f"{k} {v:.0f}" for k, v in peaks.items())
+    U = gt.U_true
+    ranges = "; ".join(f"{n} {lo:.1f} to {hi:.1f} {u}" for n, u, lo, hi in zip(
+        ("EF", "AA", "IER", "LM", "AP", "PD"), ("deg",) * 3 + ("mm",) * 3,
+        U.min(0), U.max(0)))
+    settings = "\n".join(f"| {k} | {v} |" for k, v in s.to_dict().items())
+    return f"""# KneeMKO demo study: synthetic stair ascent
+
+**These data are synthetic.** They were made by KneeMKO's generator
+(`solver.synthetic.generate_trial`) to resemble the setting of Richard et al. 2016
+(PLoS ONE 11:e0157010): the R2016 10-marker set at {s.rate:g} Hz, a static trial,
+and reference bone poses at {ref.rate:.0f} Hz with fluoroscopy-like error. No person
+was measured. Regenerate them with `kneemko demo --out DIR` (or
+`solver.synthetic.demo.make_demo(DIR)`): the same settings and seed give the same
+files.
+
+## Files
+
+- `static.c3d`: standing at full extension, {tr.static.n_frames} frames at {s.rate:g} Hz,
+  markers {', '.join(tr.static.labels)} (mm), with noise but no soft tissue
+  artefact.
+- `dynamic.c3d`: {s.n_cycles} stair-ascent cycles, {tr.n_frames} frames at {s.rate:g} Hz
+  ({tr.time[-1]:.2f} s), the same markers (mm), foot strike and foot off events.
+- `reference_poses.csv`: femur (`thigh`) and tibia (`shank`) bone poses at
+  {ref.n_frames} time stamps ({ref.rate:.0f} Hz): rotation (bone frame to laboratory)
+  row by row, origin in mm.
+- `markerset.json`: the marker set (a copy of the `r2016_10_markers` preset): TH1-TH4,
+  LE, ME on the thigh, FH, TT, LM, MM on the shank. There are no pelvis markers, so
+  the thigh's proximal point is a virtual point 0.4 m from the knee centre towards
+  the centroid of the thigh markers.
+
+Laboratory frame: X forward, Y to the left, Z up (metres in the solver, mm in the
+files). Time starts at 0 s in every file (C3D first frame 1).
+
+## How the data were made
+
+- Motion: a stair-ascent template (knee flexion {gt.flexion.min():.0f} to
+  {gt.flexion.max():.0f} deg, hip flexion {gt.hip_angles[:, 0].min():.0f} to
+  {gt.hip_angles[:, 0].max():.0f} deg, hip adduction and rotation of a few degrees),
+  climbing two steps of 0.17 m per cycle.
+- Knee: secondary DoFs coupled to flexion (Walker et al. 1988 curves times seeded
+  gains 0.7-1.0) plus a smooth random variation. True ranges (project convention:
+  extension, adduction, internal rotation, lateral, anterior, proximal positive):
+  {ranges}.
+- Soft tissue artefact (Bonci et al. 2014 style): each marker moves in its bone
+  frame as a linear combination of the hip's three angles and the knee flexion,
+  mostly as a rigid motion of each segment's markers. Peak displacement per marker
+  (mm): {peak_text}. Then white noise of {s.noise_mm:g} mm on every coordinate.
+- Reference: the true bone frames plus a random error per frame of
+  {s.reference_error[0]:g} mm per origin coordinate and {s.reference_error[1]:g} deg per
+  rotation-vector component (fluoroscopy-like), sampled at {ref.rate:.0f} Hz.
+
+## Bone frames of the reference
+
+ISB axes for both bones: X anterior, Y proximal, Z to the right.
+
+- femur (`thigh` rows): origin at the knee centre (mid-epicondyles), Z along the
+  epicondyle markers, X = unit(v x Z) with v from the knee centre to the marker
+  set's virtual hip point, Y = Z x X. It is the femur frame of the knee joint
+  coordinate system MKO builds from the static trial.
+- tibia (`shank` rows): origin at the knee centre of the static pose (fixed in the
+  tibia); it coincides with the femur frame in the static pose. It is therefore
+  the aligned tibia frame of R2016 Eq 5.
+
+Reference knee kinematics follow from the two frames directly (Grood & Suntay JCS,
+no further alignment): `solver.synthetic.generator.U_from_bone_frames`.
+
+## Generator settings
+
+| setting | value |
+|---|---|
+{settings}
+
+Provenance of the trials loaded from these files: format C3D; the generator's
+own `Trial` objects carry format "synthetic" and these settings.
+"""
+
+
+def make_demo(out_dir, **overrides):
+    """Write the demo study into ``out_dir`` (created if needed).
+
+    Parameters
+    ----------
+    out_dir : str or path
+    **overrides
+        Generator settings replacing :data:`DEMO_SETTINGS` (tests use a shorter trial).
+
+    Returns
+    -------
+    dict file name -> Path
+        The files written (other files in ``out_dir`` are left alone).
+    """
+    from ..trials.c3d import write_c3d
+    from ..trials.poses_csv import write_poses_csv
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {**DEMO_SETTINGS, **overrides}
+    gt = generate_trial(**settings)
+    tr = gt.trial
+    desc = f"KneeMKO synthetic demo ({settings['task']}, seed {settings['seed']})"
+    paths = {name: out / name for name in DEMO_FILES}
+    write_c3d(paths["static.c3d"], tr.static.labels, tr.static.markers, tr.rate,
+              description=desc + ", static")
+    write_c3d(paths["dynamic.c3d"], tr.labels, tr.markers, tr.rate, events=tr.events,
+              description=desc)
+    comment = ("KneeMKO synthetic demo: reference bone poses (femur = thigh, tibia = shank), "
+               "true frames plus fluoroscopy-like error.\n"
+               "ISB axes (X anterior, Y proximal, Z right); both origins at the knee centre; "
+               "the tibia frame coincides with the femur frame in the static pose.\n"
+               f"Generator settings: {gt.settings.to_json()}")
+    write_poses_csv(paths["reference_poses.csv"], tr.reference, unit="mm", comment=comment)
+    preset = resource_path("presets", "marker_sets", f"{MARKER_SETS[settings['marker_set']]}.json")
+    shutil.copyfile(preset, paths["markerset.json"])
+    paths["README.md"].write_text(_readme(gt), encoding="utf-8")
+    return paths
+
+
+def demo_main(out_dir) -> int:
+    """``kneemko demo --out DIR``: write the demo study and print what was written.
+
+    Returns
+    -------
+    int
+        0 on success, 1 (with a message on stderr) when the files cannot be written.
+    """
+    from ..trials.trial import TrialError
+
+    try:
+        paths = make_demo(out_dir)
+    except (OSError, TrialError) as err:
+        print(f"kneemko demo: cannot write the demo study to {out_dir}: {err}", file=sys.stderr)
+        return 1
+    total = 0
+    print(f"Synthetic demo study (stair ascent, seed {DEMO_SETTINGS['seed']}) written to "
+          f"{Path(out_dir)}:")
+    for name, p in paths.items():
+        size = p.stat().st_size
+        total += size
+        print(f"  {name:<22} {size / 1024:8.1f} kB")
+    print(f"  {'total':<22} {total / 1024:8.1f} kB")
+    return 0
+
+
+def demo_total_bytes(out_dir):
+    """Total size (bytes) of the demo files in ``out_dir``."""
+    return int(np.sum([(Path(out_dir) / n).stat().st_size for n in DEMO_FILES]))
