@@ -534,10 +534,12 @@ def test_parallel_calibration_on_several_poses_uses_one_and_assembles():
     lo, hi = j.flexion_range
     assert lo < -60.0 and hi > 0.0
     rows = j.bilinear_rows(kin)
-    X = tr.x_true.reshape(-1, 8, 3)
+    # The pose used is the one with the poses' mean kinematics: it closes exactly there.
+    x_mean = kin.x_from_U(tr.x_true[:1, :12], kin.U(tr.x_true[::5]).mean(0, keepdims=True))
+    # (any rigid thigh: the constraints only see the relative pose)
+    X = x_mean.reshape(-1, 8, 3)
     vals = (np.sum((rows.alpha @ X) * (rows.delta @ X), -1) - rows.target) / rows.scale
-    # The chosen pose is one of the given ones: the mechanism closes exactly there.
-    assert np.min(np.max(np.abs(vals[::5]), axis=1)) < 1e-12
+    assert np.max(np.abs(vals)) < 1e-12
 
 
 def test_parallel_calibration_refuses_a_pose_where_it_cannot_assemble():

@@ -171,8 +171,8 @@ class ParallelMechanism(KneeModel):
         """Measure radii and ligament lengths on ONE calibration pose.
 
         Averaging lengths over several poses would give a mechanism that assembles in
-        none of them; given several poses, the one whose kinematics is closest to their
-        mean (the medoid) is used.
+        none of them, and a single noisy frame can leave it a short assembly path; given
+        several poses, the (rigid) pose with their mean kinematics U is built and used.
 
         Raises
         ------
@@ -184,10 +184,14 @@ class ParallelMechanism(KneeModel):
         x_cal = x_cal[np.all(np.isfinite(x_cal), axis=1)]
         if len(x_cal) == 0:
             raise ValueError(f"{self.label}: no finite calibration pose")
-        if len(x_cal) > 1:
-            U = kinematics.U(x_cal)
-            x_cal = x_cal[[int(np.argmin(np.sum(((U - U.mean(0)) * [1, 1, 1, 1, 1, 1]) ** 2,
-                                                axis=1)))]]
+        # A rigid pose with the poses' mean kinematics. Static poses built from noisy
+        # landmarks are not exactly rigid for the calibrated segment parameters, and a
+        # mechanism measured on a sheared femur frame does not assemble on rigid ones.
+        from ..natural_coordinates import Q_from_proximal_frame
+
+        U_mean = kinematics.U(x_cal).mean(axis=0, keepdims=True)
+        x_cal = kinematics.x_from_U(
+            Q_from_proximal_frame(np.eye(3), np.zeros(3), kinematics.thigh)[None], U_mean)
         radii = {s: _measure(a, d, x_cal)
                  for s, (a, d) in zip(("medial", "lateral"), _contact_vectors(kinematics, g))}
         lengths = {k: np.sqrt(_measure(a, a, x_cal))

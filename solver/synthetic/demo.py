@@ -14,6 +14,7 @@ bone poses at 30 Hz with fluoroscopy-like error. Files (all small, under 2 MB):
 
 from __future__ import annotations
 
+import json
 import shutil
 import sys
 from pathlib import Path
@@ -28,7 +29,8 @@ DEMO_SETTINGS = dict(task="stair_ascent", seed=2016, n_cycles=2, rate=60.0, side
                      marker_set="r2016", sta_scale=1.0, noise_mm=0.5, reference_rate=30.0,
                      reference_error=(0.5, 0.6), subject_scale=1.0, knee_model="none",
                      static_s=1.0)
-DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "markerset.json",
+DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "static_reference_poses.csv",
+              "study.json", "markerset.json",
               "README.md")
 
 
@@ -149,6 +151,24 @@ def make_demo(out_dir, **overrides):
                "the tibia frame coincides with the femur frame in the static pose.\n"
                f"Generator settings: {gt.settings.to_json()}")
     write_poses_csv(paths["reference_poses.csv"], tr.reference, unit="mm", comment=comment)
+    # The bone poses during the static trial place the model's segments in the bone
+    # frames, so the reference kinematics use the model's own points and frames.
+    from .generator import _poses
+
+    n_static = tr.static.n_frames
+    static_poses = _poses(gt.kinematics, np.repeat(np.atleast_2d(gt.x_static), n_static, 0),
+                          tr.static.time, "synthetic truth (static)")
+    write_poses_csv(paths["static_reference_poses.csv"], static_poses, unit="mm",
+                    comment="KneeMKO synthetic demo: bone poses during the static trial "
+                            "(exact), same frames as reference_poses.csv")
+    study = {"format": "kneemko-study", "version": 1,
+             "name": f"Synthetic {settings['task'].replace('_', ' ')} demo (seed "
+                     f"{settings['seed']})",
+             "trial": "dynamic.c3d", "static": "static.c3d",
+             "reference": "reference_poses.csv",
+             "static_reference": "static_reference_poses.csv",
+             "marker_set": "markerset.json"}
+    paths["study.json"].write_text(json.dumps(study, indent=2) + "\n", encoding="utf-8")
     preset = resource_path("presets", "marker_sets", f"{MARKER_SETS[settings['marker_set']]}.json")
     shutil.copyfile(preset, paths["markerset.json"])
     paths["README.md"].write_text(_readme(gt), encoding="utf-8")

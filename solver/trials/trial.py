@@ -54,6 +54,7 @@ class Provenance:
     warnings: list = field(default_factory=list)
     conditioning: list = field(default_factory=list)  # crop, filter, gap filling...
     filled_samples: dict = field(default_factory=dict)  # marker -> samples filled
+    settings: dict = field(default_factory=dict)  # e.g. a synthetic generator's settings
 
     def warn(self, message):
         """Record a warning (shown by ``kneemko inspect`` and the GUI)."""
