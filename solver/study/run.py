@@ -187,8 +187,10 @@ def joint_for(study: Study, code, kinematics, x_calibration):
     if code in ("parallel", "parallel_soft"):
         params["scale"] = float(s["parallel"]["scale"])
     if code == "elastic":
-        params = {"stiffness": study.stiffness(), "w": float(s["elastic"]["w"]),
-                  "U0": np.asarray(s["elastic"]["U0"], float)}
+        U0 = s["elastic"]["U0"]
+        U0 = (kinematics.U(np.atleast_2d(x_calibration)).mean(axis=0) if U0 == "calibration"
+              else np.asarray(U0, float))
+        params = {"stiffness": study.stiffness(), "w": float(s["elastic"]["w"]), "U0": U0}
     return make_model(code, **params).calibrate(kinematics, x_calibration)
 
 

@@ -18,6 +18,8 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
                  "elastic"],
       "baseline": "none",                     # compared against when there is no reference
       "elastic": {"stiffness": {...preset layout...}, "w": 1e-8, "U0": [...]},
+                                              # U0 may be "calibration": U of the
+                                              # calibration pose (default for ISB trials)
       "parallel": {"scale": 1.0},
       "sensitivity": {"enabled": false, "runs": 511, "candidates": 1600000,
                       "spread": 50.0, "zero_spread": 0.1, "seed": 0},
@@ -115,8 +117,8 @@ class Study:
             st = el["stiffness"]
             StiffnessMatrix(_upper_to_full(st["upper_triangle"]))
             float(el["w"])
-            if len(el["U0"]) != 6:
-                raise ValueError("U0 needs 6 values")
+            if el["U0"] != "calibration" and len(el["U0"]) != 6:
+                raise ValueError("U0 needs 6 values, or \"calibration\"")
         except (KeyError, TypeError, ValueError) as err:
             raise TrialError(path, "elastic", f"invalid elastic settings ({err})") from None
         return cls(s, folder, path)
@@ -141,6 +143,9 @@ class Study:
              "name": os.path.splitext(os.path.basename(os.fspath(trial_path)))[0]}
         if os.fspath(trial_path).lower().endswith((".mat", ".xml")):
             d["reference"] = "trial"
+            # R2016's U0 lives in R2016's frames; ISB labs' bone frames and the functional
+            # knee centre have their own neutral pose: use the calibration (trial-mean) one.
+            d["elastic"] = {"U0": "calibration"}
         d.update(overrides)
         return cls.from_dict(d, os.path.dirname(os.path.abspath(os.fspath(trial_path))))
 
