@@ -128,3 +128,28 @@ def test_trial_without_reference_compares_models_with_a_baseline(shared_data, tm
     assert any("no reference is available" in n for n in r.notes)
     write_results(r, tmp_path / "res")
     assert read_results(tmp_path / "res")["reference"] is None
+
+
+def test_results_written_back_to_c3d_read_back_identically(tmp_path):
+    from solver.study.export_c3d import export_c3d, read_exported_kinematics
+    from solver.study.run import prepare
+    from solver.trials.c3d import read_c3d
+
+    demo = Study.load(os.path.join(os.path.dirname(__file__), "..", "resources", "demo",
+                                   "study.json"))
+    demo.settings["models"] = ["none", "spherical"]
+    p = prepare(demo)
+    r = run_study(demo, prepared=p)
+    r.runs["none"].result.x[5] = np.nan  # a frame a model could not solve: a gap
+    r.runs["none"].result.U[5] = np.nan
+    out = tmp_path / "mko.c3d"
+    export_c3d(out, r, p)
+    back = read_exported_kinematics(out)
+    for code in ("none", "spherical"):
+        np.testing.assert_allclose(back[code], r.runs[code].result.U, atol=2e-4, rtol=1e-6)
+    assert np.isnan(back["none"][5]).all()
+    content = read_c3d(out)
+    j = content.labels.index("spherical:LE")
+    le = p.model.marker_names.index("LE")
+    expect = p.model.markers_from_x(r.runs["spherical"].result.x)[:, le]
+    np.testing.assert_allclose(content.points[:, j], expect, atol=1e-6)  # float32 in mm
