@@ -31,6 +31,7 @@ def _parser():
     i.add_argument("--marker-set", default=None, help="marker-set preset name or file")
     i.add_argument("--side", choices=("right", "left"), default=None)
     i.add_argument("--static", default=None, help="static (calibration) trial file")
+    i.add_argument("--reference", default=None, help="reference-pose CSV file")
     i.add_argument("--crop", nargs=2, type=int, metavar=("FIRST", "LAST"),
                    help="keep frames FIRST..LAST (0-based)")
     i.add_argument("--between-events", nargs=2, metavar=("START", "END"),
@@ -74,6 +75,10 @@ def _inspect(args):
         if args.static:
             static = load_trial(args.static, marker_set=args.marker_set, side=trial.side)
             trial = replace(trial, static=static)
+        if args.reference:
+            from .trials.poses_csv import read_poses_csv
+
+            trial = replace(trial, reference=read_poses_csv(args.reference))
         if args.crop:
             trial = cond.crop_frames(trial, *args.crop)
         if args.between_events:
@@ -86,7 +91,20 @@ def _inspect(args):
         print(f"kneemko inspect: {err}", file=sys.stderr)
         return 1
     d = describe(trial)
+    problem = None
+    if trial.segment_of:
+        from .trials.validate import validate_for_mko
+
+        try:
+            d["warnings"] += validate_for_mko(trial)
+        except TrialError as err:
+            problem = str(err)
+    d["usable_for_mko"] = problem is None and bool(trial.segment_of)
+    d["problem"] = problem
     print(json.dumps(d, indent=1) if args.json else format_description(d))
+    if problem:
+        print(f"kneemko inspect: {problem}", file=sys.stderr)
+        return 1
     return 0
 
 

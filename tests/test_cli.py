@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+
 from solver.cli import main
 
 
@@ -38,3 +40,38 @@ def test_resources_are_read_through_importlib():
 
     d = load_json("presets", "stiffness_R2016.json")
     assert d["w"] == 1e-8 and len(d["upper_triangle"]) == 6
+
+
+def test_inspect_reports_what_was_loaded(shared_data, capsys):
+    f = shared_data / "isb_sta" / "dataSample_OTTAWA_walking.mat"
+    assert main(["inspect", str(f), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["frames"] == 120 and d["rate_hz"] == 120.0
+    assert len(d["markers_per_segment"]["thigh"]) == 4 and d["usable_for_mko"]
+    assert d["reference"]["frames"] == 120
+    assert any("outside" in w for w in d["warnings"])  # the event past the last frame
+    assert "Cereatti" in d["acknowledgement"]
+
+
+def test_inspect_fails_cleanly_on_bad_files(shared_data, tmp_path, capsys):
+    assert main(["inspect", str(shared_data / "c3d" / "c3d_org" / "Eb015si.c3d")]) == 1
+    err = capsys.readouterr().err
+    assert "SGI/MIPS" in err and "Traceback" not in err
+    bad = tmp_path / "notes.c3d"
+    bad.write_text("this is not a C3D file, just text " * 40)
+    assert main(["inspect", str(bad)]) == 1
+    assert "notes.c3d" in capsys.readouterr().err
+
+
+def test_inspect_exits_non_zero_when_a_segment_cannot_be_solved(shared_data, tmp_path, capsys):
+    from solver.trials.c3d import read_c3d, write_c3d
+
+    src = read_c3d(shared_data / "c3d" / "c3d_org" / "Walking_Hybrid_1_1.c3d")
+    pts = src.points.copy()
+    for lab in ("R_SHANK_1", "R_SHANK_2"):
+        pts[:, src.labels.index(lab)] = np.nan  # the shank keeps two markers
+    out = tmp_path / "broken.c3d"
+    write_c3d(out, src.labels, pts, src.rate)
+    assert main(["inspect", str(out)]) == 1
+    cap = capsys.readouterr()
+    assert "shank marker(s) R_SHANK_1, R_SHANK_2 have no data" in cap.err

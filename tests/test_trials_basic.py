@@ -385,3 +385,35 @@ def test_segments_from_markers_match_the_peer_library(shared_data):
     x, _ = segments_from_landmarks(t, ms)
     np.testing.assert_allclose(x[:, :12], Q("THIGH"), atol=1e-6)
     np.testing.assert_allclose(x[:, 12:], Q("SHANK"), atol=1e-6)
+
+
+def test_hybrid_clusters_with_static_calibrate_and_solve(shared_data):
+    """Qualisys static with anatomical markers, then walking with 4-marker clusters."""
+    from dataclasses import replace
+
+    from solver.joint_models import make_model
+    from solver.solve import solve
+    from solver.trials.load import load_trial
+    from solver.trials.marker_sets import MarkerSet, build_model_from_static
+
+    org = shared_data / "c3d" / "c3d_org"
+    walk = load_trial(org / "Walking_Hybrid_1_1.c3d")
+    walk = replace(walk, static=load_trial(org / "Standing_Hybrid_1.c3d"))
+    model, x_cal, notes = build_model_from_static(walk,
+                                                  MarkerSet.preset("clusters_hybrid_static"))
+    m = np.stack([walk.marker(lab) for lab in model.marker_names], 1)
+    from solver.solve import CONVERGED, NO_DATA, UNDERDETERMINED
+
+    # The file writes gaps as (0, 0, 0): read as gaps, not as markers at the origin.
+    assert any("exactly (0, 0, 0)" in w for w in walk.provenance.warnings)
+    res = solve(model, make_model("none"), m)
+    # Every frame is solved, or flagged because it has too few markers.
+    assert set(np.unique(res.status)) <= {CONVERGED, UNDERDETERMINED, NO_DATA}
+    assert res.converged.sum() > 400
+    assert np.nanmedian(res.rms_mm) < 8.0
+    flexion = -res.U[:, 0]
+    assert 45.0 < np.nanmax(flexion) < 80.0  # walking
+    # The shank cluster is not the same rigid arrangement as in the static: reported.
+    assert any("shank" in n and "static" in n for n in notes)
+    hinge = solve(model, make_model("hinge").calibrate(model.kinematics, x_cal), m)
+    assert set(np.unique(hinge.status)) <= {CONVERGED, UNDERDETERMINED, NO_DATA}

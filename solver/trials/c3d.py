@@ -456,6 +456,21 @@ def _build_content(path, header_check, arrays, meta):
     n_frames, n_points = pts.shape[:2]
     # A sample is valid only with its three coordinates finite.
     pts = np.where(np.isfinite(pts).all(axis=2, keepdims=True), pts * factor, np.nan)
+    # Some systems (Qualisys exports among them) write marker gaps as (0, 0, 0) with a
+    # valid residual; a real marker exactly at the origin to float precision does not
+    # happen. Modelled outputs stored as points (Vicon's angles, forces, moments, powers;
+    # KneeMKO's exported kinematics) can be exactly zero and are left alone.
+    modelled = set()
+    for group in ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS"):
+        modelled |= {str(v).strip() for v in _flat(point.get(group, []))}
+    raw_labels = _labels(point, "POINT", n_points, [], "points")
+    keep = np.array([lab in modelled or lab.endswith((":KneeAngles", ":KneeDisplacements"))
+                     for lab in raw_labels], dtype=bool)
+    zero = np.all(pts == 0.0, axis=2) & ~keep[None, :]
+    if zero.any():
+        pts[zero] = np.nan
+        warnings.append(f"{int(zero.sum())} samples at exactly (0, 0, 0) treated as gaps "
+                        f"(in {int(zero.any(axis=0).sum())} markers)")
 
     rate = _number(params, "POINT", "RATE")
     if not (np.isfinite(rate) and rate > 0):

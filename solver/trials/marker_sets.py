@@ -299,6 +299,30 @@ def build_model_from_static(trial: Trial, marker_set: MarkerSet, align=True):
         raise TrialError(static.provenance.file, "markers", "no static frame has every "
                          "landmark and tracking marker visible")
     seg_index = [0 if trial.segment_of[lab] == "thigh" else 1 for lab in labels]
+    notes += _rigidity_check(trial, labels, m_static[ok], seg_index)
     model, x_cal = calibrate_from_static(x[ok], m_static[ok], labels, seg_index,
                                          side=trial.side, align=align)
     return model, x_cal, notes
+
+
+def _rigidity_check(trial, labels, m_static, seg_index, tolerance_mm=3.0):
+    """Notes where a segment's markers are not the same rigid arrangement in the dynamic
+    trial as in the static one (median inter-marker distances; swapped labels or a moved
+    cluster show up here before they spoil the fit)."""
+    notes = []
+    dyn = np.stack([trial.marker(lab) for lab in labels], axis=1)
+    for seg, name in enumerate(SEGMENTS):
+        idx = [j for j, s in enumerate(seg_index) if s == seg]
+        worst, pair = 0.0, None
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                i, j = idx[a], idx[b]
+                ds = np.nanmedian(np.linalg.norm(m_static[:, i] - m_static[:, j], axis=1))
+                dd = np.nanmedian(np.linalg.norm(dyn[:, i] - dyn[:, j], axis=1))
+                if np.isfinite(ds) and np.isfinite(dd) and abs(dd - ds) * 1e3 > worst:
+                    worst, pair = abs(dd - ds) * 1e3, (labels[i], labels[j])
+        if worst > tolerance_mm:
+            notes.append(f"warning: {name} markers {pair[0]}-{pair[1]} are {worst:.1f} mm "
+                         f"further apart or closer in the dynamic trial than in the static "
+                         "one: check the labels, or whether the cluster moved between trials")
+    return notes
