@@ -153,3 +153,16 @@ def test_results_written_back_to_c3d_read_back_identically(tmp_path):
     le = p.model.marker_names.index("LE")
     expect = p.model.markers_from_x(r.runs["spherical"].result.x)[:, le]
     np.testing.assert_allclose(content.points[:, j], expect, atol=1e-6)  # float32 in mm
+
+
+def test_parallel_calibration_at_extension_assembles_over_the_whole_trial(shared_data):
+    """Calibrated at the trial-mean pose (METHOD 10), the generic mechanism of NTU
+    knee flexion cannot reach extension; calibrated at the geometry's own pose it can."""
+    path = shared_data / "isb_sta" / "dataSample_NTU_kneeFlex.mat"
+    mean = run_study(Study.for_trial(path, models=["parallel"]))
+    ext = run_study(Study.for_trial(path, models=["parallel"],
+                                    parallel={"calibration": "extension"}))
+    assert not mean.runs["parallel"].result.converged.all()
+    assert ext.runs["parallel"].result.converged.all()
+    with pytest.raises(TrialError, match="parallel.calibration"):
+        Study.for_trial(path, parallel={"calibration": "knee"})

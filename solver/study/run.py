@@ -186,6 +186,13 @@ def joint_for(study: Study, code, kinematics, x_calibration):
     params = {}
     if code in ("parallel", "parallel_soft"):
         params["scale"] = float(s["parallel"]["scale"])
+        if s["parallel"]["calibration"] == "extension":
+            # The generic geometry's own pose: femur and tibia frames coinciding (U = 0).
+            from ..natural_coordinates import Q_from_proximal_frame
+
+            x_calibration = kinematics.x_from_U(
+                Q_from_proximal_frame(np.eye(3), np.zeros(3), kinematics.thigh)[None],
+                np.zeros((1, 6)))
     if code == "elastic":
         U0 = s["elastic"]["U0"]
         U0 = (kinematics.U(np.atleast_2d(x_calibration)).mean(axis=0) if U0 == "calibration"

@@ -20,7 +20,8 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "elastic": {"stiffness": {...preset layout...}, "w": 1e-8, "U0": [...]},
                                               # U0 may be "calibration": U of the
                                               # calibration pose (default for ISB trials)
-      "parallel": {"scale": 1.0},
+      "parallel": {"scale": 1.0, "calibration": "study"},  # or "extension": lengths
+                                              # measured with the frames coinciding (U = 0)
       "sensitivity": {"enabled": false, "runs": 511, "candidates": 1600000,
                       "spread": 50.0, "zero_spread": 0.1, "seed": 0},
       "w_sweep": {"enabled": false, "lo": 1e-11, "hi": 1e-5, "n": 13},
@@ -62,7 +63,7 @@ def default_settings():
         "baseline": "none",
         "elastic": {"stiffness": StiffnessMatrix.r2016().to_dict(), "w": r2016_weight(),
                     "U0": [float(v) for v in r2016_neutral_pose()]},
-        "parallel": {"scale": 1.0},
+        "parallel": {"scale": 1.0, "calibration": "study"},
         "sensitivity": {"enabled": False, "runs": 511, "candidates": 1_600_000,
                         "spread": 50.0, "zero_spread": 0.1, "seed": 0},
         "w_sweep": {"enabled": False, "lo": 1e-11, "hi": 1e-5, "n": 13},
@@ -109,6 +110,9 @@ class Study:
                              f"expected some of {', '.join(MODELS)}")
         if s["baseline"] not in MODELS:
             raise TrialError(path, "baseline", f"unknown model {s['baseline']!r}")
+        if s["parallel"]["calibration"] not in ("study", "extension"):
+            raise TrialError(path, "parallel.calibration", "expected \"study\" (the study's "
+                             "calibration pose) or \"extension\"")
         if s["model_building"]["route"] not in ("auto", "static", "reference"):
             raise TrialError(path, "model_building.route",
                              "expected \"auto\", \"static\" or \"reference\"")
