@@ -495,6 +495,8 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
         prev_step = np.full(ids.size, np.inf)
         max_step = joint.trust_radius or opts.max_step
         lin_state = {"cholesky": True}
+        soft_curv = hasattr(joint, "soft_curvature")
+        mu = None
         for it in range(opts.max_iterations):
             if cancel is not None and cancel():
                 raise SolveCancelled("solve cancelled")
@@ -509,6 +511,9 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
             # Gauss-Newton Hessian (markers only) is used there.
             near = (prev_step[a] <= opts.curvature_below)[:, None]
             G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
+            if soft_curv and mu is not None and near.any():
+                nr_ = near[:, 0]
+                G[nr_] += joint.soft_curvature(st.kin, xa[nr_], mu[a][nr_])
             dx, nu, bad = _kkt_step(G, g, At, Winv, r, lin_state)
             if dx is None:
                 dx, nu = np.zeros_like(xa), np.zeros(r.shape)
@@ -527,6 +532,10 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
                 step[big] = max_step
             x[a] = xa + dx
             lam[a] = nu[:, :st.nb]
+            if soft_curv:
+                if mu is None:
+                    mu = np.zeros((ids.size, Winv.shape[1]))
+                mu[a] = nu[:, nu.shape[1] - Winv.shape[1]:]
             it_count[a] += 1
             finite = np.all(np.isfinite(x[a]), axis=1)
             # Remaining error estimated from the contraction rate of the last two steps,

@@ -300,6 +300,16 @@ class ParallelMechanismSoft(ParallelMechanism):
         energy = 0.5 * (e**2) @ wk
         return e, Jac, np.broadcast_to(Winv, (x.shape[0],) + Winv.shape), energy
 
+    def soft_curvature(self, kinematics, x, mu):
+        """Kronecker part of the soft term's curvature, sum_k mu_k / l_k alpha_k alpha_k^T
+        (P, 8, 8), with mu the soft multipliers w_k (l_k - l0_k). The rank-one part of the
+        length's Hessian (along the ligament) is not Kronecker and is left out."""
+        names = [k for k in LIGAMENTS if self.weights.get(k, 0.0) > 0.0]
+        A = np.array(_ligament_vectors(kinematics, self._geometry(kinematics), names))
+        X = x.reshape(x.shape[:-1] + (8, 3))
+        l = np.linalg.norm(np.einsum("ka,pad->pkd", A, X), axis=-1)
+        return np.einsum("pk,ka,kb->pab", mu / l, A, A)
+
     @property
     def soft_count(self):
         return sum(1 for k in LIGAMENTS if self.weights.get(k, 0.0) > 0.0)
