@@ -1,34 +1,107 @@
-"""Start the desktop application.
+"""Start the desktop application: ``kneemko [FILE] [--screenshot PNG [--run]]``.
 
-The full main window (trial, models, stiffness editor, Bland-Altman panels, curves,
-3D scene) is issue #5; until it lands, ``kneemko`` with no arguments opens a small
-window that says what the solver can already do headless.
+With no file the bundled demo study opens. ``--screenshot`` opens the file, with
+``--run`` solves every chosen model and waits for the results, saves a picture of the
+whole window (3D view included) and exits: used by tests and for documentation.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 
 
-def run_gui(argv):
-    """Open the application window; returns the Qt exit code."""
+def headless_environment():
+    """Qt and VTK settings for machines without a display (PLATFORM.md)."""
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
         os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-    from PySide6.QtWidgets import QApplication, QLabel
+    if os.environ.get("QT_QPA_PLATFORM") in ("offscreen", "minimal"):
+        # The 3D view renders offscreen to an image; OSMesa needs no display at all.
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
 
-    from solver import __version__
+
+def demo_study_path():
+    from solver.resources import resource_path
+
+    return str(resource_path("demo", "study.json"))
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="kneemko", description="KneeMKO desktop application")
+    p.add_argument("file", nargs="?", help="study (.json) or trial file; default: the demo")
+    p.add_argument("--screenshot", metavar="PNG", help="save a screenshot of the window and exit")
+    p.add_argument("--run", action="store_true", help="with --screenshot: run all models first")
+    p.add_argument("--timeout", type=float, default=300.0, help="with --screenshot: seconds")
+    return p
+
+
+def run_gui(argv):
+    """Open the main window; returns the exit code."""
+    args = _parser().parse_args(argv)
+    headless_environment()
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication
+
+    from .main_window import MainWindow
 
     app = QApplication.instance() or QApplication([sys.argv[0]])
-    label = QLabel(
-        f"<h2>KneeMKO {__version__}</h2><p>The computational core is ready: six knee "
-        "models and the batched MKO solver. Try <code>kneemko bench</code>.</p>"
-        "<p>The main window (trials, Bland-Altman panels, 3D bones) is being built.</p>")
-    label.setMargin(24)
-    label.setWindowTitle("KneeMKO")
-    label.show()
-    if os.environ.get("QT_QPA_PLATFORM") == "offscreen":
-        print("KneeMKO: no display found; the window was opened offscreen and closed. "
-              "Headless commands: kneemko bench")
-        return 0
-    return app.exec()
+    app.setApplicationName("KneeMKO")
+    app.setOrganizationName("KneeMKO")
+    win = MainWindow()
+    path = args.file or demo_study_path()
+    if not os.path.exists(path):
+        print(f"kneemko: {path}: file not found", file=sys.stderr)
+        return 1
+    win.show()
+    if not args.screenshot:
+        win.open_path(path)
+        return app.exec()
+    return _screenshot(app, win, path, args.screenshot, args.run, args.timeout, QTimer)
+
+
+def _screenshot(app, win, path, png, run, timeout, QTimer):
+    """Load, optionally run, wait for the results, grab the window to ``png``."""
+    state = win.state
+    status = {"code": None}
+
+    def fail(message):
+        print(f"kneemko --screenshot: {message}", file=sys.stderr)
+        status["code"] = 1
+        app.quit()
+
+    def grab():
+        app.processEvents()
+        for panel in win.panels.values():
+            refresh = getattr(panel, "render_now", None)
+            if refresh:
+                refresh()
+        app.processEvents()
+        ok = win.grab().save(png)
+        if not ok:
+            fail(f"could not write {png}")
+            return
+        print(f"screenshot written to {png}")
+        status["code"] = 0
+        app.quit()
+
+    def when_loaded():
+        if run:
+            pending = set(state.models())
+
+            def on_result(code):
+                pending.discard(code)
+                if not pending:
+                    QTimer.singleShot(300, grab)
+
+            state.sig_result.connect(on_result)
+            state.run_models()
+        else:
+            QTimer.singleShot(300, grab)
+
+    state.sig_study_loaded.connect(when_loaded)
+    state.sig_message.connect(lambda level, text: level == "error" and fail(text))
+    QTimer.singleShot(int(timeout * 1000), lambda: fail(f"timed out after {timeout:g} s"))
+    win.open_path(path)
+    app.exec()
+    return status["code"] if status["code"] is not None else 1

@@ -215,8 +215,21 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
+SUBCOMMANDS = ("bench", "inspect", "run", "sensitivity", "sweep-w", "demo")
+
+
 def main(argv=None):
-    """Entry point of the ``kneemko`` console script."""
+    """Entry point of the ``kneemko`` console script.
+
+    ``kneemko`` alone, or followed by a file or GUI options, opens the application;
+    the headless verbs are subcommands.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] and argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help",
+                                                                     "--version"):
+        from app.main import run_gui
+
+        return run_gui(argv)
     args = _parser().parse_args(argv)
     if args.command == "bench":
         from .bench import run_bench
@@ -246,7 +259,7 @@ def main(argv=None):
         return demo_main(args.out)
     from app.main import run_gui
 
-    return run_gui(argv or [])
+    return run_gui([])
 
 
 if __name__ == "__main__":

@@ -1,0 +1,275 @@
+"""The main window: docks and splitters around the panels, a toolbar, a status area.
+
+Layout: the trial on the left; models, stiffness and teaching on the right; in the
+centre the Bland-Altman grid (with the sensitivity and w-sweep tabs) beside the 3D
+scene over the kinematics curves. Every panel observes the :class:`StudyState`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from PySide6.QtCore import Qt, QTimer
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import (
+    QDockWidget,
+    QFileDialog,
+    QHBoxLayout,
+    QLabel,
+    QMainWindow,
+    QMessageBox,
+    QProgressBar,
+    QSlider,
+    QSplitter,
+    QTabWidget,
+    QToolBar,
+    QWidget,
+)
+
+from .state import MODEL_SHORT, StudyState
+
+#: (module, class) of each panel; a panel that cannot be built is shown as a notice.
+PANELS = {
+    "trial": ("app.panels.trial", "TrialPanel"),
+    "models": ("app.panels.models", "ModelsPanel"),
+    "stiffness": ("app.panels.stiffness_editor", "StiffnessEditor"),
+    "teaching": ("app.panels.teaching", "TeachingPanel"),
+    "bland_altman": ("app.panels.bland_altman", "BlandAltmanGrid"),
+    "curves": ("app.panels.curves", "KinematicsCurves"),
+    "scene": ("app.panels.scene3d", "Scene3D"),
+    "sensitivity": ("app.panels.sensitivity", "SensitivityPanel"),
+    "sweep": ("app.panels.sensitivity", "SweepPanel"),
+}
+
+FILE_FILTER = ("Studies and trials (*.json *.c3d *.C3D *.mat *.xml *.trc);;"
+               "Study (*.json);;C3D (*.c3d *.C3D);;ISB STA (*.mat *.xml);;TRC (*.trc);;All (*)")
+
+
+def _make_panel(key, state, parent):
+    module, cls = PANELS[key]
+    try:
+        return getattr(importlib.import_module(module), cls)(state, parent)
+    except Exception as err:  # noqa: BLE001 - one broken panel must not stop the app
+        label = QLabel(f"{key} panel unavailable: {err}")
+        label.setWordWrap(True)
+        label.setAlignment(Qt.AlignCenter)
+        return label
+
+
+class MainWindow(QMainWindow):
+    """KneeMKO's main window."""
+
+    def __init__(self, state: StudyState | None = None):
+        super().__init__()
+        self.state = state or StudyState(self)
+        self.setWindowTitle("KneeMKO")
+        self.resize(1600, 1000)
+        self.setAcceptDrops(True)
+        self.panels = {}
+        self._build_central()
+        self._build_docks()
+        self._build_toolbar()
+        self._build_status()
+        s = self.state
+        s.sig_message.connect(self._show_message)
+        s.sig_progress.connect(self._on_progress)
+        s.sig_busy.connect(self._on_busy)
+        s.sig_study_loaded.connect(self._on_loaded)
+        s.sig_time.connect(self._on_time)
+        s.sig_result.connect(self._on_result)
+        self._play = QTimer(self)
+        self._play.setInterval(33)
+        self._play.timeout.connect(self._step_time)
+
+    # ------------------------------------------------------------------ layout
+    def _build_central(self):
+        self.tabs = QTabWidget()
+        for key, title in (("bland_altman", "Bland-Altman"), ("sensitivity", "Sensitivity"),
+                           ("sweep", "w sweep")):
+            self.panels[key] = _make_panel(key, self.state, self)
+            self.tabs.addTab(self.panels[key], title)
+        right = QSplitter(Qt.Vertical)
+        for key in ("scene", "curves"):
+            self.panels[key] = _make_panel(key, self.state, self)
+            right.addWidget(self.panels[key])
+        right.setSizes([450, 500])
+        split = QSplitter(Qt.Horizontal)
+        split.addWidget(self.tabs)
+        split.addWidget(right)
+        split.setSizes([850, 650])
+        self.setCentralWidget(split)
+
+    def _build_docks(self):
+        self.panels["trial"] = _make_panel("trial", self.state, self)
+        dock = QDockWidget("Trial", self)
+        dock.setObjectName("dock_trial")
+        dock.setWidget(self.panels["trial"])
+        self.addDockWidget(Qt.LeftDockWidgetArea, dock)
+        side = QTabWidget()
+        for key, title in (("models", "Models"), ("stiffness", "Stiffness"),
+                           ("teaching", "Teaching")):
+            self.panels[key] = _make_panel(key, self.state, self)
+            side.addTab(self.panels[key], title)
+        self.side_tabs = side
+        dock = QDockWidget("Knee models", self)
+        dock.setObjectName("dock_models")
+        dock.setWidget(side)
+        self.addDockWidget(Qt.RightDockWidgetArea, dock)
+
+    def _build_toolbar(self):
+        tb = QToolBar("Main", self)
+        tb.setObjectName("toolbar_main")
+        self.addToolBar(tb)
+        self.act_open = QAction("Open…", self, shortcut=QKeySequence.Open,
+                                triggered=self.open_dialog)
+        self.act_run = QAction("Run", self, shortcut="Ctrl+R", triggered=self.run)
+        self.act_cancel = QAction("Cancel", self, shortcut="Esc", triggered=self.state.cancel)
+        self.act_cancel.setEnabled(False)
+        self.act_flex = QAction("Flexion +", self, checkable=True,
+                                toggled=self.state.set_flexion_positive)
+        self.act_flex.setToolTip("Display flexion as positive (stored convention: extension +)")
+        self.act_play = QAction("Play", self, checkable=True, toggled=self._toggle_play)
+        for a in (self.act_open, self.act_run, self.act_cancel):
+            tb.addAction(a)
+        tb.addSeparator()
+        tb.addAction(self.act_flex)
+        tb.addAction(self.act_play)
+        self.time_slider = QSlider(Qt.Horizontal)
+        self.time_slider.setMinimumWidth(300)
+        self.time_slider.valueChanged.connect(self.state.set_time)
+        tb.addWidget(self.time_slider)
+        self.time_label = QLabel(" t = – ")
+        tb.addWidget(self.time_label)
+        self.act_undo = QAction("Undo", self, shortcut=QKeySequence.Undo,
+                                triggered=self.state.undo)
+        self.act_redo = QAction("Redo", self, shortcut=QKeySequence.Redo,
+                                triggered=self.state.redo)
+        self.addAction(self.act_undo)
+        self.addAction(self.act_redo)
+        menu = self.menuBar().addMenu("&File")
+        menu.addAction(self.act_open)
+        menu.addSeparator()
+        menu.addAction(QAction("Quit", self, shortcut=QKeySequence.Quit, triggered=self.close))
+        edit = self.menuBar().addMenu("&Edit")
+        edit.addAction(self.act_undo)
+        edit.addAction(self.act_redo)
+        study = self.menuBar().addMenu("&Study")
+        study.addAction(self.act_run)
+        study.addAction(self.act_cancel)
+
+    def _build_status(self):
+        bar = self.statusBar()
+        self.message = QLabel("Open a trial or a study (File > Open, or drop a file here).")
+        bar.addWidget(self.message, 1)
+        box = QWidget()
+        lay = QHBoxLayout(box)
+        lay.setContentsMargins(0, 0, 0, 0)
+        self.progress = {}
+        for code, label in MODEL_SHORT.items():
+            pb = QProgressBar()
+            pb.setFormat(f"{label} %p%")
+            pb.setMaximumWidth(130)
+            pb.setRange(0, 100)
+            pb.setValue(0)
+            pb.setVisible(False)
+            lay.addWidget(pb)
+            self.progress[f"solve:{code}"] = pb
+        for name in ("load", "sensitivity", "sweep"):
+            pb = QProgressBar()
+            pb.setFormat(f"{name} %p%")
+            pb.setMaximumWidth(130)
+            pb.setVisible(False)
+            lay.addWidget(pb)
+            self.progress[name] = pb
+        bar.addPermanentWidget(box)
+
+    # ----------------------------------------------------------------- actions
+    def open_dialog(self):
+        path, _ = QFileDialog.getOpenFileName(self, "Open a study or a trial", "", FILE_FILTER)
+        if path:
+            self.open_path(path)
+
+    def open_path(self, path):
+        self.message.setText(f"Loading {path}…")
+        self.state.load_path(path)
+
+    def run(self):
+        self.state.run_models()
+
+    def dragEnterEvent(self, event):  # noqa: N802 - Qt naming
+        if event.mimeData().hasUrls():
+            event.acceptProposedAction()
+
+    def dropEvent(self, event):  # noqa: N802
+        urls = event.mimeData().urls()
+        if urls:
+            self.open_path(urls[0].toLocalFile())
+
+    def _toggle_play(self, on):
+        self._play.start() if on else self._play.stop()
+
+    def _step_time(self):
+        n = self.state.n_frames()
+        if n:
+            self.state.set_time((self.state.time_index + 1) % n)
+
+    # --------------------------------------------------------------- reactions
+    def _on_loaded(self):
+        s = self.state
+        n = s.n_frames()
+        self.time_slider.blockSignals(True)
+        self.time_slider.setRange(0, max(n - 1, 0))
+        self.time_slider.setValue(0)
+        self.time_slider.blockSignals(False)
+        self._on_time(0)
+        name = s.settings.get("name") or s.prepared.trial.provenance.file
+        self.setWindowTitle(f"KneeMKO – {name}")
+        self.message.setText(f"Loaded {name}: {n} frames. Press Run to solve the models.")
+
+    def _on_time(self, index):
+        if self.state.prepared is None:
+            return
+        t = self.state.prepared.time_compare
+        if len(t):
+            self.time_label.setText(f" t = {t[index]:.3f} s ")
+        if self.time_slider.value() != index:
+            self.time_slider.blockSignals(True)
+            self.time_slider.setValue(index)
+            self.time_slider.blockSignals(False)
+
+    def _on_result(self, code):
+        run = self.state.runs.get(code)
+        if run is not None:
+            conv = run.result.converged.mean() * 100
+            self.message.setText(f"{MODEL_SHORT[code]}: {conv:.0f}% of frames converged")
+
+    def _on_progress(self, name, fraction, message):
+        pb = self.progress.get(name)
+        if pb is not None:
+            pb.setVisible(True)
+            pb.setValue(int(100 * fraction))
+
+    def _on_busy(self, busy):
+        self.act_cancel.setEnabled(busy)
+        if not busy:
+            for pb in self.progress.values():
+                pb.setVisible(False)
+
+    def _show_message(self, level, text):
+        self.message.setText(text.splitlines()[0] if text else "")
+        if level == "error":
+            # Non-modal: the window stays usable, a test or a screenshot is not blocked.
+            box = QMessageBox(QMessageBox.Warning, "KneeMKO", text, QMessageBox.Ok, self)
+            box.setModal(False)
+            box.setObjectName("error_box")
+            box.show()
+            self.last_error = text
+
+    def closeEvent(self, event):  # noqa: N802
+        self.state.cancel()
+        self.state.runner.wait(2000)
+        for panel in self.panels.values():
+            close = getattr(panel, "shutdown", None)
+            if close:
+                close()
+        super().closeEvent(event)

@@ -1,0 +1,365 @@
+"""The observed state of one study: the panels read it and listen to its signals.
+
+Panels never talk to each other: a change goes through the state (``set_w``,
+``select_frames``, ``set_time`` ...), which emits a signal every interested panel
+redraws from. All biomechanics comes from ``solver``; the state only asks for it,
+through the task runner, off the GUI thread.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+from PySide6.QtCore import QObject, QTimer, Signal
+
+from solver.joint_models import MODELS
+from solver.kinematics import DOF_NAMES
+from solver.stiffness import StiffnessMatrix, StiffnessMatrixError
+from solver.study.bland_altman import agreement_table, r2016_summary
+from solver.study.run import ModelRun, joint_for, prepare
+from solver.study.study_file import Study
+
+from .workers import TaskRunner
+
+#: Order in which models are listed everywhere.
+MODEL_ORDER = ["none", "spherical", "hinge", "parallel", "parallel_soft", "coupling", "elastic"]
+#: Short labels for panel titles.
+MODEL_SHORT = {"none": "None", "spherical": "Spherical", "hinge": "Hinge",
+               "parallel": "Parallel (R2016)", "parallel_soft": "Parallel (R2017)",
+               "coupling": "Coupling", "elastic": "Elastic"}
+
+
+class StudyState(QObject):
+    """State of the study shown in the window."""
+
+    sig_study_loaded = Signal()
+    """A study is loaded and prepared (trial, model): every panel resets."""
+    sig_settings_changed = Signal(str)
+    """A setting changed: "models", "elastic.w", "elastic.U0", "stiffness", "display"..."""
+    sig_result = Signal(str)
+    """A model's solution (and agreement) is available: the model code."""
+    sig_results_cleared = Signal()
+    """All results were dropped (new trial, new calibration)."""
+    sig_selection = Signal(object)
+    """Frames highlighted everywhere (numpy array of comparison-frame indices)."""
+    sig_time = Signal(int)
+    """The time cursor moved (comparison-frame index)."""
+    sig_progress = Signal(str, float, str)
+    """(task name, fraction, message) of running work."""
+    sig_busy = Signal(bool)
+    """Whether any task is running."""
+    sig_message = Signal(str, str)
+    """(level "info" | "warning" | "error", text) for the status area or a dialog."""
+    sig_analysis = Signal(str)
+    """"sensitivity" or "sweep" results are available."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.runner = TaskRunner(self)
+        self.runner.sig_progress.connect(self.sig_progress)
+        self.runner.sig_done.connect(self._on_done)
+        self.runner.sig_failed.connect(self._on_failed)
+        self.runner.sig_cancelled.connect(
+            lambda name: self.sig_message.emit("info", f"{name}: cancelled"))
+        self.runner.sig_idle.connect(lambda: self.sig_busy.emit(False))
+        self.study: Study | None = None
+        self.prepared = None
+        self.runs: dict[str, ModelRun] = {}
+        self.sensitivity = None
+        self.sweep = None
+        self.selection = np.zeros(0, dtype=int)
+        self.time_index = 0
+        self.flexion_positive = False
+        self._undo: list = []
+        self._redo: list = []
+        self.live_elastic = True
+        # Dragging w or a coefficient re-solves the elastic model; coalesce the events.
+        self._elastic_timer = QTimer(self)
+        self._elastic_timer.setSingleShot(True)
+        self._elastic_timer.setInterval(15)
+        self._elastic_timer.timeout.connect(lambda: self.run_models(["elastic"]))
+
+    # ----------------------------------------------------------------- loading
+    def load(self, study: Study):
+        """Prepare a study in a worker; ``sig_study_loaded`` when done."""
+        self.runner.cancel_all()
+        self.sig_busy.emit(True)
+        self.runner.start("load", lambda progress, cancel: (study, prepare(study)))
+
+    def load_path(self, path):
+        """Open a study file (.json) or a trial file with default settings."""
+        from solver.trials import TrialError
+
+        try:
+            study = (Study.load(path) if str(path).lower().endswith(".json")
+                     else Study.for_trial(path))
+        except TrialError as err:
+            self.sig_message.emit("error", str(err))
+            return
+        self.load(study)
+
+    def _set_loaded(self, study, prepared):
+        self.study, self.prepared = study, prepared
+        self.runs, self.sensitivity, self.sweep = {}, None, None
+        self.selection = np.zeros(0, dtype=int)
+        self.time_index = 0
+        self._undo.clear()
+        self._redo.clear()
+        self.sig_results_cleared.emit()
+        self.sig_study_loaded.emit()
+        for note in prepared.notes:
+            if note.startswith("warning"):
+                self.sig_message.emit("warning", note)
+
+    # --------------------------------------------------------------- settings
+    @property
+    def settings(self):
+        return self.study.settings if self.study else None
+
+    def models(self):
+        """Chosen model codes, in display order."""
+        chosen = set(self.settings["models"]) if self.study else set()
+        return [m for m in MODEL_ORDER if m in chosen]
+
+    def set_models(self, codes):
+        codes = [c for c in MODEL_ORDER if c in set(codes)]
+        if codes == self.models():
+            return
+        self.settings["models"] = codes
+        for code in list(self.runs):
+            if code not in codes:
+                del self.runs[code]
+        self.sig_settings_changed.emit("models")
+
+    def stiffness(self) -> StiffnessMatrix:
+        return self.study.stiffness()
+
+    def _push_undo(self):
+        self._undo.append(copy.deepcopy(self.settings["elastic"]))
+        self._redo.clear()
+
+    def set_stiffness(self, S: StiffnessMatrix, record=True):
+        """Replace the stiffness matrix (undoable); re-solves the elastic model if SPD."""
+        if record:
+            self._push_undo()
+        self.settings["elastic"]["stiffness"] = S.to_dict()
+        self.sig_settings_changed.emit("stiffness")
+        self._elastic_changed()
+
+    def set_stiffness_value(self, i, j, value):
+        """Edit one coefficient (and its mirror); provenance becomes "user"."""
+        self.set_stiffness(self.stiffness().with_value(i, j, float(value)))
+
+    def set_w(self, w, record=True):
+        if not (np.isfinite(w) and w >= 0):
+            raise ValueError("w must be a finite number >= 0")
+        if record:
+            self._push_undo()
+        self.settings["elastic"]["w"] = float(w)
+        self.sig_settings_changed.emit("elastic.w")
+        self._elastic_changed()
+
+    def set_U0(self, k, value, record=True):
+        if k == 0:
+            raise ValueError("the EF component of U0 is not used by the elastic model")
+        if not np.isfinite(value):
+            raise ValueError("U0 values must be finite numbers")
+        if record:
+            self._push_undo()
+        U0 = self.U0()
+        U0[k] = float(value)
+        self.settings["elastic"]["U0"] = [float(v) for v in U0]
+        self.sig_settings_changed.emit("elastic.U0")
+        self._elastic_changed()
+
+    def U0(self):
+        """The neutral pose in use (deg, mm), resolving "calibration"."""
+        U0 = self.settings["elastic"]["U0"]
+        if U0 == "calibration" and self.prepared is not None:
+            kin = self.prepared.model.kinematics
+            return kin.U(np.atleast_2d(self.prepared.x_calibration)).mean(axis=0)
+        return np.asarray(U0, float)
+
+    def undo(self):
+        if self._undo:
+            self._redo.append(copy.deepcopy(self.settings["elastic"]))
+            self.settings["elastic"] = self._undo.pop()
+            self.sig_settings_changed.emit("stiffness")
+            self._elastic_changed()
+
+    def redo(self):
+        if self._redo:
+            self._undo.append(copy.deepcopy(self.settings["elastic"]))
+            self.settings["elastic"] = self._redo.pop()
+            self.sig_settings_changed.emit("stiffness")
+            self._elastic_changed()
+
+    def set_flexion_positive(self, on):
+        self.flexion_positive = bool(on)
+        self.sig_settings_changed.emit("display")
+
+    def display_U(self, U):
+        """U as displayed: EF negated when the "flexion +" switch is on."""
+        U = np.array(U, float, copy=True)
+        if self.flexion_positive:
+            U[..., 0] *= -1.0
+        return U
+
+    def _elastic_changed(self):
+        if self.live_elastic and self.prepared is not None and "elastic" in self.models():
+            try:
+                self.stiffness().check_spd()
+            except StiffnessMatrixError as err:
+                self.sig_message.emit("warning", str(err))
+                return
+            self._elastic_timer.start()
+
+    # ------------------------------------------------------------------ solving
+    def run_models(self, codes=None):
+        """Solve the given (default: chosen) models, one task each."""
+        if self.prepared is None:
+            self.sig_message.emit("warning", "open a trial or study first")
+            return
+        codes = codes or self.models()
+        p, study = self.prepared, self.study
+        from solver.solve import SolverOptions, solve
+
+        opts = SolverOptions(**study.settings["solver"])
+        self.sig_busy.emit(True)
+        for code in codes:
+            try:
+                joint = joint_for(study, code, p.model.kinematics, p.x_calibration)
+            except (ValueError, StiffnessMatrixError) as err:
+                self.sig_message.emit("error", f"{MODEL_SHORT[code]}: {err}")
+                continue
+            warm = self.runs[code].result.x if (code == "elastic" and code in self.runs) \
+                else None
+
+            def task(progress, cancel, joint=joint, warm=warm):
+                res = solve(p.model, joint, p.markers, x0=warm, options=opts,
+                            progress=progress, cancel=cancel)
+                return joint, res
+
+            self.runner.start(f"solve:{code}", task)
+
+    def cancel(self):
+        """Stop every running task."""
+        self.runner.cancel_all()
+
+    def comparison(self):
+        """(U to compare with at the comparison times, what it is) or (None, "")."""
+        p = self.prepared
+        if p is None:
+            return None, ""
+        if p.U_reference is not None:
+            return p.U_reference, "reference"
+        base = self.settings["baseline"]
+        if base in self.runs:
+            return self.runs[base].U, f"model:{base}"
+        return None, f"model:{base}"
+
+    def _agree(self, run):
+        U_cmp, what = self.comparison()
+        if U_cmp is None or what == f"model:{run.code}":
+            run.agreement = run.summary = None
+        else:
+            run.agreement = agreement_table(run.U, U_cmp)
+            run.summary = r2016_summary(run.agreement)
+
+    # ------------------------------------------------------------- analyses
+    def run_sensitivity(self, runs=None, seed=None):
+        from solver.study.sensitivity import SensitivitySettings, run_sensitivity
+
+        if self.prepared is None:
+            return
+        p, study = self.prepared, self.study
+        cfg = study.settings["sensitivity"]
+        st = SensitivitySettings(runs=int(runs or cfg["runs"]), candidates=int(cfg["candidates"]),
+                                 spread=float(cfg["spread"]),
+                                 zero_spread=float(cfg["zero_spread"]),
+                                 seed=int(cfg["seed"] if seed is None else seed))
+        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        x_nom = self.runs["elastic"].result.x if "elastic" in self.runs else None
+        self.sig_busy.emit(True)
+        self.runner.start("sensitivity", lambda progress, cancel: run_sensitivity(
+            p.model, nominal, p.markers, st, x_nominal=x_nom, progress=progress, cancel=cancel))
+
+    def run_sweep(self, lo=None, hi=None, n=None):
+        from solver.study.w_sweep import log_range, sweep_w
+
+        if self.prepared is None:
+            return
+        p, study = self.prepared, self.study
+        cfg = study.settings["w_sweep"]
+        w = log_range(float(lo or cfg["lo"]), float(hi or cfg["hi"]), int(n or cfg["n"]))
+        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+
+        def task(progress, cancel):
+            res = sweep_w(p.model, nominal, p.markers, w, progress=progress, cancel=cancel)
+            if p.U_reference is not None:
+                res.agreement = [agreement_table(p.to_compare(res.U[k]), p.U_reference)
+                                 for k in range(len(res.w))]
+                res.summary = [r2016_summary(a) for a in res.agreement]
+            return res
+
+        self.sig_busy.emit(True)
+        self.runner.start("sweep", task)
+
+    # -------------------------------------------------------- linked views
+    def select_frames(self, frames):
+        """Highlight comparison frames everywhere (empty: clear)."""
+        self.selection = np.unique(np.asarray(frames, dtype=int).ravel())
+        self.sig_selection.emit(self.selection)
+
+    def set_time(self, index):
+        if self.prepared is None:
+            return
+        n = len(self.prepared.time_compare)
+        index = int(np.clip(index, 0, max(n - 1, 0)))
+        if index != self.time_index:
+            self.time_index = index
+            self.sig_time.emit(index)
+
+    def n_frames(self):
+        return 0 if self.prepared is None else len(self.prepared.time_compare)
+
+    # ---------------------------------------------------------- task results
+    def _on_done(self, name, result):
+        if name == "load":
+            study, prepared = result
+            self._set_loaded(study, prepared)
+            return
+        if name.startswith("solve:"):
+            code = name.split(":", 1)[1]
+            joint, res = result
+            run = ModelRun(code, joint.label, joint.dof_status, res,
+                           self.prepared.to_compare(res.U))
+            run.joint = joint
+            self.runs[code] = run
+            self._agree(run)
+            if self.prepared.U_reference is None and code == self.settings["baseline"]:
+                for other in self.runs.values():
+                    if other.code != code:
+                        self._agree(other)
+                        self.sig_result.emit(other.code)
+            self.sig_result.emit(code)
+            return
+        if name == "sensitivity":
+            self.sensitivity = result
+            self.sig_analysis.emit("sensitivity")
+        elif name == "sweep":
+            self.sweep = result
+            self.sig_analysis.emit("sweep")
+
+    def _on_failed(self, name, message):
+        self.sig_message.emit("error", f"{name}: {message}")
+
+    # -------------------------------------------------------------- helpers
+    @staticmethod
+    def dof_names():
+        return DOF_NAMES
+
+    @staticmethod
+    def known_models():
+        return [m for m in MODEL_ORDER if m in MODELS]

@@ -1,0 +1,157 @@
+"""Long work off the GUI thread: tasks on QThreadPool with progress and a working cancel.
+
+A task is a plain function ``fn(progress, cancel)`` (so it stays testable without Qt):
+``progress(fraction, message)`` reports, ``cancel()`` returns True once the user asked
+to stop (the solver checks it between iterations and raises ``SolveCancelled``).
+Results and errors come back to the GUI thread as signals. Starting a task under a
+name that is already running cancels the old one, and results of a superseded task
+are dropped (each start gets a new generation number).
+"""
+
+from __future__ import annotations
+
+import threading
+import traceback
+
+from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
+
+
+class _Signals(QObject):
+    sig_progress = Signal(str, float, str)
+    """(task name, fraction 0..1, message)"""
+    sig_done = Signal(str, int, object)
+    """(task name, generation, result)"""
+    sig_failed = Signal(str, int, str)
+    """(task name, generation, message for the user)"""
+    sig_cancelled = Signal(str, int)
+    """(task name, generation)"""
+
+
+class _Task(QRunnable):
+    def __init__(self, name, generation, fn, signals):
+        super().__init__()
+        self.name, self.generation, self.fn, self.signals = name, generation, fn, signals
+        self.stop = threading.Event()
+        self.setAutoDelete(True)
+
+    def run(self):
+        from solver.solve import SolveCancelled
+        from solver.trials import TrialError
+
+        def progress(fraction, message=""):
+            if not self.stop.is_set():
+                self.signals.sig_progress.emit(self.name, float(fraction), str(message))
+
+        try:
+            result = self.fn(progress, self.stop.is_set)
+        except SolveCancelled:
+            self.signals.sig_cancelled.emit(self.name, self.generation)
+            return
+        except (TrialError, ValueError) as err:  # bad input: the message is for the user
+            self.signals.sig_failed.emit(self.name, self.generation, str(err))
+            return
+        except Exception as err:  # noqa: BLE001 - never lose an error in a thread
+            self.signals.sig_failed.emit(
+                self.name, self.generation,
+                f"unexpected error: {err}\n\n{traceback.format_exc(limit=6)}")
+            return
+        if self.stop.is_set():
+            self.signals.sig_cancelled.emit(self.name, self.generation)
+        else:
+            self.signals.sig_done.emit(self.name, self.generation, result)
+
+
+class TaskRunner(QObject):
+    """Runs named tasks on a thread pool; the GUI connects to its signals.
+
+    Signals carry the task name; stale results (from a task that was restarted or
+    cancelled) are filtered out before they are emitted.
+    """
+
+    sig_progress = Signal(str, float, str)
+    """Progress of a running task: (name, fraction, message)."""
+    sig_done = Signal(str, object)
+    """A task finished: (name, result)."""
+    sig_failed = Signal(str, str)
+    """A task failed: (name, message)."""
+    sig_cancelled = Signal(str)
+    """A task stopped after a cancel: (name)."""
+    sig_idle = Signal()
+    """No task is running any more."""
+
+    def __init__(self, parent=None, max_threads=None):
+        super().__init__(parent)
+        self.pool = QThreadPool(self)
+        if max_threads:
+            self.pool.setMaxThreadCount(max_threads)
+        self._signals = _Signals()
+        self._signals.sig_progress.connect(self._on_progress)
+        self._signals.sig_done.connect(self._on_done)
+        self._signals.sig_failed.connect(self._on_failed)
+        self._signals.sig_cancelled.connect(self._on_cancelled)
+        self._tasks = {}  # name -> _Task (current generation)
+        self._generation = 0
+
+    # ---------------------------------------------------------------- control
+    def start(self, name, fn):
+        """Start ``fn(progress, cancel)`` as task ``name`` (cancelling a running one)."""
+        self.cancel(name)
+        self._generation += 1
+        task = _Task(name, self._generation, fn, self._signals)
+        self._tasks[name] = task
+        self.pool.start(task)
+        return self._generation
+
+    def cancel(self, name):
+        """Ask task ``name`` to stop; its result, if it still comes, is dropped."""
+        task = self._tasks.pop(name, None)
+        if task is not None:
+            task.stop.set()
+            self.sig_cancelled.emit(name)
+            self._check_idle()
+
+    def cancel_all(self):
+        for name in list(self._tasks):
+            self.cancel(name)
+
+    def running(self):
+        """Names of the tasks still running."""
+        return sorted(self._tasks)
+
+    def is_running(self, name=None):
+        return bool(self._tasks) if name is None else name in self._tasks
+
+    def wait(self, msecs=-1):
+        """Block until the pool is idle (tests and shutdown only)."""
+        return self.pool.waitForDone(msecs)
+
+    # ------------------------------------------------------------------ relay
+    def _current(self, name, generation):
+        task = self._tasks.get(name)
+        return task is not None and task.generation == generation
+
+    def _on_progress(self, name, fraction, message):
+        if name in self._tasks:
+            self.sig_progress.emit(name, fraction, message)
+
+    def _on_done(self, name, generation, result):
+        if self._current(name, generation):
+            del self._tasks[name]
+            self.sig_done.emit(name, result)
+            self._check_idle()
+
+    def _on_failed(self, name, generation, message):
+        if self._current(name, generation):
+            del self._tasks[name]
+            self.sig_failed.emit(name, message)
+            self._check_idle()
+
+    def _on_cancelled(self, name, generation):
+        if self._current(name, generation):
+            del self._tasks[name]
+            self.sig_cancelled.emit(name)
+            self._check_idle()
+
+    def _check_idle(self):
+        if not self._tasks:
+            self.sig_idle.emit()

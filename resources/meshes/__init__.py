@@ -1,0 +1,1 @@
+"""Bone meshes made by the project (app/panels/meshes.py), scaled to the segments."""

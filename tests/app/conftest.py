@@ -1,0 +1,56 @@
+"""Fixtures for GUI tests: the demo study loaded (and solved) in a StudyState."""
+
+import os
+
+import pytest
+
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = os.environ.get("VTK_DEFAULT_OPENGL_WINDOW",
+                                                         "vtkOSOpenGLRenderWindow")
+
+
+@pytest.fixture
+def demo_path():
+    from app.main import demo_study_path
+
+    return demo_study_path()
+
+
+@pytest.fixture
+def state(qtbot, demo_path):
+    """A StudyState with the demo study prepared (no model solved yet)."""
+    from app.state import StudyState
+
+    s = StudyState()
+    with qtbot.waitSignal(s.sig_study_loaded, timeout=60000):
+        s.load_path(demo_path)
+    yield s
+    s.cancel()
+    s.runner.wait(5000)
+
+
+@pytest.fixture
+def solved(qtbot, state):
+    """The demo study with every chosen model solved."""
+    pending = set(state.models())
+
+    def done(code):
+        pending.discard(code)
+
+    state.sig_result.connect(done)
+    state.run_models()
+    qtbot.waitUntil(lambda: not pending, timeout=120000)
+    return state
+
+
+@pytest.fixture
+def window(qtbot):
+    """The main window (panels built), not loaded."""
+    from app.main_window import MainWindow
+
+    w = MainWindow()
+    qtbot.addWidget(w)
+    w.show()
+    yield w
+    w.state.cancel()
+    w.state.runner.wait(5000)
