@@ -101,8 +101,25 @@ def bench_study(path=None):
             "sensitivity_goal_s": 10.0, "sensitivity_meets_goal": bool(t_sens < 10.0)}
 
 
+def bench_gui():
+    """GUI timings from ``python -m app.bench_gui`` in a fresh, headless process."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    if not env.get("DISPLAY"):
+        env.setdefault("QT_QPA_PLATFORM", "offscreen")
+    proc = subprocess.run([sys.executable, "-m", "app.bench_gui"], capture_output=True,
+                          text=True, env=env, timeout=600)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        return {"skipped": f"GUI bench failed: {proc.stderr.strip()[-300:]}"}
+    return json.loads(lines[-1])
+
+
 def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frames=50,
-              repeats=5, study=True):
+              repeats=5, study=True, gui=True):
     """Run the benchmark and print a table (or one JSON object)."""
     models = list(models or MODELS)
     rows = []
@@ -133,6 +150,19 @@ def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frame
                     f"{st['sensitivity_s']:.2f} s (goal < 10 s, "
                     f"{'ok' if st['sensitivity_meets_goal'] else 'MISSES GOAL'}; converged "
                     f"{100 * st['sensitivity_converged_share']:.1f}%)")
+    if gui:
+        g = bench_gui()
+        result["gui"] = g
+        if not as_json:
+            if "skipped" in g:
+                out(f"GUI bench skipped: {g['skipped']}")
+            else:
+                out(f"GUI: start to demo loaded {g['start_to_demo_loaded_s']:.2f} s (goal < 3 s); "
+                    f"elastic re-solve + redraw after a w change "
+                    f"{g['elastic_resolve_redraw_ms']:.0f} ms (goal < 150 ms); Cancel to idle "
+                    f"during a sensitivity run {g['cancel_to_gui_idle_s'] * 1e3:.0f} ms (GUI), "
+                    f"{g['cancel_to_worker_stopped_s'] * 1e3:.0f} ms (worker stopped; goal "
+                    "< 0.5 s)")
     if as_json:
         out(json.dumps(result, indent=1))
     return result

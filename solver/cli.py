@@ -25,6 +25,7 @@ def _parser():
     b.add_argument("--repeats", type=int, default=5, help="batched solves (median is kept)")
     b.add_argument("--no-study", action="store_true",
                    help="skip the study and sensitivity lines (real trial)")
+    b.add_argument("--no-gui", action="store_true", help="skip the GUI timings")
     i = sub.add_parser("inspect", help="print what a trial file contains")
     i.add_argument("file", help="C3D, ISB STA (.mat/.xml), TRC, or reference-pose CSV")
     i.add_argument("--json", action="store_true", help="print one JSON object")
@@ -53,7 +54,7 @@ def _parser():
         r.add_argument("--runs", type=int, default=None, help="sensitivity runs (default 511)")
         r.add_argument("--seed", type=int, default=None, help="sensitivity seed")
         r.add_argument("--candidates", type=int, default=None,
-                       help="Latin hypercube candidates (default 1.6e6)")
+                       help="Latin hypercube candidates (default 1e5; R2016 drew 1.6e6)")
         r.add_argument("--w-range", nargs=3, type=float, metavar=("LO", "HI", "N"),
                        help="w sweep: log range and number of values")
     d = sub.add_parser("demo", help="regenerate the bundled demo study")
@@ -247,7 +248,7 @@ def main(argv=None):
             return 2
         run_bench(models, as_json=args.json, frames=args.frames,
                   baseline_frames=min(args.baseline_frames, args.frames), repeats=args.repeats,
-                  study=not args.no_study)
+                  study=not args.no_study, gui=not args.no_gui)
         return 0
     if args.command == "inspect":
         return _inspect(args)

@@ -10,8 +10,8 @@ from solver.cli import main
 
 
 def test_bench_json_is_one_object_with_side_by_side_numbers(capsys):
-    assert main(["bench", "--json", "--no-study", "--models", "none,hinge", "--frames", "40",
-                 "--baseline-frames", "3", "--repeats", "1"]) == 0
+    assert main(["bench", "--json", "--no-study", "--no-gui", "--models", "none,hinge",
+                 "--frames", "40", "--baseline-frames", "3", "--repeats", "1"]) == 0
     out = json.loads(capsys.readouterr().out)
     rows = {r["model"]: r for r in out["solver"]}
     assert set(rows) == {"none", "hinge"}

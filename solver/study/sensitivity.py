@@ -15,6 +15,11 @@ defining it; the project reads it as a standard deviation of 50 times |nominal|
 gets the absolute standard deviation ``spread * zero_spread * sqrt(S_ii S_jj)``
 (``zero_spread = 0.1``: one tenth of a unit correlation). Both are parameters.
 
+Candidates. R2016 drew 1.6e6 candidates; the default here is 1e5 (0.15 s instead of
+2.3 s to draw, and a design that cannot delay a cancel by seconds): with the
+project's spread about 15% of candidates are SPD, so the 511 kept matrices come from
+the first ~3,500 either way. Set ``candidates = 1_600_000`` for the published size.
+
 All runs go through the solver in one batched call (warm-started from the nominal
 solution), chunked by the solver for memory and for the cancel check.
 """
@@ -41,7 +46,7 @@ class SensitivitySettings:
     """Settings of the sensitivity analysis (defaults: R2016 with the project's reading)."""
 
     runs: int = 511
-    candidates: int = 1_600_000
+    candidates: int = 100_000
     spread: float = 50.0
     zero_spread: float = 0.1
     seed: int = 0
@@ -76,7 +81,8 @@ def coefficient_sd(S: StiffnessMatrix, spread, zero_spread):
     return sd
 
 
-def sample_stiffness(S: StiffnessMatrix, settings: SensitivitySettings, chunk=20000):
+def sample_stiffness(S: StiffnessMatrix, settings: SensitivitySettings, chunk=20000,
+                     cancel=None):
     """Draw the SPD stiffness matrices of the analysis (seeded, reproducible)."""
     settings.check()
     S.check_spd()
@@ -90,6 +96,10 @@ def sample_stiffness(S: StiffnessMatrix, settings: SensitivitySettings, chunk=20
     kept, examined = [], 0
     n_found = 0
     for start in range(0, settings.candidates, chunk):
+        if cancel is not None and cancel():
+            from ..solve import SolveCancelled
+
+            raise SolveCancelled("sensitivity cancelled")
         u = design[start:start + chunk]
         p = lo + u * (1.0 - lo)
         x = nominal + sd * norm.ppf(np.clip(p, 1e-16, 1 - 1e-16))
@@ -170,7 +180,7 @@ def run_sensitivity(mb, nominal: Elastic, markers, settings=None, x_nominal=None
     settings = settings or SensitivitySettings()
     S = nominal.stiffness if isinstance(nominal.stiffness, StiffnessMatrix) else \
         StiffnessMatrix(nominal.S[0])
-    sample = sample_stiffness(S, settings)
+    sample = sample_stiffness(S, settings, cancel=cancel)
     base = solve(mb, nominal, markers, options=options, cancel=cancel)
     x0 = base.x if x_nominal is None else x_nominal
     batch = Elastic(stiffness=sample.matrices, w=nominal.w[0], U0=nominal.U0[0])

@@ -22,7 +22,7 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
                                               # calibration pose (default for ISB trials)
       "parallel": {"scale": 1.0, "calibration": "study"},  # or "extension": lengths
                                               # measured with the frames coinciding (U = 0)
-      "sensitivity": {"enabled": false, "runs": 511, "candidates": 1600000,
+      "sensitivity": {"enabled": false, "runs": 511, "candidates": 100000,
                       "spread": 50.0, "zero_spread": 0.1, "seed": 0},
       "w_sweep": {"enabled": false, "lo": 1e-11, "hi": 1e-5, "n": 13},
       "solver": {"max_iterations": 60, "step_tolerance": 1e-10,
@@ -64,7 +64,7 @@ def default_settings():
         "elastic": {"stiffness": StiffnessMatrix.r2016().to_dict(), "w": r2016_weight(),
                     "U0": [float(v) for v in r2016_neutral_pose()]},
         "parallel": {"scale": 1.0, "calibration": "study"},
-        "sensitivity": {"enabled": False, "runs": 511, "candidates": 1_600_000,
+        "sensitivity": {"enabled": False, "runs": 511, "candidates": 100_000,
                         "spread": 50.0, "zero_spread": 0.1, "seed": 0},
         "w_sweep": {"enabled": False, "lo": 1e-11, "hi": 1e-5, "n": 13},
         "solver": {"max_iterations": 60, "step_tolerance": 1e-10,
