@@ -57,6 +57,12 @@ def _parser():
                        help="Latin hypercube candidates (default 1e5; R2016 drew 1.6e6)")
         r.add_argument("--w-range", nargs=3, type=float, metavar=("LO", "HI", "N"),
                        help="w sweep: log range and number of values")
+    rp = sub.add_parser("report", help="write a PDF or HTML report of a study")
+    rp.add_argument("study", help="study file (.json) or a trial file (ISB .mat/.xml)")
+    rp.add_argument("-o", "--output", required=True, help="FILE.pdf or FILE.html")
+    rp.add_argument("--results", default=None,
+                    help="results folder of kneemko run (default kneemko_results/<name>; "
+                         "run when missing)")
     d = sub.add_parser("demo", help="regenerate the bundled demo study")
     d.add_argument("--out", required=True, help="output folder")
     return p
@@ -208,6 +214,38 @@ def _run(args):
     return 0
 
 
+def _report(args):
+    """``kneemko report``: from the results folder, running the study only if missing."""
+    import os
+
+    from .study.results import write_results
+    from .study.run import run_study
+    from .study.study_file import Study
+    from .trials import TrialError
+
+    try:
+        if not args.output.lower().endswith((".pdf", ".html")):
+            raise TrialError(args.output, "-o", "the report must end in .pdf or .html")
+        study = (Study.load(args.study) if args.study.lower().endswith(".json")
+                 else Study.for_trial(args.study))
+        name = study.settings["name"] or os.path.splitext(os.path.basename(args.study))[0]
+        folder = args.results or os.path.join(os.getcwd(), "kneemko_results", name)
+        if not os.path.exists(os.path.join(folder, "statistics.json")):
+            bar = _ProgressBar()
+            try:
+                write_results(run_study(study, progress=bar), folder)
+            finally:
+                bar.close()
+        from app.report import write_report
+
+        path = write_report(folder, args.output)
+    except (TrialError, ValueError) as err:
+        print(f"kneemko report: {err}", file=sys.stderr)
+        return 1
+    print(f"report written to {path}")
+    return 0
+
+
 def _json_default(o):
     import numpy as np
 
@@ -216,7 +254,7 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-SUBCOMMANDS = ("bench", "inspect", "run", "sensitivity", "sweep-w", "demo")
+SUBCOMMANDS = ("bench", "inspect", "run", "sensitivity", "sweep-w", "report", "demo")
 
 
 def main(argv=None):
@@ -254,6 +292,8 @@ def main(argv=None):
         return _inspect(args)
     if args.command in ("run", "sensitivity", "sweep-w"):
         return _run(args)
+    if args.command == "report":
+        return _report(args)
     if args.command == "demo":
         from .synthetic.demo import demo_main
 

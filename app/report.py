@@ -1,0 +1,367 @@
+"""Reports: what a study shows, as a PDF (Qt's own PDF writer) or a single HTML page.
+
+The report is made from a results folder of ``kneemko run`` (``solver.study.results``),
+so the command and the GUI's Export produce the same document. Figures are drawn with
+pyqtgraph into offscreen widgets and embedded as PNG images; the PDF is a
+``QTextDocument`` printed by ``QPdfWriter`` (no browser involved). Files are written
+atomically (temporary file, then rename).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import os
+import tempfile
+
+import numpy as np
+
+from solver import __version__
+from solver.kinematics import DOF_NAMES, DOF_UNITS
+
+MODEL_COLOURS = {"none": (120, 120, 120), "spherical": (31, 119, 180), "hinge": (255, 127, 14),
+                 "parallel": (44, 160, 44), "parallel_soft": (148, 103, 189),
+                 "coupling": (214, 39, 40), "elastic": (23, 190, 207)}
+MODEL_LABELS = {"none": "None", "spherical": "Spherical", "hinge": "Hinge",
+                "parallel": "Parallel (R2016)", "parallel_soft": "Parallel (R2017)",
+                "coupling": "Coupling", "elastic": "Elastic"}
+
+
+def _ensure_app():
+    from app.main import headless_environment
+
+    headless_environment()
+    from PySide6.QtWidgets import QApplication
+
+    return QApplication.instance() or QApplication(["kneemko-report"])
+
+
+def _grab(widget):
+    """Render an offscreen widget to a QImage."""
+    from PySide6.QtWidgets import QApplication
+
+    widget.show()
+    QApplication.processEvents()
+    img = widget.grab().toImage()
+    widget.hide()
+    widget.deleteLater()
+    return img
+
+
+def _layout(width, height):
+    import pyqtgraph as pg
+
+    pg.setConfigOptions(antialias=True, background="w", foreground="k")
+    w = pg.GraphicsLayoutWidget()
+    w.resize(width, height)
+    return w
+
+
+# ------------------------------------------------------------------- figures
+def figure_bland_altman(res):
+    """Grid of DoFs x models: difference against the compared value, bias and limits."""
+    import pyqtgraph as pg
+
+    models = [m for m in res["settings"]["models"] if m in res["statistics"]["statistics"]]
+    if not models:
+        return None
+    ref_t, ref = res["reference"] if res["reference"] is not None else (None, None)
+    if ref is None:
+        base = res["settings"]["compared_with"].split(":", 1)[-1]
+        ref = res["comparison"][base][1]
+    w = _layout(260 * len(models) + 60, 190 * 6 + 40)
+    for r, dof in enumerate(DOF_NAMES):
+        for c, code in enumerate(models):
+            p = w.addPlot(row=r, col=c)
+            est = res["comparison"][code][1][:, r]
+            ok = np.isfinite(est) & np.isfinite(ref[:, r])
+            p.plot(ref[ok, r], est[ok] - ref[ok, r], pen=None, symbol="o", symbolSize=4,
+                   symbolBrush=pg.mkBrush(*MODEL_COLOURS[code], 160), symbolPen=None)
+            st = res["statistics"]["statistics"][code][dof]
+            for v, style in ((st["bias"], pg.QtCore.Qt.SolidLine),
+                             (st["loa_low"], pg.QtCore.Qt.DashLine),
+                             (st["loa_high"], pg.QtCore.Qt.DashLine)):
+                if v is not None and np.isfinite(v):
+                    p.addLine(y=v, pen=pg.mkPen((0, 0, 0), width=1, style=style))
+            if r == 0:
+                p.setTitle(MODEL_LABELS.get(code, code), size="9pt")
+            if c == 0:
+                p.setLabel("left", f"{dof} diff ({DOF_UNITS[r]})")
+            if r == 5:
+                p.setLabel("bottom", "compared value")
+    return _grab(w)
+
+
+def figure_kinematics(res):
+    """The six DoFs over time: reference (black) and every model."""
+    import pyqtgraph as pg
+
+    w = _layout(900, 6 * 170 + 60)
+    models = res["settings"]["models"]
+    for r, dof in enumerate(DOF_NAMES):
+        p = w.addPlot(row=r, col=0)
+        p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
+        if r == 0:
+            p.addLegend(offset=(10, 5), labelTextSize="8pt")
+        if res["reference"] is not None:
+            t, U = res["reference"]
+            p.plot(t, U[:, r], pen=pg.mkPen("k", width=2), name="reference", connect="finite")
+        for code in models:
+            t, U = res["comparison"][code]
+            p.plot(t, U[:, r], pen=pg.mkPen(MODEL_COLOURS.get(code, (0, 0, 0)), width=1.5),
+                   name=MODEL_LABELS.get(code, code), connect="finite")
+        if r == 5:
+            p.setLabel("bottom", "time (s)")
+    return _grab(w)
+
+
+def figure_sensitivity(res):
+    """Corridors of the sensitivity analysis (mean +-1 and +-1.96 sd, nominal)."""
+    import pyqtgraph as pg
+
+    if "sensitivity_corridors" not in res:
+        return None
+    head, a = res["sensitivity_corridors"]
+    col = {h: k for k, h in enumerate(head)}
+    frame = a[:, 0]
+    w = _layout(900, 6 * 160 + 40)
+    for r, dof in enumerate(DOF_NAMES):
+        p = w.addPlot(row=r, col=0)
+        p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
+        c2a = p.plot(frame, a[:, col[f"{dof}_mean-1.96sd"]], pen=None)
+        c2b = p.plot(frame, a[:, col[f"{dof}_mean+1.96sd"]], pen=None)
+        p.addItem(pg.FillBetweenItem(c2a, c2b, brush=pg.mkBrush(23, 190, 207, 50)))
+        c1a = p.plot(frame, a[:, col[f"{dof}_mean-sd"]], pen=None)
+        c1b = p.plot(frame, a[:, col[f"{dof}_mean+sd"]], pen=None)
+        p.addItem(pg.FillBetweenItem(c1a, c1b, brush=pg.mkBrush(23, 190, 207, 110)))
+        p.plot(frame, a[:, col[f"{dof}_mean"]], pen=pg.mkPen((0, 90, 110), width=2))
+        p.plot(frame, a[:, col[f"{dof}_nominal"]], pen=pg.mkPen("k", width=1,
+                                                                 style=pg.QtCore.Qt.DashLine))
+        if r == 5:
+            p.setLabel("bottom", "frame")
+    return _grab(w)
+
+
+def figure_sweep(res):
+    """Marker residual, deformation energy and RMSE against w."""
+    import pyqtgraph as pg
+
+    if "w_sweep" not in res:
+        return None
+    head, a = res["w_sweep"]
+    col = {h: k for k, h in enumerate(head)}
+    lw = np.log10(a[:, col["w"]])
+    w = _layout(900, 3 * 220 + 40)
+    p = w.addPlot(row=0, col=0)
+    p.plot(lw, a[:, col["rms_mm"]], pen=pg.mkPen("k", width=2), symbol="o", symbolSize=5)
+    p.setLabel("left", "marker RMS (mm)")
+    p = w.addPlot(row=1, col=0)
+    p.plot(lw, a[:, col["energy"]], pen=pg.mkPen("k", width=2), symbol="o", symbolSize=5)
+    p.setLabel("left", "energy")
+    p = w.addPlot(row=2, col=0)
+    p.addLegend(labelTextSize="8pt")
+    for k, dof in enumerate(DOF_NAMES):
+        y = a[:, col[f"rmse_{dof}"]]
+        if np.isfinite(y).any():
+            p.plot(lw, y, pen=pg.mkPen(pg.intColor(k, 6), width=2), name=dof)
+    p.setLabel("left", "RMSE vs reference")
+    p.setLabel("bottom", "log10 w")
+    return _grab(w)
+
+
+# ---------------------------------------------------------------------- text
+def _fmt(v, digits=2):
+    if v is None or v == "not available":
+        return "n.a."
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return html.escape(str(v))
+    return "nan" if not np.isfinite(f) else f"{f:.{digits}f}"
+
+
+def _table(header, rows):
+    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in header)
+    body = "".join("<tr>" + "".join(f"<td>{x}</td>" for x in row) + "</tr>" for row in rows)
+    return f"<table border='1' cellspacing='0' cellpadding='3'><tr>{h}</tr>{body}</table>"
+
+
+def report_html(res, image_src, image_width=640):
+    """The report as HTML; ``image_src(name)`` gives each figure's src (or None)."""
+    s = res["settings"]
+    st = s["settings"]
+    trial = res["trial"]
+    out = ["<html><head><meta charset='utf-8'><title>KneeMKO report</title>",
+           "<style>body{font-family:sans-serif;font-size:10pt} h1{font-size:16pt}"
+           " h2{font-size:13pt} table{border-collapse:collapse;font-size:8pt}"
+           " th{background:#eee}</style></head><body>"]
+    out.append(f"<h1>KneeMKO report: {html.escape(str(s.get('name') or ''))}</h1>")
+    out.append(f"<p>KneeMKO {html.escape(s.get('version', __version__))}; study run "
+               f"{html.escape(s.get('date', ''))}. Kinematics: {html.escape(s['convention'])}."
+               "</p>")
+    out.append("<h2>Trial</h2>")
+    rows = [["file", html.escape(str(trial.get("file")))],
+            ["format", html.escape(str(trial.get("format")))],
+            ["frames / rate", f"{trial.get('frames')} / {trial.get('rate_hz')} Hz"],
+            ["knee side", trial.get("side")], ["task / lab", html.escape(
+                f"{trial.get('task') or '-'} / {trial.get('lab') or '-'}")],
+            ["units", html.escape(str(trial.get("units")))],
+            ["thigh markers", html.escape(", ".join(trial["markers_per_segment"]["thigh"]))],
+            ["shank markers", html.escape(", ".join(trial["markers_per_segment"]["shank"]))]]
+    ref = trial.get("reference")
+    rows.append(["reference", "none" if not ref else html.escape(
+        f"{ref['frames']} frames at {ref['rate_hz']} Hz ({ref['source']})")])
+    for c in trial.get("conditioning", []):
+        rows.append(["conditioning", html.escape(c)])
+    out.append(_table(["", ""], rows))
+    if trial.get("acknowledgement"):
+        out.append(f"<p><b>Data acknowledgement:</b> {html.escape(trial['acknowledgement'])}</p>")
+    for note in s.get("notes", []):
+        out.append(f"<p><i>{html.escape(note)}</i></p>")
+    # Models and parameters.
+    out.append("<h2>Models and parameters</h2>")
+    out.append(f"<p>Models: {', '.join(MODEL_LABELS.get(m, m) for m in s['models'])}. "
+               f"Compared with: {html.escape(s['compared_with'])}.</p>")
+    el = st["elastic"]
+    S = el["stiffness"]
+    prov_mark = {"published": "", "assumed": " (assumed)", "user": " (user)"}
+    rows = []
+    for i in range(6):
+        row = [DOF_NAMES[i]]
+        for j in range(6):
+            a, b = min(i, j), max(i, j)
+            v = S["upper_triangle"][a][b - a]
+            p = S.get("provenance_upper_triangle", [[""] * 6] * 6)[a][b - a]
+            row.append(f"{v:g}{prov_mark.get(p, '')}")
+        rows.append(row)
+    out.append(f"<p>Stiffness matrix <b>{html.escape(S.get('name', ''))}</b> (U order; "
+               "coefficients marked <i>assumed</i> are the project's assumption, not "
+               "published; EF is not penalised):</p>")
+    out.append(_table([""] + list(DOF_NAMES), rows))
+    U0 = el["U0"]
+    U0_text = ("U of the calibration pose" if U0 == "calibration" else
+               ", ".join(f"{n} {float(v):g}" for n, v in zip(DOF_NAMES, U0)))
+    out.append(f"<p>w = {float(el['w']):g}; U0 = {html.escape(U0_text)} (deg, mm; the EF "
+               "value is never used). Parallel mechanism scale "
+               f"{st['parallel']['scale']}, calibration: {st['parallel']['calibration']}.</p>")
+    # Statistics.
+    out.append("<h2>Agreement statistics</h2>")
+    out.append("<p>Difference = estimate - compared value; bias, sd, limits of agreement "
+               "(bias +- 1.96 sd), RMSE; r2 = squared Pearson correlation (n.a. when the "
+               "estimate is constant).</p>")
+    stats = res["statistics"]["statistics"]
+    for code, per in stats.items():
+        rows = [[dof, per[dof]["unit"], per[dof]["n"], per[dof]["left_out"],
+                 _fmt(per[dof]["bias"]), _fmt(per[dof]["sd"]),
+                 f"[{_fmt(per[dof]['loa_low'])}, {_fmt(per[dof]['loa_high'])}]",
+                 _fmt(per[dof]["rmse"]), _fmt(per[dof]["r2"]), per[dof]["dof_status"]]
+                for dof in DOF_NAMES]
+        out.append(f"<p><b>{html.escape(MODEL_LABELS.get(code, code))}</b></p>")
+        out.append(_table(["DoF", "unit", "n", "left out", "bias", "sd", "LoA", "RMSE", "r2",
+                           "status"], rows))
+    summ = res["summary"]["summary"]
+    if summ:
+        rows = [[MODEL_LABELS.get(c, c), _fmt(v["rotations"]["mean_abs_bias"]),
+                 _fmt(v["rotations"]["mean_sd"]), _fmt(v["rotations"]["mean_rmse"]),
+                 _fmt(v["displacements"]["mean_abs_bias"]), _fmt(v["displacements"]["mean_sd"]),
+                 _fmt(v["displacements"]["mean_rmse"])] for c, v in summ.items()]
+        out.append("<p><b>R2016-style summary</b> (means over the three rotations, deg, and "
+                   "the three displacements, mm)</p>")
+        out.append(_table(["model", "|bias| rot", "sd rot", "RMSE rot", "|bias| disp",
+                           "sd disp", "RMSE disp"], rows))
+    for name, title in (("bland_altman", "Bland-Altman grid"), ("kinematics", "Kinematics"),
+                        ("sensitivity", "Sensitivity analysis of the stiffness coefficients"),
+                        ("sweep", "w sweep")):
+        src = image_src(name)
+        if src:
+            out.append(f"<h2 style='page-break-before: always'>{title}</h2>")
+            out.append(f"<p><img src='{src}' width='{image_width}'></p>")
+    out.append("<h2>Solver diagnostics</h2>")
+    rows = []
+    for code, d in res["diagnostics"].items():
+        bad = [x for x in d["not_solved"]]
+        reasons = {}
+        for x in bad:
+            reasons[x["reason"]] = reasons.get(x["reason"], 0) + 1
+        rows.append([MODEL_LABELS.get(code, code), f"{d['converged']}/{d['frames']}",
+                     _fmt(d["mean_iterations"]), _fmt(d["mean_rms_mm"]),
+                     html.escape("; ".join(f"{k}: {v}" for k, v in reasons.items()) or "-")])
+    out.append(_table(["model", "converged", "mean iterations", "mean marker RMS (mm)",
+                       "frames not solved"], rows))
+    out.append(f"<p>Generated by KneeMKO {html.escape(__version__)}.</p></body></html>")
+    return "\n".join(out)
+
+
+def _figures(res):
+    return {"bland_altman": figure_bland_altman(res), "kinematics": figure_kinematics(res),
+            "sensitivity": figure_sensitivity(res), "sweep": figure_sweep(res)}
+
+
+def _atomic(path, write):
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.splitext(path)[1])
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_report(results_folder, out_path):
+    """Write a PDF or HTML report (by extension) from a results folder; returns the path."""
+    from solver.study.results import read_results
+
+    _ensure_app()
+    res = read_results(results_folder)
+    figs = {k: v for k, v in _figures(res).items() if v is not None}
+    ext = os.path.splitext(out_path)[1].lower()
+    if ext == ".html":
+        from PySide6.QtCore import QBuffer, QByteArray, QIODevice
+
+        def data_uri(name):
+            img = figs.get(name)
+            if img is None:
+                return None
+            ba = QByteArray()
+            buf = QBuffer(ba)
+            buf.open(QIODevice.WriteOnly)
+            img.save(buf, "PNG")
+            return "data:image/png;base64," + base64.b64encode(bytes(ba)).decode()
+
+        text = report_html(res, data_uri)
+
+        def write(tmp):
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(text)
+    elif ext == ".pdf":
+        from PySide6.QtCore import QMarginsF, QSizeF, QUrl
+        from PySide6.QtGui import QPageLayout, QPageSize, QPdfWriter, QTextDocument
+
+        doc = QTextDocument()
+        for name, img in figs.items():
+            doc.addResource(QTextDocument.ImageResource, QUrl(f"fig://{name}"), img)
+        doc.setHtml(report_html(res, lambda n: f"fig://{n}" if n in figs else None,
+                                image_width=1000))
+
+        def write(tmp):
+            pdf = QPdfWriter(tmp)
+            pdf.setPageLayout(QPageLayout(QPageSize(QPageSize.A4), QPageLayout.Portrait,
+                                          QMarginsF(15, 15, 15, 15), QPageLayout.Millimeter))
+            pdf.setResolution(150)
+            pdf.setTitle(f"KneeMKO report: {res['settings'].get('name', '')}")
+            pdf.setCreator(f"KneeMKO {__version__}")
+            rect = pdf.pageLayout().paintRectPixels(pdf.resolution())
+            doc.setPageSize(QSizeF(rect.width(), rect.height()))
+            doc.print_(pdf)
+    else:
+        from solver.trials import TrialError
+
+        raise TrialError(out_path, "", "the report must end in .pdf or .html")
+    _atomic(out_path, write)
+    return out_path
