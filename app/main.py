@@ -33,6 +33,8 @@ def _parser():
     p.add_argument("--screenshot", metavar="PNG", help="save a screenshot of the window and exit")
     p.add_argument("--run", action="store_true", help="with --screenshot: run all models first")
     p.add_argument("--timeout", type=float, default=300.0, help="with --screenshot: seconds")
+    p.add_argument("--recover", choices=("ask", "yes", "no"), default="ask",
+                   help="after a crash: recover the unsaved study (default: ask)")
     return p
 
 
@@ -53,11 +55,46 @@ def run_gui(argv):
     if not os.path.exists(path):
         print(f"kneemko: {path}: file not found", file=sys.stderr)
         return 1
+    recovered = None if args.screenshot else _recovery(win, args.recover)
+    win.autosave.start()
+    win.restore_layout()
     win.show()
     if not args.screenshot:
-        win.open_path(path)
+        if recovered is not None:
+            win.autosave.source = recovered.path or None
+            win.state.load(recovered)
+        else:
+            win.open_path(path)
         return app.exec()
     return _screenshot(app, win, path, args.screenshot, args.run, args.timeout, QTimer)
+
+
+def _recovery(win, mode):
+    """The study to recover after a crash, if there is one and the user agrees."""
+    from PySide6.QtWidgets import QMessageBox
+
+    doc = win.autosave.pending_recovery()
+    if doc is None or mode == "no":
+        if doc is not None:
+            win.autosave.discard()
+        return None
+    if mode == "ask":
+        import time
+
+        when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(doc.get("saved", 0)))
+        answer = QMessageBox.question(
+            win, "KneeMKO", f"KneeMKO did not close properly. Recover the study you were "
+            f"working on (autosaved {when})?", QMessageBox.Yes | QMessageBox.No)
+        if answer != QMessageBox.Yes:
+            win.autosave.discard()
+            return None
+    try:
+        study = win.autosave.recovered_study(doc)
+    except Exception as err:  # noqa: BLE001 - a bad autosave must not stop the start
+        print(f"kneemko: could not recover the autosaved study ({err})", file=sys.stderr)
+        return None
+    print("kneemko: recovered the autosaved study", file=sys.stderr)
+    return study
 
 
 def _screenshot(app, win, path, png, run, timeout, QTimer):

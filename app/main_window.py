@@ -59,9 +59,14 @@ def _make_panel(key, state, parent):
 class MainWindow(QMainWindow):
     """KneeMKO's main window."""
 
-    def __init__(self, state: StudyState | None = None):
+    def __init__(self, state: StudyState | None = None, session_folder=None):
         super().__init__()
         self.state = state or StudyState(self)
+        from .session import Autosave
+
+        self.autosave = Autosave(self.state, session_folder, parent=self)
+        #: Asked for a file a study names but that moved: (setting, path) -> new path/None.
+        self.locate_file = self._locate_dialog
         self.setWindowTitle("KneeMKO")
         self.resize(1600, 1000)
         self.setAcceptDrops(True)
@@ -122,6 +127,11 @@ class MainWindow(QMainWindow):
         self.addToolBar(tb)
         self.act_open = QAction("Open…", self, shortcut=QKeySequence.Open,
                                 triggered=self.open_dialog)
+        self.act_save = QAction("Save study", self, shortcut=QKeySequence.Save,
+                                triggered=self.save_study)
+        self.act_save_as = QAction("Save study as…", self, shortcut=QKeySequence.SaveAs,
+                                   triggered=lambda: self.save_study(ask=True))
+        self.act_export = QAction("Export report…", self, triggered=self.export_report)
         self.act_run = QAction("Run", self, shortcut="Ctrl+R", triggered=self.run)
         self.act_cancel = QAction("Cancel", self, shortcut="Esc", triggered=self.state.cancel)
         self.act_cancel.setEnabled(False)
@@ -148,6 +158,9 @@ class MainWindow(QMainWindow):
         self.addAction(self.act_redo)
         menu = self.menuBar().addMenu("&File")
         menu.addAction(self.act_open)
+        menu.addAction(self.act_save)
+        menu.addAction(self.act_save_as)
+        menu.addAction(self.act_export)
         menu.addSeparator()
         menu.addAction(QAction("Quit", self, shortcut=QKeySequence.Quit, triggered=self.close))
         edit = self.menuBar().addMenu("&Edit")
@@ -184,14 +197,122 @@ class MainWindow(QMainWindow):
         bar.addPermanentWidget(box)
 
     # ----------------------------------------------------------------- actions
+    def _settings(self):
+        from PySide6.QtCore import QSettings
+
+        return QSettings("KneeMKO", "KneeMKO")
+
+    def _last_folder(self):
+        return str(self._settings().value("last_folder", ""))
+
     def open_dialog(self):
-        path, _ = QFileDialog.getOpenFileName(self, "Open a study or a trial", "", FILE_FILTER)
+        path, _ = QFileDialog.getOpenFileName(self, "Open a study or a trial",
+                                              self._last_folder(), FILE_FILTER)
         if path:
             self.open_path(path)
 
     def open_path(self, path):
+        """Open a study (asking for files that moved) or a trial file."""
+        import os
+
+        from solver.study.study_file import Study
+        from solver.trials import TrialError
+
+        from .session import missing_files, relocate
+
+        self._settings().setValue("last_folder", os.path.dirname(os.path.abspath(path)))
         self.message.setText(f"Loading {path}…")
-        self.state.load_path(path)
+        if str(path).lower().endswith(".json"):
+            try:
+                study = Study.load(path)
+            except TrialError as err:
+                self._show_message("error", str(err))
+                return
+            for key, missing in missing_files(study):
+                new = self.locate_file(key, missing)
+                if not new:
+                    self._show_message("error", f"{path}: the {key} file {missing} is missing "
+                                                "(it may have moved); the study was not opened")
+                    return
+                relocate(study, key, new)
+            self.autosave.source = os.path.abspath(path)
+            self.state.load(study)
+        else:
+            self.state.load_path(path)
+        try:
+            from .recent import add_recent
+
+            add_recent(path)
+        except Exception:  # noqa: BLE001 - recent files are a convenience
+            pass
+
+    def _locate_dialog(self, key, missing):
+        import os
+
+        box = QMessageBox(QMessageBox.Question, "KneeMKO",
+                          f"The study's {key} file is missing:\n{missing}\n\nIt may have "
+                          "moved. Locate it?", QMessageBox.Open | QMessageBox.Cancel, self)
+        if box.exec() != QMessageBox.Open:
+            return None
+        new, _ = QFileDialog.getOpenFileName(self, f"Locate {os.path.basename(missing)}",
+                                             os.path.dirname(missing))
+        return new or None
+
+    def save_study(self, ask=False, path=None):
+        """Save the study (the same file ``kneemko run`` reads; paths relative to it)."""
+        import os
+
+        s = self.state
+        if s.study is None:
+            return None
+        path = path or (None if ask else self.autosave.source
+                        if str(self.autosave.source or "").endswith(".json") else None)
+        if not path:
+            path, _ = QFileDialog.getSaveFileName(self, "Save study", self._last_folder(),
+                                                  "Study (*.json)")
+            if not path:
+                return None
+            if not path.lower().endswith(".json"):
+                path += ".json"
+        s.study.save(path)
+        s.study.folder, s.study.path = os.path.dirname(os.path.abspath(path)), path
+        self.autosave.source = os.path.abspath(path)
+        self.autosave.dirty = False
+        self.autosave.save_now()
+        self.message.setText(f"Study saved to {path}")
+        return path
+
+    def export_report(self, path=None):
+        """Write the results shown (as a results folder next to it) and a PDF/HTML report."""
+        import os
+
+        s = self.state
+        if not s.runs:
+            self._show_message("warning", "run the models before exporting a report")
+            return None
+        if path is None:
+            path, _ = QFileDialog.getSaveFileName(self, "Export report", self._last_folder(),
+                                                  "PDF (*.pdf);;HTML (*.html)")
+            if not path:
+                return None
+        from solver.study.results import write_results
+        from solver.study.run import StudyResults
+        from solver.trials.load import describe
+
+        from .report import write_report
+
+        p = s.prepared
+        U_ref, what = s.comparison()
+        res = StudyResults(name=s.settings.get("name") or "", settings=s.study.to_dict(),
+                           trial_info=describe(p.trial), time=p.time_compare,
+                           U_reference=p.U_reference, compared_with=what,
+                           runs=dict(s.runs), sensitivity=s.sensitivity, sweep=s.sweep,
+                           notes=list(p.notes), time_solve=p.time_solve)
+        folder = os.path.splitext(path)[0] + "_results"
+        write_results(res, folder)
+        write_report(folder, path)
+        self.message.setText(f"Report written to {path} (results in {folder})")
+        return path
 
     def run(self):
         self.state.run_models()
@@ -265,7 +386,19 @@ class MainWindow(QMainWindow):
             box.show()
             self.last_error = text
 
+    def restore_layout(self):
+        st = self._settings()
+        geo, state = st.value("window/geometry"), st.value("window/state")
+        if geo is not None:
+            self.restoreGeometry(geo)
+        if state is not None:
+            self.restoreState(state)
+
     def closeEvent(self, event):  # noqa: N802
+        st = self._settings()
+        st.setValue("window/geometry", self.saveGeometry())
+        st.setValue("window/state", self.saveState())
+        self.autosave.clean_exit()
         self.state.cancel()
         self.state.runner.wait(2000)
         for panel in self.panels.values():

@@ -54,3 +54,15 @@ def window(qtbot):
     yield w
     w.state.cancel()
     w.state.runner.wait(5000)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _isolated_user_settings(tmp_path_factory):
+    """Keep QSettings and the autosave folder out of the user's home during tests."""
+    from PySide6.QtCore import QSettings
+
+    base = tmp_path_factory.mktemp("user")
+    QSettings.setDefaultFormat(QSettings.IniFormat)
+    QSettings.setPath(QSettings.IniFormat, QSettings.UserScope, str(base / "settings"))
+    os.environ["KNEEMKO_SESSION_DIR"] = str(base / "session")
+    yield
