@@ -195,6 +195,20 @@ class StudyState(QObject):
             self.sig_settings_changed.emit("stiffness")
             self._elastic_changed()
 
+    def set_parallel(self, scale=None, calibration=None):
+        """Parallel mechanism options, used at its next run: geometry scale (> 0) and
+        calibration pose ("study" or "extension")."""
+        p = self.settings["parallel"]
+        if scale is not None:
+            if not (np.isfinite(scale) and scale > 0):
+                raise ValueError("the parallel mechanism's scale must be a positive number")
+            p["scale"] = float(scale)
+        if calibration is not None:
+            if calibration not in ("study", "extension"):
+                raise ValueError('the calibration pose must be "study" or "extension"')
+            p["calibration"] = calibration
+        self.sig_settings_changed.emit("parallel")
+
     def set_flexion_positive(self, on):
         self.flexion_positive = bool(on)
         self.sig_settings_changed.emit("display")
