@@ -57,7 +57,10 @@ def run_gui(argv):
         return 1
     recovered = None if args.screenshot else _recovery(win, args.recover)
     win.autosave.start()
-    win.restore_layout()
+    if args.screenshot:
+        win.resize(1920, 1200)  # a fixed size: documentation images look the same
+    else:
+        win.restore_layout()
     win.show()
     if not args.screenshot:
         if recovered is not None:

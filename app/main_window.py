@@ -101,7 +101,9 @@ class MainWindow(QMainWindow):
         split = QSplitter(Qt.Horizontal)
         split.addWidget(self.tabs)
         split.addWidget(right)
-        split.setSizes([850, 650])
+        split.setSizes([900, 700])
+        split.setStretchFactor(0, 5)
+        split.setStretchFactor(1, 4)
         self.setCentralWidget(split)
 
     def _build_docks(self):
