@@ -1,0 +1,900 @@
+"""The trial panel: what was loaded, its gaps and warnings, the time window and the
+conditioning, recent files, and the way out when a file's markers match no marker set.
+
+Everything shown comes from the solver (:func:`solver.trials.load.describe` of the
+prepared trial); a change of time window or conditioning is a new study handed to
+:meth:`StudyState.load`, which prepares it off the GUI thread. A refused file leaves the
+previous trial in place and its message in red at the top of the panel.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import re
+
+import numpy as np
+from PySide6.QtCore import QSize, Qt
+from PySide6.QtGui import QColor, QFont
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QButtonGroup,
+    QCheckBox,
+    QComboBox,
+    QDialog,
+    QDoubleSpinBox,
+    QFileDialog,
+    QFormLayout,
+    QFrame,
+    QGridLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QRadioButton,
+    QScrollArea,
+    QSizePolicy,
+    QSpinBox,
+    QTableWidget,
+    QTableWidgetItem,
+    QToolButton,
+    QVBoxLayout,
+    QWidget,
+)
+
+from solver.trials.load import describe
+from solver.trials.trial import SEGMENTS
+
+from ..recent import RecentFiles
+from ..state import MODEL_SHORT
+
+#: Task names this panel runs on the state's task runner.
+TASK_FULL = "trial:full"
+TASK_MAP = "trial:map"
+#: Error messages from other work (not about opening a file) are not shown here.
+_NOT_LOADING = ("solve:", "sensitivity:", "sweep:") + tuple(f"{v}:" for v in MODEL_SHORT.values())
+#: A refusal that a marker set would cure (validate_for_mko, prepare, load_trial).
+_MARKER_SET_PROBLEM = re.compile(r"\[marker[ _]set\]|no marker set matches|"
+                                 r"no marker-set preset matches|no marker is assigned")
+_FILE_OF_ERROR = re.compile(r"^(?:load: )?(.+?)(?: \[[^\]]*\])?: ")
+
+INFO_ROWS = (("study", "Study"), ("file", "File"), ("format", "Format"),
+             ("lab_task", "Lab / task"), ("side", "Knee"), ("frames", "Frames"),
+             ("rate", "Rate"), ("duration", "Duration"), ("units", "Units"),
+             ("thigh", "Thigh markers"), ("shank", "Shank markers"),
+             ("other", "Other markers"), ("marker_set", "Marker set"),
+             ("landmarks", "Landmarks"), ("static", "Static trial"),
+             ("reference", "Reference"), ("events", "Events"),
+             ("conditioning", "Conditioning"))
+
+
+def _fmt_rate(rate):
+    return "n/a" if rate is None else f"{rate:.6g} Hz"
+
+
+def _group(title):
+    box = QGroupBox(title)
+    box.setFlat(False)
+    return box
+
+
+class TrialPanel(QWidget):
+    """Information, gaps, warnings, time window and conditioning of the loaded trial.
+
+    Parameters
+    ----------
+    state : StudyState
+    parent : QWidget, optional
+    recent : RecentFiles, optional
+        The recent-files list (default: the user's settings).
+    """
+
+    def __init__(self, state, parent=None, recent: RecentFiles | None = None):
+        super().__init__(parent)
+        self.state = state
+        self.recent = recent if recent is not None else RecentFiles()
+        self._full = None  # {"file", "frames", "time", "events", "rate"} of the uncropped trial
+        self._pending = None  # the study this panel last asked the state to load
+        self._map_study = None  # study to reload with a new marker set (Map markers…)
+        self._map_trial = None  # its trial, when already loaded
+        self.last_error = ""
+        self._apply_note = ""  # shown under Apply once the new study is loaded
+        self._build()
+        s = state
+        s.sig_study_loaded.connect(self._on_loaded)
+        s.sig_message.connect(self._on_message)
+        s.runner.sig_done.connect(self._on_task_done)
+        self._refresh_recent()
+        self._set_empty()
+        if s.prepared is not None:
+            self._on_loaded()
+
+    def sizeHint(self):  # noqa: N802 - Qt naming
+        return QSize(420, 900)
+
+    def minimumSizeHint(self):  # noqa: N802
+        return QSize(340, 300)
+
+    # ================================================================ layout
+    def _build(self):
+        outer = QVBoxLayout(self)
+        outer.setContentsMargins(4, 4, 4, 4)
+        top = QHBoxLayout()
+        self.open_button = QPushButton("Open…")
+        self.open_button.setToolTip("Open a study (.json) or a trial (C3D, ISB .mat/.xml, TRC)")
+        self.open_button.clicked.connect(self.open_dialog)
+        self.map_button = QPushButton("Map markers…")
+        self.map_button.setToolTip("Say which markers belong to the thigh and the shank when "
+                                   "no marker-set preset matches the file's labels")
+        self.map_button.setEnabled(False)
+        self.map_button.clicked.connect(self.map_markers)
+        top.addWidget(self.open_button)
+        top.addWidget(self.map_button)
+        top.addStretch(1)
+        outer.addLayout(top)
+
+        # Refusals: red, at the top, until the next successful load or dismissed.
+        self.error_frame = QFrame()
+        self.error_frame.setObjectName("trial_error")
+        self.error_frame.setStyleSheet("#trial_error { background: #fdecec; border: 1px solid "
+                                       "#d88; border-radius: 3px; }")
+        el = QHBoxLayout(self.error_frame)
+        el.setContentsMargins(6, 4, 4, 4)
+        self.error_label = QLabel()
+        self.error_label.setObjectName("trial_error_text")
+        self.error_label.setWordWrap(True)
+        self.error_label.setStyleSheet("color: #b00000;")
+        self.error_label.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        self.error_label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        el.addWidget(self.error_label, 1)
+        close = QToolButton()
+        close.setText("×")
+        close.setAutoRaise(True)
+        close.setToolTip("Dismiss")
+        close.clicked.connect(self.clear_error)
+        el.addWidget(close, 0, Qt.AlignTop)
+        self.error_frame.setVisible(False)
+        outer.addWidget(self.error_frame)
+
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QFrame.NoFrame)
+        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
+        body = QWidget()
+        lay = QVBoxLayout(body)
+        lay.setContentsMargins(0, 0, 4, 0)
+        lay.addWidget(self._build_info())
+        lay.addWidget(self._build_window())
+        lay.addWidget(self._build_gaps())
+        lay.addWidget(self._build_warnings())
+        lay.addWidget(self._build_recent())
+        lay.addStretch(1)
+        scroll.setWidget(body)
+        outer.addWidget(scroll, 1)
+
+    def _build_info(self):
+        box = _group("Trial")
+        form = QFormLayout(box)
+        form.setRowWrapPolicy(QFormLayout.DontWrapRows)
+        form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
+        form.setLabelAlignment(Qt.AlignRight | Qt.AlignTop)
+        form.setVerticalSpacing(3)
+        self.info: dict[str, QLabel] = {}
+        for key, title in INFO_ROWS:
+            value = QLabel("–")
+            value.setObjectName(f"info_{key}")
+            value.setWordWrap(True)
+            value.setTextInteractionFlags(Qt.TextSelectableByMouse)
+            value.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+            self.info[key] = value
+            name = QLabel(title)
+            name.setStyleSheet("color: #555;")
+            form.addRow(name, value)
+        self.ack_label = QLabel()
+        self.ack_label.setObjectName("info_acknowledgement")
+        self.ack_label.setWordWrap(True)
+        self.ack_label.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        self.ack_label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.ack_label.setStyleSheet("background: #fff8dc; border: 1px solid #e0c97f; "
+                                     "border-radius: 3px; padding: 4px;")
+        self.ack_label.setVisible(False)
+        form.addRow(self.ack_label)
+        return box
+
+    def _build_window(self):
+        box = _group("Time window and conditioning")
+        grid = QGridLayout(box)
+        grid.setColumnStretch(1, 1)
+        grid.setColumnStretch(2, 1)
+        self.window_group = QButtonGroup(self)
+        self.whole_radio = QRadioButton("Whole trial")
+        self.frames_radio = QRadioButton("Frames")
+        self.events_radio = QRadioButton("Between events")
+        for i, r in enumerate((self.whole_radio, self.frames_radio, self.events_radio)):
+            self.window_group.addButton(r, i)
+        self.whole_radio.setChecked(True)
+        self.first_spin = QSpinBox()
+        self.last_spin = QSpinBox()
+        for sp, tip in ((self.first_spin, "First frame kept (0-based)"),
+                        (self.last_spin, "Last frame kept (0-based, included)")):
+            sp.setRange(0, 10**7)
+            sp.setToolTip(tip)
+            sp.setKeyboardTracking(False)
+            sp.valueChanged.connect(self._window_edited)
+        self.frames_times = QLabel()
+        self.frames_times.setStyleSheet("color: #555;")
+        self.frames_times.setWordWrap(True)
+        self.frames_times.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.start_event = QComboBox()
+        self.end_event = QComboBox()
+        for c in (self.start_event, self.end_event):
+            c.setSizeAdjustPolicy(QComboBox.AdjustToMinimumContentsLengthWithIcon)
+            c.setMinimumContentsLength(8)
+            c.currentIndexChanged.connect(self._window_edited)
+        self.start_event.setToolTip("Start of the window")
+        self.end_event.setToolTip("End of the window (after the start)")
+        grid.addWidget(self.whole_radio, 0, 0, 1, 3)
+        grid.addWidget(self.frames_radio, 1, 0)
+        grid.addWidget(self.first_spin, 1, 1)
+        grid.addWidget(self.last_spin, 1, 2)
+        grid.addWidget(self.frames_times, 2, 1, 1, 2)
+        grid.addWidget(self.events_radio, 3, 0, 1, 3)
+        for row, (text, combo) in enumerate((("from", self.start_event),
+                                             ("to", self.end_event)), start=4):
+            line = QHBoxLayout()
+            line.addSpacing(24)
+            lab = QLabel(text)
+            lab.setMinimumWidth(32)
+            line.addWidget(lab)
+            line.addWidget(combo, 1)
+            grid.addLayout(line, row, 0, 1, 3)
+        self.lowpass_check = QCheckBox("Zero-lag low-pass")
+        self.lowpass_check.setToolTip("Butterworth, 4th order run forwards and backwards "
+                                      "(no phase lag)")
+        self.lowpass_spin = QDoubleSpinBox()
+        self.lowpass_spin.setRange(0.0, 9999.0)
+        self.lowpass_spin.setDecimals(2)
+        self.lowpass_spin.setSingleStep(0.5)
+        self.lowpass_spin.setValue(6.0)
+        self.lowpass_spin.setSuffix(" Hz")
+        self.lowpass_spin.setToolTip("Cut-off frequency (below half the sampling rate)")
+        self.fill_check = QCheckBox("Fill gaps up to")
+        self.fill_check.setToolTip("Cubic-spline filling of interior gaps no longer than this; "
+                                   "longer gaps stay gaps")
+        self.fill_spin = QSpinBox()
+        self.fill_spin.setRange(0, 9999)
+        self.fill_spin.setValue(10)
+        self.fill_spin.setSuffix(" samples")
+        grid.addWidget(self.lowpass_check, 6, 0)
+        grid.addWidget(self.lowpass_spin, 6, 1, 1, 2)
+        grid.addWidget(self.fill_check, 7, 0)
+        grid.addWidget(self.fill_spin, 7, 1, 1, 2)
+        self.lowpass_check.toggled.connect(self._window_edited)
+        self.fill_check.toggled.connect(self._window_edited)
+        self.lowpass_spin.valueChanged.connect(self._window_edited)
+        self.fill_spin.valueChanged.connect(self._window_edited)
+        self.window_group.idToggled.connect(self._window_edited)
+        # Narrow docks: the fields share the width left by the first column.
+        for w in (self.first_spin, self.last_spin, self.start_event, self.end_event,
+                  self.lowpass_spin, self.fill_spin):
+            w.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
+            w.setMinimumWidth(64)
+        buttons = QHBoxLayout()
+        self.apply_button = QPushButton("Apply")
+        self.apply_button.setToolTip("Prepare the study again with this window and "
+                                     "conditioning (results are recomputed)")
+        self.apply_button.clicked.connect(self.apply)
+        self.revert_button = QPushButton("Revert")
+        self.revert_button.setToolTip("Show the settings in use")
+        self.revert_button.clicked.connect(self._show_conditioning)
+        buttons.addStretch(1)
+        buttons.addWidget(self.revert_button)
+        buttons.addWidget(self.apply_button)
+        grid.addLayout(buttons, 8, 0, 1, 3)
+        self.window_message = QLabel()
+        self.window_message.setObjectName("window_message")
+        self.window_message.setWordWrap(True)
+        self.window_message.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.window_message.setVisible(False)
+        grid.addWidget(self.window_message, 9, 0, 1, 3)
+        self.window_box = box
+        return box
+
+    def _build_gaps(self):
+        box = _group("Gaps")
+        lay = QVBoxLayout(box)
+        self.gaps_summary = QLabel("–")
+        self.gaps_summary.setWordWrap(True)
+        lay.addWidget(self.gaps_summary)
+        self.gap_table = QTableWidget(0, 4)
+        self.gap_table.setObjectName("gap_table")
+        self.gap_table.setHorizontalHeaderLabels(["Marker", "Missing", "Gaps", "Longest"])
+        self.gap_table.horizontalHeaderItem(1).setToolTip("Missing samples")
+        self.gap_table.horizontalHeaderItem(3).setToolTip("Longest gap (samples)")
+        self.gap_table.verticalHeader().setVisible(False)
+        self.gap_table.setEditTriggers(QAbstractItemView.NoEditTriggers)
+        self.gap_table.setSelectionBehavior(QAbstractItemView.SelectRows)
+        self.gap_table.setAlternatingRowColors(True)
+        hh = self.gap_table.horizontalHeader()
+        hh.setSectionResizeMode(0, QHeaderView.ResizeToContents)
+        for c in (1, 2, 3):
+            hh.setSectionResizeMode(c, QHeaderView.Stretch)
+        self.gap_table.setMinimumHeight(120)
+        self.gap_table.setMaximumHeight(240)
+        lay.addWidget(self.gap_table)
+        return box
+
+    def _build_warnings(self):
+        box = _group("Warnings and notes")
+        lay = QVBoxLayout(box)
+        self.warnings_list = QListWidget()
+        self.warnings_list.setObjectName("warnings_list")
+        self.warnings_list.setWordWrap(True)
+        self.warnings_list.setMinimumHeight(80)
+        self.warnings_list.setMaximumHeight(200)
+        self.warnings_list.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
+        lay.addWidget(self.warnings_list)
+        return box
+
+    def _build_recent(self):
+        box = _group("Recent files")
+        lay = QVBoxLayout(box)
+        self.recent_list = QListWidget()
+        self.recent_list.setObjectName("recent_list")
+        self.recent_list.setToolTip("Double-click (or Enter) to open")
+        self.recent_list.itemActivated.connect(self._recent_activated)
+        lay.addWidget(self.recent_list)
+        row = QHBoxLayout()
+        row.addStretch(1)
+        self.forget_button = QPushButton("Forget missing")
+        self.forget_button.setToolTip("Remove the files that no longer exist from the list")
+        self.forget_button.clicked.connect(self.forget_missing)
+        row.addWidget(self.forget_button)
+        lay.addLayout(row)
+        return box
+
+    # ================================================================ filling
+    def _set_empty(self):
+        for lab in self.info.values():
+            lab.setText("–")
+        self.gaps_summary.setText("No trial loaded.")
+        for w in (self.window_box, self.apply_button):
+            w.setEnabled(False)
+
+    def _on_loaded(self):
+        s = self.state
+        p = s.prepared
+        self._pending = None
+        self.clear_error()
+        trial = p.trial
+        d = describe(trial)
+        study = s.study
+        c = study.settings["conditioning"]
+        path = study.resolve("trial")
+        if not c.get("crop") and not c.get("between_events"):
+            self._full = {"file": path, "frames": trial.n_frames, "time": np.array(trial.time),
+                          "events": list(trial.events), "rate": trial.rate}
+        elif self._full is None or self._full["file"] != path:
+            self._full = None
+            self._load_full(study)
+        self._fill_info(d, study, p)
+        self._fill_gaps(d["gaps"])
+        self._fill_warnings(d, p)
+        self.window_box.setEnabled(True)
+        self.apply_button.setEnabled(True)
+        self._show_conditioning()
+        if self._apply_note:
+            self._set_window_message(self._apply_note, "info")
+        self._apply_note = ""
+        self._map_study = self._map_trial = None
+        unassigned = [seg for seg in SEGMENTS if not trial.segment_markers(seg)]
+        if unassigned and trial.markers.shape[1]:
+            self._map_study, self._map_trial = study, trial
+        self._update_map_button()
+        self.recent.add(study.path or path)
+        self._refresh_recent()
+
+    def _fill_info(self, d, study, p):
+        i = self.info
+        name = study.settings.get("name") or ""
+        i["study"].setText((name + (f"  ({os.path.basename(study.path)})" if study.path else ""))
+                           or "(trial opened on its own)")
+        i["study"].setToolTip(study.path or "")
+        i["file"].setText(os.path.basename(d["file"]) or "–")
+        i["file"].setToolTip(d["file"])
+        i["format"].setText(d["format"] or "–")
+        i["lab_task"].setText(" / ".join(x for x in (d["lab"], d["task"]) if x) or "–")
+        i["side"].setText(d["side"])
+        i["frames"].setText(f"{d['frames']}")
+        i["rate"].setText(_fmt_rate(d["rate_hz"]))
+        i["duration"].setText(f"{d['duration_s']:.3f} s")
+        i["units"].setText(d["units"] or "n/a")
+        for seg in SEGMENTS:
+            m = d["markers_per_segment"][seg]
+            enough = d["frames_with_enough_markers"][seg]
+            i[seg].setText(f"{len(m)}: {', '.join(m) or 'none'}"
+                           + (f"  ({enough}/{d['frames']} frames with ≥ 3 visible)"
+                              if m and enough < d["frames"] else ""))
+            i[seg].setStyleSheet("" if m else "color: #b00000;")
+        other = d["unassigned_markers"]
+        i["other"].setText(f"{len(other)}" + (f": {', '.join(other[:12])}"
+                                             + (" …" if len(other) > 12 else "") if other else ""))
+        i["other"].setToolTip(", ".join(other))
+        i["marker_set"].setText(self._marker_set_text(study, d))
+        i["landmarks"].setText(", ".join(d["landmarks"]) or "none in the trial file")
+        i["static"].setText(os.path.basename(d["static_trial"]) if d["static_trial"] else "none")
+        i["static"].setToolTip(d["static_trial"] or "")
+        r = d["reference"]
+        if r is None:
+            i["reference"].setText("none" + ("" if p.U_reference is not None else
+                                             f" (compared with the {study.settings['baseline']}"
+                                             " model)"))
+        else:
+            i["reference"].setText(f"{', '.join(r['segments'])}: {r['frames']} frames at "
+                                   f"{_fmt_rate(r['rate_hz'])}, {r['source'] or 'source n/a'}; "
+                                   f"{r['frames_with_both_poses']} with both poses")
+        ev = d["events"]
+        i["events"].setText("\n".join(f"{e['label']}  {e['time_s']:.3f} s" for e in ev)
+                            or "none")
+        i["conditioning"].setText("\n".join(d["conditioning"]) or "none")
+        ack = d["acknowledgement"]
+        self.ack_label.setVisible(bool(ack))
+        self.ack_label.setText(f"<b>Please acknowledge:</b> {ack}" if ack else "")
+
+    @staticmethod
+    def _marker_set_text(study, d):
+        """The marker set in use and its landmark labels (from the study's setting)."""
+        from solver.trials.marker_sets import MarkerSet
+        from solver.trials.trial import TrialError
+
+        spec = study.settings["marker_set"]
+        if spec is None:
+            used = [w.split("'")[1] for w in d["warnings"]
+                    if w.startswith("segments assigned with marker set '") and w.count("'") >= 2]
+            return f"{used[0]} (preset found for the labels)" if used else "none needed"
+        try:
+            ms = (MarkerSet.preset(spec[len("preset:"):]) if str(spec).startswith("preset:")
+                  else MarkerSet.load(study.resolve("marker_set")))
+        except TrialError as err:
+            return f"{spec} ({err.problem})"
+        lm = [v if isinstance(v, str) else "/".join(v)
+              for v in (ms.landmarks.get(r) for r in ("lateral_epicondyle", "medial_epicondyle",
+                                                     "lateral_malleolus", "medial_malleolus"))
+              if v]
+        return ms.name + (f"; landmarks {', '.join(lm)}" if lm else "")
+
+    def _fill_gaps(self, gaps):
+        t = self.gap_table
+        t.setSortingEnabled(False)
+        rows = sorted(gaps.items(), key=lambda kv: (-kv[1]["missing"], list(gaps).index(kv[0])))
+        t.setRowCount(len(rows))
+        bold = QFont()
+        bold.setBold(True)
+        for r, (lab, g) in enumerate(rows):
+            item = QTableWidgetItem(lab)
+            t.setItem(r, 0, item)
+            for c, key in enumerate(("missing", "gaps", "longest_gap"), start=1):
+                cell = QTableWidgetItem()
+                cell.setData(Qt.DisplayRole, int(g[key]))
+                cell.setTextAlignment(Qt.AlignRight | Qt.AlignVCenter)
+                t.setItem(r, c, cell)
+            if g["missing"]:
+                for c in range(4):
+                    t.item(r, c).setForeground(QColor(160, 60, 0))
+                    t.item(r, c).setFont(bold)
+        # Markers with gaps first, then file order; a header click sorts by that column.
+        t.horizontalHeader().setSortIndicator(-1, Qt.AscendingOrder)
+        t.setSortingEnabled(True)
+        with_gaps = [k for k, g in gaps.items() if g["missing"]]
+        self.gaps_summary.setText(
+            "No gaps in any marker." if not with_gaps else
+            f"{len(with_gaps)} of {len(gaps)} markers have gaps "
+            f"({sum(gaps[k]['missing'] for k in with_gaps)} missing samples).")
+
+    def _fill_warnings(self, d, p):
+        self.warnings_list.clear()
+        items = [(w, "warning") for w in d["warnings"]]
+        for note in p.notes:
+            if note.startswith("warning"):
+                items.append((note.split(":", 1)[1].strip(), "warning"))
+            else:
+                items.append((note, "note"))
+        for text, kind in items:
+            it = QListWidgetItem(("⚠ " if kind == "warning" else "• ") + text)
+            it.setToolTip(text)
+            if kind == "warning":
+                it.setForeground(QColor(140, 80, 0))
+            self.warnings_list.addItem(it)
+        if not items:
+            self.warnings_list.addItem("No warnings.")
+
+    # ====================================================== time window controls
+    def _events(self):
+        """The uncropped trial's events (or the loaded trial's while it is unknown)."""
+        if self._full is not None:
+            return self._full["events"]
+        return list(self.state.prepared.trial.events) if self.state.prepared else []
+
+    def _show_conditioning(self):
+        """Set the controls from the study's conditioning settings."""
+        if self.state.study is None:
+            return
+        c = self.state.study.settings["conditioning"]
+        widgets = (self.first_spin, self.last_spin, self.start_event, self.end_event,
+                   self.lowpass_check, self.lowpass_spin, self.fill_check, self.fill_spin,
+                   self.whole_radio, self.frames_radio, self.events_radio)
+        for w in widgets:
+            w.blockSignals(True)
+        self.window_group.blockSignals(True)
+        try:
+            n = self._full["frames"] if self._full else None
+            top = (n - 1) if n else 10**7
+            self.first_spin.setRange(0, top)
+            self.last_spin.setRange(0, top)
+            n_now = self.state.prepared.trial.n_frames
+            if c.get("crop"):
+                self.first_spin.setValue(int(c["crop"][0]))
+                self.last_spin.setValue(int(c["crop"][1]))
+            else:
+                self.first_spin.setValue(0)
+                self.last_spin.setValue((n or n_now) - 1)
+            events = self._events()
+            for combo in (self.start_event, self.end_event):
+                combo.clear()
+                for k, (lab, t) in enumerate(events):
+                    combo.addItem(f"{lab}  {t:.3f} s", k)
+            has_events = len(events) >= 2
+            self.events_radio.setEnabled(has_events)
+            self.start_event.setEnabled(has_events)
+            self.end_event.setEnabled(has_events)
+            if not has_events:
+                self.events_radio.setToolTip("The trial has fewer than two events")
+            if len(events) >= 2:
+                self.start_event.setCurrentIndex(0)
+                self.end_event.setCurrentIndex(len(events) - 1)
+            be = c.get("between_events")
+            if be:
+                ka, kb = self._event_indices(be, events)
+                if ka is not None:
+                    self.start_event.setCurrentIndex(ka)
+                if kb is not None:
+                    self.end_event.setCurrentIndex(kb)
+            if c.get("crop"):
+                self.frames_radio.setChecked(True)
+            elif be:
+                self.events_radio.setChecked(True)
+            else:
+                self.whole_radio.setChecked(True)
+            self.lowpass_check.setChecked(bool(c.get("lowpass_hz")))
+            if c.get("lowpass_hz"):
+                self.lowpass_spin.setValue(float(c["lowpass_hz"]))
+            self.fill_check.setChecked(bool(c.get("fill_gaps")))
+            if c.get("fill_gaps"):
+                self.fill_spin.setValue(int(c["fill_gaps"]))
+        finally:
+            for w in widgets:
+                w.blockSignals(False)
+            self.window_group.blockSignals(False)
+        self._set_window_message("")
+        self._update_enabled()
+        self._update_frame_times()
+
+    @staticmethod
+    def _event_indices(spec, events):
+        """Indices in ``events`` of a ``between_events`` setting [start, end(, occurrence)]."""
+        a, b = spec[0], spec[1]
+        occ = int(spec[2]) if len(spec) > 2 else 0
+        starts = sorted((t, k) for k, (lab, t) in enumerate(events) if lab == a)
+        if len(starts) <= occ:
+            return None, None
+        ta, ka = starts[occ]
+        ends = sorted((t, k) for k, (lab, t) in enumerate(events) if lab == b and t >= ta)
+        return ka, (ends[occ][1] if len(ends) > occ else None)
+
+    def _update_enabled(self):
+        frames = self.frames_radio.isChecked()
+        events = self.events_radio.isChecked()
+        self.first_spin.setEnabled(frames)
+        self.last_spin.setEnabled(frames)
+        has_events = self.start_event.count() >= 2
+        self.start_event.setEnabled(events and has_events)
+        self.end_event.setEnabled(events and has_events)
+        self.lowpass_spin.setEnabled(self.lowpass_check.isChecked())
+        self.fill_spin.setEnabled(self.fill_check.isChecked())
+
+    def _update_frame_times(self):
+        t = self._full["time"] if self._full else None
+        a, b = self.first_spin.value(), self.last_spin.value()
+        if t is not None and 0 <= a < len(t) and 0 <= b < len(t):
+            self.frames_times.setText(f"{t[a]:.3f} s to {t[b]:.3f} s ({b - a + 1} frames)"
+                                      if b >= a else "")
+        else:
+            self.frames_times.setText("")
+
+    def _window_edited(self, *_):
+        self._update_enabled()
+        self._update_frame_times()
+        self._set_window_message("")
+
+    def _set_window_message(self, text, level="error"):
+        self.window_message.setVisible(bool(text))
+        self.window_message.setText(text)
+        colour = {"error": "#b00000", "info": "#1a5a1a"}[level]
+        self.window_message.setStyleSheet(f"color: {colour};")
+        bad = "border: 1px solid #d00000;" if (text and level == "error") else ""
+        for w in (self.first_spin, self.last_spin, self.start_event, self.end_event,
+                  self.lowpass_spin, self.fill_spin):
+            w.setStyleSheet("")
+        for w in getattr(self, "_bad_widgets", ()):
+            w.setStyleSheet(bad)
+
+    def conditioning_from_controls(self):
+        """The conditioning settings the controls describe.
+
+        Returns
+        -------
+        settings : dict or None
+            ``{"crop", "between_events", "fill_gaps", "lowpass_hz"}``; None when invalid.
+        problem : str
+            Why they are invalid (shown under Apply), or a note.
+        """
+        self._bad_widgets = ()
+        out = {"crop": None, "between_events": None, "fill_gaps": None, "lowpass_hz": None}
+        note = ""
+        n = self._full["frames"] if self._full else None
+        if self.frames_radio.isChecked():
+            a, b = self.first_spin.value(), self.last_spin.value()
+            if b < a:
+                self._bad_widgets = (self.first_spin, self.last_spin)
+                return None, (f"The last frame ({b}) comes before the first frame ({a}): "
+                              "choose a last frame at or after the first one.")
+            if n is not None and b > n - 1:
+                self._bad_widgets = (self.last_spin,)
+                return None, f"The trial has frames 0 to {n - 1}; {b} is past its end."
+            if not (a == 0 and n is not None and b == n - 1):
+                out["crop"] = [int(a), int(b)]
+        elif self.events_radio.isChecked():
+            events = self._events()
+            ka, kb = self.start_event.currentData(), self.end_event.currentData()
+            if ka is None or kb is None:
+                return None, "Choose the two events."
+            (la, ta), (lb, tb) = events[ka], events[kb]
+            if tb <= ta:
+                self._bad_widgets = (self.start_event, self.end_event)
+                return None, (f"The end event ({lb} at {tb:.3f} s) must come after the start "
+                              f"event ({la} at {ta:.3f} s).")
+            spec = self._between_spec(events, ka, kb)
+            if spec is not None:
+                out["between_events"] = spec
+            else:
+                # Not expressible as "the k-th a, then the k-th b after it": use frames.
+                t = self._full["time"] if self._full else self.state.prepared.trial.time
+                # Tolerance: C3D event times are float32 (2.8 s is read as 2.79999995 s).
+                first = int(np.searchsorted(t, ta - 1e-5))
+                last = int(np.searchsorted(t, tb + 1e-5, side="right")) - 1
+                if last < first:
+                    return None, "No frame lies between these two events."
+                out["crop"] = [first, last]
+                note = (f"Kept as frames {first}..{last} (from {la} at {ta:.3f} s to {lb} at "
+                        f"{tb:.3f} s).")
+        if self.lowpass_check.isChecked():
+            f = self.lowpass_spin.value()
+            rate = (self._full or {}).get("rate") or self.state.prepared.trial.rate
+            if not (np.isfinite(rate) and 0 < f < rate / 2):
+                self._bad_widgets = (self.lowpass_spin,)
+                return None, (f"The cut-off must be above 0 and below {rate / 2:.4g} Hz (half "
+                              f"the {rate:.4g} Hz sampling rate); got {f:g} Hz.")
+            out["lowpass_hz"] = float(f)
+        if self.fill_check.isChecked():
+            k = self.fill_spin.value()
+            if k < 1:
+                self._bad_widgets = (self.fill_spin,)
+                return None, "Gaps to fill must be at least 1 sample long."
+            out["fill_gaps"] = int(k)
+        return out, note
+
+    @staticmethod
+    def _between_spec(events, ka, kb):
+        """``[start, end]`` or ``[start, end, occurrence]`` picking exactly events ka and kb
+        (the solver takes the occurrence-th start, then the occurrence-th end after it),
+        or None when no such setting picks them."""
+        (la, ta), (lb, tb) = events[ka], events[kb]
+        occ = sorted(t for lab, t in events if lab == la).index(ta)
+        ends = sorted(t for lab, t in events if lab == lb and t >= ta)
+        if len(ends) > occ and ends[occ] == tb:
+            return [la, lb] if occ == 0 else [la, lb, occ]
+        return None
+
+    def apply(self):
+        """Prepare the study again with the controls' window and conditioning."""
+        if self.state.study is None:
+            return False
+        cond, note = self.conditioning_from_controls()
+        if cond is None:
+            self._set_window_message(note, "error")
+            return False
+        study = copy.deepcopy(self.state.study)
+        study.settings["conditioning"] = cond
+        self._apply_note = note
+        self._set_window_message(note or "Preparing the study again…", "info")
+        self._start_load(study)
+        return True
+
+    # ================================================================= files
+    def open_dialog(self):
+        from ..main_window import FILE_FILTER
+
+        start = ""
+        paths = self.recent.paths()
+        if paths:
+            start = os.path.dirname(paths[0])
+        path, _ = QFileDialog.getOpenFileName(self, "Open a study or a trial", start,
+                                              FILE_FILTER)
+        if path:
+            self.open_path(path)
+
+    def open_path(self, path):
+        """Open a study or trial file through the state."""
+        self._pending = None
+        self.state.load_path(path)
+
+    def _start_load(self, study):
+        self._pending = study
+        self.state.load(study)
+
+    def _refresh_recent(self):
+        self.recent_list.clear()
+        entries = self.recent.entries()
+        for path, exists in entries:
+            name = os.path.basename(path)
+            it = QListWidgetItem(name if exists else f"{name}  (missing)")
+            it.setData(Qt.UserRole, path)
+            it.setToolTip(path if exists else f"{path}\nno longer exists")
+            if not exists:
+                it.setForeground(QColor(150, 150, 150))
+                f = it.font()
+                f.setItalic(True)
+                it.setFont(f)
+            self.recent_list.addItem(it)
+        if not entries:
+            it = QListWidgetItem("No recent files yet.")
+            it.setFlags(Qt.NoItemFlags)
+            self.recent_list.addItem(it)
+        self.forget_button.setEnabled(any(not ok for _, ok in entries))
+        rows = min(max(self.recent_list.count(), 2), self.recent.max_items)
+        self.recent_list.setFixedHeight(rows * self.recent_list.sizeHintForRow(0)
+                                        + 2 * self.recent_list.frameWidth() + 4)
+
+    def _recent_activated(self, item):
+        path = item.data(Qt.UserRole)
+        if path:
+            self.open_recent(path)
+
+    def open_recent(self, path):
+        """Open a recent file; a file that has gone is dropped from the list."""
+        if not os.path.exists(path):
+            self.recent.remove(path)
+            self._refresh_recent()
+            self.show_error(f"{path}: the file no longer exists; removed from the recent "
+                            "files.")
+            return
+        self.open_path(path)
+
+    def forget_missing(self):
+        self.recent.drop_missing()
+        self._refresh_recent()
+
+    # ================================================================ errors
+    def show_error(self, text):
+        self.last_error = text
+        self.error_label.setText(text)
+        self.error_frame.setVisible(True)
+
+    def clear_error(self):
+        self.last_error = ""
+        self.error_label.setText("")
+        self.error_frame.setVisible(False)
+
+    def _on_message(self, level, text):
+        if level != "error" or text.startswith(_NOT_LOADING):
+            return
+        self.show_error(text)
+        if text.startswith((TASK_FULL, TASK_MAP)):
+            self._update_map_button()
+            return
+        # A file or study was refused: the previous trial stays, and a marker set may help.
+        self._set_window_message("")
+        self._apply_note = ""
+        self._map_study = (self._study_of_error(text) if _MARKER_SET_PROBLEM.search(text)
+                           else None)
+        self._map_trial = None
+        self._update_map_button()
+
+    def _study_of_error(self, text):
+        """The study whose loading failed: the one this panel asked for, or a default study
+        around the file named in the message."""
+        from solver.study.study_file import Study
+        from solver.trials.trial import TrialError
+
+        m = _FILE_OF_ERROR.match(text)
+        path = m.group(1) if m else None
+        p = self._pending
+        if p is not None and (path is None or os.path.normpath(path) == os.path.normpath(
+                str(p.resolve("trial")))):
+            return p
+        if path and os.path.exists(path):
+            try:
+                return Study.for_trial(path)
+            except TrialError:
+                return None
+        return None
+
+    def _update_map_button(self):
+        self.map_button.setEnabled(self._map_study is not None)
+
+    # =========================================================== marker sets
+    def map_markers(self):
+        """Open the marker-set dialog for the trial that needs one, then reload."""
+        study = self._map_study
+        if study is None:
+            return
+        if self._map_trial is not None:
+            self._ask_and_reload(study, self._map_trial)
+            return
+        from solver.trials.load import load_trial
+
+        path, side = study.resolve("trial"), study.settings["side"]
+        self.map_button.setEnabled(False)
+        self.state.runner.start(TASK_MAP, lambda progress, cancel: (
+            study, load_trial(path, side=side)))
+
+    def _ask_and_reload(self, study, trial):
+        from ..dialogs.marker_set_dialog import MarkerSetDialog
+
+        dlg = MarkerSetDialog(trial, self)
+        try:
+            if dlg.exec() != QDialog.Accepted or dlg.marker_set is None:
+                self._update_map_button()
+                return None
+            ms, side = dlg.marker_set, dlg.side()
+        finally:
+            dlg.deleteLater()
+        new = copy.deepcopy(study)
+        s = new.settings
+        s["marker_set"] = ms.source
+        if side != trial.side:
+            s["side"] = side
+        notes = [f"Marker set saved to {ms.source}."]
+        if (not s["static"] and s["reference"] is None and trial.reference is None
+                and s["model_building"]["route"] == "auto"):
+            # Neither a static trial nor reference poses: build the segments from this
+            # trial's own landmarks.
+            s["model_building"]["route"] = "static"
+            notes.append("No static trial and no reference: the segments are built from "
+                         "this trial's landmarks.")
+        self.state.sig_message.emit("info", " ".join(notes))
+        self._start_load(new)
+        return ms
+
+    def _on_task_done(self, name, result):
+        if name == TASK_FULL:
+            file, trial = result
+            self._full = {"file": file, "frames": trial.n_frames, "time": np.array(trial.time),
+                          "events": list(trial.events), "rate": trial.rate}
+            if self.state.prepared is not None:
+                self._show_conditioning()
+        elif name == TASK_MAP:
+            study, trial = result
+            self._ask_and_reload(study, trial)
+
+    def _load_full(self, study):
+        """Read the uncropped trial in the background (frame range and events of the
+        window controls when the study itself is cropped)."""
+        from solver.trials.load import load_trial
+
+        path, side = study.resolve("trial"), study.settings["side"]
+        self.state.runner.start(TASK_FULL, lambda progress, cancel: (
+            path, load_trial(path, side=side)))
