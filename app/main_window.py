@@ -82,6 +82,7 @@ class MainWindow(QMainWindow):
         s.sig_study_loaded.connect(self._on_loaded)
         s.sig_time.connect(self._on_time)
         s.sig_result.connect(self._on_result)
+        s.sig_settings_changed.connect(self._on_settings)
         self._play = QTimer(self)
         self._play.setInterval(33)
         self._play.timeout.connect(self._step_time)
@@ -359,6 +360,12 @@ class MainWindow(QMainWindow):
             self.time_slider.blockSignals(True)
             self.time_slider.setValue(index)
             self.time_slider.blockSignals(False)
+
+    def _on_settings(self, key):
+        if key == "display" and self.act_flex.isChecked() != self.state.flexion_positive:
+            self.act_flex.blockSignals(True)
+            self.act_flex.setChecked(self.state.flexion_positive)
+            self.act_flex.blockSignals(False)
 
     def _on_result(self, code):
         run = self.state.runs.get(code)

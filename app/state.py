@@ -181,19 +181,29 @@ class StudyState(QObject):
             return kin.U(np.atleast_2d(self.prepared.x_calibration)).mean(axis=0)
         return np.asarray(U0, float)
 
+    def can_undo(self):
+        return bool(self._undo)
+
+    def can_redo(self):
+        return bool(self._redo)
+
+    def _restored(self):
+        # An undo may restore S, w or U0: tell every listener.
+        for key in ("stiffness", "elastic.w", "elastic.U0"):
+            self.sig_settings_changed.emit(key)
+        self._elastic_changed()
+
     def undo(self):
         if self._undo:
             self._redo.append(copy.deepcopy(self.settings["elastic"]))
             self.settings["elastic"] = self._undo.pop()
-            self.sig_settings_changed.emit("stiffness")
-            self._elastic_changed()
+            self._restored()
 
     def redo(self):
         if self._redo:
             self._undo.append(copy.deepcopy(self.settings["elastic"]))
             self.settings["elastic"] = self._redo.pop()
-            self.sig_settings_changed.emit("stiffness")
-            self._elastic_changed()
+            self._restored()
 
     def set_parallel(self, scale=None, calibration=None):
         """Parallel mechanism options, used at its next run: geometry scale (> 0) and

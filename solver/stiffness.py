@@ -72,9 +72,7 @@ class StiffnessMatrix:
     @classmethod
     def from_preset(cls, filename):
         """Load a preset shipped in resources/presets."""
-        d = load_json("presets", filename)
-        return cls(_from_upper(d["upper_triangle"]),
-                   _from_upper(d["provenance_upper_triangle"], dtype=object), d["name"])
+        return cls.from_dict(load_json("presets", filename), filename)
 
     @property
     def reduced(self):
@@ -127,6 +125,28 @@ class StiffnessMatrix:
         sub[changed] = USER
         P[REDUCED, REDUCED] = sub
         return StiffnessMatrix(V, P, self.name + " (nearest SPD)")
+
+    @classmethod
+    def from_dict(cls, d, source=""):
+        """Build from the preset layout (``upper_triangle``, optional
+        ``provenance_upper_triangle``, ``name``); StiffnessMatrixError on bad input."""
+        if not isinstance(d, dict) or "upper_triangle" not in d:
+            raise StiffnessMatrixError(f"{source}: expected an object with 'upper_triangle'")
+        try:
+            values = _from_upper(d["upper_triangle"])
+        except (TypeError, ValueError) as err:
+            raise StiffnessMatrixError(f"{source}: upper_triangle: {err}") from None
+        prov = d.get("provenance_upper_triangle")
+        if prov is not None:
+            try:
+                prov = _from_upper(prov, dtype=object)
+            except (TypeError, ValueError) as err:
+                raise StiffnessMatrixError(f"{source}: provenance: {err}") from None
+            bad = {str(p) for p in prov.ravel()} - {PUBLISHED, ASSUMED, USER}
+            if bad:
+                raise StiffnessMatrixError(f"{source}: unknown provenance {sorted(bad)}; "
+                                           f"expected {PUBLISHED}, {ASSUMED} or {USER}")
+        return cls(values, prov, str(d.get("name", "imported")))
 
     def to_dict(self):
         """Upper triangles of values and provenance (the preset layout)."""

@@ -118,8 +118,7 @@ class Study:
                              "expected \"auto\", \"static\" or \"reference\"")
         el = s["elastic"]
         try:
-            st = el["stiffness"]
-            StiffnessMatrix(_upper_to_full(st["upper_triangle"]))
+            StiffnessMatrix.from_dict(el["stiffness"], path)
             float(el["w"])
             if el["U0"] != "calibration" and len(el["U0"]) != 6:
                 raise ValueError("U0 needs 6 values, or \"calibration\"")
@@ -162,11 +161,7 @@ class Study:
 
     def stiffness(self):
         """The study's stiffness matrix, with provenance."""
-        st = self.settings["elastic"]["stiffness"]
-        prov = st.get("provenance_upper_triangle")
-        return StiffnessMatrix(_upper_to_full(st["upper_triangle"]),
-                               None if prov is None else _upper_to_full(prov, object),
-                               st.get("name", "study"))
+        return StiffnessMatrix.from_dict(self.settings["elastic"]["stiffness"], self.path)
 
     def to_dict(self):
         return copy.deepcopy(self.settings)
@@ -183,16 +178,3 @@ class Study:
             if p and p != "trial" and not str(p).startswith("preset:"):
                 d[key] = os.path.relpath(p, new_folder)
         _atomic_write_text(path, json.dumps(d, indent=2) + "\n")
-
-
-def _upper_to_full(rows, dtype=float):
-    import numpy as np
-
-    n = len(rows)
-    M = np.empty((n, n), dtype=dtype)
-    for i, row in enumerate(rows):
-        if len(row) != n - i:
-            raise ValueError(f"upper-triangle row {i} has {len(row)} values, expected {n - i}")
-        for k, v in enumerate(row):
-            M[i, i + k] = M[i + k, i] = v
-    return M
