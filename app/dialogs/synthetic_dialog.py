@@ -1,0 +1,257 @@
+"""Generate a synthetic trial whose truth is known, and open it as the current study.
+
+The dialog asks for a motor task (:data:`solver.synthetic.tasks.TASKS`), the soft
+tissue artefact amplitude (``sta_scale``: 0 none, 1 the literature's amplitude, up to
+2), the marker noise, the seed and the knee model the truth obeys, then writes a
+complete study with :func:`solver.synthetic.demo.make_demo` into a temporary folder
+(one per trial, kept for the session and removed when the application exits) in a
+worker of the state's runner, and loads its ``study.json``. A teacher can turn the
+artefact up and watch each model cope; with "solve the models after loading" the
+chosen models run as soon as the trial is open.
+"""
+
+from __future__ import annotations
+
+import atexit
+import shutil
+import tempfile
+from pathlib import Path
+
+from PySide6.QtCore import Qt, Signal
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QDialog,
+    QDialogButtonBox,
+    QDoubleSpinBox,
+    QFormLayout,
+    QHBoxLayout,
+    QLabel,
+    QPushButton,
+    QSlider,
+    QSpinBox,
+    QVBoxLayout,
+    QWidget,
+)
+
+from solver.joint_models import MODELS
+from solver.synthetic.demo import DEMO_SETTINGS
+from solver.synthetic.generator import KNEE_MODELS
+from solver.synthetic.tasks import TASKS
+
+#: Name of the generation task in the state's runner.
+TASK_NAME = "synthetic"
+#: What the truth's knee does under each generator setting (generate_trial's docstring).
+TRUTH_TEXT = {
+    "none": ("Realistic knee (no model)",
+             "Walker-like coupling with seeded gains plus a smooth random variation: no "
+             "model recovers it exactly."),
+    "spherical": ("Spherical", "The realistic rotations, no displacement."),
+    "hinge": ("Hinge", "Flexion only."),
+    "coupling": ("Coupling curves", "Exactly Walker's polynomials."),
+    "parallel": ("Parallel mechanism (R2016)",
+                 "The R2016 mechanism calibrated in the static pose."),
+    "elastic": ("Elastic", "Secondary DoFs at the elastic model's U0."),
+}
+#: Slider steps per unit of sta_scale.
+STA_STEPS = 100
+
+_SESSION_DIRS: list[str] = []
+
+
+def _remove_session_dirs():
+    for d in _SESSION_DIRS:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+atexit.register(_remove_session_dirs)
+
+
+def session_dir():
+    """A new temporary folder for one synthetic study (removed when the process exits)."""
+    d = tempfile.mkdtemp(prefix="kneemko_synthetic_")
+    _SESSION_DIRS.append(d)
+    return d
+
+
+class SyntheticTrialDialog(QDialog):
+    """Choose the generator's settings, generate, and load the trial (non-modal)."""
+
+    sig_generated = Signal(str)
+    """A synthetic study was written: the path of its study.json (loading follows)."""
+
+    def __init__(self, state, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("Generate a synthetic trial")
+        self.setModal(False)
+        self.state = state
+        self.folder = None
+        self._run_after_load = False
+
+        self.task = QComboBox()
+        for name, tk in TASKS.items():
+            lo, hi = tk.literature_flexion
+            self.task.addItem(tk.label, name)
+            self.task.setItemData(self.task.count() - 1,
+                                  f"knee flexion about {lo:g}-{hi:g} deg; {tk.source}",
+                                  Qt.ToolTipRole)
+        self.task.setCurrentIndex(list(TASKS).index(DEMO_SETTINGS["task"]))
+
+        self.sta = QSlider(Qt.Horizontal)
+        self.sta.setRange(0, 2 * STA_STEPS)
+        self.sta.setSingleStep(5)
+        self.sta.setPageStep(25)
+        self.sta.setTickInterval(STA_STEPS // 2)
+        self.sta.setTickPosition(QSlider.TicksBelow)
+        self.sta.setValue(int(round(DEMO_SETTINGS["sta_scale"] * STA_STEPS)))
+        self.sta_label = QLabel()
+        self.sta_label.setMinimumWidth(190)
+        self.sta.valueChanged.connect(self._sta_text)
+        self._sta_text()
+        sta_row = QWidget()
+        sl = QHBoxLayout(sta_row)
+        sl.setContentsMargins(0, 0, 0, 0)
+        sl.addWidget(self.sta, 1)
+        sl.addWidget(self.sta_label)
+
+        self.noise = QDoubleSpinBox()
+        self.noise.setRange(0.0, 10.0)
+        self.noise.setSingleStep(0.1)
+        self.noise.setDecimals(2)
+        self.noise.setSuffix(" mm")
+        self.noise.setValue(DEMO_SETTINGS["noise_mm"])
+        self.noise.setToolTip("Standard deviation of white noise on every marker coordinate")
+        self.seed = QSpinBox()
+        self.seed.setRange(0, 2**31 - 1)
+        self.seed.setValue(DEMO_SETTINGS["seed"])
+        self.seed.setToolTip("Same seed and settings: identical files")
+        self.knee = QComboBox()
+        for code in KNEE_MODELS:
+            label, _ = TRUTH_TEXT.get(code, (MODELS[code].label if code in MODELS else code,
+                                             ""))
+            self.knee.addItem(label, code)
+        self.knee_note = QLabel()
+        self.knee_note.setWordWrap(True)
+        self.knee_note.setStyleSheet("color: #444; font-size: 9pt;")
+        self.knee.currentIndexChanged.connect(self._knee_text)
+        self._knee_text()
+        self.cycles = QSpinBox()
+        self.cycles.setRange(1, 20)
+        self.cycles.setValue(1)
+        self.cycles.setToolTip("Cycles of the task (each template is one periodic cycle)")
+        self.run_after = QCheckBox("solve the chosen models after loading")
+        self.run_after.setChecked(True)
+
+        form = QFormLayout()
+        form.addRow("Task", self.task)
+        form.addRow("STA amplitude", sta_row)
+        form.addRow("Marker noise", self.noise)
+        form.addRow("Seed", self.seed)
+        form.addRow("Truth's knee", self.knee)
+        form.addRow("", self.knee_note)
+        form.addRow("Cycles", self.cycles)
+        form.addRow("", self.run_after)
+
+        self.status = QLabel("The trial is written to a temporary folder kept for this "
+                             "session, then opened as the current study.")
+        self.status.setWordWrap(True)
+        self.status.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        self.btn_generate = QPushButton("Generate")
+        self.btn_generate.setDefault(True)
+        self.btn_generate.clicked.connect(self.generate)
+        buttons = QDialogButtonBox(QDialogButtonBox.Close)
+        buttons.addButton(self.btn_generate, QDialogButtonBox.ActionRole)
+        buttons.rejected.connect(self.reject)
+
+        lay = QVBoxLayout(self)
+        lay.addLayout(form)
+        lay.addWidget(self.status)
+        lay.addWidget(buttons)
+        self.setMinimumWidth(520)
+
+        runner = state.runner
+        runner.sig_done.connect(self._on_done)
+        runner.sig_failed.connect(self._on_failed)
+        runner.sig_cancelled.connect(self._on_cancelled)
+        state.sig_study_loaded.connect(self._on_loaded)
+
+    # ------------------------------------------------------------- values
+    def sta_scale(self):
+        return self.sta.value() / STA_STEPS
+
+    def set_sta_scale(self, value):
+        self.sta.setValue(int(round(float(value) * STA_STEPS)))
+
+    def overrides(self):
+        """The generator settings chosen (keyword arguments of ``make_demo``)."""
+        return dict(task=self.task.currentData(), sta_scale=self.sta_scale(),
+                    noise_mm=float(self.noise.value()), seed=int(self.seed.value()),
+                    knee_model=self.knee.currentData(), n_cycles=int(self.cycles.value()))
+
+    def _knee_text(self):
+        code = self.knee.currentData()
+        note = TRUTH_TEXT.get(code, ("", ""))[1]
+        if code != "none":
+            note += (" With no artefact (STA 0) and no noise, MKO with this model recovers "
+                     "the truth exactly.")
+        self.knee_note.setText(note)
+
+    def _sta_text(self):
+        v = self.sta_scale()
+        what = "no artefact" if v == 0 else ("literature amplitude" if v == 1 else
+                                             "× literature amplitude")
+        self.sta_label.setText(f"{v:.2f}  ({what})" if v in (0, 1) else f"{v:.2f} {what}")
+
+    # ------------------------------------------------------------ generate
+    def generate(self, **extra):
+        """Write the study in a worker, then load it (``extra``: more make_demo overrides)."""
+        from solver.synthetic.demo import make_demo
+
+        settings = {**self.overrides(), **extra}
+        folder = session_dir()
+
+        def task(progress, cancel):
+            progress(0.0, "generating")
+            paths = make_demo(folder, **settings)
+            return str(paths["study.json"])
+
+        self.folder = folder
+        self.btn_generate.setEnabled(False)
+        self.status.setText(f"Generating {settings['task'].replace('_', ' ')} "
+                            f"(STA × {settings['sta_scale']:.2f}, noise "
+                            f"{settings['noise_mm']:g} mm, seed {settings['seed']}, truth: "
+                            f"{settings['knee_model']})…")
+        self.state.sig_busy.emit(True)
+        self.state.runner.start(TASK_NAME, task)
+
+    def _on_done(self, name, result):
+        if name != TASK_NAME:
+            return
+        self.btn_generate.setEnabled(True)
+        self.status.setText(f"Written to {Path(result).parent}; loading…")
+        self._run_after_load = self.run_after.isChecked()
+        self.sig_generated.emit(result)
+        self.state.load_path(result)
+
+    def _on_failed(self, name, message):
+        if name == TASK_NAME:
+            self.btn_generate.setEnabled(True)
+            self.status.setText(f"Could not generate the trial: {message.splitlines()[0]}")
+
+    def _on_cancelled(self, name):
+        if name == TASK_NAME:
+            self.btn_generate.setEnabled(True)
+            self.status.setText("Generation cancelled.")
+
+    def _on_loaded(self):
+        if self.folder is None or self.state.prepared is None:
+            return
+        prov = self.state.prepared.trial.provenance
+        if not str(getattr(prov, "file", "")).startswith(self.folder):
+            return
+        self.status.setText(f"Loaded: {self.state.settings.get('name', '')} — "
+                            f"{self.state.n_frames()} frames compared with the truth's "
+                            f"reference. Folder: {self.folder}")
+        if self._run_after_load:
+            self._run_after_load = False
+            self.state.run_models()

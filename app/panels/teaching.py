@@ -1,0 +1,242 @@
+"""Teaching: what each knee model constrains, its equations, its DoFs and its source.
+
+Choose a model in the list; the text (simple HTML) says what the model imposes on the
+shank relative to the thigh (METHOD Section 5), which DoFs of U it leaves free,
+imposes or penalises (read from the model's ``dof_status``) and where it comes from
+(``model.source``). The numbers quoted (Walker's coefficients, the R2017 ligament
+weights, R2016's w and U0) are read from the solver and its presets, so the text and
+the computation cannot drift apart. "Generate a synthetic trial…" opens
+:class:`app.dialogs.synthetic_dialog.SyntheticTrialDialog`.
+"""
+
+from __future__ import annotations
+
+import html
+
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import (
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSplitter,
+    QTextBrowser,
+    QVBoxLayout,
+    QWidget,
+)
+
+from solver.joint_models import FREE, IMPOSED, MODELS, PENALISED
+from solver.kinematics import DOF_NAMES, DOF_UNITS
+
+from ..state import MODEL_ORDER, MODEL_SHORT
+
+#: Clinical reading of each DoF of U (project signs, METHOD Section 1).
+DOF_MEANING = ("extension (+) / flexion", "adduction (+) / abduction",
+               "internal (+) / external rotation", "lateral (+) / medial displacement",
+               "anterior (+) / posterior displacement", "proximal (+) / distal displacement")
+STATUS_STYLE = {FREE: ("free", "#2c7a2c"), IMPOSED: ("imposed", "#b03030"),
+                PENALISED: ("penalised", "#b07000")}
+
+
+def _number(v):
+    """A coefficient in HTML: 0.3695, 5.733×10<sup>−4</sup>."""
+    if v == 0 or 1e-2 <= abs(v) < 1e4:
+        return f"{v:.4g}"
+    mant, exp = f"{v:.3e}".split("e")
+    return f"{float(mant):.4g}×10<sup>{int(exp)}</sup>".replace("-", "−")
+
+
+def _walker_text():
+    """Walker 1988 polynomials as the solver uses them (plain HTML)."""
+    from solver.joint_models.coupling import WALKER
+
+    names = {"AA": "adduction (deg)", "IER": "internal rotation (deg)",
+             "PD": "proximal, femur on tibia (mm)", "AP": "anterior, femur on tibia (mm)"}
+    lines = []
+    for key in ("AA", "IER", "PD", "AP"):
+        expr = ""
+        for p, c in enumerate(WALKER[key]):
+            if c == 0:
+                continue
+            mono = "th" if p == 1 else f"th<sup>{p}</sup>"
+            sign = ("−" if c < 0 else "") if not expr else (" − " if c < 0 else " + ")
+            expr += f"{sign}{_number(abs(c))} {mono}"
+        lines.append(f"<span style='color:#555;'>{names[key]}:</span><br>"
+                     f"&nbsp;&nbsp;f<sub>{key}</sub>(th) = {expr or '0'}")
+    return "<br>".join(lines)
+
+
+def _ligament_weights():
+    from solver.resources import load_json
+
+    w = load_json("presets", "knee_geometry_gasparutto2015.json")["ligament_weights_R2017"]
+    return ", ".join(f"{k} {v:g}" for k, v in w.items())
+
+
+def _r2016_w_U0():
+    from solver.stiffness import r2016_neutral_pose, r2016_weight
+
+    U0 = r2016_neutral_pose()
+    return r2016_weight(), ", ".join(f"{v:g}" for v in U0)
+
+
+def _eq(*lines):
+    """Equations, one a line, indented (HTML)."""
+    return ("<p style='margin-left:10px; margin-top:2px;'>" + "<br>".join(lines) + "</p>")
+
+
+def explanation_parts(code):
+    """(what it constrains, equations HTML, remarks) of one model."""
+    if code == "none":
+        return ("Nothing: each segment (thigh, shank) is fitted to its own markers by "
+                "single-body optimisation, so the knee may dislocate and every soft tissue "
+                "artefact goes straight into the six DoFs.",
+                _eq("Φ<sub>k</sub>(Q) = ∅ &nbsp; (no knee equation)"),
+                "The baseline of R2016 and R2017: what MKO improves on.")
+    if code == "spherical":
+        return ("The thigh's distal point D and the shank's proximal point P coincide: "
+                "a ball joint at the knee centre.",
+                _eq("r<sub>D,thigh</sub> − r<sub>P,shank</sub> = 0 &nbsp; (3 equations)"),
+                "The three displacements are then identically zero; the three rotations "
+                "are free.")
+    if code == "hinge":
+        return ("Spherical, plus a flexion axis fixed in the shank: the thigh's w axis keeps "
+                "constant angles θ<sub>1</sub>, θ<sub>2</sub> with the shank's v and u axes "
+                "(measured in the calibration pose).",
+                _eq("r<sub>D,thigh</sub> − r<sub>P,shank</sub> = 0",
+                    "w<sub>thigh</sub> · v<sub>shank</sub> = L<sub>shank</sub> cos θ<sub>1</sub>",
+                    "w<sub>thigh</sub> · u<sub>shank</sub> = cos θ<sub>2</sub>"),
+                "5 equations, 1 DoF: flexion-extension only; adduction and internal "
+                "rotation stay at their calibration values.")
+    if code == "parallel":
+        return ("Two sphere-on-plane contacts (the femoral condyles on the tibial "
+                "plateaus) and three ligaments of constant length (ACL, PCL, MCL), with the "
+                "generic geometry of Gasparutto et al. 2015 scaled to the subject.",
+                _eq("(r<sub>centre,femur</sub> − r<sub>contact,tibia</sub>) · n<sub>tibia</sub>"
+                    " − R = 0 &nbsp; (medial, lateral)",
+                    "|r<sub>lig,femur</sub> − r<sub>lig,tibia</sub>|² − d² = 0 &nbsp; "
+                    "(ACL, PCL, MCL)"),
+                "5 equations, 1 DoF: every secondary DoF follows flexion along the "
+                "mechanism's path. Radii R and lengths d are measured in the calibration "
+                "pose, so the mechanism assembles exactly there.")
+    if code == "parallel_soft":
+        return ("The two contacts stay hard; the ligaments may stretch, their length "
+                "variations being penalised as a weighted soft term next to the marker "
+                "residuals (R2017).",
+                _eq("(r<sub>centre,femur</sub> − r<sub>contact,tibia</sub>) · n<sub>tibia</sub>"
+                    " − R = 0 &nbsp; (medial, lateral)",
+                    "minimise ½ Σ<sub>k</sub> w<sub>k</sub> (l<sub>k</sub> − l<sub>k0</sub>)²"
+                    " &nbsp; (ACL, PCL, MCL, LCL; l in metres)"),
+                f"Weights (Gasparutto code): {_ligament_weights()}. l<sub>k0</sub> is the "
+                "ligament's length in the calibration pose.")
+    if code == "coupling":
+        return ("The secondary DoFs are functions of flexion th (degrees, flexion positive, "
+                "th = −θ<sub>1</sub>) given by Walker et al. 1988's coupling polynomials; the "
+                "lateral displacement is impeded.",
+                _eq(_walker_text(), "",
+                    "θ<sub>2</sub> = f<sub>AA</sub>(−θ<sub>1</sub>), θ<sub>3</sub> = "
+                    "f<sub>IER</sub>(−θ<sub>1</sub>), d<sub>1</sub> = 0,",
+                    "d<sub>2</sub> = −f<sub>AP</sub>(−θ<sub>1</sub>), d<sub>3</sub> = "
+                    "−f<sub>PD</sub>(−θ<sub>1</sub>) &nbsp; (5 equations)"),
+                "Walker's translations describe the femur on the tibia, hence the minus "
+                "signs (the project's reading; R2017's adaptation is not published). At "
+                "45° of flexion: adduction +1.9°, internal rotation +11.3°, anterior "
+                "+4.8 mm, proximal +1.6 mm.")
+    if code == "elastic":
+        w, U0 = _r2016_w_U0()
+        return ("No hard constraint: the deformation energy of a knee stiffness matrix S "
+                "(measured on a robot at 45° of flexion, R2016) is added to the objective, "
+                "pulling the secondary DoFs towards a neutral pose U0.",
+                _eq("minimise ½ Σ |marker residuals|² + ½ w (U − U0)<sup>T</sup> S (U − U0)",
+                    "with θ<sub>1</sub> of U0 replaced by the current θ<sub>1</sub> "
+                    "(EF not penalised: only the 5×5 block of S without EF is used)"),
+                f"R2016: w = {w:g}, U0 = [{U0}] (deg, deg, deg, mm, mm, mm). A penalty, not a "
+                "constraint: larger w pulls the secondary DoFs harder towards U0 (see the "
+                "w sweep tab); the Sensitivity tab perturbs S.")
+    raise KeyError(code)
+
+
+def explanation_html(code):
+    """The whole explanation of one model, as shown in the panel."""
+    model = MODELS[code]
+    what, equations, remarks = explanation_parts(code)
+    rows = []
+    for name, unit, meaning, status in zip(DOF_NAMES, DOF_UNITS, DOF_MEANING, model.dof_status):
+        word, colour = STATUS_STYLE.get(status, (status, "#000"))
+        rows.append(f"<tr><td><b>{name}</b> ({unit})</td><td>{meaning}</td>"
+                    f"<td style='color:{colour};'><b>{word}</b></td></tr>")
+    return (f"<h3 style='margin-bottom:2px;'>{html.escape(model.label)}</h3>"
+            f"<p><b>Constrains:</b> {what}</p>"
+            f"<p style='margin-bottom:0;'><b>Equations</b> (knee = thigh D and shank P):</p>"
+            f"{equations}"
+            f"<p>{remarks}</p>"
+            f"<p style='margin-bottom:2px;'><b>Degrees of freedom</b> of the shank relative "
+            f"to the thigh:</p>"
+            f"<table cellspacing='0' cellpadding='2' border='0'>{''.join(rows)}</table>"
+            f"<p><b>Source:</b> {html.escape(model.source)}</p>")
+
+
+class TeachingPanel(QWidget):
+    """Explanations of the knee models and the synthetic-trial generator."""
+
+    def __init__(self, state, parent=None):
+        super().__init__(parent)
+        self.state = state
+        self.list = QListWidget()
+        for code in MODEL_ORDER:
+            if code in MODELS:
+                item = QListWidgetItem(MODEL_SHORT.get(code, code))
+                item.setData(Qt.UserRole, code)
+                item.setToolTip(MODELS[code].label)
+                self.list.addItem(item)
+        self.list.setMaximumWidth(150)
+        self.text = QTextBrowser()
+        self.text.setOpenExternalLinks(False)
+        self.list.currentRowChanged.connect(self._show)
+        split = QSplitter(Qt.Horizontal)
+        split.addWidget(self.list)
+        split.addWidget(self.text)
+        split.setStretchFactor(1, 1)
+        split.setSizes([130, 320])
+
+        self.btn_generate = QPushButton("Generate a synthetic trial…")
+        self.btn_generate.setToolTip("Make a trial whose truth is known, turn the soft "
+                                     "tissue artefact up and watch each model cope")
+        self.btn_generate.clicked.connect(self.open_generator)
+        hint = QLabel("Synthetic trials know their truth: compare each model with it.")
+        hint.setWordWrap(True)
+        hint.setStyleSheet("color: #444; font-size: 9pt;")
+        row = QHBoxLayout()
+        row.addWidget(self.btn_generate)
+        row.addStretch(1)
+        lay = QVBoxLayout(self)
+        lay.addWidget(split, 1)
+        lay.addLayout(row)
+        lay.addWidget(hint)
+        self.dialog = None
+        self.list.setCurrentRow(0)
+
+    def codes(self):
+        """Model codes in list order."""
+        return [self.list.item(i).data(Qt.UserRole) for i in range(self.list.count())]
+
+    def select(self, code):
+        """Show the explanation of the model ``code``."""
+        self.list.setCurrentRow(self.codes().index(code))
+
+    def _show(self, row):
+        if row < 0:
+            return
+        self.text.setHtml(explanation_html(self.list.item(row).data(Qt.UserRole)))
+
+    def open_generator(self):
+        """Open (or raise) the synthetic-trial dialog."""
+        from ..dialogs.synthetic_dialog import SyntheticTrialDialog
+
+        if self.dialog is None:
+            self.dialog = SyntheticTrialDialog(self.state, self)
+        self.dialog.show()
+        self.dialog.raise_()
+        self.dialog.activateWindow()
+        return self.dialog
