@@ -417,3 +417,10 @@ def test_hybrid_clusters_with_static_calibrate_and_solve(shared_data):
     assert any("shank" in n and "static" in n for n in notes)
     hinge = solve(model, make_model("hinge").calibrate(model.kinematics, x_cal), m)
     assert set(np.unique(hinge.status)) <= {CONVERGED, UNDERDETERMINED, NO_DATA}
+
+
+def test_crop_between_two_occurrences_of_the_same_event_and_float32_times():
+    t = make_trial(["a"], F=300, rate=100.0)
+    t.events = [("FS", np.float32(0.3)), ("FS", np.float32(2.8)), ("FO", 1.0)]
+    c = crop_events(t, "FS", "FS")  # first foot strike to the next one
+    assert c.time[0] == pytest.approx(0.30) and c.time[-1] == pytest.approx(2.80)

@@ -134,7 +134,9 @@ def prepare(study: Study) -> Prepared:
     notes = list(validate_for_mko(trial))
     route = s["model_building"]["route"]
     if route == "auto":
-        route = "static" if trial.static is not None else "reference"
+        # A static trial, or no reference at all (landmarks from the trial itself): static.
+        route = "reference" if trial.static is None and trial.reference is not None \
+            else "static"
     if route == "reference":
         from ..trials.reference_model import build_from_reference
 

@@ -47,7 +47,7 @@ def crop_frames(trial: Trial, first, last):
 def crop_events(trial: Trial, start_event, end_event, occurrence=0):
     """Keep the frames between two events (labels, the ``occurrence``-th of each)."""
     def find(label, after=-np.inf):
-        times = sorted(t for lab, t in trial.events if lab == label and t >= after)
+        times = sorted(t for lab, t in trial.events if lab == label and t > after)
         if len(times) <= occurrence:
             have = sorted({lab for lab, _ in trial.events}) or ["none"]
             raise TrialError(trial.provenance.file, "events",
@@ -56,9 +56,11 @@ def crop_events(trial: Trial, start_event, end_event, occurrence=0):
         return times[occurrence]
 
     ta = find(start_event)
-    tb = find(end_event, after=ta)
-    first = int(np.searchsorted(trial.time, ta - 1e-9))
-    last = int(np.searchsorted(trial.time, tb + 1e-9, side="right")) - 1
+    tb = find(end_event, after=ta)  # strictly after: the same label twice = the next one
+    # Event times are often float32 (2.8 s reads 2.79999995 s): half a sample of slack.
+    tol = 0.5 / trial.rate if np.isfinite(trial.rate) else 1e-6
+    first = int(np.searchsorted(trial.time, ta - tol))
+    last = int(np.searchsorted(trial.time, tb + tol, side="right")) - 1
     out = crop_frames(trial, first, max(first, last))
     out.provenance.conditioning[-1] += f" between events {start_event} and {end_event}"
     return out
