@@ -1,0 +1,515 @@
+"""The Bland-Altman grid: DoFs (rows) x chosen models (columns), METHOD Section 8.
+
+Each cell plots, over the comparison frames, ``estimate - reference`` against the
+reference value, with the bias line and the two limits of agreement, and shows the
+solver's statistics (``run.agreement``: nothing is recomputed here). When the trial
+has no reference, the comparison is the baseline model (``state.comparison()``).
+
+The grid is built once per study / model choice; a result only updates its own
+column with ``setData`` / ``setPos`` (the elastic model is re-solved live while w is
+dragged). Linked views: a click on a point selects that frame, a drag draws a
+rectangle that selects the frames inside (Ctrl/Shift adds to the selection); the
+selection and the current frame are highlighted in every cell.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QElapsedTimer, QRectF, Qt, Signal
+from PySide6.QtGui import QColor, QFont, QPen
+from PySide6.QtWidgets import (
+    QGraphicsRectItem,
+    QGraphicsTextItem,
+    QLabel,
+    QScrollArea,
+    QVBoxLayout,
+    QWidget,
+)
+
+from solver.kinematics import DOF_UNITS
+
+from ..state import MODEL_SHORT
+from .curves import MODEL_COLOURS, SELECTION_BRUSH, SELECTION_PEN
+
+#: Minimum size of one cell (px); a scroll bar appears when the grid does not fit.
+CELL_W, CELL_H = 178, 138
+IMPOSED_COLOUR = "#9a9a9a"
+TICK_FONT_PT = 7
+
+
+def _fmt(v, digits=2):
+    """A number as the cell shows it: "n.a." when undefined, no "-0.00"."""
+    if v is None or not np.isfinite(v):
+        return "n.a."
+    text = f"{v:.{digits}f}"
+    return text.lstrip("-") if float(text) == 0 else text
+
+
+class SelectViewBox(pg.ViewBox):
+    """A ViewBox where a left drag draws a selection rectangle instead of panning.
+
+    Middle drag pans, right drag and the wheel zoom, a double click resets the axes.
+    """
+
+    sig_rect = Signal(object, bool)
+    """(QRectF in data coordinates, add to the current selection)."""
+    sig_reset = Signal()
+    """Double click: the user asks for automatic axes again."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._band = QGraphicsRectItem()
+        pen = QPen(QColor("#1f5fbf"), 1, Qt.DashLine)
+        pen.setCosmetic(True)
+        self._band.setPen(pen)
+        self._band.setBrush(QColor(31, 95, 191, 40))
+        self._band.setZValue(1e6)
+        self._band.hide()
+        self.addItem(self._band, ignoreBounds=True)
+
+    def mouseDragEvent(self, ev, axis=None):  # noqa: N802 - pyqtgraph naming
+        if axis is None and ev.button() == Qt.LeftButton:
+            ev.accept()
+            rect = QRectF(self.mapToView(ev.buttonDownPos()),
+                          self.mapToView(ev.pos())).normalized()
+            if ev.isFinish():
+                self._band.hide()
+                add = bool(ev.modifiers() & (Qt.ControlModifier | Qt.ShiftModifier))
+                self.sig_rect.emit(rect, add)
+            else:
+                self._band.setRect(rect)
+                self._band.show()
+            return
+        super().mouseDragEvent(ev, axis)
+
+    def mouseClickEvent(self, ev):  # noqa: N802
+        if ev.button() == Qt.LeftButton and ev.double():
+            ev.accept()
+            self.sig_reset.emit()
+            return
+        super().mouseClickEvent(ev)
+
+
+class _Cell:
+    """One DoF x model plot and the items it keeps (updated in place)."""
+
+    def __init__(self, plot, code, k, colour, tip):
+        self.plot, self.code, self.k, self.colour = plot, code, k, colour
+        self.brush = pg.mkBrush(colour)
+        self.scatter = pg.ScatterPlotItem(size=4, pen=None, brush=self.brush, hoverable=True,
+                                          hoverSize=7, hoverPen=pg.mkPen("k"), tip=tip)
+        self.selected = pg.ScatterPlotItem(size=8, pen=SELECTION_PEN, brush=SELECTION_BRUSH)
+        self.current = pg.ScatterPlotItem(size=12, pen=pg.mkPen("k", width=2), brush=None)
+        self.selected.setZValue(5)
+        self.current.setZValue(6)
+        self.bias = pg.InfiniteLine(angle=0, pen=pg.mkPen(colour, width=1.5))
+        dash = pg.mkPen(colour, width=1, style=Qt.DashLine)
+        self.loa = (pg.InfiniteLine(angle=0, pen=dash), pg.InfiniteLine(angle=0, pen=dash))
+        for item in (self.scatter, self.selected, self.current, self.bias, *self.loa):
+            plot.addItem(item)
+        self.x = self.y = np.zeros(0)
+        self.frames = np.zeros(0, dtype=int)
+        self.values = None
+        self.status = None
+        self.title = ""
+        # The statistics: a plain text item over the (fixed-height, empty) title row, so
+        # that a new text never re-lays out the whole grid (LabelItem.setText would).
+        self._text = QGraphicsTextItem(plot.titleLabel)
+        font = QFont()
+        font.setPointSize(TICK_FONT_PT)
+        self._text.setFont(font)
+        self._text.setDefaultTextColor(QColor("#000"))
+        self._text.document().setDocumentMargin(0)
+        self._text.setPos(0, 0)
+
+    def set_title(self, html):
+        if html != self.title:
+            self.title = html
+            self._text.setHtml(html)
+
+    def set_status(self, status):
+        if status == self.status:
+            return
+        self.status = status
+        colour = IMPOSED_COLOUR if status == "imposed" else self.colour
+        self.brush = pg.mkBrush(colour)
+        self.scatter.setBrush(self.brush)
+        self.bias.setPen(pg.mkPen(colour, width=1.5))
+        for line in self.loa:
+            line.setPen(pg.mkPen(colour, width=1, style=Qt.DashLine))
+
+    def set_data(self, frames, x, y, values):
+        self.frames, self.x, self.y, self.values = frames, x, y, values
+        self.scatter.setData(x=x, y=y, data=frames, brush=self.brush)
+        ok = values is not None and np.isfinite(values["bias"])
+        for line, key in ((self.bias, "bias"), (self.loa[0], "loa_low"),
+                          (self.loa[1], "loa_high")):
+            line.setVisible(bool(ok))
+            if ok:
+                line.setPos(values[key])
+
+    def clear(self):
+        self.set_data(np.zeros(0, dtype=int), np.zeros(0), np.zeros(0), None)
+        self.selected.setData([], [])
+        self.current.setData([], [])
+
+    def highlight(self, selection, index):
+        if selection is not None:
+            m = np.isin(self.frames, selection) if len(selection) else np.zeros(0, bool)
+            if m.any():
+                self.selected.setData(self.x[m], self.y[m])
+            else:
+                self.selected.setData([], [])
+        if index is not None:
+            j = np.searchsorted(self.frames, index)
+            if j < len(self.frames) and self.frames[j] == index:
+                self.current.setData([self.x[j]], [self.y[j]])
+            else:
+                self.current.setData([], [])
+
+
+class BlandAltmanGrid(QWidget):
+    """Bland-Altman plots of every DoF for every chosen model, linked to the study state.
+
+    Parameters
+    ----------
+    state : app.state.StudyState
+    parent : QWidget, optional
+    """
+
+    def __init__(self, state, parent=None):
+        super().__init__(parent)
+        self.state = state
+        self.cells: dict[tuple[str, str], _Cell] = {}
+        self.codes: list[str] = []
+        self.last_update_ms = float("nan")
+        """Duration of the last incremental update (ms), for the redraw budget."""
+        self._manual = [False] * 6
+        self._fitted = [False] * 6
+        self._fitting = False
+        self._tick_font = QFont()
+        self._tick_font.setPointSize(TICK_FONT_PT)
+
+        self.title = QLabel()
+        self.title.setObjectName("ba_title")
+        f = self.title.font()
+        f.setBold(True)
+        self.title.setFont(f)
+        self.hint = QLabel("drag: select frames (Ctrl/Shift: add) · click a point: one frame · "
+                           "double-click: reset axes · wheel / right-drag: zoom · "
+                           "middle-drag: pan")
+        self.hint.setStyleSheet("color: #666; font-size: 8pt")
+        self.hint.setWordWrap(True)
+        self.view = pg.GraphicsLayoutWidget()
+        self.view.setBackground("w")
+        self.view.ci.layout.setSpacing(2)
+        self.view.ci.setContentsMargins(2, 2, 2, 2)
+        self.scroll = QScrollArea()
+        self.scroll.setWidgetResizable(True)
+        self.scroll.setWidget(self.view)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(2, 2, 2, 2)
+        lay.setSpacing(2)
+        lay.addWidget(self.title)
+        lay.addWidget(self.hint)
+        lay.addWidget(self.scroll, 1)
+
+        s = state
+        s.sig_study_loaded.connect(self.rebuild)
+        s.sig_result.connect(self.update_model)
+        s.sig_results_cleared.connect(self.clear_results)
+        s.sig_selection.connect(self._on_selection)
+        s.sig_time.connect(self._on_time)
+        s.sig_settings_changed.connect(self._on_settings)
+        self.rebuild()
+
+    # ------------------------------------------------------------------ build
+    def _comparison_name(self):
+        what = self.state.comparison()[1]
+        if what.startswith("model:"):
+            return "base", what.split(":", 1)[1]
+        return "ref", None
+
+    def _set_title(self):
+        s = self.state
+        if s.prepared is None:
+            self.title.setText("Bland-Altman agreement: open a study")
+            return
+        _, base = self._comparison_name()
+        flex = "flexion +" if s.flexion_positive else "extension +"
+        n = s.n_frames()
+        if base is None:
+            self.title.setText(f"Agreement with the reference: estimate − reference against the "
+                               f"reference ({n} frames; EF {flex})")
+        else:
+            self.title.setText(f"Agreement with the {MODEL_SHORT.get(base, base)} model "
+                               f"(no reference): estimate − baseline against the baseline "
+                               f"({n} frames; EF {flex})")
+
+    def rebuild(self):
+        """Build the grid for the chosen models (study loaded, models changed)."""
+        self.view.clear()
+        self.cells.clear()
+        self._manual = [False] * 6
+        self._fitted = [False] * 6
+        s = self.state
+        self.codes = s.models() if s.prepared is not None else []
+        self._set_title()
+        if not self.codes:
+            self.view.setMinimumSize(0, 0)
+            return
+        names, units = s.dof_names(), DOF_UNITS
+        tag, _ = self._comparison_name()
+        for j, code in enumerate(self.codes):
+            head = pg.LabelItem(f"<b>{MODEL_SHORT.get(code, code)}</b>", size="9pt",
+                                color=MODEL_COLOURS.get(code, "k"))
+            self.view.addItem(head, row=0, col=j)
+        for k, (dof, unit) in enumerate(zip(names, units)):
+            master = None
+            for j, code in enumerate(self.codes):
+                vb = SelectViewBox()
+                plot = self.view.addPlot(row=k + 1, col=j, viewBox=vb)
+                plot.hideButtons()
+                plot.setMenuEnabled(False)
+                plot.setTitle("")
+                plot.titleLabel.setMaximumHeight(24)
+                plot.layout.setRowFixedHeight(0, 24)
+                for name in ("left", "bottom"):
+                    ax = plot.getAxis(name)
+                    ax.setPen("k")
+                    ax.setTextPen("k")
+                    ax.setStyle(tickFont=self._tick_font, tickLength=-4, tickTextOffset=2)
+                plot.getAxis("left").setWidth(44 if j == 0 else 30)
+                style = {"font-size": "7pt", "color": "#000"}
+                if j == 0:
+                    plot.setLabel("left", f"{dof}: est − {tag} ({unit})", **style)
+                plot.setLabel("bottom", f"{tag} {dof} ({unit})", **style)
+                cell = _Cell(plot, code, k, MODEL_COLOURS.get(code, "#444"),
+                             self._tip_for(tag, unit))
+                cell.scatter.sigClicked.connect(self._on_points_clicked)
+                vb.sig_rect.connect(self._on_rect)
+                vb.sig_reset.connect(lambda k=k: self._reset_row(k))
+                vb.sigRangeChangedManually.connect(lambda *_, k=k: self._set_manual(k))
+                if master is None:
+                    master = plot
+                else:
+                    plot.setXLink(master)
+                    plot.setYLink(master)
+                self.cells[(code, dof)] = cell
+                cell.set_title(self._waiting_title(code))
+        self.view.ci.layout.setRowFixedHeight(0, 18)
+        self.view.setMinimumSize(len(self.codes) * CELL_W + 20, 6 * CELL_H + 24)
+        for code in self.codes:
+            self._fill(code)
+        self._fit_rows()
+        self._highlight(self.state.selection, self.state.time_index)
+
+    def _tip_for(self, tag, unit):
+        """Tool tip of a hovered point: its frame, time and values."""
+        def tip(x, y, data):
+            t = self.state.prepared.time_compare
+            return (f"frame {int(data)}  t = {t[int(data)]:.3f} s\n"
+                    f"{tag} {x:.2f} {unit}\nest − {tag} {y:+.2f} {unit}\nclick: select")
+        return tip
+
+    # ----------------------------------------------------------------- update
+    def _waiting_title(self, code):
+        _, base = self._comparison_name()
+        if base is not None and code == base:
+            return "<i>baseline (compared against)</i>"
+        return "<i>waiting for the result…</i>"
+
+    def _cell_title(self, status, v):
+        line1 = f"b {_fmt(v['bias'])}  LoA [{_fmt(v['loa_low'])}, {_fmt(v['loa_high'])}]"
+        line2 = f"RMSE {_fmt(v['rmse'])}  r² {_fmt(v['r2'], 3)}"
+        if status == "imposed":
+            return (f"<span style='color:{IMPOSED_COLOUR}'>{line1}<br>{line2} · "
+                    f"<b>imposed</b></span>")
+        if status == "penalised":
+            return f"{line1}<br>{line2} · <i>penalised</i>"
+        return f"{line1}<br>{line2}"
+
+    def _fill(self, code):
+        """Put ``code``'s result into its column (or empty it). No range fitting."""
+        s = self.state
+        run = s.runs.get(code)
+        U_cmp, _ = s.comparison()
+        names = s.dof_names()
+        if run is None or U_cmp is None or run.agreement is None:
+            for dof in names:
+                cell = self.cells[(code, dof)]
+                cell.clear()
+                cell.set_title(self._waiting_title(code))
+            return
+        sign = s.display_U(np.ones(6))
+        ref, est = s.display_U(U_cmp), s.display_U(run.U)
+        for k, dof in enumerate(names):
+            cell = self.cells[(code, dof)]
+            ok = np.isfinite(ref[:, k]) & np.isfinite(est[:, k])
+            frames = np.flatnonzero(ok)
+            x = ref[ok, k]
+            y = est[ok, k] - x
+            a = run.agreement[dof]
+            lo, hi = sorted((sign[k] * a.loa_low, sign[k] * a.loa_high))
+            values = {"bias": sign[k] * a.bias, "loa_low": lo, "loa_high": hi,
+                      "rmse": a.rmse, "r2": a.r2}
+            status = run.dof_status[k] if run.dof_status else "free"
+            cell.set_status(status)
+            cell.set_data(frames, x, y, values)
+            cell.set_title(self._cell_title(status, values))
+
+    def update_model(self, code):
+        """A model's result arrived: update its column only."""
+        if code not in self.codes:
+            return
+        timer = QElapsedTimer()
+        timer.start()
+        self._fill(code)
+        for dof in self.state.dof_names():
+            self.cells[(code, dof)].highlight(self.state.selection, self.state.time_index)
+        self._fit_rows()
+        self.last_update_ms = timer.nsecsElapsed() / 1e6
+
+    def clear_results(self):
+        self._fitted = [False] * 6
+        for code in self.codes:
+            self._fill(code)
+
+    def _refresh_all(self):
+        self._set_title()
+        if self.state.prepared is None:
+            return
+        for code in self.codes:
+            self._fill(code)
+        self._fit_rows(force=True)
+        self._highlight(self.state.selection, self.state.time_index)
+
+    def _on_settings(self, key):
+        if key == "models":
+            if self.state.models() != self.codes:
+                self.rebuild()
+        elif key == "display":
+            self._refresh_all()
+
+    # ------------------------------------------------------------------ ranges
+    def _set_manual(self, k):
+        if not self._fitting:
+            self._manual[k] = True
+
+    def _reset_row(self, k):
+        self._manual[k] = False
+        self._fit_rows(rows=[k], force=True)
+
+    def _fit_rows(self, rows=None, force=False):
+        """Shared axes per DoF: one range over every model of the row."""
+        if not self.codes:
+            return
+        names = self.state.dof_names()
+        self._fitting = True
+        try:
+            for k in rows if rows is not None else range(6):
+                if self._manual[k] and not force:
+                    continue
+                xs, ys = [], [np.zeros(1)]
+                for code in self.codes:
+                    c = self.cells[(code, names[k])]
+                    xs.append(c.x)
+                    ys.append(c.y)
+                    if c.values is not None:
+                        ys.append(np.array([c.values["loa_low"], c.values["loa_high"]]))
+                x, y = np.concatenate(xs), np.concatenate(ys)
+                x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+                if not len(x):
+                    continue
+                x0, x1 = float(x.min()), float(x.max())
+                y0, y1 = float(y.min()), float(y.max())
+                if x1 - x0 < 1e-6:
+                    x0, x1 = x0 - 1, x1 + 1
+                if y1 - y0 < 1e-6:
+                    y0, y1 = y0 - 1, y1 + 1
+                master = self.cells[(self.codes[0], names[k])].plot
+                if not force and self._range_still_fits(k, master.vb, (x0, x1), (y0, y1)):
+                    continue
+                master.vb.setRange(xRange=(x0, x1), yRange=(y0, y1), padding=0.06)
+                self._fitted[k] = True
+        finally:
+            self._fitting = False
+
+    def _range_still_fits(self, k, vb, xr, yr):
+        """Keep the axes while the data stay inside and fill most of them.
+
+        While w is dragged the elastic column changes at every re-solve: steady axes
+        let the eye follow the points, and only that column then needs repainting.
+        """
+        if not self._fitted[k]:
+            return False
+        for (lo, hi), (a, b) in zip(vb.viewRange(), (xr, yr)):
+            span = hi - lo
+            if a < lo or b > hi or (b - a) < 0.6 * span / 1.12:
+                return False
+        return True
+
+    # -------------------------------------------------------------- selection
+    def _on_points_clicked(self, scatter, points, ev=None):
+        frames = [int(p.data()) for p in points]
+        add = ev is not None and bool(ev.modifiers() & (Qt.ControlModifier | Qt.ShiftModifier))
+        self.select(frames, add=add)
+        if frames:
+            self.state.set_time(frames[0])
+
+    def _on_rect(self, rect, add):
+        view = self.sender()
+        frames = []
+        for cell in self.cells.values():
+            if cell.plot.vb is view:
+                inside = ((cell.x >= rect.left()) & (cell.x <= rect.right())
+                          & (cell.y >= rect.top()) & (cell.y <= rect.bottom()))
+                frames = cell.frames[inside]
+                break
+        self.select(frames, add=add)
+
+    def select(self, frames, add=False):
+        """Select comparison frames (the linked views' entry point)."""
+        frames = np.asarray(frames, dtype=int).ravel()
+        if add:
+            frames = np.union1d(self.state.selection, frames)
+        self.state.select_frames(frames)
+
+    def select_in_rect(self, code, dof, x_range, y_range, add=False):
+        """Select the frames of cell (code, dof) inside a data rectangle (as a drag does)."""
+        cell = self.cells[(code, dof)]
+        inside = ((cell.x >= min(x_range)) & (cell.x <= max(x_range))
+                  & (cell.y >= min(y_range)) & (cell.y <= max(y_range)))
+        self.select(cell.frames[inside], add=add)
+
+    def _highlight(self, selection, index):
+        for cell in self.cells.values():
+            cell.highlight(selection, index)
+
+    def _on_selection(self, frames):
+        self._highlight(np.asarray(frames, dtype=int), None)
+
+    def _on_time(self, index):
+        self._highlight(None, int(index))
+
+    # ------------------------------------------------------------ for tests
+    def cell(self, code, dof):
+        return self.cells[(code, dof)]
+
+    def cell_values(self, code, dof):
+        """The statistics cell (code, dof) displays: bias, loa_low, loa_high, rmse, r2."""
+        v = self.cells[(code, dof)].values
+        return None if v is None else dict(v)
+
+    def n_points(self, code, dof):
+        """Number of points drawn in cell (code, dof)."""
+        return len(self.cells[(code, dof)].scatter.data)
+
+    def selected_points(self, code, dof):
+        """Number of highlighted (selected) points in cell (code, dof)."""
+        return len(self.cells[(code, dof)].selected.data)
+
+    def cell_title(self, code, dof):
+        """The statistics text (HTML) of cell (code, dof)."""
+        return self.cells[(code, dof)].title

@@ -1,0 +1,300 @@
+"""Kinematics curves: the six knee DoFs against time, reference and every model.
+
+Six stacked plots share the time axis; the reference is black, each model has its
+colour (also used by the Bland-Altman grid), DoFs a model imposes are dashed, gaps
+stay gaps (``connect='finite'``). A vertical cursor shows the current comparison
+frame: drag it (or click in a plot) to move the study's time; selected frames are
+marked on every curve. Results update their own curves in place.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QElapsedTimer, Qt
+from PySide6.QtGui import QFont
+from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+
+from solver.kinematics import DOF_UNITS
+
+from ..state import MODEL_ORDER, MODEL_SHORT
+
+#: One colour per model, everywhere (tab10, without the grey kept for imposed DoFs).
+MODEL_COLOURS = {"none": "#1f77b4", "spherical": "#ff7f0e", "hinge": "#2ca02c",
+                 "parallel": "#d62728", "parallel_soft": "#9467bd", "coupling": "#8c564b",
+                 "elastic": "#e377c2"}
+REFERENCE_COLOUR = "#000000"
+#: Highlight of the selected frames (linked views).
+SELECTION_PEN = pg.mkPen("#000000", width=1)
+SELECTION_BRUSH = pg.mkBrush("#ffc400")
+
+
+class KinematicsCurves(QWidget):
+    """EF, AA, IER, LM, AP, PD against time for the reference and every solved model.
+
+    Parameters
+    ----------
+    state : app.state.StudyState
+    parent : QWidget, optional
+    """
+
+    def __init__(self, state, parent=None):
+        super().__init__(parent)
+        self.state = state
+        self.last_update_ms = float("nan")
+        """Duration of the last incremental update (ms), for the redraw budget."""
+        self.curves: dict[str, list] = {}  # code ("reference" too) -> 6 PlotDataItems
+        self._syncing = False
+        font = QFont()
+        font.setPointSize(7)
+        self.view = pg.GraphicsLayoutWidget()
+        self.view.setBackground("w")
+        self.view.ci.layout.setSpacing(0)
+        self.view.ci.setContentsMargins(2, 2, 6, 2)
+
+        # The legend is a wrapping label above the plots: it never widens the plots'
+        # layout (a legend item with several columns would, and get clipped).
+        self.legend = QLabel()
+        self.legend.setObjectName("curves_legend")
+        self.legend.setWordWrap(True)
+        self.legend.setTextFormat(Qt.RichText)
+        self.legend.setStyleSheet("font-size: 8pt; background: white; padding: 2px 4px")
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.setSpacing(0)
+        lay.addWidget(self.legend)
+        lay.addWidget(self.view, 1)
+        self.plots, self.cursors, self.markers = [], [], []
+        for k in range(len(DOF_UNITS)):
+            plot = self.view.addPlot(row=k, col=0)
+            plot.hideButtons()
+            plot.setMenuEnabled(False)
+            plot.showGrid(x=True, y=True, alpha=0.15)
+            for name in ("left", "bottom"):
+                ax = plot.getAxis(name)
+                ax.setPen("k")
+                ax.setTextPen("k")
+                ax.setStyle(tickFont=font, tickLength=-4, tickTextOffset=2)
+            plot.getAxis("left").setWidth(48)
+            if k < 5:
+                plot.getAxis("bottom").setStyle(showValues=False)
+                plot.getAxis("bottom").setHeight(6)
+            else:
+                plot.setLabel("bottom", "time (s)", **{"font-size": "7pt", "color": "#000"})
+            if k:
+                plot.setXLink(self.plots[0])
+            cursor = pg.InfiniteLine(angle=90, movable=True,
+                                     pen=pg.mkPen("#444", width=1, style=Qt.DashLine),
+                                     hoverPen=pg.mkPen("#1f5fbf", width=3))
+            cursor.setZValue(20)
+            cursor.sigPositionChanged.connect(self._on_cursor_dragged)
+            plot.addItem(cursor, ignoreBounds=True)
+            marker = pg.ScatterPlotItem(size=7, pen=SELECTION_PEN, brush=SELECTION_BRUSH)
+            marker.setZValue(15)
+            plot.addItem(marker)
+            self.plots.append(plot)
+            self.cursors.append(cursor)
+            self.markers.append(marker)
+        self._label_axes()
+        self.view.scene().sigMouseClicked.connect(self._on_scene_click)
+
+        s = state
+        s.sig_study_loaded.connect(self.reset)
+        s.sig_result.connect(self.update_model)
+        s.sig_results_cleared.connect(self.clear_results)
+        s.sig_selection.connect(lambda frames: self._update_markers())
+        s.sig_time.connect(self._on_time)
+        s.sig_settings_changed.connect(self._on_settings)
+        self.reset()
+
+    # ------------------------------------------------------------------ data
+    def _time(self):
+        p = self.state.prepared
+        return np.zeros(0) if p is None else np.asarray(p.time_compare, float)
+
+    def _label_axes(self):
+        flex = self.state.flexion_positive
+        style = {"font-size": "7pt", "color": "#000"}
+        for k, (dof, unit) in enumerate(zip(self.state.dof_names(), DOF_UNITS)):
+            name = "Flex" if (k == 0 and flex) else dof
+            self.plots[k].setLabel("left", f"{name} ({unit})", **style)
+
+    def _ensure(self, code):
+        """The six curve items of ``code`` (created once, then updated with setData)."""
+        items = self.curves.get(code)
+        if items is None:
+            colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS.get(code, "#444")
+            width = 2.2 if code == "reference" else 1.4
+            items = []
+            for plot in self.plots:
+                item = pg.PlotDataItem(pen=pg.mkPen(colour, width=width), connect="finite")
+                item.setZValue(-1 if code == "reference" else 1)
+                plot.addItem(item)
+                items.append(item)
+            self.curves[code] = items
+            self._rebuild_legend()
+        return items
+
+    def _remove(self, code):
+        items = self.curves.pop(code, None)
+        if items:
+            for plot, item in zip(self.plots, items):
+                plot.removeItem(item)
+            self._rebuild_legend()
+
+    def _rebuild_legend(self):
+        entries = []
+        for code in ["reference", *MODEL_ORDER]:
+            if code in self.curves:
+                colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS[code]
+                name = "Reference" if code == "reference" else MODEL_SHORT[code]
+                entries.append(f"<span style='color:{colour}'>&#9473;&#9473;</span>&nbsp;"
+                               f"{name}")
+        if entries:
+            entries.append("<span style='color:#666'>- - - imposed DoF</span>")
+        self.legend.setText(" &nbsp; ".join(entries))
+        self.legend.setVisible(bool(entries))
+
+    def legend_names(self):
+        """Names in the legend, in order."""
+        return [code for code in ["reference", *MODEL_ORDER] if code in self.curves]
+
+    def _set_curves(self, code, U, status=None):
+        t = self._time()
+        Ud = self.state.display_U(U)
+        colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS.get(code, "#444")
+        for k, item in enumerate(self._ensure(code)):
+            dashed = status is not None and status[k] == "imposed"
+            width = 2.2 if code == "reference" else 1.4
+            style = Qt.DashLine if dashed else Qt.SolidLine
+            item.setPen(pg.mkPen(colour, width=width, style=style))
+            item.setData(t, Ud[:, k], connect="finite")
+
+    def reset(self):
+        """A study was loaded: reference curves, empty models, cursor at the start."""
+        for code in list(self.curves):
+            self._remove(code)
+        p = self.state.prepared
+        if p is None:
+            return
+        if p.U_reference is not None:
+            self._set_curves("reference", p.U_reference)
+        for code in self.state.models():
+            if code in self.state.runs:
+                self._set_curves(code, self.state.runs[code].U, self.state.runs[code].dof_status)
+        t = self._time()
+        if len(t):
+            self.plots[0].setXRange(float(t[0]), float(t[-1]), padding=0.01)
+        self._on_time(self.state.time_index)
+        self._update_markers()
+
+    def update_model(self, code):
+        """A model's result arrived: update its six curves in place."""
+        run = self.state.runs.get(code)
+        if run is None:
+            return
+        timer = QElapsedTimer()
+        timer.start()
+        self._set_curves(code, run.U, run.dof_status)
+        self._update_markers()
+        self.last_update_ms = timer.nsecsElapsed() / 1e6
+
+    def clear_results(self):
+        for code in list(self.curves):
+            if code != "reference":
+                self._remove(code)
+        self._update_markers()
+
+    def _on_settings(self, key):
+        if key == "display":
+            self._label_axes()
+            self.reset()
+        elif key == "models":
+            chosen = set(self.state.models())
+            for code in list(self.curves):
+                if code != "reference" and code not in chosen:
+                    self._remove(code)
+            self._update_markers()
+
+    def _series(self):
+        """(code, displayed U) of everything drawn, reference first."""
+        s, out = self.state, []
+        if s.prepared is not None and s.prepared.U_reference is not None:
+            out.append(("reference", s.display_U(s.prepared.U_reference)))
+        for code in s.models():
+            if code in s.runs and code in self.curves:
+                out.append((code, s.display_U(s.runs[code].U)))
+        return out
+
+    def _update_markers(self):
+        sel = np.asarray(self.state.selection, dtype=int)
+        t = self._time()
+        sel = sel[(sel >= 0) & (sel < len(t))] if len(t) else sel[:0]
+        if not len(sel):
+            for m in self.markers:
+                m.setData([], [])
+            return
+        series = self._series()
+        for k, marker in enumerate(self.markers):
+            xs, ys, brushes = [], [], []
+            for code, U in series:
+                y = U[sel, k]
+                ok = np.isfinite(y)
+                xs.append(t[sel][ok])
+                ys.append(y[ok])
+                colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS[code]
+                brushes += [pg.mkBrush(colour)] * int(ok.sum())
+            marker.setData(np.concatenate(xs), np.concatenate(ys), brush=brushes,
+                           pen=SELECTION_PEN)
+
+    # ------------------------------------------------------------------- time
+    def _on_time(self, index):
+        t = self._time()
+        if not len(t):
+            return
+        x = float(t[int(np.clip(index, 0, len(t) - 1))])
+        self._syncing = True
+        try:
+            for c in self.cursors:
+                if c.value() != x:
+                    c.setValue(x)
+        finally:
+            self._syncing = False
+
+    def nearest_frame(self, time_s):
+        t = self._time()
+        return int(np.nanargmin(np.abs(t - time_s))) if len(t) else 0
+
+    def _on_cursor_dragged(self, line):
+        if self._syncing or self.state.prepared is None:
+            return
+        self.state.set_time(self.nearest_frame(line.value()))
+        self._on_time(self.state.time_index)  # snap every cursor to the frame
+
+    def _on_scene_click(self, ev):
+        if ev.button() != Qt.LeftButton or ev.double() or self.state.prepared is None:
+            return
+        for plot in self.plots:
+            vb = plot.vb
+            if vb.sceneBoundingRect().contains(ev.scenePos()):
+                self.state.set_time(self.nearest_frame(vb.mapSceneToView(ev.scenePos()).x()))
+                return
+
+    # ------------------------------------------------------------- for tests
+    def curve_data(self, code):
+        """(t, U) as plotted for ``code`` (a model code or "reference"); U is (F, 6)."""
+        items = self.curves.get(code)
+        if items is None:
+            return None
+        t = np.asarray(items[0].xData if items[0].xData is not None else [], float)
+        U = np.column_stack([np.asarray(i.yData if i.yData is not None else [], float)
+                             for i in items])
+        return t, U
+
+    def cursor_time(self):
+        """Time (s) the cursor shows."""
+        return float(self.cursors[0].value())
+
+    def marker_count(self, k=0):
+        """Number of selection markers drawn on plot ``k``."""
+        return len(self.markers[k].data)
