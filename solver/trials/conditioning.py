@@ -45,8 +45,9 @@ def crop_frames(trial: Trial, first, last):
 
 
 def crop_events(trial: Trial, start_event, end_event, occurrence=0):
-    """Keep the frames between two events (labels, the ``occurrence``-th of each)."""
-    def find(label, after=-np.inf):
+    """Keep the frames from the ``occurrence``-th ``start_event`` to the first
+    ``end_event`` after it (the same label twice: one stride, strike to strike)."""
+    def find(label, after=-np.inf, occurrence=0):
         times = sorted(t for lab, t in trial.events if lab == label and t > after)
         if len(times) <= occurrence:
             have = sorted({lab for lab, _ in trial.events}) or ["none"]
@@ -55,7 +56,7 @@ def crop_events(trial: Trial, start_event, end_event, occurrence=0):
                              f"has events: {', '.join(have)}")
         return times[occurrence]
 
-    ta = find(start_event)
+    ta = find(start_event, occurrence=occurrence)
     tb = find(end_event, after=ta)  # strictly after: the same label twice = the next one
     # Event times are often float32 (2.8 s reads 2.79999995 s): half a sample of slack.
     tol = 0.5 / trial.rate if np.isfinite(trial.rate) else 1e-6
