@@ -317,8 +317,30 @@ class MainWindow(QMainWindow):
         self.message.setText(f"Report written to {path} (results in {folder})")
         return path
 
+    #: Run also starts the w sweep and the sensitivity analysis when they are this cheap
+    #: (frames x runs problems), so that after one click no panel is left empty.
+    AUTO_ANALYSES_PROBLEMS = 120_000
+
     def run(self):
-        self.state.run_models()
+        """Solve every chosen model; then, on small trials, the w sweep and sensitivity."""
+        s = self.state
+        if s.prepared is None:
+            s.run_models()
+            return
+        pending = set(s.models())
+        small = len(s.prepared.markers) * int(s.settings["sensitivity"]["runs"]) \
+            <= self.AUTO_ANALYSES_PROBLEMS
+
+        def on_result(code):
+            pending.discard(code)
+            if not pending:
+                s.sig_result.disconnect(on_result)
+                if small and "elastic" in s.models():
+                    s.run_sweep()
+                    s.run_sensitivity()
+
+        s.sig_result.connect(on_result)
+        s.run_models()
 
     def dragEnterEvent(self, event):  # noqa: N802 - Qt naming
         if event.mimeData().hasUrls():

@@ -105,3 +105,18 @@ def test_screenshot_command_writes_a_non_blank_picture(tmp_path):
     assert img.width() >= 1600 and img.height() >= 1000
     mean, sd = _image_stats(img)
     assert sd > 20.0
+
+
+def test_after_run_the_analyses_fill_too_and_export_writes_report_and_csv(qtbot,
+                                                                         solved_window,
+                                                                         tmp_path):
+    w = solved_window
+    s = w.state
+    qtbot.waitUntil(lambda: s.sweep is not None and s.sensitivity is not None,
+                    timeout=180000)
+    out = tmp_path / "report.pdf"
+    assert w.export_report(str(out)) == str(out)
+    assert out.stat().st_size > 10000
+    folder = tmp_path / "report_results"
+    assert (folder / "statistics.csv").exists() and (folder / "kinematics_elastic.csv").exists()
+    assert (folder / "sensitivity_corridors.csv").exists() and (folder / "w_sweep.csv").exists()
