@@ -56,6 +56,17 @@ def _make_panel(key, state, parent):
         return label
 
 
+def _scrolled(widget):
+    """The widget in a scroll area, so its minimum size does not squeeze its neighbours."""
+    from PySide6.QtWidgets import QFrame, QScrollArea
+
+    area = QScrollArea()
+    area.setWidget(widget)
+    area.setWidgetResizable(True)
+    area.setFrameShape(QFrame.NoFrame)
+    return area
+
+
 class MainWindow(QMainWindow):
     """KneeMKO's main window."""
 
@@ -93,7 +104,7 @@ class MainWindow(QMainWindow):
         for key, title in (("bland_altman", "Bland-Altman"), ("sensitivity", "Sensitivity"),
                            ("sweep", "w sweep")):
             self.panels[key] = _make_panel(key, self.state, self)
-            self.tabs.addTab(self.panels[key], title)
+            self.tabs.addTab(_scrolled(self.panels[key]), title)
         right = QSplitter(Qt.Vertical)
         for key in ("scene", "curves"):
             self.panels[key] = _make_panel(key, self.state, self)
@@ -102,9 +113,9 @@ class MainWindow(QMainWindow):
         split = QSplitter(Qt.Horizontal)
         split.addWidget(self.tabs)
         split.addWidget(right)
-        split.setSizes([900, 700])
-        split.setStretchFactor(0, 5)
-        split.setStretchFactor(1, 4)
+        split.setStretchFactor(0, 1)
+        split.setStretchFactor(1, 1)
+        self.central_split = split
         self.setCentralWidget(split)
 
     def _build_docks(self):
@@ -117,7 +128,7 @@ class MainWindow(QMainWindow):
         for key, title in (("models", "Models"), ("stiffness", "Stiffness"),
                            ("teaching", "Teaching")):
             self.panels[key] = _make_panel(key, self.state, self)
-            side.addTab(self.panels[key], title)
+            side.addTab(_scrolled(self.panels[key]), title)
         self.side_tabs = side
         dock = QDockWidget("Knee models", self)
         dock.setObjectName("dock_models")
@@ -416,6 +427,14 @@ class MainWindow(QMainWindow):
             box.setObjectName("error_box")
             box.show()
             self.last_error = text
+
+    def showEvent(self, event):  # noqa: N802
+        super().showEvent(event)
+        if not getattr(self, "_split_set", False):
+            # Half for the Bland-Altman grid, half for the 3D scene and the curves.
+            w = max(self.central_split.width(), 800)
+            self.central_split.setSizes([w // 2, w - w // 2])
+            self._split_set = True
 
     def restore_layout(self):
         st = self._settings()

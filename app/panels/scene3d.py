@@ -231,6 +231,7 @@ class Scene3D(QWidget):
         s.sig_results_cleared.connect(self._on_cleared)
         s.sig_time.connect(self._on_time)
         s.sig_settings_changed.connect(self._on_settings)
+        s.sig_selection.connect(lambda frames: self._update_selection())
         if s.prepared is not None:
             self._on_loaded()
             for code in list(s.runs):
@@ -277,6 +278,9 @@ class Scene3D(QWidget):
             "markers_model": _Points(self.renderer, COLOURS["marker_model"],
                                      MODEL_MARKER_RADIUS),
         }
+        # Frames selected in another panel: the knee point at each of them, in yellow.
+        self._markers["selection"] = _Points(self.renderer, (1.0, 0.8, 0.0),
+                                             MARKER_RADIUS * 1.3, 0.95)
         for name, pts in self._markers.items():
             self.actors[name] = pts.actor
         # Segment frames: local axes drawn once, placed by a matrix.
@@ -569,6 +573,21 @@ class Scene3D(QWidget):
         self._refresh_combo()
         self._update_legend()
         self._update_frame()
+        self._update_selection()
+
+    def _update_selection(self):
+        """Mark the knee point (thigh's knee centre) at every selected frame."""
+        st = self.state
+        frames = np.asarray(st.selection, dtype=int)
+        pts = np.zeros((0, 3))
+        if st.prepared is not None and frames.size and len(self._solve_index):
+            ks = self._solve_index[np.clip(frames, 0, len(self._solve_index) - 1)]
+            if self._pose is not None:
+                pts = self._pose["of"][ks]
+            else:
+                pts = np.nanmean(st.prepared.markers[ks], axis=1)
+        self._markers["selection"].set(pts)
+        self._request_render()
 
     def _poses(self, run):
         """Frames, model markers and knee points of a model at every solve frame."""

@@ -233,3 +233,15 @@ def _read(path):
     r.SetFileName(str(path))
     r.Update()
     return r.GetOutput()
+
+
+def test_frames_selected_elsewhere_are_marked_in_the_3d_view(qtbot, solved):
+    from app.panels.scene3d import Scene3D
+
+    scene = Scene3D(solved)
+    qtbot.addWidget(scene)
+    solved.select_frames([3, 10, 20, 40])
+    pts = scene._markers["selection"].points
+    assert pts.GetNumberOfPoints() == 4 and scene.actors["selection"].GetVisibility()
+    solved.select_frames([])
+    assert not scene.actors["selection"].GetVisibility()
