@@ -439,7 +439,16 @@ class MarkerSetDialog(QDialog):
         self.preview = MarkerPreview()
         self.preview.set_points(self._points, labels)
         self.preview.sig_clicked.connect(self.select_label)
-        rl.addWidget(self.preview, 1)
+        from PySide6.QtWidgets import QTabWidget
+
+        from .marker_preview3d import MarkerPreview3D
+
+        self.preview3d = MarkerPreview3D()
+        self.preview3d.set_points(self._points, labels)
+        views = QTabWidget()
+        views.addTab(self.preview3d, "3D (drag to rotate)")
+        views.addTab(self.preview, "Front and side")
+        rl.addWidget(views, 1)
         split.addWidget(right)
         split.setSizes([420, 680])
 
@@ -597,6 +606,8 @@ class MarkerSetDialog(QDialog):
 
     def _selection_changed(self):
         self.preview.update_colours(self.assignment(), self.landmarks(), self._selected_labels())
+        self.preview3d.update_colours(self.assignment(), self.landmarks(),
+                                      self._selected_labels())
 
     def _changed(self, *_):
         if self._building:
@@ -609,6 +620,7 @@ class MarkerSetDialog(QDialog):
         self.setWindowTitle(f"Map markers to segments — thigh {n['thigh']}, "
                             f"shank {n['shank']}")
         self.preview.update_colours(a, self.landmarks(), self._selected_labels())
+        self.preview3d.update_colours(a, self.landmarks(), self._selected_labels())
 
     def _show(self, errors, warnings):
         parts = [f"<span style='color:#b00000'>✖ {_esc(e)}</span>" for e in errors]

@@ -201,3 +201,32 @@ def test_ask_marker_set_hook(qtbot, tmp_path):
 
     QTimer.singleShot(100, lambda: QApplication.activeModalWidget().reject())
     assert ask_marker_set(None, trial, path=str(tmp_path / "no.json")) is None
+
+
+def test_dialog_has_a_rotatable_3d_preview_that_is_not_blank(qtbot, shared_data):
+    import numpy as np
+
+    from app.dialogs.marker_set_dialog import MarkerSetDialog
+    from solver.trials.trc import read_trc
+
+    trial = read_trc(shared_data / "trc" / "subject01_static.trc")
+    dlg = MarkerSetDialog(trial)
+    qtbot.addWidget(dlg)
+    dlg.resize(1100, 700)
+    dlg.show()
+    p3 = dlg.preview3d
+    p3.resize(400, 300)
+    p3.render_now()
+    from PySide6.QtGui import QImage
+
+    img = p3.image().convertToFormat(QImage.Format_Grayscale8)
+    a = np.frombuffer(img.constBits(), np.uint8, img.bytesPerLine() * img.height())
+    assert a.std() > 5.0  # markers drawn on the white background
+    before = p3.renderer.GetActiveCamera().GetPosition()
+    from PySide6.QtCore import QPoint, Qt
+    from PySide6.QtTest import QTest
+
+    QTest.mousePress(p3, Qt.LeftButton, pos=QPoint(100, 100))
+    QTest.mouseMove(p3, QPoint(180, 120))
+    QTest.mouseRelease(p3, Qt.LeftButton, pos=QPoint(180, 120))
+    assert p3.renderer.GetActiveCamera().GetPosition() != before
