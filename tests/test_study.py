@@ -41,9 +41,10 @@ def test_study_defaults_validation_and_round_trip(tmp_path):
 
 @pytest.fixture(scope="module")
 def ottawa_results():
-    from conftest import SHARED_DATA
+    from pathlib import Path
 
-    path = SHARED_DATA / "isb_sta" / "dataSample_OTTAWA_walking.mat"
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data"
+    path = shared / "isb_sta" / "dataSample_OTTAWA_walking.mat"
     if not path.exists():
         pytest.skip("shared data not available")
     return run_study(Study.for_trial(path))

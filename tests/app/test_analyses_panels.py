@@ -44,7 +44,9 @@ def sweep_panel(qtbot, state):
 def test_panels_are_the_window_tabs(window):
     from app.panels.sensitivity import SensitivityPanel, SweepPanel
 
-    titles = {window.tabs.tabText(i): window.tabs.widget(i) for i in range(window.tabs.count())}
+    # Each tab holds its panel in a scroll area.
+    titles = {window.tabs.tabText(i): window.tabs.widget(i).widget()
+              for i in range(window.tabs.count())}
     assert isinstance(titles["Sensitivity"], SensitivityPanel)
     assert isinstance(titles["w sweep"], SweepPanel)
 
