@@ -192,20 +192,19 @@ class MainWindow(QMainWindow):
         lay = QHBoxLayout(box)
         lay.setContentsMargins(0, 0, 0, 0)
         self.progress = {}
-        for code, label in MODEL_SHORT.items():
+        # Every bar is always there, at a fixed size: showing or hiding one would re-lay
+        # out the window and repaint every plot at each live re-solve.
+        short = {"none": "None", "spherical": "Sph", "hinge": "Hinge", "parallel": "Par16",
+                 "parallel_soft": "Par17", "coupling": "Coupl", "elastic": "Elastic"}
+        names = [(f"solve:{code}", short.get(code, label)) for code, label in MODEL_SHORT.items()]
+        names += [("sensitivity", "Sens"), ("sweep", "w sweep")]
+        for name, label in names:
             pb = QProgressBar()
             pb.setFormat(f"{label} %p%")
-            pb.setMaximumWidth(130)
+            pb.setFixedWidth(92)
             pb.setRange(0, 100)
             pb.setValue(0)
-            pb.setVisible(False)
-            lay.addWidget(pb)
-            self.progress[f"solve:{code}"] = pb
-        for name in ("load", "sensitivity", "sweep"):
-            pb = QProgressBar()
-            pb.setFormat(f"{name} %p%")
-            pb.setMaximumWidth(130)
-            pb.setVisible(False)
+            pb.setToolTip(f"progress of {name}")
             lay.addWidget(pb)
             self.progress[name] = pb
         bar.addPermanentWidget(box)
@@ -401,6 +400,9 @@ class MainWindow(QMainWindow):
             self.act_flex.blockSignals(False)
 
     def _on_result(self, code):
+        pb = self.progress.get(f"solve:{code}")
+        if pb is not None:
+            pb.setValue(100)
         run = self.state.runs.get(code)
         if run is not None:
             conv = run.result.converged.mean() * 100
@@ -409,14 +411,12 @@ class MainWindow(QMainWindow):
     def _on_progress(self, name, fraction, message):
         pb = self.progress.get(name)
         if pb is not None:
-            pb.setVisible(True)
-            pb.setValue(int(100 * fraction))
+            value = int(100 * fraction)
+            if value != pb.value():
+                pb.setValue(value)
 
     def _on_busy(self, busy):
         self.act_cancel.setEnabled(busy)
-        if not busy:
-            for pb in self.progress.values():
-                pb.setVisible(False)
 
     def _show_message(self, level, text):
         self.message.setText(text.splitlines()[0] if text else "")

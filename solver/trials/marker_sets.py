@@ -305,10 +305,12 @@ def build_model_from_static(trial: Trial, marker_set: MarkerSet, align=True):
     return model, x_cal, notes
 
 
-def _rigidity_check(trial, labels, m_static, seg_index, tolerance_mm=3.0):
+def _rigidity_check(trial, labels, m_static, seg_index, tolerance_mm=10.0):
     """Notes where a segment's markers are not the same rigid arrangement in the dynamic
     trial as in the static one (median inter-marker distances; swapped labels or a moved
-    cluster show up here before they spoil the fit)."""
+    cluster show up here before they spoil the fit). The tolerance is above what soft
+    tissue artefact does to the median distance of skin markers (up to ~8 mm on the
+    demo's thigh)."""
     notes = []
     dyn = np.stack([trial.marker(lab) for lab in labels], axis=1)
     for seg, name in enumerate(SEGMENTS):
