@@ -53,7 +53,7 @@ def test_demo_information(panel):
     assert panel.gap_table.rowCount() == 10
     assert panel.gaps_summary.text() == "No gaps in any marker."
     texts = [panel.warnings_list.item(k).text() for k in range(panel.warnings_list.count())]
-    assert any("TH3-TH4" in t for t in texts)
+    assert any("virtual point" in t for t in texts)  # the notes of preparing the study
     assert not panel.map_button.isEnabled()  # the demo's markers are all assigned
     assert panel.error_frame.isHidden()
 
