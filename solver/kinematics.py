@@ -124,6 +124,16 @@ class KneeKinematics:
         A = nearest_rotation(np.nanmean(np.swapaxes(Rt, -1, -2) @ Rf, axis=0))
         return KneeKinematics(self.thigh, self.shank, self.side, A)
 
+    def jcs_axes(self, x):
+        """The JCS axes (..., 3) each: e1 = femur Z, e2 = unit(e3 x e1) (floating), e3 =
+        tibia Y (aligned), as used by :meth:`U_and_jacobian`."""
+        Rf, _ = self.femur_frame(x)
+        Rt, _ = self.tibia_frame(x)
+        e1, e3 = Rf[..., :, 2], Rt[..., :, 1]
+        e2 = np.cross(e3, e1)
+        e2 = e2 / np.maximum(np.linalg.norm(e2, axis=-1, keepdims=True), 1e-12)
+        return e1, e2, e3
+
     # -------------------------------------------------------------- kinematics
     def U(self, x):
         """Knee kinematics (..., 6) in degrees and millimetres."""

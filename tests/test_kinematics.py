@@ -284,3 +284,19 @@ def test_peer_bionc_revolute_knee_angles():
     np.testing.assert_almost_equal(np.deg2rad(U[:3]), expected, decimal=6)
     # A revolute knee with coincident centres: no displacement.
     np.testing.assert_allclose(U[3:], 0.0, atol=1e-9)
+
+
+def test_jcs_axes_are_the_ones_the_kinematics_use():
+    import numpy as np
+
+    from solver.synthetic import make_trial
+
+    tr = make_trial("none", 20, seed=9)
+    kin = tr.model.kinematics
+    e1, e2, e3 = kin.jcs_axes(tr.x_true)
+    np.testing.assert_allclose(np.sum(e2 * e1, -1), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.sum(e2 * e3, -1), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(e2, axis=-1), 1.0)
+    # d2 = e2 . (rP_shank - rD_thigh), in mm.
+    p = tr.x_true[:, 15:18] - tr.x_true[:, 6:9]
+    np.testing.assert_allclose(np.sum(e2 * p, -1) * 1e3, kin.U(tr.x_true)[:, 4], atol=1e-9)

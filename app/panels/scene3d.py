@@ -597,7 +597,7 @@ class Scene3D(QWidget):
         Rf, of = kin.femur_frame(x)
         Rt, ot = kin.tibia_frame(x)
         return {"x_ok": np.all(np.isfinite(x), axis=1), "Rf": Rf, "of": of, "Rt": Rt, "ot": ot,
-                "markers": p.model.markers_from_x(x)}
+                "markers": p.model.markers_from_x(x), "jcs": kin.jcs_axes(x)}
 
     # ----------------------------------------------------------------- update
     def _update_frame(self):
@@ -623,9 +623,7 @@ class Scene3D(QWidget):
                     _set_matrix(self._bones[name][1], R, o)
                 _set_matrix(self._frames[name][1], R, o)
             self._markers["markers_model"].set(pose["markers"][k])
-            e1, e3 = Rf[:, 2], Rt[:, 1]
-            e2 = np.cross(e3, e1)
-            e2 = e2 / max(np.linalg.norm(e2), 1e-12)
+            e1, e2, e3 = pose["jcs"][0][k], pose["jcs"][1][k], pose["jcs"][2][k]
             mid = 0.5 * (of + ot)
             self._jcs.set([of - JCS_LENGTH * e1, mid - JCS_LENGTH * e2, ot - JCS_LENGTH * e3],
                           [of + JCS_LENGTH * e1, mid + JCS_LENGTH * e2, ot + JCS_LENGTH * e3])
