@@ -303,7 +303,7 @@ class _Structure:
                                          / self.lin_scale, axis=1))
         if self.joint.n_general:
             if U is None:
-                U, J = self.kin.U_and_jacobian(x)
+                U = self.kin.U(x)
             out = np.maximum(out, np.max(np.abs(self.joint.general_rows(self.kin, x, U, J)[0]),
                                          axis=1))
         return out
@@ -556,7 +556,7 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
         # Final diagnostics at the solution; hard constraints must hold there.
         with np.errstate(all="ignore"):
             xf = np.nan_to_num(x)
-            Uc, Jc = mb.kinematics.U_and_jacobian(xf, jacobian=joint.n_general > 0)
+            Uc, Jc = mb.kinematics.U_and_jacobian(xf, jacobian=False)  # values suffice
             hv = st.violation(xf, Uc, Jc)
         done_status[(done_status == CONVERGED) & ~(hv <= opts.constraint_tolerance)] = \
             NOT_CONVERGED

@@ -91,7 +91,10 @@ class KneeModel:
         return Rows(np.zeros((0, 24)), None, np.zeros(0), np.ones(0))
 
     def general_rows(self, kinematics, x, U=None, J=None):
-        """Hard nonlinear rows: values (P, k) in SI units and Jacobian (P, k, 24), or None."""
+        """Hard nonlinear rows: values (P, k) in SI units and Jacobian (P, k, 24), or None.
+
+        Given U but no J, a model may return the values only (Jacobian None).
+        """
         return None
 
     n_general = 0

@@ -68,9 +68,13 @@ class CouplingCurves(KneeModel):
         return True
 
     def general_rows(self, kinematics, x, U=None, J=None):
+        """Values (rad, m) and, when J is given or computed here, the Jacobian; with U
+        given and J None, only the values (the Jacobian entry is None)."""
         if U is None:
             U, J = kinematics.U_and_jacobian(x)
         val = (U[:, 1:] - coupled_secondary(U[:, 0])) * U_TO_SI[1:]
+        if J is None:
+            return val, None
         jac = (J[:, 1:, :] - _derivative(U[:, 0])[..., None] * J[:, 0:1, :]) \
             * U_TO_SI[1:, None]
         return val, jac
