@@ -12,11 +12,11 @@ from __future__ import annotations
 import base64
 import html
 import os
-import tempfile
 
 import numpy as np
 
 from solver import __version__
+from solver.files import atomic_write
 from solver.kinematics import DOF_NAMES, DOF_UNITS
 
 MODEL_COLOURS = {"none": (120, 120, 120), "spherical": (31, 119, 180), "hinge": (255, 127, 14),
@@ -297,22 +297,6 @@ def _figures(res):
             "sensitivity": figure_sensitivity(res), "sweep": figure_sweep(res)}
 
 
-def _atomic(path, write):
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_report(results_folder, out_path):
     """Write a PDF or HTML report (by extension) from a results folder; returns the path."""
     from solver.study.results import read_results
@@ -363,5 +347,5 @@ def write_report(results_folder, out_path):
         from solver.trials import TrialError
 
         raise TrialError(out_path, "", "the report must end in .pdf or .html")
-    _atomic(out_path, write)
+    atomic_write(out_path, write, suffix=os.path.splitext(out_path)[1])
     return out_path

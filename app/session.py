@@ -15,8 +15,8 @@ import time
 
 from PySide6.QtCore import QObject, QStandardPaths, QTimer
 
+from solver.files import atomic_write_text
 from solver.study.study_file import Study
-from solver.trials.poses_csv import _atomic_write_text
 
 FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set")
 
@@ -117,7 +117,7 @@ class Autosave(QObject):
     # ------------------------------------------------------------------ saving
     def start(self):
         """Take the lock for this process."""
-        _atomic_write_text(self.lock, json.dumps({"pid": os.getpid(), "since": time.time()}))
+        atomic_write_text(self.lock, json.dumps({"pid": os.getpid(), "since": time.time()}))
 
     def _loaded(self):
         self.dirty = False
@@ -135,7 +135,7 @@ class Autosave(QObject):
             return
         doc = {"format": "kneemko-autosave", "saved": time.time(), "source": self.source,
                "dirty": self.dirty, "settings": absolute_settings(self.state.study)}
-        _atomic_write_text(self.path, json.dumps(doc, indent=1))
+        atomic_write_text(self.path, json.dumps(doc, indent=1))
 
     def clean_exit(self):
         """Remove the autosave and the lock (nothing to recover)."""

@@ -129,15 +129,11 @@ class Study:
     @classmethod
     def load(cls, path):
         """Read a study file."""
+        from ..files import read_json
+
         path = os.fspath(path)
-        try:
-            with open(path, encoding="utf-8") as fh:
-                d = json.load(fh)
-        except FileNotFoundError:
-            raise TrialError(path, "", "study file not found") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise TrialError(path, "", f"not a JSON study file ({err})") from None
-        return cls.from_dict(d, os.path.dirname(os.path.abspath(path)), path)
+        return cls.from_dict(read_json(path, "study file"), os.path.dirname(os.path.abspath(path)),
+                             path)
 
     @classmethod
     def for_trial(cls, trial_path, **overrides):
@@ -168,7 +164,7 @@ class Study:
 
     def save(self, path):
         """Write the study (atomically), with paths relative to the new location."""
-        from ..trials.poses_csv import _atomic_write_text
+        from ..files import atomic_write_text
 
         path = os.fspath(path)
         d = self.to_dict()
@@ -177,4 +173,4 @@ class Study:
             p = self.resolve(key)
             if p and p != "trial" and not str(p).startswith("preset:"):
                 d[key] = os.path.relpath(p, new_folder)
-        _atomic_write_text(path, json.dumps(d, indent=2) + "\n")
+        atomic_write_text(path, json.dumps(d, indent=2) + "\n")

@@ -96,15 +96,10 @@ class MarkerSet:
     @classmethod
     def load(cls, path):
         """Read a marker-set file."""
+        from ..files import read_json
+
         path = os.fspath(path)
-        try:
-            with open(path, encoding="utf-8") as fh:
-                d = json.load(fh)
-        except FileNotFoundError:
-            raise TrialError(path, "", "marker-set file not found") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise TrialError(path, "", f"not a JSON marker-set file ({err})") from None
-        return cls.from_dict(d, path)
+        return cls.from_dict(read_json(path, "marker-set file"), path)
 
     @classmethod
     def preset(cls, name):
@@ -123,9 +118,9 @@ class MarkerSet:
 
     def save(self, path):
         """Write the marker set (atomically: temporary file, then rename)."""
-        from .poses_csv import _atomic_write_text
+        from ..files import atomic_write_text
 
-        _atomic_write_text(os.fspath(path), json.dumps(self.to_dict(), indent=2) + "\n")
+        atomic_write_text(os.fspath(path), json.dumps(self.to_dict(), indent=2) + "\n")
 
     # -------------------------------------------------------------- matching
     def _find(self, entry, labels, side):

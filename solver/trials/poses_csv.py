@@ -19,10 +19,10 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
 
 import numpy as np
 
+from ..files import atomic_write_text
 from .trial import SEGMENTS, ReferencePoses, TrialError
 
 R_COLS = [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]
@@ -128,25 +128,7 @@ def write_poses_csv(path, poses, unit="mm", comment=None):
             R, o = poses.rotation[s][i], poses.origin[s][i] * scale
             w.writerow([repr(float(t)), s] + [repr(float(v)) for v in R.ravel()]
                        + [repr(float(v)) for v in o])
-    _atomic_write_text(path, buf.getvalue())
-
-
-def _atomic_write_text(path, text):
-    """Write a text file atomically (temporary file in the same folder, then rename)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        # mkstemp creates 0600; give the file the permissions a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, buf.getvalue())
 
 
 def fit_cluster_poses(local, markers):
