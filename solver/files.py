@@ -70,3 +70,5 @@ def read_json(path, what):
         raise TrialError(path, "", f"{what} not found") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise TrialError(path, "", f"not a JSON {what} ({err})") from None
+    except OSError as err:
+        raise TrialError(path, "", f"{what} cannot be read ({err.strerror or err})") from None

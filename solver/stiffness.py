@@ -23,15 +23,23 @@ class StiffnessMatrixError(ValueError):
     """A stiffness matrix that cannot be used (not symmetric, reduced block not SPD, ...)."""
 
 
-def _from_upper(rows, dtype=float):
-    n = len(rows)
-    M = np.empty((n, n), dtype=dtype)
+def _from_upper(rows, key="upper_triangle", provenance=False):
+    """The symmetric 6x6 matrix of an upper triangle given row by row (U order)."""
+    if not isinstance(rows, list) or len(rows) != 6:
+        raise StiffnessMatrixError(f"\"{key}\" must be a list of 6 rows (the upper triangle "
+                                   "in the order EF AA IER LM AP PD)")
+    M = np.empty((6, 6), dtype=object if provenance else float)
     for i, row in enumerate(rows):
-        if len(row) != n - i:
-            raise StiffnessMatrixError(
-                f"upper-triangle row {i} has {len(row)} values, expected {n - i}")
-        for k, val in enumerate(row):
-            M[i, i + k] = M[i + k, i] = val
+        if not isinstance(row, list) or len(row) != 6 - i:
+            raise StiffnessMatrixError(f"\"{key}\" row {i + 1} must have {6 - i} values")
+        for k, v in enumerate(row):
+            if provenance and v not in (PUBLISHED, ASSUMED, USER):
+                raise StiffnessMatrixError(
+                    f"\"{key}\" row {i + 1}: unknown provenance {v!r} (expected "
+                    f"{PUBLISHED}, {ASSUMED} or {USER})")
+            if not provenance and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise StiffnessMatrixError(f"\"{key}\" row {i + 1}: {v!r} is not a number")
+            M[i, i + k] = M[i + k, i] = v
     return M
 
 
@@ -130,23 +138,16 @@ class StiffnessMatrix:
     def from_dict(cls, d, source=""):
         """Build from the preset layout (``upper_triangle``, optional
         ``provenance_upper_triangle``, ``name``); StiffnessMatrixError on bad input."""
-        if not isinstance(d, dict) or "upper_triangle" not in d:
-            raise StiffnessMatrixError(f"{source}: expected an object with 'upper_triangle'")
         try:
+            if not isinstance(d, dict) or "upper_triangle" not in d:
+                raise StiffnessMatrixError('not a stiffness matrix file (no "upper_triangle")')
             values = _from_upper(d["upper_triangle"])
-        except (TypeError, ValueError) as err:
-            raise StiffnessMatrixError(f"{source}: upper_triangle: {err}") from None
-        prov = d.get("provenance_upper_triangle")
-        if prov is not None:
-            try:
-                prov = _from_upper(prov, dtype=object)
-            except (TypeError, ValueError) as err:
-                raise StiffnessMatrixError(f"{source}: provenance: {err}") from None
-            bad = {str(p) for p in prov.ravel()} - {PUBLISHED, ASSUMED, USER}
-            if bad:
-                raise StiffnessMatrixError(f"{source}: unknown provenance {sorted(bad)}; "
-                                           f"expected {PUBLISHED}, {ASSUMED} or {USER}")
-        return cls(values, prov, str(d.get("name", "imported")))
+            prov = d.get("provenance_upper_triangle")
+            if prov is not None:
+                prov = _from_upper(prov, "provenance_upper_triangle", provenance=True)
+            return cls(values, prov, str(d.get("name") or "imported"))
+        except StiffnessMatrixError as err:
+            raise StiffnessMatrixError(f"{source}: {err}" if source else str(err)) from None
 
     def to_dict(self):
         """Upper triangles of values and provenance (the preset layout)."""

@@ -52,27 +52,6 @@ class StiffnessFileError(ValueError):
     """A stiffness file that cannot be read; the message is for the user."""
 
 
-def _upper_rows(d, key, path, kind):
-    rows = d.get(key)
-    if not isinstance(rows, list) or len(rows) != 6:
-        raise StiffnessFileError(f"{path}: \"{key}\" must be a list of 6 rows (the upper "
-                                 "triangle in the order EF AA IER LM AP PD)")
-    M = np.empty((6, 6), dtype=object if kind == "provenance" else float)
-    for i, row in enumerate(rows):
-        if not isinstance(row, list) or len(row) != 6 - i:
-            raise StiffnessFileError(f"{path}: \"{key}\" row {i + 1} must have {6 - i} values")
-        for k, v in enumerate(row):
-            if kind == "provenance":
-                if v not in PROVENANCE_COLOURS:
-                    raise StiffnessFileError(
-                        f"{path}: \"{key}\" row {i + 1}: unknown provenance {v!r} (expected "
-                        f"{', '.join(PROVENANCE_COLOURS)})")
-            elif isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise StiffnessFileError(f"{path}: \"{key}\" row {i + 1}: {v!r} is not a number")
-            M[i, i + k] = M[i + k, i] = v
-    return M
-
-
 def read_stiffness_file(path):
     """A :class:`StiffnessMatrix` from a file in the preset layout.
 
@@ -81,37 +60,31 @@ def read_stiffness_file(path):
     StiffnessFileError
         With a message naming the file and what is wrong with it.
     """
+    from solver.files import read_json
+    from solver.trials import TrialError
+
     name = os.path.basename(os.fspath(path))
     try:
-        with open(path, encoding="utf-8") as fh:
-            d = json.load(fh)
-    except FileNotFoundError:
-        raise StiffnessFileError(f"{name}: file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise StiffnessFileError(f"{name}: cannot be read ({err})") from None
-    except json.JSONDecodeError as err:
-        raise StiffnessFileError(f"{name}: not a JSON file ({err})") from None
-    if not isinstance(d, dict) or "upper_triangle" not in d:
-        raise StiffnessFileError(f"{name}: not a stiffness matrix file (no \"upper_triangle\")")
-    order = d.get("dof_order")
+        d = read_json(path, "file")
+    except TrialError as err:
+        raise StiffnessFileError(f"{name}: {err.problem}") from None
+    order = d.get("dof_order") if isinstance(d, dict) else None
     if order is not None and list(order) != list(StiffnessEditor.DOFS):
         raise StiffnessFileError(f"{name}: DoF order {order} is not EF AA IER LM AP PD")
-    values = _upper_rows(d, "upper_triangle", name, "values")
-    prov = (_upper_rows(d, "provenance_upper_triangle", name, "provenance")
-            if "provenance_upper_triangle" in d else None)
+    if isinstance(d, dict) and not d.get("name"):
+        d = {**d, "name": os.path.splitext(name)[0]}
     try:
-        return StiffnessMatrix(values, prov, str(d.get("name") or os.path.splitext(name)[0]))
+        return StiffnessMatrix.from_dict(d, name)
     except StiffnessMatrixError as err:
-        raise StiffnessFileError(f"{name}: {err}") from None
+        raise StiffnessFileError(str(err)) from None
 
 
 def write_stiffness_file(path, S: StiffnessMatrix):
     """Write ``S`` in the preset layout (upper triangles of values and provenance)."""
+    from solver.files import atomic_write_text
+
     d = {"dof_order": list(StiffnessEditor.DOFS), **S.to_dict()}
-    tmp = f"{os.fspath(path)}.tmp"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(json.dumps(d, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(d, indent=2) + "\n")
 
 
 def format_value(v):
