@@ -74,6 +74,50 @@ def nearest_rotation(M):
     return (Uu * D[..., None, :]) @ Vt
 
 
+def polar_rotation(H):
+    """Rotation factor of the polar decomposition of H (P, 3, 3): ``H (H^T H)^-1/2``,
+    reflection removed on the weakest direction. Faster than an SVD on small matrices;
+    accurate to ~1e-9, plenty for a starting guess. Rank-deficient H (three markers or
+    fewer) go through the SVD."""
+    lam, V = np.linalg.eigh(np.swapaxes(H, 1, 2) @ H)
+    d = 1.0 / np.sqrt(np.maximum(lam, 1e-300))
+    d[:, 0] *= np.where(np.linalg.det(H) < 0, -1.0, 1.0)
+    R = H @ (V * d[:, None, :]) @ np.swapaxes(V, 1, 2)
+    low = ~(lam[:, 0] > 1e-10 * np.maximum(lam[:, 2], 1e-300))
+    if low.any():
+        R[low] = nearest_rotation(H[low] + 1e-300)
+    return R
+
+
+def rigid_fit(local, measured, weights, fast=False):
+    """Weighted least-squares rigid transform (Kabsch) of local points onto measured ones.
+
+    Parameters
+    ----------
+    local : array (k, 3)
+        Points in the body frame.
+    measured : array (F, k, 3)
+        Their measured positions; NaN rows must have zero weight.
+    weights : array (F, k)
+    fast : bool
+        Polar decomposition by eigh (a start guess) instead of the SVD.
+
+    Returns
+    -------
+    R : array (F, 3, 3), t : array (F, 3)
+        ``measured ~ R local + t``.
+    """
+    w = np.asarray(weights, float)
+    r = np.where(w[..., None] > 0, np.nan_to_num(np.asarray(measured, float)), 0.0)
+    sw = np.where(w.sum(1) > 0, w.sum(1), 1.0)[:, None]
+    cl = (w @ local) / sw
+    cr = (w[:, None, :] @ r)[:, 0] / sw
+    # Cross-covariance sum_m w (r - cr)(l - cl)^T; its polar factor is the rotation.
+    H = np.swapaxes(r - cr[:, None], 1, 2) @ (w[..., None] * (local[None] - cl[:, None]))
+    R = polar_rotation(H) if fast else nearest_rotation(H + 1e-300)
+    return R, cr - (R @ cl[..., None])[..., 0]
+
+
 @dataclass
 class KneeKinematics:
     """Everything needed to turn ``x = [Q_thigh, Q_shank]`` into knee kinematics U.

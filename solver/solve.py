@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .kinematics import nearest_rotation
+from .kinematics import rigid_fit
 from .natural_coordinates import Q_from_frame
 
 # Frame status codes.
@@ -132,21 +132,6 @@ def solvable(n_thigh, n_shank, relative_dofs):
     return ((lo >= 1) & (hi >= 3)) | (lo >= 2)
 
 
-def _polar_rotation(H):
-    """Rotation factor of the polar decomposition of H (P, 3, 3): ``H (H^T H)^-1/2``,
-    reflection removed on the weakest direction. Faster than an SVD on small matrices;
-    accurate to ~1e-9, plenty for a starting guess."""
-    lam, V = np.linalg.eigh(np.swapaxes(H, 1, 2) @ H)
-    d = 1.0 / np.sqrt(np.maximum(lam, 1e-300))
-    d[:, 0] *= np.where(np.linalg.det(H) < 0, -1.0, 1.0)
-    R = H @ (V * d[:, None, :]) @ np.swapaxes(V, 1, 2)
-    # Three markers (planar) or fewer make H rank-deficient: the SVD handles those.
-    low = ~(lam[:, 0] > 1e-10 * np.maximum(lam[:, 2], 1e-300))
-    if low.any():
-        R[low] = nearest_rotation(H[low] + 1e-300)
-    return R
-
-
 def initial_guess(mb, markers):
     """Marker-based start: a weighted least-squares rigid fit (Kabsch/SVD) per segment.
 
@@ -168,17 +153,10 @@ def initial_guess(mb, markers):
     for seg, params in enumerate(mb.segments):
         idx = mb.segment_markers(seg)
         local = mb.marker_local[idx] @ params.B().T  # SCS coordinates, origin P
-        r = np.where(vis[:, idx, None], markers[:, idx], 0.0)
         w = vis[:, idx] * mb.marker_weights[idx]
         sw = w.sum(1)
         ok = (vis[:, idx].sum(1) >= 3) & (sw > 0)
-        sw_safe = np.where(sw > 0, sw, 1.0)[:, None]
-        cl = (w @ local) / sw_safe
-        cr = (w[:, None, :] @ r)[:, 0] / sw_safe
-        # Cross-covariance sum_m w (r - cr)(l - cl)^T; its polar factor is the rotation.
-        Hm = np.swapaxes(r - cr[:, None], 1, 2) @ (w[..., None] * (local[None] - cl[:, None]))
-        R = _polar_rotation(Hm)
-        t = cr - (R @ cl[..., None])[..., 0]
+        R, t = rigid_fit(local, markers[:, idx], w, fast=True)
         Q = Q_from_frame(R, t, params)
         if not ok.any():
             ok = sw > 0  # best effort: two-marker fit

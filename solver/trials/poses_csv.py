@@ -146,7 +146,7 @@ def fit_cluster_poses(local, markers):
     R : array (F, 3, 3), t : array (F, 3), residual_mm : array (F,)
         NaN where fewer than three markers are visible.
     """
-    from ..kinematics import nearest_rotation
+    from ..kinematics import rigid_fit
 
     local = np.asarray(local, float)
     markers = np.asarray(markers, float)
@@ -156,11 +156,7 @@ def fit_cluster_poses(local, markers):
     ok = n >= 3
     ns = np.where(n > 0, n, 1.0)[:, None]
     r = np.where(vis[..., None], markers, 0.0)
-    cl = (w @ local) / ns
-    cr = (w[:, None, :] @ r)[:, 0] / ns
-    H = np.swapaxes(r - cr[:, None], 1, 2) @ (w[..., None] * (local[None] - cl[:, None]))
-    R = nearest_rotation(H + 1e-300)
-    t = cr - (R @ cl[..., None])[..., 0]
+    R, t = rigid_fit(local, markers, w)
     pred = np.einsum("fij,kj->fki", R, local) + t[:, None]
     res = np.sqrt(np.sum(w * np.sum((pred - r) ** 2, -1), 1) / ns[:, 0]) * 1e3
     R[~ok], t[~ok], res[~ok] = np.nan, np.nan, np.nan
