@@ -175,11 +175,11 @@ class StudyState(QObject):
 
     def U0(self):
         """The neutral pose in use (deg, mm), resolving "calibration"."""
-        U0 = self.settings["elastic"]["U0"]
-        if U0 == "calibration" and self.prepared is not None:
-            kin = self.prepared.model.kinematics
-            return kin.U(np.atleast_2d(self.prepared.x_calibration)).mean(axis=0)
-        return np.asarray(U0, float)
+        from solver.study.run import neutral_pose
+
+        p = self.prepared
+        return neutral_pose(self.settings["elastic"]["U0"], p and p.model.kinematics,
+                            p and p.x_calibration)
 
     def can_undo(self):
         return bool(self._undo)

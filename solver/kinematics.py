@@ -263,6 +263,15 @@ class KneeKinematics:
         J = np.swapaxes(np.swapaxes(G, -1, -2) @ self.linear_map, -1, -2)
         return U, J.reshape(x.shape[:-1] + (6, 24))
 
+    def pose_at(self, U):
+        """A pose (..., 24) with knee kinematics U and the thigh's femur frame at the origin
+        (for quantities that only depend on the relative pose)."""
+        from .natural_coordinates import Q_from_proximal_frame
+
+        U = np.asarray(U, dtype=float)
+        thigh = Q_from_proximal_frame(np.eye(3), np.zeros(3), self.thigh)
+        return self.x_from_U(np.broadcast_to(thigh, U.shape[:-1] + (12,)), U)
+
     def x_from_U(self, x_thigh, U):
         """Shank natural coordinates placing the knee at U relative to a given thigh.
 

@@ -81,13 +81,8 @@ def assembly_path(kin, rows, U_cal, lo=-160.0, hi=40.0, step=1.0):
     table : array (n, 6)
         Rows [theta1, AA, IER, LM, AP, PD]; rows where the closure failed are dropped.
     """
-    from ..natural_coordinates import Q_from_proximal_frame
-
-    x_thigh = Q_from_proximal_frame(np.eye(3), np.zeros(3), kin.thigh)
-
     def residual(U):
-        x = kin.x_from_U(np.broadcast_to(x_thigh, U.shape[:-1] + (12,)), U)
-        X = x.reshape(x.shape[:-1] + (8, 3))
+        X = kin.pose_at(U).reshape(U.shape[:-1] + (8, 3))
         return (np.sum((rows.alpha @ X) * (rows.delta @ X), -1) - rows.target) / rows.scale
 
     def close(theta, U_start):
@@ -187,11 +182,7 @@ class ParallelMechanism(KneeModel):
         # A rigid pose with the poses' mean kinematics. Static poses built from noisy
         # landmarks are not exactly rigid for the calibrated segment parameters, and a
         # mechanism measured on a sheared femur frame does not assemble on rigid ones.
-        from ..natural_coordinates import Q_from_proximal_frame
-
-        U_mean = kinematics.U(x_cal).mean(axis=0, keepdims=True)
-        x_cal = kinematics.x_from_U(
-            Q_from_proximal_frame(np.eye(3), np.zeros(3), kinematics.thigh)[None], U_mean)
+        x_cal = kinematics.pose_at(kinematics.U(x_cal).mean(axis=0, keepdims=True))
         radii = {s: _measure(a, d, x_cal)
                  for s, (a, d) in zip(("medial", "lateral"), _contact_vectors(kinematics, g))}
         lengths = {k: np.sqrt(_measure(a, a, x_cal))

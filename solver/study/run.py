@@ -182,6 +182,14 @@ def _static_route_reference(study, trial, model, x_cal):
     return model.kinematics.U(x_ref), trial.reference.time
 
 
+def neutral_pose(U0, kinematics, x_calibration):
+    """The elastic model's U0 (deg, mm): the setting, or "calibration" = the mean
+    kinematics of the calibration pose(s)."""
+    if isinstance(U0, str) and U0 == "calibration":
+        return kinematics.U(np.atleast_2d(x_calibration)).mean(axis=0)
+    return np.asarray(U0, float)
+
+
 def joint_for(study: Study, code, kinematics, x_calibration):
     """The calibrated joint model ``code`` with the study's parameters."""
     s = study.settings
@@ -190,16 +198,10 @@ def joint_for(study: Study, code, kinematics, x_calibration):
         params["scale"] = float(s["parallel"]["scale"])
         if s["parallel"]["calibration"] == "extension":
             # The generic geometry's own pose: femur and tibia frames coinciding (U = 0).
-            from ..natural_coordinates import Q_from_proximal_frame
-
-            x_calibration = kinematics.x_from_U(
-                Q_from_proximal_frame(np.eye(3), np.zeros(3), kinematics.thigh)[None],
-                np.zeros((1, 6)))
+            x_calibration = kinematics.pose_at(np.zeros((1, 6)))
     if code == "elastic":
-        U0 = s["elastic"]["U0"]
-        U0 = (kinematics.U(np.atleast_2d(x_calibration)).mean(axis=0) if U0 == "calibration"
-              else np.asarray(U0, float))
-        params = {"stiffness": study.stiffness(), "w": float(s["elastic"]["w"]), "U0": U0}
+        params = {"stiffness": study.stiffness(), "w": float(s["elastic"]["w"]),
+                  "U0": neutral_pose(s["elastic"]["U0"], kinematics, x_calibration)}
     return make_model(code, **params).calibrate(kinematics, x_calibration)
 
 
