@@ -18,7 +18,6 @@ from __future__ import annotations
 import os
 import struct
 import tempfile
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -595,14 +594,12 @@ def write_c3d(path, labels, points_m, rate, first_frame=1, events=None, units="m
     if description:
         c.add_parameter("TRIAL", "DESCRIPTION", [str(description)])
 
-    final = Path(path)
-    # Same folder, so os.replace is atomic; the name ends in .c3d or ezc3d appends it.
-    tmp = final.with_name(f".~{final.name}.{uuid.uuid4().hex[:8]}.c3d")
+    from ..files import atomic_write
+
     try:
-        c.write(str(tmp))
-        os.replace(tmp, final)
+        # The temporary name must end in .c3d, or ezc3d appends it.
+        atomic_write(path, lambda tmp: c.write(tmp), suffix=".c3d")
     except (RuntimeError, OSError, ValueError, TypeError) as exc:
-        tmp.unlink(missing_ok=True)
         raise _error(path, "", f"cannot write the C3D file ({exc})", "write") from exc
 
 
