@@ -14,7 +14,7 @@ T0 = time.perf_counter()
 
 
 def main():
-    from .main import demo_study_path, headless_environment
+    from .environment import demo_study_path, headless_environment
 
     headless_environment()
     from PySide6.QtCore import QEventLoop, QTimer

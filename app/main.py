@@ -11,20 +11,7 @@ import argparse
 import os
 import sys
 
-
-def headless_environment():
-    """Qt and VTK settings for machines without a display (PLATFORM.md)."""
-    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-        os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
-    if os.environ.get("QT_QPA_PLATFORM") in ("offscreen", "minimal"):
-        # The 3D view renders offscreen to an image; OSMesa needs no display at all.
-        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
-
-
-def demo_study_path():
-    from solver.resources import resource_path
-
-    return str(resource_path("demo", "study.json"))
+from .environment import demo_study_path, headless_environment
 
 
 def _parser():

@@ -28,7 +28,7 @@ MODEL_LABELS = {"none": "None", "spherical": "Spherical", "hinge": "Hinge",
 
 
 def _ensure_app():
-    from app.main import headless_environment
+    from app.environment import headless_environment
 
     headless_environment()
     from PySide6.QtWidgets import QApplication

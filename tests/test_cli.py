@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from solver.cli import main
+from kneemko.cli import main
 
 
 def test_bench_json_is_one_object_with_side_by_side_numbers(capsys):
@@ -29,7 +29,7 @@ def test_bench_rejects_unknown_models_without_traceback(capsys):
 
 
 def test_console_script_help_runs_in_a_fresh_process():
-    proc = subprocess.run([sys.executable, "-m", "solver.cli", "--help"], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "kneemko", "--help"], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0
     assert "bench" in proc.stdout

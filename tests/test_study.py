@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from solver.cli import main
+from kneemko.cli import main
 from solver.study import results as results_mod
 from solver.study.results import read_results, write_results
 from solver.study.run import run_study

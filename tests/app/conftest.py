@@ -11,7 +11,7 @@ os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = os.environ.get("VTK_DEFAULT_OPENGL_WIN
 
 @pytest.fixture
 def demo_path():
-    from app.main import demo_study_path
+    from app.environment import demo_study_path
 
     return demo_study_path()
 

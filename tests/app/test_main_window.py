@@ -97,7 +97,7 @@ def test_screenshot_command_writes_a_non_blank_picture(tmp_path):
     png = tmp_path / "window.png"
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen",
                KNEEMKO_SESSION_DIR=str(tmp_path / "session"))
-    proc = subprocess.run([sys.executable, "-m", "solver.cli", "--screenshot", str(png), "--run"],
+    proc = subprocess.run([sys.executable, "-m", "kneemko", "--screenshot", str(png), "--run"],
                           capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     from PySide6.QtGui import QImage

@@ -13,7 +13,7 @@ from solver.study.study_file import Study
 
 @pytest.fixture(scope="module")
 def results_folder(tmp_path_factory):
-    from app.main import demo_study_path
+    from app.environment import demo_study_path
 
     study = Study.load(demo_study_path())
     study.settings["models"] = ["none", "spherical", "elastic"]
@@ -58,7 +58,7 @@ def test_html_report_is_one_self_contained_page(results_folder, tmp_path):
 
 
 def test_report_command_runs_headless_and_refuses_bad_names(tmp_path, capsys):
-    from solver.cli import main
+    from kneemko.cli import main
 
     assert main(["report", "x.json", "-o", str(tmp_path / "r.docx")]) == 1
     assert "pdf or .html" in capsys.readouterr().err

@@ -15,7 +15,7 @@ CRASHING_SESSION = textwrap.dedent("""
     import os, signal, sys
     os.environ["QT_QPA_PLATFORM"] = "offscreen"
     os.environ["KNEEMKO_SESSION_DIR"] = sys.argv[1]
-    from app.main import demo_study_path, headless_environment
+    from app.environment import demo_study_path, headless_environment
     headless_environment()
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QApplication

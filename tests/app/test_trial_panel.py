@@ -237,7 +237,7 @@ def test_recent_item_opens_the_file(qtbot, panel):
 
 def _renamed_demo_c3d(tmp_path):
     """The demo's dynamic trial with labels no preset knows (no static, no reference)."""
-    from app.main import demo_study_path
+    from app.environment import demo_study_path
     from solver.trials.c3d import write_c3d
     from solver.trials.load import load_trial
 

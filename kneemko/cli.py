@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import __version__
+from solver import __version__
 
 
 def _parser():
@@ -73,9 +73,9 @@ def _inspect(args):
     import json
     from dataclasses import replace
 
-    from .trials import TrialError
-    from .trials import conditioning as cond
-    from .trials.load import describe, format_description, load_trial
+    from solver.trials import TrialError
+    from solver.trials import conditioning as cond
+    from solver.trials.load import describe, format_description, load_trial
 
     try:
         trial = load_trial(args.file, marker_set=args.marker_set, side=args.side)
@@ -83,7 +83,7 @@ def _inspect(args):
             static = load_trial(args.static, marker_set=args.marker_set, side=trial.side)
             trial = replace(trial, static=static)
         if args.reference:
-            from .trials.poses_csv import read_poses_csv
+            from solver.trials.poses_csv import read_poses_csv
 
             trial = replace(trial, reference=read_poses_csv(args.reference))
         if args.crop:
@@ -100,7 +100,7 @@ def _inspect(args):
     d = describe(trial)
     problem = None
     if trial.segment_of:
-        from .trials.validate import validate_for_mko
+        from solver.trials.validate import validate_for_mko
 
         try:
             d["warnings"] += validate_for_mko(trial)
@@ -142,12 +142,12 @@ def _run(args):
     import json
     import os
 
-    from .joint_models import MODELS
-    from .solve import SolveCancelled
-    from .study.results import write_results
-    from .study.run import run_study
-    from .study.study_file import Study
-    from .trials import TrialError
+    from solver.joint_models import MODELS
+    from solver.solve import SolveCancelled
+    from solver.study.results import write_results
+    from solver.study.run import run_study
+    from solver.study.study_file import Study
+    from solver.trials import TrialError
 
     try:
         study = (Study.load(args.study) if args.study.lower().endswith(".json")
@@ -218,10 +218,10 @@ def _report(args):
     """``kneemko report``: from the results folder, running the study only if missing."""
     import os
 
-    from .study.results import write_results
-    from .study.run import run_study
-    from .study.study_file import Study
-    from .trials import TrialError
+    from solver.study.results import write_results
+    from solver.study.run import run_study
+    from solver.study.study_file import Study
+    from solver.trials import TrialError
 
     try:
         if not args.output.lower().endswith((".pdf", ".html")):
@@ -271,8 +271,8 @@ def main(argv=None):
         return run_gui(argv)
     args = _parser().parse_args(argv)
     if args.command == "bench":
-        from .bench import run_bench
-        from .joint_models import MODELS
+        from solver.bench import run_bench
+        from solver.joint_models import MODELS
 
         models = None if args.models == "all" else args.models.split(",")
         unknown = [m for m in models or [] if m not in MODELS]
@@ -295,7 +295,7 @@ def main(argv=None):
     if args.command == "report":
         return _report(args)
     if args.command == "demo":
-        from .synthetic.demo import demo_main
+        from solver.synthetic.demo import demo_main
 
         return demo_main(args.out)
     from app.main import run_gui
