@@ -24,7 +24,17 @@ from pathlib import Path
 import numpy as np
 
 from . import c3d_worker
-from .trial import Provenance, ReferencePoses, Trial, TrialError
+from .trial import (
+    MAX_RATE_HZ,
+    Provenance,
+    ReferencePoses,
+    Trial,
+    TrialError,
+    check_input_file,
+    check_positions,
+    check_rate,
+    unique_labels,
+)
 
 #: Accepted POINT:UNITS values (case-insensitive) and their factor to metres.
 UNIT_FACTORS = {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0, "in": 0.0254}
@@ -167,12 +177,13 @@ def check_header(path):
         Missing file, not a C3D file, or a processor format ezc3d cannot read.
     """
     p = Path(path)
-    if not p.exists():
-        raise _error(p, "", "file not found", "missing")
-    if not p.is_file():
-        raise _error(p, "", "not a file (expected a .c3d file, found a folder)", "not_c3d")
     try:
-        size = p.stat().st_size
+        size = check_input_file(p, "C3D", "a .c3d file")
+    except TrialError as exc:
+        exc.kind = ("missing" if exc.problem == "file not found" else
+                    "unreadable" if exc.problem.startswith("cannot") else "not_c3d")
+        raise
+    try:
         f = open(p, "rb")
     except OSError as exc:
         raise _error(p, "", f"cannot be opened ({exc.strerror or exc})", "unreadable") from None
@@ -360,28 +371,6 @@ def _some(items, n=8):
     return ", ".join(items[:n]) + (f" and {len(items) - n} more" if len(items) > n else "")
 
 
-def _unique(labels, points, warnings):
-    """Rename repeated labels "#2", "#3"... (columns are never merged)."""
-    out, seen, columns = list(labels), set(labels), {}
-    for j, lab in enumerate(labels):
-        columns.setdefault(lab, []).append(j)
-    for lab, cols in columns.items():
-        if len(cols) < 2:
-            continue
-        k = 2
-        for j in cols[1:]:
-            while f"{lab}#{k}" in seen:
-                k += 1
-            out[j] = f"{lab}#{k}"
-            seen.add(out[j])
-        same = all(np.array_equal(points[:, cols[0]], points[:, j], equal_nan=True)
-                   for j in cols[1:])
-        warnings.append(f"duplicate marker label {lab!r} in columns "
-                        f"{_some(str(j + 1) for j in cols)} ({'identical' if same else 'different'}"
-                        f" data); all kept, renamed {_some(repr(out[j]) for j in cols[1:])}")
-    return tuple(out)
-
-
 def _plain_labels(labels, warnings):
     plain = [lab.rpartition(":")[2] or lab for lab in labels]
     counts = {}
@@ -435,7 +424,7 @@ def _rotations(arrays, params, header, t0, rate, factor, warnings):
     rot = params.get("ROTATION", {})
     labels = _labels(rot, "ROTATION", poses.shape[1], warnings, "poses")
     candidates = (_number(params, "ROTATION", "RATE"), header.get("rotation_rate", 0.0), rate)
-    r_rate = next(float(r) for r in candidates if np.isfinite(r) and r > 0)
+    r_rate = next(float(r) for r in candidates if np.isfinite(r) and 0 < r <= MAX_RATE_HZ)
     # A pose is valid as a whole or not at all.
     poses = np.where(np.isfinite(poses).all(axis=(2, 3), keepdims=True), poses, np.nan)
     return C3DRotations(labels=labels, rotations=np.ascontiguousarray(poses[..., :3, :3]),
@@ -477,18 +466,38 @@ def _build_content(path, header_check, arrays, meta):
     elif header["frame_rate"] > 0 and abs(header["frame_rate"] - rate) > 1e-6 * rate:
         warnings.append(f"header frame rate {header['frame_rate']:g} Hz differs from "
                         f"POINT:RATE {rate:g} Hz; POINT:RATE used")
-    if not (np.isfinite(rate) and rate > 0):
-        raise _error(path, "POINT:RATE", f"the frame rate must be a positive number of Hz, "
-                                         f"found {rate!r}", "content")
+    check_rate(path, "POINT:RATE", rate)
 
     first_frame = int(header["first_frame"]) + 1  # ezc3d counts from 0
     if header_check["first_frame_word"] == 0:
         warnings.append("the header gives first frame 0 (C3D counts from 1); taken as 1")
+    long = header.get("long_frames")
+    trial_first = header.get("trial_first_frame")
+    if header_check["first_frame_word"] == 65535 and trial_first and trial_first > 65535:
+        first_frame = int(trial_first)  # beyond the 16-bit header word: TRIAL says it
+    if long and long.get("unlisted"):
+        warnings.append(f"the file's data section holds about {long['unlisted']} frames but "
+                        "it declares no count beyond 65535 (POINT:LONG_FRAMES, "
+                        "TRIAL:ACTUAL_END_FIELD); only the first 65535 frames were read")
+    elif long:
+        # More frames than the 16-bit header words count: the parameters say how many.
+        if long["first_frame"]:
+            first_frame = int(long["first_frame"])
+        note = (f"{long['frames']} frames, more than the C3D header can count (65535); "
+                f"the count was taken from {long['source']}")
+        if long["read"] < long["frames"]:
+            note += f"; the file holds only {long['read']} of them (truncated?)"
+        warnings.append(note)
+        if arrays.get("rotations") is not None and np.size(arrays["rotations"]):
+            warnings.append("ROTATION poses are read for the first 65535 frames only")
     time = (first_frame - 1 + np.arange(n_frames)) / rate
 
     file_labels = _labels(point, "POINT", n_points, warnings, "points")
-    labels = _unique(file_labels, pts, warnings)
+    labels = unique_labels(file_labels, pts, warnings)
     plain, subjects = _plain_labels(labels, warnings)
+    # Markers beyond any lab are corrupted samples (modelled outputs are not positions).
+    check_positions(path, "POINT:DATA", pts[:, ~keep], [lab for lab, k in zip(labels, keep)
+                                                        if not k])
 
     finite = np.abs(pts[np.isfinite(pts)])
     if finite.size:
@@ -580,8 +589,22 @@ def write_c3d(path, labels, points_m, rate, first_frame=1, events=None, units="m
     c["parameters"]["POINT"]["RATE"]["value"] = np.array([float(rate)])
     c["parameters"]["POINT"]["LABELS"]["value"] = labels
     c["parameters"]["POINT"]["UNITS"]["value"] = [key]
-    c["header"]["points"]["first_frame"] = int(first_frame) - 1  # ezc3d counts from 0
+    c["header"]["points"]["first_frame"] = min(int(first_frame), 65535) - 1  # ezc3d: from 0
     c["data"]["points"] = data
+    last = int(first_frame) + pts.shape[0] - 1
+    if last > 65535:
+        # The header's 16-bit frame words cannot hold the range: store it as Vicon and
+        # C3D.org do (TRIAL fields as two 16-bit words, POINT:LONG_FRAMES), which
+        # read_c3d and other readers (BTK, Vicon) use.
+        from ezc3d import ezc3d as swig
+
+        for name, value in (("ACTUAL_START_FIELD", int(first_frame)), ("ACTUAL_END_FIELD", last)):
+            c.add_parameter("TRIAL", name, [float(value & 0xFFFF), float(value >> 16)])
+            c["parameters"]["TRIAL"][name]["type"] = swig.INT
+            # Integer parameters are signed 16-bit: a word above 32767 is stored negative.
+            c["parameters"]["TRIAL"][name]["value"] = np.array(
+                [w - 65536 if w > 32767 else w for w in (value & 0xFFFF, value >> 16)])
+        c.add_parameter("POINT", "LONG_FRAMES", np.array([float(pts.shape[0])]))
     c["data"]["meta_points"] = {"residuals": np.where(valid.T, 0.0, -1.0)[None],
                                 "camera_masks": np.zeros((7,) + valid.T.shape, dtype=bool)}
     for label, t in events or []:

@@ -73,13 +73,109 @@ def _plain(value):
     return value
 
 
+#: The 16-bit frame counts of the header and of an integer POINT:FRAMES stop here.
+SHORT_FRAMES = 65535
+
+
+def _param(params, group, name):
+    try:
+        value = params[group][name]["value"]
+    except (KeyError, TypeError, IndexError):
+        return []
+    try:
+        return [float(v) for v in (value.ravel() if hasattr(value, "ravel") else value)]
+    except (TypeError, ValueError):
+        return []
+
+
+def _word32(values):
+    # Two 16-bit words, least significant first (C3D.org, Vicon, BTK); integer
+    # parameters are signed, so a word above 32767 reads negative.
+    lo, hi = (int(v) & 0xFFFF for v in values[:2])
+    return lo + 65536 * hi
+
+
+def long_frame_count(params):
+    """Frame count of a file longer than the 16-bit counts can say, or None.
+
+    Other writers store it as POINT:LONG_FRAMES (float), as TRIAL:ACTUAL_START_FIELD
+    and TRIAL:ACTUAL_END_FIELD (two 16-bit words each) or as a float POINT:FRAMES
+    (C3D.org, "The C3D frame count").
+
+    Returns
+    -------
+    (frames, first_frame or None, source) or None
+    """
+    long_frames = _param(params, "POINT", "LONG_FRAMES")
+    start, end = _param(params, "TRIAL", "ACTUAL_START_FIELD"), \
+        _param(params, "TRIAL", "ACTUAL_END_FIELD")
+    first = _word32(start) if len(start) >= 2 else None
+    if long_frames and long_frames[0] > SHORT_FRAMES:
+        return int(long_frames[0]), first, "POINT:LONG_FRAMES"
+    if first is not None and len(end) >= 2 and _word32(end) - first + 1 > SHORT_FRAMES:
+        return _word32(end) - first + 1, first, "TRIAL:ACTUAL_START_FIELD/ACTUAL_END_FIELD"
+    frames = _param(params, "POINT", "FRAMES")
+    if frames and frames[0] > SHORT_FRAMES:
+        return int(frames[0]), first, "POINT:FRAMES"
+    return None
+
+
+def _data_layout(path, n_points, scale):
+    """(processor, data offset, values per frame, bytes per value, frames the data holds)."""
+    import struct
+
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+        fh.seek((head[0] - 1) * 512 + 3)
+        processor = fh.read(1)[0] - 83
+        size = fh.seek(0, os.SEEK_END)
+    per_frame_analog, = struct.unpack("<H", head[4:6])
+    data_start, = struct.unpack("<H", head[16:18])
+    item = 4 if scale < 0 else 2
+    values = 4 * n_points + per_frame_analog
+    offset = (data_start - 1) * 512
+    return processor, offset, values, item, (size - offset) // max(1, values * item)
+
+
+def read_points_raw(path, n_points, n_frames, scale):
+    """Point data (F, n, 3) straight from the data section, for files longer than ezc3d
+    reads (it stops at 65,535 frames). Intel and DEC formats.
+
+    Returns
+    -------
+    points : array (F', n, 3)
+        F' <= ``n_frames``: only the frames the file holds; NaN where the residual
+        word is negative (as ezc3d does).
+    """
+    import numpy as np
+
+    processor, offset, values, item, held = _data_layout(path, n_points, scale)
+    floats = scale < 0
+    n_frames = max(0, min(n_frames, held))
+    if processor == 2:  # DEC: 16-bit words swapped, exponent biased by 2 (a factor 4)
+        raw = np.fromfile(path, dtype="<u2", count=n_frames * values * item // 2, offset=offset)
+        data = (raw.reshape(-1, 2)[:, ::-1].copy().view("<f4").ravel() / 4.0
+                if floats else raw.view("<i2"))
+    elif processor == 1:
+        data = np.fromfile(path, dtype="<f4" if floats else "<i2", count=n_frames * values,
+                           offset=offset)
+    else:
+        raise ValueError(f"processor type {processor} not supported for long files")
+    frames = data.reshape(n_frames, values)[:, :4 * n_points].reshape(n_frames, n_points, 4)
+    xyz = frames[..., :3].astype(float) * (1.0 if floats else scale)
+    residual = frames[..., 3].astype(float)
+    return np.where((residual >= 0)[..., None], xyz, np.nan)
+
+
 def read_one(path):
     """Read one C3D file with ezc3d.
 
     Returns
     -------
     arrays : dict of str -> ndarray
-        ``points`` (F, n, 3) in POINT:UNITS, NaN where the residual is negative;
+        ``points`` (F, n, 3) in POINT:UNITS, NaN where the residual is negative
+        (all frames of a file longer than 65,535 frames that says how long it is:
+        :func:`long_frame_count`);
         ``rotations`` (Fr, n_rot, 4, 4) homogeneous poses, NaN where invalid.
     meta : dict
         Header (``first_frame`` 0-based as ezc3d gives it, rates, header events) and
@@ -97,6 +193,30 @@ def read_one(path):
         if rotations.ndim == 4 else np.zeros((0, 0, 4, 4)),
     }
     head = c["header"]
+    long = long_frame_count(c["parameters"])
+    if long is not None and long[0] > arrays["points"].shape[0] >= SHORT_FRAMES:
+        scale = _param(c["parameters"], "POINT", "SCALE") or [-1.0]
+        full = read_points_raw(path, arrays["points"].shape[1], long[0], scale[0])
+        short = arrays["points"]
+        # The raw reading must agree with ezc3d's where both read: same layout understood.
+        both = np.isfinite(full[:len(short)]) & np.isfinite(short)
+        if len(full) < len(short) or not np.allclose(full[:len(short)][both], short[both],
+                                                     rtol=1e-6, atol=1e-6):
+            raise ValueError(f"the file declares {long[0]} frames ({long[2]}) but its data "
+                             "section could not be read beyond frame 65535 consistently")
+        arrays["points"] = np.ascontiguousarray(full)
+        long = {"frames": long[0], "read": int(full.shape[0]), "first_frame": long[1],
+                "source": long[2]}
+    else:
+        long = None
+        if arrays["points"].shape[0] == SHORT_FRAMES:
+            # Capped at the 16-bit count with no longer count given: say how much is left.
+            scale = _param(c["parameters"], "POINT", "SCALE") or [-1.0]
+            _, _, values, item, held = _data_layout(path, arrays["points"].shape[1], scale[0])
+            if held > SHORT_FRAMES + 512 // max(1, values * item):  # more than block padding
+                long = {"frames": SHORT_FRAMES, "read": SHORT_FRAMES, "first_frame": None,
+                        "source": "", "unlisted": int(held)}
+    start = _param(c["parameters"], "TRIAL", "ACTUAL_START_FIELD")
     meta = {
         "header": {
             "first_frame": int(head["points"]["first_frame"]),
@@ -105,6 +225,8 @@ def read_one(path):
             "rotation_rate": float(head["rotations"]["frame_rate"]),
             "events_time": [float(t) for t in head["events"]["events_time"]],
             "events_label": [_text(s) for s in head["events"]["events_label"]],
+            "long_frames": long,
+            "trial_first_frame": _word32(start) if len(start) >= 2 else None,
         },
         "groups": [_text(g) for g in c["parameters"].keys()],
         "parameters": {},

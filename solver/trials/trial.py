@@ -11,11 +11,24 @@ and :func:`interpolate_to`); frames outside the marker time range are left out.
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass, field
 
 import numpy as np
 
 SEGMENTS = ("thigh", "shank")
+
+#: Largest trial file read (bytes). A long capture (an hour of 60 markers at 200 Hz
+#: in float C3D) is about 700 MB; anything larger is refused before it is read.
+MAX_FILE_BYTES = {"C3D": 2 * 1024**3, "text": 512 * 1024**2, "MATLAB": 512 * 1024**2,
+                  "XML": 512 * 1024**2}
+#: Coordinates beyond this (m) from the lab origin are not physical for a knee
+#: trial (the largest gait labs are tens of metres across).
+MAX_ABS_POSITION_M = 100.0
+#: Sampling rates accepted (Hz): positive, at most that of the fastest motion
+#: capture or fluoroscopy systems (a few kHz) with a wide margin.
+MAX_RATE_HZ = 100_000.0
 
 
 class TrialError(ValueError):
@@ -185,6 +198,143 @@ class Trial:
                 run = len(starts)
             out[lab] = {"missing": int(m.sum()), "gaps": run, "longest_gap": longest}
         return out
+
+
+def check_input_file(path, kind, expected):
+    """Refuse, before reading anything, a path that is not a regular file of sane size.
+
+    Folders, FIFOs (opening one for reading would block), devices (``/dev/zero``
+    never ends) and sockets are refused from ``os.stat`` alone, as is a file larger
+    than :data:`MAX_FILE_BYTES` ``[kind]``.
+
+    Parameters
+    ----------
+    path : str or path
+    kind : str
+        Key of :data:`MAX_FILE_BYTES` ("C3D", "text", "MATLAB", "XML").
+    expected : str
+        What the file should be, for the message ("a .c3d file").
+
+    Returns
+    -------
+    int
+        The file size in bytes.
+
+    Raises
+    ------
+    TrialError
+    """
+    path = os.fspath(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise TrialError(path, "", "file not found") from None
+    except OSError as exc:
+        raise TrialError(path, "", f"cannot be opened ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        what = ("a folder" if stat.S_ISDIR(st.st_mode) else
+                "a named pipe (FIFO)" if stat.S_ISFIFO(st.st_mode) else
+                "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise TrialError(path, "", f"not a file (expected {expected}, found {what})")
+    limit = MAX_FILE_BYTES[kind]
+    if st.st_size > limit:
+        raise TrialError(path, "", f"the file has {st.st_size / 1e6:.0f} MB; files larger "
+                         f"than {limit / 1e6:.0f} MB are not read (expected {expected})")
+    return st.st_size
+
+
+def check_rate(file, field_, rate):
+    """Refuse a sampling rate that is not a number in (0, :data:`MAX_RATE_HZ`] Hz."""
+    try:
+        ok = bool(np.isfinite(rate) and 0 < rate <= MAX_RATE_HZ)
+    except TypeError:
+        ok = False
+    if not ok:
+        raise TrialError(file, field_, f"the sampling rate must be a number of Hz in (0, "
+                         f"{MAX_RATE_HZ:g}], got {rate!r}")
+    return float(rate)
+
+
+def check_time(file, field_, time):
+    """Refuse time stamps that are not finite and strictly increasing, or too dense.
+
+    The median sampling interval must give a rate within :func:`check_rate`'s bounds.
+    """
+    time = np.asarray(time, dtype=float)
+    bad = np.flatnonzero(~np.isfinite(time))
+    if bad.size:
+        raise TrialError(file, field_, f"time stamp {bad[0] + 1} is {time[bad[0]]!r}; expected "
+                         "finite seconds")
+    step = np.diff(time)
+    back = np.flatnonzero(step <= 0)
+    if back.size:
+        k = back[0]
+        raise TrialError(file, field_, f"time stamps must increase: stamp {k + 2} "
+                         f"({time[k + 1]!r} s) follows {time[k]!r} s")
+    if step.size:
+        check_rate(file, field_, float(1.0 / np.median(step)))
+    return time
+
+
+def check_positions(file, field_, values_m, labels=None):
+    """Refuse coordinates (m) beyond :data:`MAX_ABS_POSITION_M` or infinite.
+
+    NaN (a gap) is allowed. ``values_m`` is (F, 3) or (F, m, 3); ``labels`` names the
+    m columns for the message.
+    """
+    v = np.asarray(values_m, dtype=float)
+    with np.errstate(invalid="ignore"):
+        bad = np.isinf(v) | (np.abs(v) > MAX_ABS_POSITION_M)
+    if not bad.any():
+        return v
+    where = np.argwhere(bad)[0]
+    what = f"frame {where[0] + 1}"
+    if v.ndim == 3:
+        what += f", marker {labels[where[1]] if labels is not None else where[1] + 1}"
+    raise TrialError(file, field_, f"{int(bad.sum())} coordinates are not physical (e.g. "
+                     f"{v[tuple(where)]:.6g} m at {what}); expected positions within "
+                     f"{MAX_ABS_POSITION_M:g} m of the lab origin (check the units)")
+
+
+def unique_labels(labels, points, warnings):
+    """Rename repeated labels "#2", "#3"... (columns are never merged).
+
+    Parameters
+    ----------
+    labels : sequence of str
+    points : array (F, m, 3)
+        Used to say whether repeated columns hold identical data.
+    warnings : list
+        One warning per repeated label is appended.
+
+    Returns
+    -------
+    tuple of str
+    """
+    out, seen, columns = list(labels), set(labels), {}
+    for j, lab in enumerate(labels):
+        columns.setdefault(lab, []).append(j)
+    for lab, cols in columns.items():
+        if len(cols) < 2:
+            continue
+        k = 2
+        for j in cols[1:]:
+            while f"{lab}#{k}" in seen:
+                k += 1
+            out[j] = f"{lab}#{k}"
+            seen.add(out[j])
+        same = all(np.array_equal(points[:, cols[0]], points[:, j], equal_nan=True)
+                   for j in cols[1:])
+        warnings.append(f"duplicate marker label {lab!r} in columns "
+                        f"{_some(str(j + 1) for j in cols)} ({'identical' if same else 'different'}"
+                        f" data); all kept, renamed {_some(repr(out[j]) for j in cols[1:])}")
+    return tuple(out)
+
+
+def _some(items, n=8):
+    items = list(items)
+    return ", ".join(items[:n]) + (f" and {len(items) - n} more" if len(items) > n else "")
 
 
 def _rate_of(time):
