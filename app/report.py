@@ -10,8 +10,10 @@ atomically (temporary file, then rename).
 from __future__ import annotations
 
 import base64
+import contextlib
 import html
 import os
+import re
 
 import numpy as np
 
@@ -44,17 +46,43 @@ def _grab(widget):
     QApplication.processEvents()
     img = widget.grab().toImage()
     widget.hide()
-    widget.deleteLater()
     return img
 
 
+def _dispose(widget):
+    """Delete a figure widget now, not at interpreter exit.
+
+    ``deleteLater`` alone is never honoured outside an event loop (``kneemko report``),
+    and PySide tearing down live pyqtgraph widgets at exit crashes the process.
+    """
+    import shiboken6
+    from PySide6.QtCore import QCoreApplication, QEvent
+
+    if not shiboken6.isValid(widget):
+        return
+    widget.hide()
+    widget.deleteLater()
+    QCoreApplication.sendPostedEvents(widget, QEvent.Type.DeferredDelete)
+    if shiboken6.isValid(widget):  # not deleted (posted in an outer event loop): do it now
+        shiboken6.delete(widget)
+
+
+@contextlib.contextmanager
 def _layout(width, height):
+    """An offscreen pyqtgraph layout, deleted when the figure is done (even on error)."""
     import pyqtgraph as pg
 
     pg.setConfigOptions(antialias=True, background="w", foreground="k")
     w = pg.GraphicsLayoutWidget()
     w.resize(width, height)
-    return w
+    try:
+        yield w
+    finally:
+        _dispose(w)
+
+
+def _colour(code):
+    return MODEL_COLOURS.get(code, (0, 0, 0))
 
 
 # ------------------------------------------------------------------- figures
@@ -69,50 +97,51 @@ def figure_bland_altman(res):
     if ref is None:
         base = res["settings"]["compared_with"].split(":", 1)[-1]
         ref = res["comparison"][base][1]
-    w = _layout(260 * len(models) + 60, 190 * 6 + 40)
-    for r, dof in enumerate(DOF_NAMES):
-        for c, code in enumerate(models):
-            p = w.addPlot(row=r, col=c)
-            est = res["comparison"][code][1][:, r]
-            ok = np.isfinite(est) & np.isfinite(ref[:, r])
-            p.plot(ref[ok, r], est[ok] - ref[ok, r], pen=None, symbol="o", symbolSize=4,
-                   symbolBrush=pg.mkBrush(*MODEL_COLOURS[code], 160), symbolPen=None)
-            st = res["statistics"]["statistics"][code][dof]
-            for v, style in ((st["bias"], pg.QtCore.Qt.SolidLine),
-                             (st["loa_low"], pg.QtCore.Qt.DashLine),
-                             (st["loa_high"], pg.QtCore.Qt.DashLine)):
-                if v is not None and np.isfinite(v):
-                    p.addLine(y=v, pen=pg.mkPen((0, 0, 0), width=1, style=style))
-            if r == 0:
-                p.setTitle(MODEL_LABELS.get(code, code), size="9pt")
-            if c == 0:
-                p.setLabel("left", f"{dof} diff ({DOF_UNITS[r]})")
-            if r == 5:
-                p.setLabel("bottom", "compared value")
-    return _grab(w)
+    with _layout(260 * len(models) + 60, 190 * 6 + 40) as w:
+        for r, dof in enumerate(DOF_NAMES):
+            for c, code in enumerate(models):
+                p = w.addPlot(row=r, col=c)
+                est = res["comparison"][code][1][:, r]
+                ok = np.isfinite(est) & np.isfinite(ref[:, r])
+                p.plot(ref[ok, r], est[ok] - ref[ok, r], pen=None, symbol="o", symbolSize=4,
+                       symbolBrush=pg.mkBrush(*_colour(code), 160), symbolPen=None)
+                st = res["statistics"]["statistics"][code][dof]
+                for v, style in ((st["bias"], pg.QtCore.Qt.SolidLine),
+                                 (st["loa_low"], pg.QtCore.Qt.DashLine),
+                                 (st["loa_high"], pg.QtCore.Qt.DashLine)):
+                    v = _finite(v)
+                    if v is not None:
+                        p.addLine(y=v, pen=pg.mkPen((0, 0, 0), width=1, style=style))
+                if r == 0:
+                    p.setTitle(_e(_label(code)), size="9pt")  # a rich-text item
+                if c == 0:
+                    p.setLabel("left", f"{dof} diff ({DOF_UNITS[r]})")
+                if r == 5:
+                    p.setLabel("bottom", "compared value")
+        return _grab(w)
 
 
 def figure_kinematics(res):
     """The six DoFs over time: reference (black) and every model."""
     import pyqtgraph as pg
 
-    w = _layout(900, 6 * 170 + 60)
-    models = res["settings"]["models"]
-    for r, dof in enumerate(DOF_NAMES):
-        p = w.addPlot(row=r, col=0)
-        p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
-        if r == 0:
-            p.addLegend(offset=(10, 5), labelTextSize="8pt")
-        if res["reference"] is not None:
-            t, U = res["reference"]
-            p.plot(t, U[:, r], pen=pg.mkPen("k", width=2), name="reference", connect="finite")
-        for code in models:
-            t, U = res["comparison"][code]
-            p.plot(t, U[:, r], pen=pg.mkPen(MODEL_COLOURS.get(code, (0, 0, 0)), width=1.5),
-                   name=MODEL_LABELS.get(code, code), connect="finite")
-        if r == 5:
-            p.setLabel("bottom", "time (s)")
-    return _grab(w)
+    with _layout(900, 6 * 170 + 60) as w:
+        models = res["settings"]["models"]
+        for r, dof in enumerate(DOF_NAMES):
+            p = w.addPlot(row=r, col=0)
+            p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
+            if r == 0:
+                p.addLegend(offset=(10, 5), labelTextSize="8pt")
+            if res["reference"] is not None:
+                t, U = res["reference"]
+                p.plot(t, U[:, r], pen=pg.mkPen("k", width=2), name="reference", connect="finite")
+            for code in models:
+                t, U = res["comparison"][code]
+                p.plot(t, U[:, r], pen=pg.mkPen(_colour(code), width=1.5),
+                       name=MODEL_LABELS.get(code, code), connect="finite")
+            if r == 5:
+                p.setLabel("bottom", "time (s)")
+        return _grab(w)
 
 
 def figure_sensitivity(res):
@@ -124,22 +153,22 @@ def figure_sensitivity(res):
     head, a = res["sensitivity_corridors"]
     col = {h: k for k, h in enumerate(head)}
     frame = a[:, 0]
-    w = _layout(900, 6 * 160 + 40)
-    for r, dof in enumerate(DOF_NAMES):
-        p = w.addPlot(row=r, col=0)
-        p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
-        c2a = p.plot(frame, a[:, col[f"{dof}_mean-1.96sd"]], pen=None)
-        c2b = p.plot(frame, a[:, col[f"{dof}_mean+1.96sd"]], pen=None)
-        p.addItem(pg.FillBetweenItem(c2a, c2b, brush=pg.mkBrush(23, 190, 207, 50)))
-        c1a = p.plot(frame, a[:, col[f"{dof}_mean-sd"]], pen=None)
-        c1b = p.plot(frame, a[:, col[f"{dof}_mean+sd"]], pen=None)
-        p.addItem(pg.FillBetweenItem(c1a, c1b, brush=pg.mkBrush(23, 190, 207, 110)))
-        p.plot(frame, a[:, col[f"{dof}_mean"]], pen=pg.mkPen((0, 90, 110), width=2))
-        p.plot(frame, a[:, col[f"{dof}_nominal"]], pen=pg.mkPen("k", width=1,
-                                                                 style=pg.QtCore.Qt.DashLine))
-        if r == 5:
-            p.setLabel("bottom", "frame")
-    return _grab(w)
+    with _layout(900, 6 * 160 + 40) as w:
+        for r, dof in enumerate(DOF_NAMES):
+            p = w.addPlot(row=r, col=0)
+            p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
+            c2a = p.plot(frame, a[:, col[f"{dof}_mean-1.96sd"]], pen=None)
+            c2b = p.plot(frame, a[:, col[f"{dof}_mean+1.96sd"]], pen=None)
+            p.addItem(pg.FillBetweenItem(c2a, c2b, brush=pg.mkBrush(23, 190, 207, 50)))
+            c1a = p.plot(frame, a[:, col[f"{dof}_mean-sd"]], pen=None)
+            c1b = p.plot(frame, a[:, col[f"{dof}_mean+sd"]], pen=None)
+            p.addItem(pg.FillBetweenItem(c1a, c1b, brush=pg.mkBrush(23, 190, 207, 110)))
+            p.plot(frame, a[:, col[f"{dof}_mean"]], pen=pg.mkPen((0, 90, 110), width=2))
+            p.plot(frame, a[:, col[f"{dof}_nominal"]], pen=pg.mkPen("k", width=1,
+                                                                     style=pg.QtCore.Qt.DashLine))
+            if r == 5:
+                p.setLabel("bottom", "frame")
+        return _grab(w)
 
 
 def figure_sweep(res):
@@ -151,43 +180,87 @@ def figure_sweep(res):
     head, a = res["w_sweep"]
     col = {h: k for k, h in enumerate(head)}
     lw = np.log10(a[:, col["w"]])
-    w = _layout(900, 3 * 220 + 40)
-    p = w.addPlot(row=0, col=0)
-    p.plot(lw, a[:, col["rms_mm"]], pen=pg.mkPen("k", width=2), symbol="o", symbolSize=5)
-    p.setLabel("left", "marker RMS (mm)")
-    p = w.addPlot(row=1, col=0)
-    p.plot(lw, a[:, col["energy"]], pen=pg.mkPen("k", width=2), symbol="o", symbolSize=5)
-    p.setLabel("left", "energy")
-    p = w.addPlot(row=2, col=0)
-    p.addLegend(labelTextSize="8pt")
-    for k, dof in enumerate(DOF_NAMES):
-        y = a[:, col[f"rmse_{dof}"]]
-        if np.isfinite(y).any():
-            p.plot(lw, y, pen=pg.mkPen(pg.intColor(k, 6), width=2), name=dof)
-    p.setLabel("left", "RMSE vs reference")
-    p.setLabel("bottom", "log10 w")
-    return _grab(w)
+    with _layout(900, 3 * 220 + 40) as w:
+        p = w.addPlot(row=0, col=0)
+        p.plot(lw, a[:, col["rms_mm"]], pen=pg.mkPen("k", width=2), symbol="o", symbolSize=5)
+        p.setLabel("left", "marker RMS (mm)")
+        p = w.addPlot(row=1, col=0)
+        p.plot(lw, a[:, col["energy"]], pen=pg.mkPen("k", width=2), symbol="o", symbolSize=5)
+        p.setLabel("left", "energy")
+        p = w.addPlot(row=2, col=0)
+        p.addLegend(labelTextSize="8pt")
+        for k, dof in enumerate(DOF_NAMES):
+            y = a[:, col[f"rmse_{dof}"]]
+            if np.isfinite(y).any():
+                p.plot(lw, y, pen=pg.mkPen(pg.intColor(k, 6), width=2), name=dof)
+        p.setLabel("left", "RMSE vs reference")
+        p.setLabel("bottom", "log10 w")
+        return _grab(w)
 
 
 # ---------------------------------------------------------------------- text
+def _e(v):
+    """Any value from the study or the results, as HTML text (never as markup)."""
+    return html.escape(str(v), quote=True)
+
+
+def _finite(v):
+    """``v`` as a finite float, or None (missing, "not available", text, nan)."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if np.isfinite(f) else None
+
+
 def _fmt(v, digits=2):
+    """A number for a table cell (plain text: :func:`_table` escapes it)."""
     if v is None or v == "not available":
         return "n.a."
     try:
         f = float(v)
     except (TypeError, ValueError):
-        return html.escape(str(v))
+        return str(v)
     return "nan" if not np.isfinite(f) else f"{f:.{digits}f}"
 
 
+def _g(v):
+    """A number in ``%g`` form, or the value as it is."""
+    try:
+        return f"{float(v):g}"
+    except (TypeError, ValueError):
+        return str(v)
+
+
 def _table(header, rows):
-    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in header)
-    body = "".join("<tr>" + "".join(f"<td>{x}</td>" for x in row) + "</tr>" for row in rows)
+    """An HTML table; every header and cell is escaped here, so callers pass raw values."""
+    h = "".join(f"<th>{_e(x)}</th>" for x in header)
+    body = "".join("<tr>" + "".join(f"<td>{_e(x)}</td>" for x in row) + "</tr>" for row in rows)
     return f"<table border='1' cellspacing='0' cellpadding='3'><tr>{h}</tr>{body}</table>"
 
 
+def _label(code):
+    return MODEL_LABELS.get(code, code)
+
+
 def report_html(res, image_src, image_width=640):
-    """The report as HTML; ``image_src(name)`` gives each figure's src (or None)."""
+    """The report as HTML.
+
+    Parameters
+    ----------
+    res : dict
+        A results folder read by :func:`solver.study.results.read_results`.
+    image_src : callable(str) -> str or None
+        Each figure's ``src`` (a data URI or a document resource), None to leave it out.
+    image_width : int
+        Width of the figures in pixels.
+
+    Returns
+    -------
+    str
+        The page. Every value read from the results (names, notes, labels, statuses,
+        settings) is escaped: a study cannot put markup or scripts into the report.
+    """
     s = res["settings"]
     st = s["settings"]
     trial = res["trial"]
@@ -195,55 +268,55 @@ def report_html(res, image_src, image_width=640):
            "<style>body{font-family:sans-serif;font-size:10pt} h1{font-size:16pt}"
            " h2{font-size:13pt} table{border-collapse:collapse;font-size:8pt}"
            " th{background:#eee}</style></head><body>"]
-    out.append(f"<h1>KneeMKO report: {html.escape(str(s.get('name') or ''))}</h1>")
-    out.append(f"<p>KneeMKO {html.escape(s.get('version', __version__))}; study run "
-               f"{html.escape(s.get('date', ''))}. Kinematics: {html.escape(s['convention'])}."
-               "</p>")
+    out.append(f"<h1>KneeMKO report: {_e(s.get('name') or '')}</h1>")
+    out.append(f"<p>KneeMKO {_e(s.get('version', __version__))}; study run "
+               f"{_e(s.get('date', ''))}. Kinematics: {_e(s.get('convention', ''))}.</p>")
     out.append("<h2>Trial</h2>")
-    rows = [["file", html.escape(str(trial.get("file")))],
-            ["format", html.escape(str(trial.get("format")))],
+    markers = trial.get("markers_per_segment") or {}
+    rows = [["file", trial.get("file")], ["format", trial.get("format")],
             ["frames / rate", f"{trial.get('frames')} / {trial.get('rate_hz')} Hz"],
-            ["knee side", trial.get("side")], ["task / lab", html.escape(
-                f"{trial.get('task') or '-'} / {trial.get('lab') or '-'}")],
-            ["units", html.escape(str(trial.get("units")))],
-            ["thigh markers", html.escape(", ".join(trial["markers_per_segment"]["thigh"]))],
-            ["shank markers", html.escape(", ".join(trial["markers_per_segment"]["shank"]))]]
+            ["knee side", trial.get("side")],
+            ["task / lab", f"{trial.get('task') or '-'} / {trial.get('lab') or '-'}"],
+            ["units", trial.get("units")],
+            ["thigh markers", ", ".join(map(str, markers.get("thigh", [])))],
+            ["shank markers", ", ".join(map(str, markers.get("shank", [])))]]
     ref = trial.get("reference")
-    rows.append(["reference", "none" if not ref else html.escape(
-        f"{ref['frames']} frames at {ref['rate_hz']} Hz ({ref['source']})")])
+    rows.append(["reference", "none" if not ref else
+                 f"{ref.get('frames')} frames at {ref.get('rate_hz')} Hz ({ref.get('source')})"])
     for c in trial.get("conditioning", []):
-        rows.append(["conditioning", html.escape(c)])
+        rows.append(["conditioning", c])
     out.append(_table(["", ""], rows))
     if trial.get("acknowledgement"):
-        out.append(f"<p><b>Data acknowledgement:</b> {html.escape(trial['acknowledgement'])}</p>")
+        out.append(f"<p><b>Data acknowledgement:</b> {_e(trial['acknowledgement'])}</p>")
     for note in s.get("notes", []):
-        out.append(f"<p><i>{html.escape(note)}</i></p>")
+        out.append(f"<p><i>{_e(note)}</i></p>")
     # Models and parameters.
     out.append("<h2>Models and parameters</h2>")
-    out.append(f"<p>Models: {', '.join(MODEL_LABELS.get(m, m) for m in s['models'])}. "
-               f"Compared with: {html.escape(s['compared_with'])}.</p>")
+    out.append(f"<p>Models: {_e(', '.join(_label(m) for m in s['models']))}. "
+               f"Compared with: {_e(s.get('compared_with', ''))}.</p>")
     el = st["elastic"]
     S = el["stiffness"]
     prov_mark = {"published": "", "assumed": " (assumed)", "user": " (user)"}
+    prov = S.get("provenance_upper_triangle", [[""] * 6] * 6)
     rows = []
     for i in range(6):
         row = [DOF_NAMES[i]]
         for j in range(6):
             a, b = min(i, j), max(i, j)
-            v = S["upper_triangle"][a][b - a]
-            p = S.get("provenance_upper_triangle", [[""] * 6] * 6)[a][b - a]
-            row.append(f"{v:g}{prov_mark.get(p, '')}")
+            p = prov[a][b - a]
+            mark = prov_mark.get(p, f" ({p})" if p else "")
+            row.append(f"{_g(S['upper_triangle'][a][b - a])}{mark}")
         rows.append(row)
-    out.append(f"<p>Stiffness matrix <b>{html.escape(S.get('name', ''))}</b> (U order; "
+    out.append(f"<p>Stiffness matrix <b>{_e(S.get('name', ''))}</b> (U order; "
                "coefficients marked <i>assumed</i> are the project's assumption, not "
                "published; EF is not penalised):</p>")
     out.append(_table([""] + list(DOF_NAMES), rows))
     U0 = el["U0"]
     U0_text = ("U of the calibration pose" if U0 == "calibration" else
-               ", ".join(f"{n} {float(v):g}" for n, v in zip(DOF_NAMES, U0)))
-    out.append(f"<p>w = {float(el['w']):g}; U0 = {html.escape(U0_text)} (deg, mm; the EF "
-               "value is never used). Parallel mechanism scale "
-               f"{st['parallel']['scale']}, calibration: {st['parallel']['calibration']}.</p>")
+               ", ".join(f"{n} {_g(v)}" for n, v in zip(DOF_NAMES, U0)))
+    out.append(f"<p>w = {_e(_g(el['w']))}; U0 = {_e(U0_text)} (deg, mm; the EF value is "
+               f"never used). Parallel mechanism scale {_e(st['parallel']['scale'])}, "
+               f"calibration: {_e(st['parallel']['calibration'])}.</p>")
     # Statistics.
     out.append("<h2>Agreement statistics</h2>")
     out.append("<p>Difference = estimate - compared value; bias, sd, limits of agreement "
@@ -256,12 +329,12 @@ def report_html(res, image_src, image_width=640):
                  f"[{_fmt(per[dof]['loa_low'])}, {_fmt(per[dof]['loa_high'])}]",
                  _fmt(per[dof]["rmse"]), _fmt(per[dof]["r2"]), per[dof]["dof_status"]]
                 for dof in DOF_NAMES]
-        out.append(f"<p><b>{html.escape(MODEL_LABELS.get(code, code))}</b></p>")
+        out.append(f"<p><b>{_e(_label(code))}</b></p>")
         out.append(_table(["DoF", "unit", "n", "left out", "bias", "sd", "LoA", "RMSE", "r2",
                            "status"], rows))
     summ = res["summary"]["summary"]
     if summ:
-        rows = [[MODEL_LABELS.get(c, c), _fmt(v["rotations"]["mean_abs_bias"]),
+        rows = [[_label(c), _fmt(v["rotations"]["mean_abs_bias"]),
                  _fmt(v["rotations"]["mean_sd"]), _fmt(v["rotations"]["mean_rmse"]),
                  _fmt(v["displacements"]["mean_abs_bias"]), _fmt(v["displacements"]["mean_sd"]),
                  _fmt(v["displacements"]["mean_rmse"])] for c, v in summ.items()]
@@ -275,20 +348,19 @@ def report_html(res, image_src, image_width=640):
         src = image_src(name)
         if src:
             out.append(f"<h2 style='page-break-before: always'>{title}</h2>")
-            out.append(f"<p><img src='{src}' width='{image_width}'></p>")
+            out.append(f"<p><img src='{_e(src)}' width='{int(image_width)}'></p>")
     out.append("<h2>Solver diagnostics</h2>")
     rows = []
     for code, d in res["diagnostics"].items():
-        bad = [x for x in d["not_solved"]]
         reasons = {}
-        for x in bad:
+        for x in d["not_solved"]:
             reasons[x["reason"]] = reasons.get(x["reason"], 0) + 1
-        rows.append([MODEL_LABELS.get(code, code), f"{d['converged']}/{d['frames']}",
+        rows.append([_label(code), f"{d['converged']}/{d['frames']}",
                      _fmt(d["mean_iterations"]), _fmt(d["mean_rms_mm"]),
-                     html.escape("; ".join(f"{k}: {v}" for k, v in reasons.items()) or "-")])
+                     "; ".join(f"{k}: {v}" for k, v in reasons.items()) or "-"])
     out.append(_table(["model", "converged", "mean iterations", "mean marker RMS (mm)",
                        "frames not solved"], rows))
-    out.append(f"<p>Generated by KneeMKO {html.escape(__version__)}.</p></body></html>")
+    out.append(f"<p>Generated by KneeMKO {_e(__version__)}.</p></body></html>")
     return "\n".join(out)
 
 
@@ -297,14 +369,56 @@ def _figures(res):
             "sensitivity": figure_sensitivity(res), "sweep": figure_sweep(res)}
 
 
-def write_report(results_folder, out_path):
-    """Write a PDF or HTML report (by extension) from a results folder; returns the path."""
-    from solver.study.results import read_results
+def _check_pdf(tmp, out_path, pages):
+    """Refuse a PDF the writer did not finish.
 
+    QPdfWriter and ``QTextDocument.print_`` report no error: on a full disk they leave
+    an empty or truncated file. A complete one starts with ``%PDF``, ends with ``%%EOF``
+    and holds one page object per page of the document.
+    """
+    from solver.trials import TrialError
+
+    with open(tmp, "rb") as fh:
+        data = fh.read()
+    found = len(re.findall(rb"/Type\s*/Page(?![A-Za-z])", data))
+    if not data.startswith(b"%PDF") or b"%%EOF" not in data[-64:] or found != pages:
+        raise TrialError(out_path, "", f"the PDF could not be written completely ({len(data)} "
+                         f"bytes, {found} of {pages} pages; is the disk full?); any previous "
+                         "report there is unchanged")
+
+
+def write_report(results_folder, out_path):
+    """Write a PDF or HTML report (by extension) from a results folder.
+
+    Parameters
+    ----------
+    results_folder : str or path
+        A folder written by :func:`solver.study.results.write_results`.
+    out_path : str or path
+        ``*.pdf`` or ``*.html``. Written atomically: a failed write (full disk, no
+        permission, an incomplete PDF) leaves any previous file there as it was.
+
+    Returns
+    -------
+    str
+        ``out_path``.
+
+    Raises
+    ------
+    TrialError
+        Not a results folder, a wrong extension, or the file could not be written
+        (the message names it). No plot widget is left alive either way.
+    """
+    from solver.study.results import read_results
+    from solver.trials import TrialError
+
+    out_path = os.fspath(out_path)
+    ext = os.path.splitext(out_path)[1].lower()
+    if ext not in (".html", ".pdf"):
+        raise TrialError(out_path, "", "the report must end in .pdf or .html")
     _ensure_app()
     res = read_results(results_folder)
     figs = {k: v for k, v in _figures(res).items() if v is not None}
-    ext = os.path.splitext(out_path)[1].lower()
     if ext == ".html":
         from PySide6.QtCore import QBuffer, QByteArray, QIODevice
 
@@ -323,7 +437,7 @@ def write_report(results_folder, out_path):
         def write(tmp):
             with open(tmp, "w", encoding="utf-8") as fh:
                 fh.write(text)
-    elif ext == ".pdf":
+    else:
         from PySide6.QtCore import QMarginsF, QSizeF, QUrl
         from PySide6.QtGui import QPageLayout, QPageSize, QPdfWriter, QTextDocument
 
@@ -343,9 +457,12 @@ def write_report(results_folder, out_path):
             rect = pdf.pageLayout().paintRectPixels(pdf.resolution())
             doc.setPageSize(QSizeF(rect.width(), rect.height()))
             doc.print_(pdf)
-    else:
-        from solver.trials import TrialError
-
-        raise TrialError(out_path, "", "the report must end in .pdf or .html")
-    atomic_write(out_path, write, suffix=os.path.splitext(out_path)[1])
+            del pdf  # the writer closes its file
+            _check_pdf(tmp, out_path, doc.pageCount())
+    try:
+        atomic_write(out_path, write, suffix=ext)
+    except OSError as err:
+        raise TrialError(out_path, "", f"the report cannot be written "
+                         f"({err.strerror or err}); any previous report there is "
+                         "unchanged") from None
     return out_path
