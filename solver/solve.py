@@ -83,6 +83,30 @@ class SolverOptions:
     max_step: float = 0.1
     curvature_below: float = 1e-2
 
+    def check(self):
+        """Raise ValueError naming the first option out of its bounds.
+
+        The iteration limit is what ends a frame that never converges, so it must be a
+        positive integer, and bounded (10,000: the default 60 suffices); a tolerance of
+        0 can never be met. The study file documents the same bounds.
+        """
+        from .schema import Int, Invalid, Real, short
+
+        rules = {"max_iterations": Int(1, 10_000),
+                 "step_tolerance": Real(0.0, 1.0, lo_open=True, hi_open=True),
+                 "constraint_tolerance": Real(0.0, 1.0, lo_open=True, hi_open=True),
+                 "chunk_size": Int(1, 1_000_000),
+                 "max_step": Real(0.0, 1e3, lo_open=True),
+                 "curvature_below": Real(0.0, 1e3)}
+        for name, rule in rules.items():
+            v = getattr(self, name)
+            try:
+                setattr(self, name, rule(v))
+            except Invalid:
+                raise ValueError(f"solver option {name}: expected {rule.expected}, got "
+                                 f"{short(v)}") from None
+        return self
+
 
 @dataclass
 class SolveResult:
@@ -413,7 +437,7 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
     -------
     SolveResult
     """
-    opts = options or SolverOptions()
+    opts = (options or SolverOptions()).check()  # bounded iterations: never an endless loop
     markers = np.asarray(markers, dtype=float)
     if markers.ndim != 3 or markers.shape[1:] != (len(mb.marker_names), 3):
         raise ValueError(f"markers must have shape (frames, {len(mb.marker_names)}, 3), "

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .resources import load_json
+from .schema import short
 
 PUBLISHED, ASSUMED, USER = "published", "assumed", "user"
 #: Indices of U kept in the reduced matrix (EF removed).
@@ -35,10 +36,10 @@ def _from_upper(rows, key="upper_triangle", provenance=False):
         for k, v in enumerate(row):
             if provenance and v not in (PUBLISHED, ASSUMED, USER):
                 raise StiffnessMatrixError(
-                    f"\"{key}\" row {i + 1}: unknown provenance {v!r} (expected "
+                    f"\"{key}\" row {i + 1}: unknown provenance {short(v)} (expected "
                     f"{PUBLISHED}, {ASSUMED} or {USER})")
             if not provenance and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise StiffnessMatrixError(f"\"{key}\" row {i + 1}: {v!r} is not a number")
+                raise StiffnessMatrixError(f"\"{key}\" row {i + 1}: {short(v)} is not a number")
             M[i, i + k] = M[i + k, i] = v
     return M
 

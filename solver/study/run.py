@@ -19,6 +19,7 @@ import numpy as np
 from .. import __version__
 from ..joint_models import make_model
 from ..kinematics import DOF_NAMES
+from ..schema import validate
 from ..solve import SolverOptions, solve
 from ..trials import conditioning as cond
 from ..trials.load import describe, load_trial
@@ -27,7 +28,12 @@ from ..trials.poses_csv import read_poses_csv
 from ..trials.trial import TrialError, interpolate_to
 from ..trials.validate import validate_for_mko
 from .bland_altman import agreement_table, r2016_summary
-from .study_file import Study
+from .plausibility import implausibility_notes
+from .study_file import SCHEMA, Study
+
+#: Most problems (frames x parameter sets) one sensitivity analysis or w sweep solves:
+#: the solver keeps ~0.6 kB of results and start per problem, so 5e6 is ~3 GB.
+MAX_BATCH_PROBLEMS = 5_000_000
 
 
 @dataclass
@@ -42,6 +48,7 @@ class ModelRun:
     agreement: dict | None = None
     summary: dict | None = None
     elapsed_s: float = 0.0
+    warnings: list = field(default_factory=list)  # implausible results (plausibility.py)
 
 
 @dataclass
@@ -91,6 +98,25 @@ class StudyResults:
                 for code, run in self.runs.items() if run.agreement is not None}
 
 
+def _checked_models(models, path):
+    """The models asked for instead of the study's, validated as the study's are."""
+    doc = {"models": list(models) if isinstance(models, (list, tuple)) else models}
+    return validate(doc, {"models": SCHEMA["models"]}, path or "(study settings)")["models"]
+
+
+def _check_batch(study, frames):
+    """Refuse a sensitivity analysis or w sweep too large to hold in memory."""
+    s = study.settings
+    for key, on, n in (("sensitivity.runs", s["sensitivity"]["enabled"],
+                        s["sensitivity"]["runs"]),
+                       ("w_sweep.n", s["w_sweep"]["enabled"], s["w_sweep"]["n"])):
+        if on and n * frames > MAX_BATCH_PROBLEMS:
+            raise TrialError(study.path or "(study settings)", key,
+                             f"{n:,} x {frames:,} frames = {n * frames:,} problems; at most "
+                             f"{MAX_BATCH_PROBLEMS:,} are solved together (about 3 GB): "
+                             "ask for fewer, or crop the trial")
+
+
 def _marker_set(study, trial):
     spec = study.settings["marker_set"]
     if spec is None:
@@ -114,7 +140,11 @@ def _conditioned(study, trial):
 
 
 def prepare(study: Study) -> Prepared:
-    """Load, condition and validate the trial, and build the multi-body model."""
+    """Load, condition and validate the trial, and build the multi-body model.
+
+    The study's settings are validated first (they may have changed since loading).
+    """
+    study.check()
     s = study.settings
     ms_spec = s["marker_set"]
     ms_arg = None
@@ -215,9 +245,11 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
     progress : callable(fraction, message), optional
     cancel : callable() -> bool, optional
     """
+    study.check()  # settings changed since loading (command line, GUI) are checked too
     s = study.settings
+    codes = list(s["models"]) if models is None else _checked_models(models, study.path)
     p = prepared or prepare(study)
-    codes = list(models or s["models"])
+    _check_batch(study, len(p.time_solve))
     opts = SolverOptions(**{k: v for k, v in s["solver"].items()})
     runs = {}
     n_steps = len(codes) + int(s["sensitivity"]["enabled"]) + int(s["w_sweep"]["enabled"])
@@ -243,10 +275,11 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
             U_base = runs[base].U
         compared_with, U_cmp = f"model:{base}", U_base
     for run in runs.values():
-        if compared_with == f"model:{run.code}":
-            continue
-        run.agreement = agreement_table(run.U, U_cmp)
-        run.summary = r2016_summary(run.agreement)
+        if compared_with != f"model:{run.code}":
+            run.agreement = agreement_table(run.U, U_cmp)
+            run.summary = r2016_summary(run.agreement)
+        run.warnings = implausibility_notes(run.code, run.result, run.U, run.agreement,
+                                            compared_with)
     sens = sweep = None
     step = len(codes)
     if s["sensitivity"]["enabled"]:
@@ -280,6 +313,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
     if p.U_reference is None:
         notes.append(f"no reference is available: each model is compared with the "
                      f"{s['baseline']} model instead")
+    notes += [w for run in runs.values() for w in run.warnings]
     if progress:
         progress(1.0, "done")
     return StudyResults(

@@ -53,10 +53,22 @@ class SensitivitySettings:
     trace_scaling: bool = True
 
     def check(self):
-        if self.runs < 1 or self.candidates < self.runs:
-            raise ValueError("sensitivity: need 1 <= runs <= candidates")
-        if not (self.spread > 0 and self.zero_spread >= 0):
-            raise ValueError("sensitivity: spread must be > 0 and zero_spread >= 0")
+        """Raise ValueError unless every setting is of its type and within the bounds
+        of the study file's schema (``solver.study.study_file.SCHEMA``): the design is
+        drawn at once, so ``candidates`` bounds the memory (1e7 x 15 values = 1.2 GB)."""
+        from ..schema import Invalid, short
+        from .study_file import SCHEMA
+
+        for name in ("runs", "candidates", "spread", "zero_spread", "seed"):
+            rule, v = SCHEMA[f"sensitivity.{name}"][0], getattr(self, name)
+            try:
+                setattr(self, name, rule(v))
+            except Invalid:
+                raise ValueError(f"sensitivity {name}: expected {rule.expected}, got "
+                                 f"{short(v)}") from None
+        if self.candidates < self.runs:
+            raise ValueError(f"sensitivity: need runs <= candidates, got {self.runs} runs of "
+                             f"{self.candidates} candidates")
 
 
 @dataclass

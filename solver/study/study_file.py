@@ -33,6 +33,14 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
 Section 10, no static trial needed), "static" from the static trial's landmarks
 (R2016), "auto" picks "static" when a static trial is given, else "reference".
 The stiffness matrix is stored with the provenance of every coefficient.
+
+Every setting is checked against :data:`SCHEMA` (type, allowed values or range, and why
+those bounds) when the file is read and again before a study is prepared or run (the
+command line and the GUI change settings after loading): a bad value is one
+:class:`~solver.trials.trial.TrialError` naming the file and the dotted field, e.g.
+``w_sweep.n: expected an integer 2..1000, got 10000000 (a number)``. The bounds are far
+beyond what a real study uses; they exist so that no setting can ask for unbounded
+memory or time. ``solver.schema.schema_table(SCHEMA)`` prints the schema as a table.
 """
 
 from __future__ import annotations
@@ -43,11 +51,29 @@ import os
 from dataclasses import dataclass, field
 
 from ..joint_models import MODELS
+from ..schema import (
+    AnyOf,
+    Bool,
+    Choice,
+    Custom,
+    Int,
+    Invalid,
+    ListOf,
+    Nullable,
+    Real,
+    Text,
+    Tuple,
+    short,
+    validate,
+)
 from ..stiffness import StiffnessMatrix, r2016_neutral_pose, r2016_weight
+from ..trials.reference_model import KNEE_CENTRE_METHODS
 from ..trials.trial import TrialError
 
 FORMAT = "kneemko-study"
 ALL_MODELS = ["none", "spherical", "hinge", "parallel", "parallel_soft", "coupling", "elastic"]
+#: A study file larger than this is not read (a real one is a few kB).
+MAX_FILE_BYTES = 10_000_000
 
 
 def default_settings():
@@ -72,14 +98,137 @@ def default_settings():
     }
 
 
+def _stiffness(v):
+    """The preset layout, parsed; other keys may only carry short notes."""
+    StiffnessMatrix.from_dict(v)
+    for k, x in v.items():
+        if k in ("upper_triangle", "provenance_upper_triangle"):
+            continue
+        ok = (isinstance(x, str) and len(x) <= 10_000) or x is None or \
+            (isinstance(x, (int, float)) and not isinstance(x, bool)) or \
+            (isinstance(x, list) and len(x) <= 36 and all(
+                isinstance(y, (str, int, float)) and not isinstance(y, bool) for y in x))
+        if not ok:
+            raise Invalid(f"{k!r} is {short(x)}; besides the matrix only text, numbers and "
+                          "short lists of them are kept")
+    return v
+
+
+_INDEX = Int(0, 10**9)
+_LABEL = Text(200, what="an event label")
+_ANGLE, _SHIFT = Real(-180.0, 180.0), Real(-200.0, 200.0)
+_PATH = Text(4096, what="a path")
+
+#: Every setting: (rule, why these bounds). Checked in this order by :func:`check_settings`.
+SCHEMA = {
+    "version": (Int(1, 1), "the only study format version so far"),
+    "name": (Text(200, empty=True), "shown in titles and used as a folder name"),
+    "trial": (_PATH, "a file path (PATH_MAX is 4096)"),
+    "static": (Nullable(_PATH), "a file path, or none"),
+    "reference": (Nullable(_PATH), "a pose CSV path, \"trial\" (the trial carries it), or none"),
+    "static_reference": (Nullable(_PATH), "a pose CSV path, or none"),
+    "marker_set": (Nullable(_PATH), "a marker-set path, \"preset:NAME\", or none (auto)"),
+    "side": (Choice(None, "right", "left"), "null: from the file"),
+    "conditioning.crop": (Nullable(Tuple(_INDEX, _INDEX, what="[first, last] frame indices, "
+                                         "integers 0..10^9")),
+                          "0-based inclusive frames; checked against the trial's length when "
+                          "it is cropped"),
+    "conditioning.between_events": (
+        Nullable(AnyOf(Tuple(_LABEL, _LABEL), Tuple(_LABEL, _LABEL, Int(0, 100_000)),
+                       expected="[start label, end label] or [start, end, occurrence 0..100,000]")),
+        "labels of the trial's events"),
+    "conditioning.fill_gaps": (Nullable(Int(0, 100_000)),
+                               "longest gap filled, in samples (0 or null: off)"),
+    "conditioning.lowpass_hz": (Nullable(Real(0.0, 100_000.0, unit="Hz")),
+                                "cut-off (0 or null: off); checked against half the rate "
+                                "when filtering"),
+    "model_building.route": (Choice("auto", "static", "reference"), "see above"),
+    "model_building.knee_centre": (Choice(*KNEE_CENTRE_METHODS), "reference route only"),
+    "model_building.align": (Bool(), "the aligned JCS on or off"),
+    "models": (ListOf(Choice(*MODELS), 1, len(MODELS), unique=True), "the knee models"),
+    "baseline": (Choice(*MODELS), "compared against when there is no reference"),
+    "elastic.stiffness": (Custom(_stiffness, "a stiffness matrix in the preset layout"),
+                          "6x6 upper triangle with provenance"),
+    "elastic.w": (Real(0.0, 1.0, lo_open=True),
+                  "0 is the model \"none\"; 1 is five decades above the stiffest useful w "
+                  "(R2016: 1e-8; the sweep default ends at 1e-5)"),
+    "elastic.U0": (AnyOf(Choice("calibration"), Tuple(*[_ANGLE] * 3, *[_SHIFT] * 3),
+                         expected="\"calibration\" or 6 numbers [EF, AA, IER in [-180, 180] "
+                         "deg, LM, AP, PD in [-200, 200] mm]"),
+                   "angles are defined to 180 deg; 200 mm is far beyond any knee's translation"),
+    "parallel.scale": (Real(0.1, 10.0), "the generic geometry scaled to a subject; the GUI "
+                       "offers 0.5..2"),
+    "parallel.calibration": (Choice("study", "extension"), "which pose calibrates lengths"),
+    "sensitivity.enabled": (Bool(), ""),
+    "sensitivity.runs": (Int(1, 100_000), "R2016 kept 511; every run is a solve of every "
+                         "frame (see also the limit on runs x frames in run_study)"),
+    "sensitivity.candidates": (Int(1, 10_000_000), "R2016 drew 1.6e6; the Latin hypercube "
+                               "is drawn at once (10^7 x 15 numbers = 1.2 GB)"),
+    "sensitivity.spread": (Real(0.0, 10_000.0, lo_open=True), "sd in multiples of |nominal| "
+                           "(R2016: 50)"),
+    "sensitivity.zero_spread": (Real(0.0, 100.0), "sd of a zero coefficient, relative"),
+    "sensitivity.seed": (Int(0, 2**32 - 1), "numpy's seed range"),
+    "w_sweep.enabled": (Bool(), ""),
+    "w_sweep.lo": (Real(0.0, 1.0, lo_open=True), "as elastic.w"),
+    "w_sweep.hi": (Real(0.0, 1.0, lo_open=True), "as elastic.w; above lo"),
+    "w_sweep.n": (Int(2, 1000), "1000 values of w over 10 decades is 100 per decade; each is "
+                  "a solve of every frame"),
+    "solver.max_iterations": (Int(1, 10_000), "the default 60 suffices; 10,000 keeps a "
+                              "non-converging frame from running for hours"),
+    "solver.step_tolerance": (Real(0.0, 1.0, lo_open=True, hi_open=True, unit="m"),
+                              "0 can never be met"),
+    "solver.constraint_tolerance": (Real(0.0, 1.0, lo_open=True, hi_open=True),
+                                    "m or rad; 0 can never be met"),
+}
+_SECTIONS = ("conditioning", "model_building", "elastic", "parallel", "sensitivity", "w_sweep",
+             "solver")
+
+
+def check_settings(s, path=""):
+    """Validate a study's settings against :data:`SCHEMA` (in place: values normalised).
+
+    Parameters
+    ----------
+    s : dict
+        Complete settings (as :func:`default_settings`, values possibly changed).
+    path : str
+        The study file, named in the message ("" : the study has no file).
+
+    Raises
+    ------
+    TrialError
+        Naming the file and the dotted field, with what was expected and what was found.
+    """
+    path = path or "(study settings)"
+    for key in ("trial", *SCHEMA):
+        top = key.split(".")[0]
+        if top not in s:
+            raise TrialError(path, top, "missing setting")
+    validate(s, SCHEMA, path, sections=_SECTIONS)
+    crop = s["conditioning"]["crop"]
+    if crop is not None and crop[0] > crop[1]:
+        raise TrialError(path, "conditioning.crop", f"expected first <= last, got {crop}")
+    sens = s["sensitivity"]
+    if sens["runs"] > sens["candidates"]:
+        raise TrialError(path, "sensitivity.runs", f"expected at most the number of candidates "
+                         f"({sens['candidates']}), got {sens['runs']}")
+    sw = s["w_sweep"]
+    if not sw["lo"] < sw["hi"]:
+        raise TrialError(path, "w_sweep.hi", f"expected a value above w_sweep.lo "
+                         f"({sw['lo']:g}), got {sw['hi']:g}")
+    return s
+
+
 def _merge(base, over, where, path):
     for k, v in over.items():
         if k not in base:
-            raise TrialError(path, f"{where}{k}", f"unknown setting {k!r}; expected one of "
+            raise TrialError(path or "(study settings)", f"{where}{k}",
+                             f"unknown setting {k!r}; expected one of "
                              f"{', '.join(sorted(base))}")
         if isinstance(base[k], dict) and k != "stiffness" and v is not None:
             if not isinstance(v, dict):
-                raise TrialError(path, f"{where}{k}", "expected an object")
+                raise TrialError(path or "(study settings)", f"{where}{k}",
+                                 f"expected an object, got {short(v)}")
             _merge(base[k], v, f"{where}{k}.", path)
         else:
             base[k] = v
@@ -101,30 +250,23 @@ class Study:
             raise TrialError(path, "format", f"not a study file (expected \"format\": "
                              f"\"{FORMAT}\")")
         s = default_settings()
-        _merge(s, {k: v for k, v in d.items() if k not in ("format", "version")}, "", path)
+        _merge(s, {k: v for k, v in d.items() if k != "format"}, "", path)
         if not s["trial"]:
-            raise TrialError(path, "trial", "the study names no trial file")
-        bad = [m for m in s["models"] if m not in MODELS]
-        if bad or not s["models"]:
-            raise TrialError(path, "models", f"unknown model(s) {', '.join(bad) or '(none)'}; "
-                             f"expected some of {', '.join(MODELS)}")
-        if s["baseline"] not in MODELS:
-            raise TrialError(path, "baseline", f"unknown model {s['baseline']!r}")
-        if s["parallel"]["calibration"] not in ("study", "extension"):
-            raise TrialError(path, "parallel.calibration", "expected \"study\" (the study's "
-                             "calibration pose) or \"extension\"")
-        if s["model_building"]["route"] not in ("auto", "static", "reference"):
-            raise TrialError(path, "model_building.route",
-                             "expected \"auto\", \"static\" or \"reference\"")
-        el = s["elastic"]
-        try:
-            StiffnessMatrix.from_dict(el["stiffness"], path)
-            float(el["w"])
-            if el["U0"] != "calibration" and len(el["U0"]) != 6:
-                raise ValueError("U0 needs 6 values, or \"calibration\"")
-        except (KeyError, TypeError, ValueError) as err:
-            raise TrialError(path, "elastic", f"invalid elastic settings ({err})") from None
+            raise TrialError(path or "(study settings)", "trial", "the study names no trial file")
+        models = s["models"] if isinstance(s["models"], list) else []
+        bad = [m for m in models if isinstance(m, str) and m not in MODELS]
+        if bad:
+            raise TrialError(path or "(study settings)", "models",
+                             f"unknown model(s) {', '.join(bad)}; expected some of "
+                             f"{', '.join(MODELS)}")
+        check_settings(s, path)
         return cls(s, folder, path)
+
+    def check(self):
+        """Validate the settings again (they may have changed since loading); see
+        :func:`check_settings`."""
+        check_settings(self.settings, self.path)
+        return self
 
     @classmethod
     def load(cls, path):
@@ -132,8 +274,15 @@ class Study:
         from ..files import read_json
 
         path = os.fspath(path)
-        return cls.from_dict(read_json(path, "study file"), os.path.dirname(os.path.abspath(path)),
-                             path)
+        if os.path.isfile(path) and os.path.getsize(path) > MAX_FILE_BYTES:
+            raise TrialError(path, "", f"a study file of {os.path.getsize(path):,} bytes is not "
+                             f"plausible (at most {MAX_FILE_BYTES:,}); is this the right file?")
+        try:
+            doc = read_json(path, "study file")
+        except RecursionError:
+            # json.load recurses once per nesting level ([[[[...]]]]).
+            raise TrialError(path, "", "not a study file: JSON nested too deeply") from None
+        return cls.from_dict(doc, os.path.dirname(os.path.abspath(path)), path)
 
     @classmethod
     def for_trial(cls, trial_path, **overrides):

@@ -34,11 +34,33 @@ class SweepResult:
         return np.array([a[dof].rmse for a in self.agreement])
 
 
+#: Most values of w in one sweep (each is a solve of every frame; 1000 over the default
+#: six decades is already 160 per decade).
+MAX_VALUES = 1000
+
+
 def log_range(lo=1e-11, hi=1e-5, n=13):
-    """Values of w evenly spaced in log10 from lo to hi."""
-    if not (0 < lo < hi) or n < 2:
-        raise ValueError("w sweep: expected 0 < lo < hi and at least 2 values")
-    return np.logspace(np.log10(lo), np.log10(hi), n)
+    """Values of w evenly spaced in log10 from lo to hi.
+
+    Parameters
+    ----------
+    lo, hi : float
+        Finite, 0 < lo < hi.
+    n : int
+        2 .. :data:`MAX_VALUES` values.
+
+    Raises
+    ------
+    ValueError
+        When a bound is not met (nothing is allocated).
+    """
+    ok_n = isinstance(n, (int, np.integer)) and not isinstance(n, bool) or \
+        (isinstance(n, float) and n.is_integer())
+    if not (ok_n and 2 <= n <= MAX_VALUES):
+        raise ValueError(f"w sweep: expected 2..{MAX_VALUES} values of w, got {n!r}")
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+        raise ValueError(f"w sweep: expected finite 0 < lo < hi, got lo={lo!r}, hi={hi!r}")
+    return np.logspace(np.log10(lo), np.log10(hi), int(n))
 
 
 def sweep_w(mb, nominal: Elastic, markers, w_values=None, U_reference=None, x0=None,
@@ -62,6 +84,8 @@ def sweep_w(mb, nominal: Elastic, markers, w_values=None, U_reference=None, x0=N
     w = np.sort(np.asarray(log_range() if w_values is None else w_values, float))
     if np.any(w < 0) or not np.all(np.isfinite(w)):
         raise ValueError("w sweep: values of w must be finite and >= 0")
+    if not 1 <= w.size <= MAX_VALUES:
+        raise ValueError(f"w sweep: expected 1..{MAX_VALUES} values of w, got {w.size}")
     batch = Elastic(stiffness=nominal.S[0], w=w, U0=nominal.U0[0])
     res = solve(mb, batch, markers, x0=x0, options=options, progress=progress, cancel=cancel)
     ok = res.status == CONVERGED

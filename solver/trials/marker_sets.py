@@ -25,6 +25,14 @@ A marker-set file is JSON (``"format": "kneemko-marker-set"``)::
   hip centre landmark or, when there is none (no pelvis markers), a virtual point
   ``distance_m`` from the knee centre towards the centroid of the thigh markers,
   u = unit(v x w) (anterior). The aligned JCS then removes the static offset.
+
+Every field is checked against :data:`SCHEMA` when the file is read (one TrialError
+naming the file and the field): tracking lists of 1..500 entries per segment, each a
+label pattern (1..200 characters) or a list of 1..20 alternatives; no pattern twice
+(a label on both thigh and shank cannot be fitted to either); landmark roles among
+:data:`LANDMARK_ROLES`; ``hip.distance_m`` in 0.05..1.5 m (a thigh is 0.3-0.5 m
+long; the marker-set dialog offers the same range); unknown keys are refused so that
+a misspelt one is not silently ignored.
 """
 
 from __future__ import annotations
@@ -37,11 +45,36 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..resources import resource_path
+from ..schema import AnyOf, Bool, Choice, Int, ListOf, Nullable, Real, Text, short, validate
 from .trial import SEGMENTS, Trial, TrialError
 
 LANDMARK_ROLES = ("lateral_epicondyle", "medial_epicondyle", "lateral_malleolus",
                   "medial_malleolus", "hip_centre")
 FORMAT = "kneemko-marker-set"
+#: A marker-set file larger than this is not read (a real one is a few kB).
+MAX_FILE_BYTES = 10_000_000
+
+_PATTERN = Text(200, what="a label pattern")
+_ENTRY = AnyOf(_PATTERN, ListOf(_PATTERN, 1, 20),
+               expected="a label pattern (1..200 characters) or a list of 1..20 alternatives")
+_TRACKING = ListOf(_ENTRY, 1, 500, what="a non-empty list (at most 500) of labels, each a "
+                   "label pattern or a list of alternatives")
+#: Every field: (rule, why these bounds). ``tracking`` and ``landmarks`` are checked
+#: further in :meth:`MarkerSet.from_dict` (keys, unique labels).
+SCHEMA = {
+    "version": (Int(1, 1), "the only marker-set format version so far"),
+    "name": (Text(200, empty=True), "shown in menus"),
+    "description": (Text(10_000, empty=True), "free text"),
+    "tracking.thigh": (_TRACKING, "a segment needs markers; 500 is beyond any lab's set"),
+    "tracking.shank": (_TRACKING, "as thigh"),
+    **{f"landmarks.{r}": (Nullable(_ENTRY), "null: absent") for r in LANDMARK_ROLES},
+    "hip.method": (Choice("virtual", "marker"), "virtual point or hip centre marker"),
+    "hip.distance_m": (Real(0.05, 1.5, unit="m"), "a thigh is 0.3-0.5 m long; the virtual "
+                       "point only sets the segment's direction and length"),
+    "requires_static": (Bool(), "true: the landmarks are only in a static trial"),
+}
+_KEYS = {"format", "version", "name", "description", "tracking", "landmarks", "hip",
+         "requires_static"}
 
 
 def plain_label(label):
@@ -74,24 +107,52 @@ class MarkerSet:
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise TrialError(source, "format", f"not a marker-set file (expected \"format\": "
                              f"\"{FORMAT}\")")
+        unknown = sorted(map(str, set(d) - _KEYS))
+        if unknown:
+            raise TrialError(source, unknown[0], f"unknown field; expected some of "
+                             f"{', '.join(sorted(_KEYS))}")
+        d = dict(d)
         tracking = d.get("tracking")
-        if not isinstance(tracking, dict) or not all(s in tracking for s in SEGMENTS):
-            raise TrialError(source, "tracking",
-                             "expected {\"thigh\": [labels...], \"shank\": [labels...]}")
-        for s in SEGMENTS:
-            if not isinstance(tracking[s], list) or not tracking[s]:
-                raise TrialError(source, f"tracking.{s}", "expected a non-empty list of labels")
-        landmarks = d.get("landmarks") or {}
+        if not isinstance(tracking, dict) or set(tracking) != set(SEGMENTS):
+            raise TrialError(source, "tracking", "expected {\"thigh\": [labels...], "
+                             f"\"shank\": [labels...]}}, got {short(tracking)}")
+        landmarks = d.get("landmarks")
+        landmarks = {} if landmarks is None else landmarks
+        if not isinstance(landmarks, dict):
+            raise TrialError(source, "landmarks", f"expected an object {{role: label}}, got "
+                             f"{short(landmarks)}")
         unknown = set(landmarks) - set(LANDMARK_ROLES)
         if unknown:
-            raise TrialError(source, "landmarks", f"unknown roles {sorted(unknown)}; expected "
-                             f"{', '.join(LANDMARK_ROLES)}")
-        hip = d.get("hip") or {"method": "virtual", "distance_m": 0.4}
-        if hip.get("method") not in ("virtual", "marker"):
+            raise TrialError(source, "landmarks", f"unknown roles {sorted(map(str, unknown))}; "
+                             f"expected {', '.join(LANDMARK_ROLES)}")
+        hip = d.get("hip")
+        hip = {"method": "virtual", "distance_m": 0.4} if hip is None else hip
+        if not isinstance(hip, dict) or not set(hip) <= {"method", "distance_m"}:
+            raise TrialError(source, "hip", "expected {\"method\": \"virtual\" or \"marker\", "
+                             f"\"distance_m\": metres}}, got {short(hip)}")
+        if "method" not in hip:
             raise TrialError(source, "hip.method", "expected \"virtual\" or \"marker\"")
-        return cls(name=str(d.get("name", os.path.basename(source))), tracking=tracking,
-                   landmarks=landmarks, hip=hip, description=str(d.get("description", "")),
-                   requires_static=bool(d.get("requires_static", False)), source=source)
+        d.update(tracking=dict(tracking), landmarks=dict(landmarks), hip=dict(hip))
+        validate(d, SCHEMA, source)
+        tracking, landmarks, hip = d["tracking"], d["landmarks"], d["hip"]
+        # One label (pattern) in two places cannot be fitted to either: refused.
+        seen = {}
+        for seg in SEGMENTS:
+            for entry in tracking[seg]:
+                for alt in _alternatives(entry):
+                    if alt in seen:
+                        where = seen[alt]
+                        both = (f"both {where} and {seg}" if where != seg
+                                else f"{seg} twice")
+                        raise TrialError(source, f"tracking.{seg}", f"label {alt!r} is in "
+                                         f"{both}; each marker belongs to one segment, once")
+                    seen[alt] = seg
+        if hip["method"] == "marker" and not landmarks.get("hip_centre"):
+            raise TrialError(source, "hip.method", "\"marker\" needs the hip_centre landmark "
+                             "(landmarks.hip_centre); or use \"virtual\"")
+        return cls(name=d.get("name", os.path.basename(source)), tracking=tracking,
+                   landmarks=landmarks, hip=hip, description=d.get("description", ""),
+                   requires_static=d.get("requires_static", False), source=source)
 
     @classmethod
     def load(cls, path):
@@ -99,7 +160,15 @@ class MarkerSet:
         from ..files import read_json
 
         path = os.fspath(path)
-        return cls.from_dict(read_json(path, "marker-set file"), path)
+        if os.path.isfile(path) and os.path.getsize(path) > MAX_FILE_BYTES:
+            raise TrialError(path, "", f"a marker-set file of {os.path.getsize(path):,} bytes "
+                             f"is not plausible (at most {MAX_FILE_BYTES:,})")
+        try:
+            doc = read_json(path, "marker-set file")
+        except RecursionError:
+            # json.load recurses once per nesting level ([[[[...]]]]).
+            raise TrialError(path, "", "not a marker-set file: JSON nested too deeply") from None
+        return cls.from_dict(doc, path)
 
     @classmethod
     def preset(cls, name):
@@ -225,9 +294,12 @@ def segments_from_landmarks(trial: Trial, marker_set: MarkerSet):
     need = ["lateral_epicondyle", "medial_epicondyle", "lateral_malleolus", "medial_malleolus"]
     absent = [r for r in need if r not in lm]
     if absent:
+        # Each role with the labels it looks for (a list of alternatives, or none set).
+        wanted = "; ".join(f"{r}: {' or '.join(_alternatives(marker_set.landmarks.get(r))) or '(no label set)'}"  # noqa: E501
+                           for r in absent)
         raise TrialError(f, "landmarks", f"marker set '{marker_set.name}' needs the landmarks "
-                         f"{', '.join(absent)} ({', '.join(_alternatives(marker_set.landmarks.get(r) or '?') for r in absent)}) "  # noqa: E501
-                         "to build the segments; they are not in this trial")
+                         f"{', '.join(absent)} ({wanted}) to build the segments; they are not "
+                         "in this trial")
     LE, ME = trial.marker(lm["lateral_epicondyle"]), trial.marker(lm["medial_epicondyle"])
     LM, MM = trial.marker(lm["lateral_malleolus"]), trial.marker(lm["medial_malleolus"])
     knee, ankle = 0.5 * (LE + ME), 0.5 * (LM + MM)
