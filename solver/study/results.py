@@ -3,6 +3,9 @@
 Files (all kinematics in degrees and millimetres, stored convention: extension +,
 adduction +, internal rotation +, lateral +, anterior +, proximal +)::
 
+    .kneemko-results         the marker: JSON {format "kneemko-results", version,
+                             date, written_by, name, files}; it says KneeMKO wrote
+                             the folder (and which files), so that it may replace it
     settings.json            the study settings used, software version, date, notes
     trial.json               what was loaded (kneemko inspect's description)
     kinematics_<model>.csv   per solve frame: time, EF..PD, status, iterations,
@@ -16,8 +19,30 @@ adduction +, internal rotation +, lateral +, anterior +, proximal +)::
     sensitivity_*.csv        corridors over time and the sampled coefficients
     w_sweep.csv              residual, energy and agreement per w
 
-The folder is written under a temporary name next to the target and renamed into
-place, so an interrupted run never leaves a half-written results folder.
+What :func:`write_results` may write over (a user's files are never deleted or
+overwritten; :func:`check_results_folder` says in advance):
+
+- a path that does not exist: created (with its missing parent folders);
+- an existing empty folder (``mkdir out; kneemko run ... --out out``): filled in
+  place, the folder itself (its permissions, a shell sitting in it) is kept;
+- a folder KneeMKO wrote (it holds the marker) and nothing else: replaced;
+- anything else is refused with a :class:`~solver.trials.trial.TrialError`: a file,
+  a folder without the marker (results of an older KneeMKO included: delete them
+  yourself), a results folder holding files KneeMKO did not write;
+- a symbolic link is followed and its target obeys the rules above; the link itself
+  is kept (never replaced by a folder), a link to nothing is refused.
+
+The folder is written under a temporary name (``.kneemko-results-<pid>-...``, next
+to the target, or inside it when an empty folder is filled) and renamed into place;
+a folder being replaced is first renamed aside (``.kneemko-old-<pid>-...``) and put
+back if the rename fails. An interrupted or failed write (full disk, read-only
+folder) leaves the previous results as they were and no half-written folder;
+temporaries of killed processes are removed by the next write
+(:func:`solver.files.remove_stale_temporaries`). The folder and its files get the
+permissions of a plain ``mkdir`` and ``open`` (umask).
+
+``kneemko run`` without ``--out`` writes to :func:`default_results_folder`: beside the
+study file (or the trial file), never into the current folder.
 """
 
 from __future__ import annotations
@@ -26,16 +51,39 @@ import csv
 import io
 import json
 import os
+import re
 import shutil
-import tempfile
+from datetime import datetime, timezone
 
 import numpy as np
 
+from .. import __version__
+from ..files import (
+    is_temporary_name,
+    make_temporary_folder,
+    nearest_existing_folder,
+    remove_stale_temporaries,
+    safe_file_name,
+    temporary_prefix,
+)
 from ..kinematics import DOF_NAMES, DOF_UNITS
 from ..solve import STATUS_TEXT
+from ..trials.trial import TrialError
 
 CONVENTION = ("degrees and millimetres; extension +, adduction +, internal rotation +, "
               "lateral +, anterior +, proximal + (R2016 naming; left knees mirrored)")
+
+#: The marker file KneeMKO writes into every results folder, and its format.
+MARKER = ".kneemko-results"
+MARKER_FORMAT = "kneemko-results"
+MARKER_VERSION = 1
+#: The folder beside the study file that holds the default results folders.
+RESULTS_FOLDER = "kneemko_results"
+
+# File names of a results folder (to recognise one written before the marker existed).
+_RESULT_FILE = re.compile(r"^(settings|trial|diagnostics|statistics|summary|sensitivity)"
+                          r"\.json$|^(kinematics_\w+|comparison_\w+|statistics|"
+                          r"sensitivity_\w+|w_sweep)\.csv$")
 
 
 def _csv(rows, header):
@@ -57,26 +105,236 @@ def _write(folder, name, text):
         fh.write(text)
 
 
-def write_results(results, out_dir):
-    """Write the results folder atomically; returns its path."""
-    out_dir = os.path.abspath(os.fspath(out_dir))
-    parent = os.path.dirname(out_dir)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".kneemko-results-", dir=parent)
+def default_results_folder(study):
+    """Where ``kneemko run`` writes a study's results when no folder is given.
+
+    Parameters
+    ----------
+    study : Study
+        Its folder (that of the study file, or of the trial for a trial's study) and
+        its name (else the study file's name) give the place.
+
+    Returns
+    -------
+    str
+        ``<study folder>/kneemko_results/<safe name>``, the name made a safe file
+        name by :func:`solver.files.safe_file_name` (a name such as ``".."`` or
+        ``"/home/x"`` cannot lead elsewhere).
+    """
+    name = study.settings.get("name") or os.path.splitext(
+        os.path.basename(study.path or ""))[0]
+    return os.path.join(os.path.abspath(study.folder), RESULTS_FOLDER,
+                        safe_file_name(name, "results"))
+
+
+def read_marker(folder):
+    """The marker of a results folder KneeMKO wrote, or None.
+
+    Returns
+    -------
+    dict or None
+        The marker's JSON (format, version, date, written_by, name, files) when
+        ``folder`` holds a valid one.
+    """
     try:
-        _write_all(results, tmp)
-        if os.path.isdir(out_dir):
-            old = tempfile.mkdtemp(prefix=".kneemko-old-", dir=parent)
-            os.rmdir(old)
-            os.replace(out_dir, old)
-            os.replace(tmp, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with open(os.path.join(os.fspath(folder), MARKER), encoding="utf-8") as fh:
+            d = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(d, dict) or d.get("format") != MARKER_FORMAT or \
+            not isinstance(d.get("files"), list):
+        return None
+    return d
+
+
+def _names(names, n=5):
+    names = sorted(names)
+    more = f" and {len(names) - n} more" if len(names) > n else ""
+    return ", ".join(names[:n]) + more
+
+
+def _plan(out_dir, field):
+    """(mode, real path) of a write to ``out_dir``: mode "create", "fill" or "replace"."""
+    path = os.path.abspath(os.fspath(out_dir))
+    other = f"choose another {field if field.startswith('-') else 'results folder'}"
+    real = path
+    if os.path.islink(path):
+        real = os.path.realpath(path)
+        if not os.path.exists(real):
+            raise TrialError(path, field, f"a symbolic link to nothing ({os.readlink(path)}); "
+                             f"{other} (a new or empty folder)")
+
+    def writable(folder):
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise TrialError(path, field, f"{folder} is not writable; {other} (a new or "
+                             "empty folder where you may write)")
+
+    if not os.path.exists(real):
+        anc = nearest_existing_folder(real)
+        if not os.path.isdir(anc):
+            raise TrialError(path, field, f"{anc} is a file, not a folder; {other}")
+        writable(anc)
+        return "create", real
+    if not os.path.isdir(real):
+        raise TrialError(path, field, f"is a file, not a folder; {other} (a new or empty "
+                         "folder)")
+    try:
+        entries = {n for n in os.listdir(real) if not is_temporary_name(n)}
+    except OSError as err:
+        raise TrialError(path, field, f"cannot be read ({err.strerror or err}); {other}") \
+            from None
+    if not entries:
+        writable(real)
+        return "fill", real
+    marker = read_marker(real)
+    if marker is None:
+        if {"settings.json", "statistics.json"} <= entries and all(
+                _RESULT_FILE.match(n) for n in entries):
+            raise TrialError(path, field, "results of an older KneeMKO (no .kneemko-results "
+                             "marker), which KneeMKO does not replace; delete the folder "
+                             f"yourself or {other}")
+        raise TrialError(path, field, f"this folder was not written by KneeMKO (it holds "
+                         f"{_names(entries)}) and is never replaced; {other} (a new or "
+                         "empty folder)")
+    foreign = entries - set(marker["files"]) - {MARKER}
+    if foreign:
+        raise TrialError(path, field, f"this KneeMKO results folder also holds files KneeMKO "
+                         f"did not write ({_names(foreign)}); move them out or {other}")
+    writable(os.path.dirname(real))
+    return "replace", real
+
+
+def check_results_folder(out_dir, field="results folder"):
+    """Check that :func:`write_results` may write to ``out_dir`` (before a long run).
+
+    Parameters
+    ----------
+    out_dir : str or path
+    field : str
+        How the user named the folder, for the message (``"--out"``; the GUI may
+        leave the default).
+
+    Returns
+    -------
+    str
+        How it would be written: "create", "fill" (an empty folder) or "replace"
+        (a results folder KneeMKO wrote).
+
+    Raises
+    ------
+    TrialError
+        Naming the path and what to do, when it would be refused (see the module's
+        docstring) or where its folder is not writable.
+    """
+    return _plan(out_dir, field)[0]
+
+
+def _makedirs(folder):
+    """``os.makedirs``, returning the folders it created (deepest last)."""
+    missing = []
+    while not os.path.isdir(folder):
+        missing.append(folder)
+        folder = os.path.dirname(folder)
+    for d in reversed(missing):
+        os.mkdir(d, 0o777)
+    return list(reversed(missing))
+
+
+def write_results(results, out_dir, field="results folder"):
+    """Write the results folder atomically, never over a user's files.
+
+    Parameters
+    ----------
+    results : StudyResults
+    out_dir : str or path
+        The results folder: new, empty, or one KneeMKO wrote (module docstring).
+    field : str
+        How the user named the folder, for messages (the CLI passes ``"--out"``).
+
+    Returns
+    -------
+    str
+        The absolute path of ``out_dir`` (a symbolic link stays the path returned).
+
+    Raises
+    ------
+    TrialError
+        When ``out_dir`` may not be written (:func:`check_results_folder`) or the
+        write fails (full disk, read-only folder: the message says why). Nothing is
+        changed then: previous results stay as they were, no temporary is left.
+    """
+    path = os.path.abspath(os.fspath(out_dir))
+    mode, real = _plan(path, field)
+    created = []
+    try:
+        parent = os.path.dirname(real)
+        if mode == "create":
+            created = _makedirs(parent)
+        where = real if mode == "fill" else parent
+        remove_stale_temporaries(where)
+        tmp = make_temporary_folder(where, "kneemko-results")
+        try:
+            _write_all(results, tmp)
+            _write_marker(tmp, os.path.basename(real))
+            if mode == "create":
+                os.rename(tmp, real)
+            elif mode == "replace":
+                _replace(tmp, real)
+            else:
+                _fill(tmp, real)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    except BaseException as err:
+        for d in reversed(created):
+            try:
+                os.rmdir(d)
+            except OSError:
+                break
+        if isinstance(err, OSError):
+            raise TrialError(path, field, f"cannot write the results folder "
+                             f"({err.strerror or err}); nothing was changed") from None
         raise
-    return out_dir
+    return path
+
+
+def _write_marker(folder, name):
+    marker = {"format": MARKER_FORMAT, "version": MARKER_VERSION,
+              "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+              "written_by": f"KneeMKO {__version__} (solver.study.results.write_results)",
+              "name": name, "files": sorted(os.listdir(folder))}
+    _write(folder, MARKER, json.dumps(marker, indent=1) + "\n")
+
+
+def _replace(tmp, real):
+    """Swap the new folder in; the old one is renamed aside, put back on failure."""
+    old = os.path.join(os.path.dirname(real), temporary_prefix("kneemko-old")
+                       + os.path.basename(tmp).rsplit("-", 1)[-1])
+    os.rename(real, old)
+    try:
+        os.rename(tmp, real)
+    except BaseException:
+        os.rename(old, real)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _fill(tmp, real):
+    """Move the files into the user's empty folder (marker first); undone on failure."""
+    names = sorted(os.listdir(tmp), key=lambda n: n != MARKER)
+    moved = []
+    try:
+        for n in names:
+            os.rename(os.path.join(tmp, n), os.path.join(real, n))
+            moved.append(n)
+        os.rmdir(tmp)
+    except BaseException:
+        for n in moved:
+            try:
+                os.unlink(os.path.join(real, n))
+            except OSError:
+                pass
+        raise
 
 
 def _write_all(r, d):
@@ -184,8 +442,6 @@ def read_results(folder):
     ({model: array (F, 6)}), comparison ({model: (time, array)}), reference
     ((time, array) or None), and sensitivity / w_sweep tables when present.
     """
-    from ..trials.trial import TrialError
-
     folder = os.fspath(folder)
 
     def load_json(name):

@@ -9,18 +9,32 @@ bone poses at 30 Hz with fluoroscopy-like error. Files (all small, under 2 MB):
   (:func:`solver.trials.poses_csv.write_poses_csv`, rotations row by row, mm);
 - ``markerset.json``: a copy of the ``r2016_10_markers`` preset;
 - ``README.md``: what the files are, that they are synthetic, and the generator
-  settings (seed included) that regenerate them.
+  settings (seed included) that regenerate them;
+- ``.kneemko-demo`` (:data:`DEMO_MARKER`): JSON {format "kneemko-demo", version, date,
+  written_by, settings, files: {name: [sha256, ...]}}, what KneeMKO wrote there.
+
+:func:`make_demo` never overwrites a file it did not write: in a folder holding a
+file of a demo file's name, it goes on only if the marker says KneeMKO wrote that
+file and the file is unchanged since (a demo file the user edited is theirs);
+otherwise it refuses, naming the files, and writes nothing. Other files in the
+folder are left alone. The files are made in a temporary folder inside the target
+and renamed into place, so an interrupted run leaves the previous demo (or none).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import shutil
 import sys
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
+from .. import __version__
+from ..files import atomic_write_text, make_temporary_folder, remove_stale_temporaries
 from ..resources import resource_path
 from .generator import MARKER_SETS, generate_trial
 
@@ -32,6 +46,9 @@ DEMO_SETTINGS = dict(task="stair_ascent", seed=2016, n_cycles=2, rate=60.0, side
 DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "static_reference_poses.csv",
               "study.json", "markerset.json",
               "README.md")
+#: The marker file of a folder ``kneemko demo`` wrote (not one of :data:`DEMO_FILES`:
+#: it holds a date, and the bundled demo has none).
+DEMO_MARKER = ".kneemko-demo"
 
 
 def _readme(gt):
@@ -117,27 +134,114 @@ own `Trial` objects carry format "synthetic" and these settings.
 """
 
 
-def make_demo(out_dir, **overrides):
-    """Write the demo study into ``out_dir`` (created if needed).
+def _sha256(path):
+    with open(path, "rb") as fh:
+        return hashlib.sha256(fh.read()).hexdigest()
+
+
+def _written_before(out):
+    """{file name: [sha256 of each version KneeMKO wrote]} from the folder's marker."""
+    try:
+        d = json.loads((out / DEMO_MARKER).read_text(encoding="utf-8"))
+        files = d["files"] if d.get("format") == "kneemko-demo" else {}
+        return {k: list(v) for k, v in files.items() if isinstance(v, list)}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return {}
+
+
+def check_demo_folder(out_dir):
+    """Refuse a folder where writing the demo would overwrite files KneeMKO did not write.
 
     Parameters
     ----------
     out_dir : str or path
+
+    Raises
+    ------
+    TrialError
+        Naming the folder and the files (absent, or written by ``kneemko demo`` and
+        unchanged since, are the only files it replaces), or when it is not a folder.
+    """
+    from ..trials.trial import TrialError
+
+    out = Path(os.path.abspath(os.fspath(out_dir)))
+    if os.path.lexists(out) and not out.is_dir():
+        raise TrialError(out, "--out", "is a file, not a folder; choose another folder")
+    if not out.is_dir():
+        return
+    before = _written_before(out)
+    theirs = [n for n in DEMO_FILES if os.path.lexists(out / n)
+              and (not (out / n).is_file() or _sha256(out / n) not in before.get(n, ()))]
+    if theirs:
+        raise TrialError(out, "--out", f"{', '.join(theirs)} already "
+                         f"exist{'s' * (len(theirs) == 1)} and kneemko demo did not write "
+                         "them (or they were changed since); "
+                         "they are never overwritten: choose another (new or empty) folder or "
+                         "move them")
+
+
+def make_demo(out_dir, **overrides):
+    """Write the demo study into ``out_dir`` (created if needed), never over a user's files.
+
+    Parameters
+    ----------
+    out_dir : str or path
+        A new or empty folder, or one holding a demo KneeMKO wrote (module docstring);
+        other files in it are left alone.
     **overrides
         Generator settings replacing :data:`DEMO_SETTINGS` (tests use a shorter trial).
 
     Returns
     -------
     dict file name -> Path
-        The files written (other files in ``out_dir`` are left alone).
+        The files written (absolute paths).
+
+    Raises
+    ------
+    TrialError
+        When a file would be overwritten that KneeMKO did not write (nothing written).
+    OSError
+        When the folder cannot be written (nothing replaced).
     """
+    out = Path(os.path.abspath(os.fspath(out_dir)))
+    check_demo_folder(out)
+    settings = {**DEMO_SETTINGS, **overrides}
+    gt = generate_trial(**settings)
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)
+    tmp = Path(make_temporary_folder(out, "kneemko-demo"))
+    try:
+        _write_demo(tmp, gt, settings)
+        new = {n: _sha256(tmp / n) for n in DEMO_FILES}
+        check_demo_folder(out)  # again: files may have appeared while generating
+        before = _written_before(out)
+
+        def marker(files):
+            return json.dumps({
+                "format": "kneemko-demo", "version": 1,
+                "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "written_by": f"KneeMKO {__version__} (solver.synthetic.demo.make_demo)",
+                "settings": {k: list(v) if isinstance(v, tuple) else v
+                             for k, v in settings.items()},
+                "files": files}, indent=1) + "\n"
+
+        # Old and new versions are both KneeMKO's while the files are being swapped
+        # (an interrupted swap is then no reason to refuse the next run).
+        atomic_write_text(out / DEMO_MARKER, marker(
+            {n: sorted(set(before.get(n, [])) | {h}) for n, h in new.items()}))
+        for n in DEMO_FILES:
+            os.replace(tmp / n, out / n)
+        atomic_write_text(out / DEMO_MARKER, marker({n: [h] for n, h in new.items()}))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {name: out / name for name in DEMO_FILES}
+
+
+def _write_demo(out, gt, settings):
+    """Write every file of :data:`DEMO_FILES` into the folder ``out``."""
     from ..trials.c3d import write_c3d
     from ..trials.poses_csv import write_poses_csv
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    settings = {**DEMO_SETTINGS, **overrides}
-    gt = generate_trial(**settings)
     tr = gt.trial
     desc = f"KneeMKO synthetic demo ({settings['task']}, seed {settings['seed']})"
     paths = {name: out / name for name in DEMO_FILES}
@@ -172,27 +276,33 @@ def make_demo(out_dir, **overrides):
     preset = resource_path("presets", "marker_sets", f"{MARKER_SETS[settings['marker_set']]}.json")
     shutil.copyfile(preset, paths["markerset.json"])
     paths["README.md"].write_text(_readme(gt), encoding="utf-8")
-    return paths
 
 
 def demo_main(out_dir) -> int:
-    """``kneemko demo --out DIR``: write the demo study and print what was written.
+    """``kneemko demo --out DIR``: write the demo study and print where and what.
 
     Returns
     -------
     int
-        0 on success, 1 (with a message on stderr) when the files cannot be written.
+        0 on success, 1 (with one message on stderr naming the folder) when the
+        files cannot be written or would overwrite files KneeMKO did not write.
     """
     from ..trials.trial import TrialError
 
+    out = os.path.abspath(os.fspath(out_dir))
     try:
-        paths = make_demo(out_dir)
-    except (OSError, TrialError) as err:
-        print(f"kneemko demo: cannot write the demo study to {out_dir}: {err}", file=sys.stderr)
+        paths = make_demo(out)
+    except TrialError as err:
+        print(f"kneemko demo: cannot write the demo study to {out}: {err.problem}",
+              file=sys.stderr)
+        return 1
+    except OSError as err:
+        print(f"kneemko demo: cannot write the demo study to {out}: {err.strerror or err}",
+              file=sys.stderr)
         return 1
     total = 0
     print(f"Synthetic demo study (stair ascent, seed {DEMO_SETTINGS['seed']}) written to "
-          f"{Path(out_dir)}:")
+          f"{out}:")
     for name, p in paths.items():
         size = p.stat().st_size
         total += size
