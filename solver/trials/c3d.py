@@ -366,11 +366,6 @@ def _labels(point, group, n, warnings, what):
     return tuple(s or f"unnamed_{j + 1}" for j, s in enumerate(raw))
 
 
-def _some(items, n=8):
-    items = list(items)
-    return ", ".join(items[:n]) + (f" and {len(items) - n} more" if len(items) > n else "")
-
-
 def _plain_labels(labels, warnings):
     plain = [lab.rpartition(":")[2] or lab for lab in labels]
     counts = {}

@@ -6,13 +6,14 @@ process. :func:`run_batch` (parent side) starts this script instead::
 
     python c3d_worker.py OUT_DIR [--mem-limit BYTES] < jobs.json
 
-``jobs.json`` is a JSON list of ``[index, path]``. For each job, in order, the worker
-writes ``OUT_DIR/<index>.npz`` (arrays and a JSON ``meta`` string) and prints one
-status line, so that the parent knows which file was being read when a crash or a
-hang happened and can restart a worker for the remaining files.
+``jobs.json`` is a JSON list of ``[index, path]`` (or ``[index, path, kind]``: the
+same guard serves the ISB reader's MATLAB files, :func:`probe_mat`). For each job, in
+order, the worker writes ``OUT_DIR/<index>.npz`` (arrays and a JSON ``meta`` string)
+and prints one status line, so that the parent knows which file was being read when
+a crash or a hang happened and can restart a worker for the remaining files.
 
-Only the standard library, numpy and ezc3d are imported: a worker starts in about
-0.1 s. All interpretation (units, labels, events) is done by the parent.
+Only the standard library, numpy and ezc3d (scipy.io for MATLAB jobs) are imported:
+a worker starts in about 0.1 s. All interpretation (units, labels, events) is done by the parent.
 """
 
 from __future__ import annotations
@@ -245,6 +246,47 @@ def read_one(path):
     return arrays, meta
 
 
+def _nbytes(obj, depth=0):
+    """Bytes held by what scipy.io.loadmat returned (arrays, structs, cells)."""
+    import numpy as np
+
+    if depth > 200:
+        raise ValueError("structs nested deeper than 200 levels")
+    if hasattr(obj, "_fieldnames"):
+        return sum(_nbytes(getattr(obj, n), depth + 1) for n in obj._fieldnames)
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == object:
+            return obj.nbytes + sum(_nbytes(o, depth + 1) for o in obj.flat)
+        return obj.nbytes
+    if isinstance(obj, dict):
+        return sum(_nbytes(v, depth + 1) for v in obj.values())
+    return sys.getsizeof(obj)
+
+
+def probe_mat(path):
+    """Load a MATLAB file as :mod:`solver.trials.isb_sta` does; say how big it is.
+
+    A compressed .mat can declare gigabytes in a few kilobytes: loading it here,
+    under the memory and time limits of the child, tells the parent whether it can
+    load the file itself.
+
+    Returns
+    -------
+    arrays : dict (empty)
+    meta : dict
+        ``nbytes``: bytes of the loaded content.
+    """
+    import scipy.io
+
+    data = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
+    return {}, {"nbytes": int(_nbytes({k: v for k, v in data.items()
+                                        if not k.startswith("__")}))}
+
+
+#: What a job's kind runs in the child.
+READERS = {"c3d": read_one, "mat": probe_mat}
+
+
 def _save(out_dir, index, arrays, meta):
     import numpy as np
 
@@ -266,13 +308,19 @@ def main(argv=None):
     if "--mem-limit" in argv:
         _limit_memory(int(argv[argv.index("--mem-limit") + 1]))
     jobs = json.loads(sys.stdin.read())
-    import ezc3d  # noqa: F401  (fail before "ready" if the reader is missing)
+    kinds = {job[2] if len(job) > 2 else "c3d" for job in jobs}
+    # Fail before "ready" if a reader is missing.
+    if "c3d" in kinds:
+        import ezc3d  # noqa: F401
+    if "mat" in kinds:
+        import scipy.io  # noqa: F401
     import numpy  # noqa: F401
 
     _say("ready")
-    for index, path in jobs:
+    for job in jobs:
+        index, path = job[0], job[1]
         try:
-            arrays, meta = read_one(path)
+            arrays, meta = READERS[job[2] if len(job) > 2 else "c3d"](path)
             _save(out_dir, index, arrays, meta)
         except MemoryError:
             _say(index, "error", json.dumps("MemoryError: the file declares more data "
@@ -325,18 +373,21 @@ def _how_it_died(rc, stderr_tail):
     return how + (f"; it said: {tail[-1][:200]}" if tail else "")
 
 
-def run_batch(jobs, out_dir, limits, start_limit=30.0):
+def run_batch(jobs, out_dir, limits, start_limit=30.0, mem_limit=None):
     """Read ``jobs`` [(index, path)] in one child; stop at the first crash or hang.
 
     Parameters
     ----------
-    jobs : list of (int, str)
+    jobs : list of (int, str) or (int, str, kind)
+        ``kind`` is a key of :data:`READERS` (default ``"c3d"``).
     out_dir : str
         Empty folder for the child's answers.
     limits : dict index -> float
         Seconds allowed for each file, counted from the previous answer.
     start_limit : float
         Seconds allowed for the child to start.
+    mem_limit : int, optional
+        Address-space limit of the child (bytes); default 2 GiB + 64 x the largest file.
 
     Returns
     -------
@@ -351,11 +402,11 @@ def run_batch(jobs, out_dir, limits, start_limit=30.0):
     import tempfile
     import threading
 
-    jobs = [[int(i), str(p)] for i, p in jobs]
-    limit = 2 * 1024**3 + 64 * max(os.path.getsize(p) for _, p in jobs)
+    jobs = [[int(j[0]), str(j[1])] + list(j[2:]) for j in jobs]
+    limit = mem_limit or 2 * 1024**3 + 64 * max(os.path.getsize(j[1]) for j in jobs)
     cmd = [sys.executable, WORKER_SCRIPT, out_dir, "--mem-limit", str(limit)]
     flags = {"creationflags": subprocess.CREATE_NO_WINDOW} if os.name == "nt" else {}
-    results, remaining, ready, failure = {}, [i for i, _ in jobs], False, None
+    results, remaining, ready, failure = {}, [j[0] for j in jobs], False, None
     with tempfile.TemporaryFile() as err:
         proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                 stderr=err, env=_worker_env(), **flags)

@@ -27,10 +27,19 @@ from __future__ import annotations
 import os
 import re
 import xml.etree.ElementTree as ET
+from xml.parsers import expat
 
 import numpy as np
 
-from .trial import Provenance, ReferencePoses, Trial, TrialError
+from .trial import (
+    Provenance,
+    ReferencePoses,
+    Trial,
+    TrialError,
+    check_input_file,
+    check_positions,
+    check_rate,
+)
 
 #: The citation the data's authors ask for whenever the samples are used.
 ACKNOWLEDGEMENT = "Cereatti et al. 2017, J Biomech 62:5-13 (ISB STA data sharing)"
@@ -41,6 +50,12 @@ _SIDE = {"R": "right", "L": "left"}
 _ROTATION_TOLERANCE = 1e-4
 #: Values of a "warning" field that mean "nothing to report".
 _NO_WARNING = {"", "none", "no", "n/a", "na", "-"}
+#: A .mat is first loaded in a child process with this address-space limit (bytes)...
+MAT_CHILD_MEMORY = 2 * 1024**3
+#: ... within this many seconds at most ...
+MAT_TIMEOUT = 60.0
+#: ... and its content must not exceed this once decompressed (bytes).
+MAX_MAT_CONTENT = 256 * 1024**2
 
 
 # ----------------------------------------------------------------------------- reading
@@ -56,10 +71,46 @@ def _from_mat(obj):
     return obj
 
 
-def _read_mat(path):
+def _probe_mat(path, size):
+    """Load the .mat once in a child process with memory and time limits (as the C3D
+    reader does): a compressed file can declare gigabytes in a few kilobytes, and
+    scipy would allocate them in this process before anything could refuse it."""
+    import tempfile
+
+    from .c3d_worker import run_batch
+
+    seconds = min(MAT_TIMEOUT, 10.0 + 2.0 * size / 1e6)
+    with tempfile.TemporaryDirectory(prefix="kneemko-mat-") as out_dir:
+        kind, *res = run_batch([(0, path, "mat")], out_dir, {0: seconds},
+                               mem_limit=MAT_CHILD_MEMORY)[0]
+    if kind == "ok":
+        nbytes = res[1]["nbytes"]
+        if nbytes > MAX_MAT_CONTENT:
+            raise TrialError(path, "", f"the file holds {nbytes / 1e6:.0f} MB of data once "
+                             f"decompressed; more than {MAX_MAT_CONTENT / 1e6:.0f} MB is not "
+                             "read (an ISB STA trial holds a few MB)")
+        return
+    detail = res[0]
+    if kind == "reader" and detail.startswith("NotImplementedError"):  # v7.3 (HDF5)
+        raise TrialError(path, "", f"MATLAB v7.3 (HDF5) files are not supported ({detail}); "
+                         "re-save it in MATLAB with save(..., '-v7')")
+    if kind == "reader" and detail.startswith("MemoryError"):
+        raise TrialError(path, "", "the file declares more data than can be held in memory "
+                         f"(over {MAT_CHILD_MEMORY / 1e9:.1f} GB once decompressed); it is "
+                         "corrupted or not an ISB STA trial")
+    problem = {"reader": "not a readable MATLAB .mat file ({})",
+               "crash": "the MATLAB reader crashed on the file ({}); it is corrupted",
+               "timeout": "reading took longer than {} s and was stopped; the file is "
+                          "probably corrupted",
+               "startup": "the MATLAB reader could not be started ({})"}[kind]
+    raise TrialError(path, "", problem.format(detail))
+
+
+def _read_mat(path, size=0):
     """Root struct of a .mat file, as nested dicts, and the variable name."""
     import scipy.io
 
+    _probe_mat(path, size)
     try:
         data = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
     except NotImplementedError as exc:  # MATLAB v7.3 (HDF5) files
@@ -68,7 +119,10 @@ def _read_mat(path):
     except Exception as exc:  # scipy raises several types on foreign content
         raise TrialError(path, "", "not a readable MATLAB .mat file "
                          f"({type(exc).__name__}: {exc})") from None
-    variables = {k: _from_mat(v) for k, v in data.items() if not k.startswith("__")}
+    try:
+        variables = {k: _from_mat(v) for k, v in data.items() if not k.startswith("__")}
+    except RecursionError:
+        raise TrialError(path, "", "structs nested too deeply for an ISB STA trial") from None
     structs = {k: v for k, v in variables.items() if isinstance(v, dict)}
     if not structs:
         raise TrialError(path, "", "the file holds no MATLAB struct; expected one struct per "
@@ -124,14 +178,46 @@ def _xml_tree(elem, where):
     return out
 
 
+class _DTDRefused(Exception):
+    pass
+
+
+def _refuse_dtd(*_):
+    raise _DTDRefused
+
+
+def _check_no_dtd(path):
+    """Refuse a document type declaration before the tree is built.
+
+    The ISB layout needs none; entities declared there can expand a small file into
+    gigabytes (expat >= 2.4 also limits the amplification, but a refusal is clearer).
+    """
+    parser = expat.ParserCreate()
+    parser.StartDoctypeDeclHandler = _refuse_dtd
+    parser.EntityDeclHandler = _refuse_dtd
+    try:
+        with open(path, "rb") as fh:
+            parser.ParseFile(fh)
+    except _DTDRefused:
+        raise TrialError(path, "DOCTYPE", "the XML declares a document type (DTD or "
+                         "entities); the ISB STA layout has none and they are not read") \
+            from None
+    except expat.ExpatError as exc:
+        raise TrialError(path, "", f"not a well-formed XML file ({exc})") from None
+
+
 def _read_xml(path):
     """Root element of the XML variant as nested dicts, and the root tag."""
+    _check_no_dtd(path)
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise TrialError(path, "", f"not a well-formed XML file ({exc})") from None
     try:
         tree = _xml_tree(root, "")  # field paths relative to the root, as for .mat
+    except RecursionError:
+        raise TrialError(path, root.tag, "elements nested too deeply for an ISB STA "
+                         "trial") from None
     except ValueError as exc:
         field, _, problem = str(exc).partition(": ")
         raise TrialError(path, field or root.tag, problem) from None
@@ -318,11 +404,10 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
         that cannot be determined.
     """
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise TrialError(path, "", "file not found")
+    size = check_input_file(path, "MATLAB", "an ISB STA .mat or .xml file")
     is_xml = path.lower().endswith(".xml") or _sniff_xml(path)
     fmt = "xml" if is_xml else "mat"
-    name, root = _read_xml(path) if is_xml else _read_mat(path)
+    name, root = _read_xml(path) if is_xml else _read_mat(path, size)
     prov = Provenance(file=path, format=f"ISB STA data sharing (.{fmt})",
                       acknowledgement=ACKNOWLEDGEMENT)
 
@@ -376,6 +461,7 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
         # A pose is known only when rotation and origin both are.
         R = np.where(known[:, None, None], R, np.nan)
         t = np.where(known[:, None], gta / 1000.0, np.nan)
+        check_positions(path, _join(sw, "gta"), gta / 1000.0)  # mm in the file
         rotation[seg], origin[seg] = R, t
 
         mrk = snode.get("mrk")
@@ -384,7 +470,9 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
                              "missing or empty; expected one (frames, 3) array per skin "
                              "marker, in mm in the bone's anatomical frame")
         for mname in mrk:
-            local = _array(path, mrk, mname, _join(sw, "mrk"), 3, n_frames) / 1000.0
+            local = check_positions(path, _join(sw, "mrk", mname),
+                                    _array(path, mrk, mname, _join(sw, "mrk"), 3,
+                                           n_frames) / 1000.0)
             label = f"{seg}_{mname}"
             markers.append(np.einsum("fij,fj->fi", R, local) + t)
             labels.append(label)
@@ -401,6 +489,7 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
                 if arr.shape != (3,):
                     raise TrialError(path, _join(sw, "ALs", lname),
                                      f"expected 3 coordinates (mm), got shape {arr.shape}")
+                check_positions(path, _join(sw, "ALs", lname), arr[None] / 1000.0)
                 landmarks.setdefault(lname, []).append((seg, arr / 1000.0))
         elif als is not None:
             raise TrialError(path, _join(sw, "ALs"), "expected a struct of landmarks")
@@ -433,8 +522,7 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
     else:
         rate = parsed
         prov.units = f"rate {rate:g} Hz from info.sampling_frequency {rate_text!r}"
-    if not (np.isfinite(rate) and rate > 0):
-        raise TrialError(path, "info.sampling_frequency", f"rate must be positive, got {rate}")
+    check_rate(path, "info.sampling_frequency", rate)
     prov.units += "; positions mm in the file, converted to m; gRa read row by row"
     ref_rate = parse_rate(ref_source)
     if ref_rate is not None and abs(ref_rate - rate) > 1e-6 * rate:

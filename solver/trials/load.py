@@ -14,10 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from .marker_sets import MarkerSet, assign_segments, find_preset
-from .trial import SEGMENTS, Trial, TrialError
+from .trial import SEGMENTS, Trial, TrialError, check_input_file
 
 EXTENSIONS = {".c3d": "C3D", ".mat": "ISB STA (MATLAB)", ".xml": "ISB STA (XML)",
               ".trc": "OpenSim TRC", ".csv": "reference poses CSV"}
+#: Size class of each extension (solver.trials.trial.MAX_FILE_BYTES).
+_KINDS = {".c3d": "C3D", ".mat": "MATLAB", ".xml": "XML", ".trc": "text", ".csv": "text"}
 
 
 def load_trial(path, marker_set=None, side=None):
@@ -39,8 +41,8 @@ def load_trial(path, marker_set=None, side=None):
     """
     path = os.fspath(path)
     ext = Path(path).suffix.lower()
-    if not os.path.exists(path):
-        raise TrialError(path, "", "file not found")
+    # Folders, FIFOs, devices and oversized files are refused before any reader runs.
+    check_input_file(path, _KINDS.get(ext, "text"), f"a trial file ({', '.join(EXTENSIONS)})")
     if ext not in EXTENSIONS:
         raise TrialError(path, "", f"unsupported file type {ext or '(none)'}; expected one of "
                          f"{', '.join(EXTENSIONS)}")

@@ -23,7 +23,14 @@ import os
 import numpy as np
 
 from ..files import atomic_write_text
-from .trial import SEGMENTS, ReferencePoses, TrialError
+from .trial import (
+    SEGMENTS,
+    ReferencePoses,
+    TrialError,
+    check_input_file,
+    check_positions,
+    check_time,
+)
 
 R_COLS = [f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)]
 Q_COLS = ["qw", "qx", "qy", "qz"]
@@ -41,28 +48,56 @@ def quaternion_to_matrix(q):
     ], axis=-1).reshape(q.shape[:-1] + (3, 3))
 
 
+#: Largest accepted deviation of a quaternion's norm from 1 (values written with
+#: four decimals stay well within it; a zero or unnormalised quaternion does not).
+QUATERNION_NORM_TOLERANCE = 1e-3
+
+
+def _rows(path):
+    """Header and data rows of the CSV, streamed (comment and blank lines skipped)."""
+    check_input_file(path, "text", "a reference-pose CSV file")
+    try:
+        # utf-8-sig: Excel starts its CSV with a byte-order mark; newline="" lets the
+        # csv module take CRLF line ends as they come.
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            lines = (ln for ln in fh if ln.strip() and not ln.lstrip().startswith("#"))
+            reader = csv.reader(lines)
+            header = next(reader, None)
+            if header is None:
+                raise TrialError(path, "", "no header and no data rows (expected "
+                                 f"{_LAYOUT})")
+            yield [h.strip() for h in header]
+            yield from reader
+    except FileNotFoundError:
+        raise TrialError(path, "", "file not found") from None
+    except UnicodeDecodeError:
+        raise TrialError(path, "", f"not a text CSV file (expected {_LAYOUT})") from None
+    except csv.Error as exc:
+        raise TrialError(path, "", f"not a readable CSV file ({exc})") from None
+    except OSError as exc:
+        raise TrialError(path, "", f"cannot be read ({exc.strerror or exc})") from None
+
+
+_LAYOUT = ("the reference-pose CSV layout: time_s,segment,r11..r33 or qw..qz,"
+           "origin_*_mm")
+
+
 def read_poses_csv(path):
     """Read reference poses from the documented CSV layout.
 
     Raises
     ------
     TrialError
-        Missing file, missing columns, unknown segment, non-numeric values,
-        segments with different time stamps, or rotations that are not rotations.
+        Missing file or not a regular file, missing columns, unknown segment, a
+        segment missing, non-numeric values, time stamps that are not finite and
+        increasing or differ between segments, rotations that are not rotations
+        (zero or unnormalised quaternions among them), non-physical origins.
     """
     path = os.fspath(path)
-    try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            lines = [ln for ln in fh if not ln.lstrip().startswith("#") and ln.strip()]
-    except FileNotFoundError:
-        raise TrialError(path, "", "file not found") from None
-    except UnicodeDecodeError:
-        raise TrialError(path, "", "not a text CSV file (expected the reference-pose CSV "
-                         "layout: time_s,segment,r11..r33 or qw..qz,origin_*_mm)") from None
-    rows = list(csv.DictReader(io.StringIO("".join(lines))))
-    if not rows:
-        raise TrialError(path, "", "no data rows")
-    cols = set(rows[0])
+    rows = _rows(path)
+    header = next(rows)
+    col = {name: k for k, name in enumerate(header)}
+    cols = set(col)
     rot = R_COLS if set(R_COLS) <= cols else Q_COLS if set(Q_COLS) <= cols else None
     if rot is None:
         raise TrialError(path, "header", "expected rotation columns r11..r33 (row by row) or "
@@ -73,40 +108,58 @@ def read_poses_csv(path):
                          "origin_z_mm (or _m)")
     if not {"time_s", "segment"} <= cols:
         raise TrialError(path, "header", "expected columns time_s and segment")
+    wanted = [col[c] for c in ["time_s"] + rot + [f"origin_{a}_{unit}" for a in "xyz"]]
+    i_seg = col["segment"]
     by_seg = {s: [] for s in SEGMENTS}
     for k, row in enumerate(rows):
-        seg = (row["segment"] or "").strip().lower()
+        row += [""] * (len(header) - len(row))
+        seg = row[i_seg].strip().lower()
         if seg not in by_seg:
             raise TrialError(path, f"row {k + 2} segment",
-                             f"unknown segment {row['segment']!r}; expected thigh or shank")
+                             f"unknown segment {row[i_seg]!r}; expected thigh or shank")
         try:
-            vals = [float(row[c]) if (row[c] or "").strip() else np.nan
-                    for c in ["time_s"] + rot + [f"origin_{a}_{unit}" for a in "xyz"]]
+            vals = [float(row[c]) if row[c].strip() else np.nan for c in wanted]
         except ValueError as err:
             raise TrialError(path, f"row {k + 2}", f"non-numeric value ({err})") from None
-        by_seg[seg].append(vals)
+        by_seg[seg].append(np.array(vals))
     present = [s for s in SEGMENTS if by_seg[s]]
-    arrays = {s: np.array(by_seg[s]) for s in present}
+    if not present:
+        raise TrialError(path, "", "no data rows")
+    if len(present) < 2:
+        absent = next(s for s in SEGMENTS if s not in present)
+        raise TrialError(path, "segment", f"only {present[0]} rows; expected rows for both "
+                         f"the thigh and the shank (no {absent} pose, so no knee kinematics)")
+    arrays = {s: np.stack(by_seg[s]) for s in present}
+    del by_seg
     times = [arrays[s][:, 0] for s in present]
-    if len(present) == 2 and (len(times[0]) != len(times[1])
-                              or not np.allclose(times[0], times[1])):
+    for s, t in zip(present, times):
+        check_time(path, f"time_s ({s} rows)", t)
+    if len(times[0]) != len(times[1]) or not np.allclose(times[0], times[1]):
         raise TrialError(path, "time_s", "thigh and shank rows must have the same time stamps")
     time = times[0]
-    if np.any(np.diff(time) <= 0):
-        raise TrialError(path, "time_s", "time stamps must increase")
     scale = 1e-3 if unit == "mm" else 1.0
     rotation, origin = {}, {}
     for s in present:
         a = arrays[s]
-        R = (a[:, 1:10].reshape(-1, 3, 3) if rot is R_COLS
-             else quaternion_to_matrix(a[:, 1:5]))
+        if rot is R_COLS:
+            R = a[:, 1:10].reshape(-1, 3, 3)
+        else:
+            norm = np.linalg.norm(a[:, 1:5], axis=1)
+            bad = np.flatnonzero(np.isfinite(norm)
+                                 & (np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE))
+            if bad.size:
+                raise TrialError(path, f"{s} qw,qx,qy,qz", f"{bad.size} quaternions are not "
+                                 f"unit quaternions (e.g. norm {norm[bad[0]]:.6g} at "
+                                 f"{time[bad[0]]:g} s); expected norm 1 within "
+                                 f"{QUATERNION_NORM_TOLERANCE:g}")
+            R = quaternion_to_matrix(a[:, 1:5])
         ok = np.all(np.isfinite(R), axis=(1, 2))
         err = np.abs(R[ok] @ np.swapaxes(R[ok], 1, 2) - np.eye(3)).max() if ok.any() else 0.0
         if err > 1e-3 or (ok.any() and np.any(np.linalg.det(R[ok]) < 0)):
             raise TrialError(path, f"{s} rotation", "rows are not rotation matrices "
                              f"(orthonormality error {err:.2g}, expected < 1e-3)")
         rotation[s] = R
-        origin[s] = a[:, -3:] * scale
+        origin[s] = check_positions(path, f"{s} origin_*_{unit}", a[:, -3:] * scale)
     return ReferencePoses(time, rotation, origin, source=f"CSV {os.path.basename(path)}")
 
 

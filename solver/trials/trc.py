@@ -12,7 +12,16 @@ import os
 
 import numpy as np
 
-from .trial import Provenance, Trial, TrialError
+from .trial import (
+    Provenance,
+    Trial,
+    TrialError,
+    check_input_file,
+    check_positions,
+    check_rate,
+    check_time,
+    unique_labels,
+)
 
 UNITS = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}
 
@@ -20,13 +29,17 @@ UNITS = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}
 def read_trc(path) -> Trial:
     """Read a TRC file into a Trial (markers in metres, time from the Time column)."""
     path = os.fspath(path)
+    check_input_file(path, "text", "an OpenSim .trc text file")
     try:
-        with open(path, encoding="utf-8", errors="strict") as fh:
+        # utf-8-sig: a byte-order mark (Excel, Windows editors) is not part of line 1.
+        with open(path, encoding="utf-8-sig", errors="strict") as fh:
             lines = fh.read().splitlines()
     except FileNotFoundError:
         raise TrialError(path, "", "file not found") from None
     except UnicodeDecodeError:
         raise TrialError(path, "", "not a TRC text file") from None
+    except OSError as exc:
+        raise TrialError(path, "", f"cannot be read ({exc.strerror or exc})") from None
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise TrialError(path, "header", "not a TRC file (expected 'PathFileType' on line 1)")
     keys = lines[1].split("\t")
@@ -50,24 +63,29 @@ def read_trc(path) -> Trial:
         cells = line.split("\t")
         cells += [""] * (2 + 3 * n_markers - len(cells))
         try:
-            rows.append([float(c) if c.strip() else np.nan for c in cells[:2 + 3 * n_markers]])
+            # One small array per row: a long file costs 8 bytes a value, not a list of floats.
+            rows.append(np.array([float(c) if c.strip() else np.nan
+                                  for c in cells[:2 + 3 * n_markers]]))
         except ValueError as err:
             raise TrialError(path, f"line {k}", f"non-numeric value ({err})") from None
     if not rows:
         raise TrialError(path, "data", "no frames")
-    data = np.array(rows)
-    time = data[:, 1]
-    if np.any(~np.isfinite(time)) or np.any(np.diff(time) <= 0):
-        raise TrialError(path, "Time", "time stamps must be present and increasing")
+    data = np.stack(rows)
+    del rows
+    time = check_time(path, "Time", data[:, 1])
     markers = data[:, 2:].reshape(len(data), n_markers, 3) * UNITS[unit]
     prov = Provenance(file=path, format="TRC", units=f"Units = {unit} (header)")
+    names = list(unique_labels(names, markers, prov.warnings))  # renamed like C3D's
+    check_positions(path, "marker data", markers, names)
     declared = header.get("DataRate")
     try:
         rate = float(declared) if declared else float("nan")
     except ValueError:
         rate = float("nan")
         prov.warn(f"DataRate {declared!r} is not a number; time taken from the Time column")
-    if np.isfinite(rate) and rate > 0:
+    if declared and (not np.isnan(rate) or declared.strip().lower() == "nan"):
+        check_rate(path, "DataRate", rate)
+    if np.isfinite(rate):
         if abs(rate - 1.0 / np.median(np.diff(time))) <= 0.05 * rate:
             # OpenSim rounds the Time column to the millisecond: use the exact rate.
             time = time[0] + np.arange(len(time)) / rate

@@ -19,10 +19,11 @@ import numpy as np
 
 SEGMENTS = ("thigh", "shank")
 
-#: Largest trial file read (bytes). A long capture (an hour of 60 markers at 200 Hz
-#: in float C3D) is about 700 MB; anything larger is refused before it is read.
-MAX_FILE_BYTES = {"C3D": 2 * 1024**3, "text": 512 * 1024**2, "MATLAB": 512 * 1024**2,
-                  "XML": 512 * 1024**2}
+#: Largest trial file read (bytes), per kind. An hour of 60 markers at 200 Hz is about
+#: 700 MB of float C3D, and an hour of poses at 100 Hz about 150 MB of CSV; anything
+#: larger is refused before it is read (text readers hold about 8 bytes per value).
+MAX_FILE_BYTES = {"C3D": 2 * 1024**3, "text": 256 * 1024**2, "MATLAB": 256 * 1024**2,
+                  "XML": 256 * 1024**2}
 #: Coordinates beyond this (m) from the lab origin are not physical for a knee
 #: trial (the largest gait labs are tens of metres across).
 MAX_ABS_POSITION_M = 100.0
