@@ -272,7 +272,9 @@ def _check_report_path(path):
         raise TrialError(path, "-o", "is a folder; give the report's file name (.pdf or .html)")
     if not os.path.isdir(folder):
         raise TrialError(path, "-o", f"the folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
+    from solver.files import may_write
+
+    if not may_write(folder):
         raise TrialError(path, "-o", f"{folder} is not writable; choose another -o")
     if os.path.lexists(path) and not _is_kneemko_report(path):
         raise TrialError(path, "-o", "a file that is not a KneeMKO report is never "

@@ -194,6 +194,23 @@ def safe_file_name(text, fallback="untitled", max_bytes=100):
     return s or fallback
 
 
+def may_write(folder):
+    """Whether new entries may be made in ``folder``.
+
+    ``os.access``, and for root (whom permissions do not stop) the folder's own
+    permission bits: a folder nobody may write (a read-only share, ``chmod a-w``)
+    is not written by KneeMKO either.
+    """
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        try:
+            return bool(os.stat(folder).st_mode & 0o222)
+        except OSError:
+            return False
+    return True
+
+
 def nearest_existing_folder(path):
     """The deepest existing ancestor of ``path`` (``path`` itself if it exists)."""
     path = os.path.abspath(os.fspath(path))

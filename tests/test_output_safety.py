@@ -23,7 +23,27 @@ from solver.trials import TrialError
 DEMO = Path(__file__).resolve().parents[1] / "resources" / "demo"
 #: The marker file in every results folder KneeMKO writes.
 MARKER = getattr(results_mod, "MARKER", ".kneemko-results")
-IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
+
+
+def _chmod_stops_writes():
+    """False for root (or CAP_DAC_OVERRIDE), where a 0555 folder still takes new files."""
+    import tempfile
+
+    d = tempfile.mkdtemp()
+    try:
+        os.chmod(d, 0o555)
+        try:
+            os.mkdir(os.path.join(d, "x"))
+        except PermissionError:
+            return True
+        return False
+    finally:
+        os.chmod(d, 0o755)
+        shutil.rmtree(d)
+
+
+#: Tests of read-only folders fake the refusal where chmod does not stop this process.
+IS_ROOT = not _chmod_stops_writes()
 
 
 def _study_copy(folder, **changes):
@@ -201,14 +221,11 @@ def test_a_trial_run_writes_beside_the_trial(tmp_path, monkeypatch, capsys):
         str(tmp_path / "s"), "kneemko_results", "walk")
 
 
-def test_an_unwritable_study_folder_is_refused_naming_out(study, tmp_path, monkeypatch, capsys):
+def test_an_unwritable_study_folder_is_refused_naming_out(study, capsys):
+    """A read-only share (no write permission: refused even by root, whom chmod does not
+    stop) is not written into; the message says to choose a folder with --out."""
     folder = str(study.parent)
-    if IS_ROOT:  # chmod does not stop root: the file system says no instead
-        real = os.access
-        monkeypatch.setattr(os, "access", lambda p, mode, **k: False if os.fspath(p) == folder
-                            else real(p, mode, **k))
-    else:
-        os.chmod(folder, 0o555)
+    os.chmod(folder, 0o555)
     try:
         before = _tree(study.parent)
         assert main(["run", str(study)]) == 1
@@ -305,11 +322,12 @@ def test_a_full_disk_leaves_the_previous_results_and_one_message(study, tmp_path
 
 
 def _read_only(monkeypatch, folder):
-    """Make ``folder`` refuse new entries (chmod, or for root a refusing os.mkdir/os.open)."""
-    folder = str(folder)
+    """Make ``folder`` read-only (chmod; where that does not stop this process, root,
+    os.mkdir and os.open also refuse new entries in it)."""
+    os.chmod(folder, 0o555)
     if not IS_ROOT:
-        os.chmod(folder, 0o555)
         return
+    folder = str(folder)
     real_mkdir, real_open = os.mkdir, os.open
 
     def refuse(path):
@@ -327,9 +345,6 @@ def _read_only(monkeypatch, folder):
 
     monkeypatch.setattr(os, "mkdir", mkdir)
     monkeypatch.setattr(os, "open", open_)
-    real_access = os.access
-    monkeypatch.setattr(os, "access", lambda p, mode, **k: False if os.fspath(p) == folder
-                        else real_access(p, mode, **k))
 
 
 def test_a_read_only_folder_ends_in_one_message(study, demo_results, tmp_path, monkeypatch,
@@ -345,12 +360,11 @@ def test_a_read_only_folder_ends_in_one_message(study, demo_results, tmp_path, m
         err = capsys.readouterr().err
         assert str(ro) in err and "not writable" in err and "Traceback" not in err
         # At write time (the preflight passed, the folder then refused): the same message.
-        # At write time, where access() said yes (NFS, root squash) but the folder says no.
-        real_access = os.access
-        monkeypatch.setattr(os, "access", lambda *a, **k: True)
+        # At write time, where the check said yes (NFS, root squash) but the folder says no.
+        monkeypatch.setattr(results_mod, "may_write", lambda folder: True)
         with pytest.raises(TrialError, match="cannot write the results folder .*Permission"):
             write_results(demo_results, ro / "res")
-        monkeypatch.setattr(os, "access", real_access)
+        monkeypatch.setattr(results_mod, "may_write", files.may_write)
         assert main(["report", str(study), "--results", str(ro / "res"), "-o",
                      str(ro / "report.html")]) == 1
         err = capsys.readouterr().err

@@ -61,6 +61,7 @@ from .. import __version__
 from ..files import (
     is_temporary_name,
     make_temporary_folder,
+    may_write,
     nearest_existing_folder,
     remove_stale_temporaries,
     safe_file_name,
@@ -165,7 +166,7 @@ def _plan(out_dir, field):
                              f"{other} (a new or empty folder)")
 
     def writable(folder):
-        if not os.access(folder, os.W_OK | os.X_OK):
+        if not may_write(folder):
             raise TrialError(path, field, f"{folder} is not writable; {other} (a new or "
                              "empty folder where you may write)")
 
