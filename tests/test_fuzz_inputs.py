@@ -1,0 +1,79 @@
+"""Mutated input files of every format KneeMKO reads end in success or one TrialError.
+
+About 600 seeded cases (tests/fuzz_corpus.py builds them; benchmarks/fuzz_inputs.py
+runs thousands): C3D, ISB STA .mat and .xml, TRC, reference-pose CSV, study JSON (a
+quarter of them through run.prepare and run_study with three cheap models) and
+marker-set JSON (assigned to the trial it is meant for, and calibrated when that
+trial has a static). Every case runs in a child process with a 2 GB address-space
+limit and a time limit, so a crash, a hang or a memory blow-up is reported as such
+instead of taking pytest down. Without ../shared/data only the repository's demo
+files are mutated: C3D, pose CSV, study and marker-set cases, 370 of the 600.
+
+A failure prints one line per case (format, case index, outcome, exception, stage,
+mutation, message, last two frames); replay one with
+``python benchmarks/fuzz_inputs.py --seed 20261215 --replay FORMAT:INDEX``.
+"""
+
+import filecmp
+import time
+
+import pytest
+from fuzz_corpus import SHARED, build, distinct, failures, plan, run_cases, sources, table
+
+SEED = 20261215
+#: Cases per format. ISB .mat cases are the slowest (~0.6 s: read in a guarded child),
+#: C3D ones next (~0.25 s), the rest take milliseconds.
+QUOTAS = {"c3d": 30, "isb_mat": 50, "isb_xml": 80, "trc": 100, "poses_csv": 100,
+          "study": 140, "marker_set": 100}
+#: Seconds per case: above the readers' own limits for small files (C3D: 5 s + 2 s/MB,
+#: ISB .mat: 10 s + 2 s/MB), so a hang they already stop is not blamed on them.
+CASE_TIMEOUT = 20.0
+
+
+def test_mutated_inputs_load_or_raise_trial_error(tmp_path, capsys):
+    srcs = sources(SHARED if SHARED.is_dir() else None)
+    cases = plan(QUOTAS, srcs)
+    assert len(cases) >= (600 if "trc" in srcs else 370)
+    t0 = time.perf_counter()
+    results = run_cases(cases, seed=SEED, shared=SHARED if SHARED.is_dir() else None,
+                        folder=tmp_path, workers=2, timeout=CASE_TIMEOUT, budget=150)
+    elapsed = time.perf_counter() - t0
+    assert len(results) == len(cases)
+    counts = {}
+    for r in results:
+        counts.setdefault(r["fmt"], {}).setdefault(r["outcome"], 0)
+        counts[r["fmt"]][r["outcome"]] += 1
+    with capsys.disabled():
+        print(f"\ninput fuzz (seed {SEED}, {len(cases)} cases, {elapsed:.0f} s): {counts}")
+    bad = failures(results)
+    assert not bad, (f"{len(bad)} of {len(results)} mutated inputs did not end in success or "
+                     f"a TrialError ({len(distinct(results))} distinct signatures):\n"
+                     + table(results, SEED))
+
+
+# ------------------------------------------------------------------- the harness itself
+def test_runner_reports_crashes_hangs_memory_and_bare_exceptions(tmp_path):
+    """Each misbehaviour of a case is classified, and costs only that case."""
+    cases = [("selftest", k) for k in range(7)]
+    results = run_cases(cases, seed=SEED, shared=None, folder=tmp_path, workers=1,
+                        timeout=2.0, mem_limit=2 << 30)
+    got = {r["k"]: r for r in results}
+    assert [got[k]["outcome"] for k in range(7)] == [
+        "ok", "TrialError", "exception", "crash", "timeout", "memory", "memory"]
+    assert got[2]["exc"] == "KeyError" and got[2]["where"][-1].endswith("_selftest")
+    assert got[3]["exc"] == "SIGSEGV"
+    assert any("_selftest" in w for w in got[4]["where"])  # where it hung
+    assert got[5]["exc"] == "MemoryError"
+    assert got[6]["exc"] == "TrialError"  # a TrialError hiding a MemoryError still counts
+    assert [r["outcome"] for r in failures(results)] == ["exception", "crash", "timeout",
+                                                          "memory", "memory"]
+
+
+@pytest.mark.parametrize("fmt", ["c3d", "poses_csv", "study", "marker_set"])
+def test_cases_are_reproducible_from_the_seed(tmp_path, fmt):
+    srcs = sources(None)
+    for k in range(12):
+        a = build(fmt, k, SEED, tmp_path / "a", srcs)
+        b = build(fmt, k, SEED, tmp_path / "b", srcs)
+        assert a.note == b.note
+        assert filecmp.cmp(a.path, b.path, shallow=False), (fmt, k, a.note)
