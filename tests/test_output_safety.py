@@ -15,35 +15,28 @@ import pytest
 from kneemko.cli import main
 from solver import files
 from solver.study import results as results_mod
-from solver.study.results import read_results, write_results
+from solver.study.results import MARKER, read_results, write_results
 from solver.study.run import run_study
 from solver.study.study_file import Study
 from solver.trials import TrialError
 
 DEMO = Path(__file__).resolve().parents[1] / "resources" / "demo"
-#: The marker file in every results folder KneeMKO writes.
-MARKER = getattr(results_mod, "MARKER", ".kneemko-results")
 
 
-def _chmod_stops_writes():
-    """False for root (or CAP_DAC_OVERRIDE), where a 0555 folder still takes new files."""
-    import tempfile
-
-    d = tempfile.mkdtemp()
-    try:
-        os.chmod(d, 0o555)
-        try:
-            os.mkdir(os.path.join(d, "x"))
-        except PermissionError:
-            return True
+def _permissions_ignored():
+    """True where chmod does not stop this process: root with CAP_DAC_OVERRIDE."""
+    if not hasattr(os, "geteuid"):
         return False
-    finally:
-        os.chmod(d, 0o755)
-        shutil.rmtree(d)
+    try:
+        with open("/proc/self/status") as fh:
+            caps = next(int(ln.split()[1], 16) for ln in fh if ln.startswith("CapEff:"))
+        return bool(caps & (1 << 1))  # CAP_DAC_OVERRIDE
+    except (OSError, StopIteration, ValueError):
+        return os.geteuid() == 0
 
 
 #: Tests of read-only folders fake the refusal where chmod does not stop this process.
-IS_ROOT = not _chmod_stops_writes()
+IS_ROOT = _permissions_ignored()
 
 
 def _study_copy(folder, **changes):
