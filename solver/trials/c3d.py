@@ -466,6 +466,8 @@ def _build_content(path, header_check, arrays, meta):
     first_frame = int(header["first_frame"]) + 1  # ezc3d counts from 0
     if header_check["first_frame_word"] == 0:
         warnings.append("the header gives first frame 0 (C3D counts from 1); taken as 1")
+    if header.get("relaid"):
+        warnings.append(header["relaid"])
     long = header.get("long_frames")
     trial_first = header.get("trial_first_frame")
     if header_check["first_frame_word"] == 65535 and trial_first and trial_first > 65535:

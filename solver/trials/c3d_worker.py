@@ -168,6 +168,48 @@ def read_points_raw(path, n_points, n_frames, scale):
     return np.where((residual >= 0)[..., None], xyz, np.nan)
 
 
+def _check_layout(path, c, arrays):
+    """Re-read the points when ezc3d's frame layout does not fit the file and the header's does.
+
+    ezc3d sizes a frame from ANALOG:USED; some writers (a BTS file among the C3D.org
+    samples) leave it 0 while the header and the data carry analog samples, and every
+    frame after the first is then read shifted (garbage). The header's layout is used
+    when it matches the data section's size and ezc3d's does not.
+
+    Returns
+    -------
+    str or None
+        A note for the parent when the points were re-read.
+    """
+    import numpy as np
+
+    frames, n_points = arrays["points"].shape[:2]
+    if frames < 2:
+        return None
+    scale = _param(c["parameters"], "POINT", "SCALE") or [-1.0]
+    _, offset, values, item, _ = _data_layout(path, n_points, scale[0])
+    analogs = np.asarray(c["data"]["analogs"])
+    ez_values = 4 * n_points + (analogs.shape[1] * analogs.shape[2] // frames
+                                if analogs.ndim == 3 and analogs.size else 0)
+    if ez_values == values:
+        return None
+    available = os.path.getsize(path) - offset
+
+    def fits(v):
+        return frames * v * item <= available < frames * v * item + 512
+
+    if not fits(values) or fits(ez_values):
+        return None
+    raw = read_points_raw(path, n_points, frames, scale[0])
+    first = np.isfinite(raw[0]) & np.isfinite(arrays["points"][0])
+    if len(raw) != frames or not np.allclose(raw[0][first], arrays["points"][0][first]):
+        return None
+    arrays["points"] = np.ascontiguousarray(raw)
+    return (f"frames are {values} values long by the header ({values - 4 * n_points} analog "
+            f"samples) but ANALOG gives {ez_values - 4 * n_points}; the header's layout fits "
+            "the file's size and was used to read the points")
+
+
 def read_one(path):
     """Read one C3D file with ezc3d.
 
@@ -194,6 +236,7 @@ def read_one(path):
         if rotations.ndim == 4 else np.zeros((0, 0, 4, 4)),
     }
     head = c["header"]
+    relaid = _check_layout(path, c, arrays)
     long = long_frame_count(c["parameters"])
     if long is not None and long[0] > arrays["points"].shape[0] >= SHORT_FRAMES:
         scale = _param(c["parameters"], "POINT", "SCALE") or [-1.0]
@@ -228,6 +271,7 @@ def read_one(path):
             "events_label": [_text(s) for s in head["events"]["events_label"]],
             "long_frames": long,
             "trial_first_frame": _word32(start) if len(start) >= 2 else None,
+            "relaid": relaid,
         },
         "groups": [_text(g) for g in c["parameters"].keys()],
         "parameters": {},
@@ -283,8 +327,9 @@ def probe_mat(path):
                                         if not k.startswith("__")}))}
 
 
-#: What a job's kind runs in the child.
-READERS = {"c3d": read_one, "mat": probe_mat}
+#: What a job's kind runs in the child (looked up by name, so a test's stand-in for
+#: read_one is the one called).
+READERS = {"c3d": "read_one", "mat": "probe_mat"}
 
 
 def _save(out_dir, index, arrays, meta):
@@ -320,7 +365,7 @@ def main(argv=None):
     for job in jobs:
         index, path = job[0], job[1]
         try:
-            arrays, meta = READERS[job[2] if len(job) > 2 else "c3d"](path)
+            arrays, meta = globals()[READERS[job[2] if len(job) > 2 else "c3d"]](path)
             _save(out_dir, index, arrays, meta)
         except MemoryError:
             _say(index, "error", json.dumps("MemoryError: the file declares more data "

@@ -310,7 +310,10 @@ def _text(value):
     return str(value).strip()
 
 
-_RATE_RE = re.compile(r"(\d+(?:\.\d+)?)\s*(?:hz|fps|frames?\s*(?:/|per)\s*s)", re.IGNORECASE)
+#: A number as people write it (scientific notation included, so that "3e38 Hz" is
+#: read whole and refused rather than taken as 38 Hz).
+_NUMBER = r"(?<![\w.+-])(\d+(?:\.\d*)?(?:[eE][+-]?\d+)?)"
+_RATE_RE = re.compile(_NUMBER + r"\s*(?:hz|fps|frames?\s*(?:/|per)\s*s)", re.IGNORECASE)
 
 
 def parse_rate(text):
@@ -329,14 +332,14 @@ def parse_rate(text):
     t = _text(text)
     if not t:
         return None
-    m = re.search(r"(?:down|re|sub|up)[- ]?sampl\w*\s+(?:to|at)\s+(\d+(?:\.\d+)?)", t,
+    m = re.search(r"(?:down|re|sub|up)[- ]?sampl\w*\s+(?:to|at)\s+" + _NUMBER, t,
                   re.IGNORECASE)
     if m:
         return float(m.group(1))
     rates = {float(x) for x in _RATE_RE.findall(t)}
     if len(rates) == 1:
         return rates.pop()
-    if not rates and re.fullmatch(r"\d+(?:\.\d+)?", t):
+    if not rates and re.fullmatch(_NUMBER, t):
         return float(t)
     return None
 

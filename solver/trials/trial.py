@@ -248,8 +248,9 @@ def check_input_file(path, kind, expected):
 def check_rate(file, field_, rate):
     """Refuse a sampling rate that is not a number in (0, :data:`MAX_RATE_HZ`] Hz."""
     try:
+        rate = float(rate)
         ok = bool(np.isfinite(rate) and 0 < rate <= MAX_RATE_HZ)
-    except TypeError:
+    except (TypeError, ValueError):
         ok = False
     if not ok:
         raise TrialError(file, field_, f"the sampling rate must be a number of Hz in (0, "
@@ -265,14 +266,14 @@ def check_time(file, field_, time):
     time = np.asarray(time, dtype=float)
     bad = np.flatnonzero(~np.isfinite(time))
     if bad.size:
-        raise TrialError(file, field_, f"time stamp {bad[0] + 1} is {time[bad[0]]!r}; expected "
-                         "finite seconds")
+        raise TrialError(file, field_, f"time stamp {bad[0] + 1} is {float(time[bad[0]])!r}; "
+                         "expected finite seconds")
     step = np.diff(time)
     back = np.flatnonzero(step <= 0)
     if back.size:
         k = back[0]
         raise TrialError(file, field_, f"time stamps must increase: stamp {k + 2} "
-                         f"({time[k + 1]!r} s) follows {time[k]!r} s")
+                         f"({float(time[k + 1])!r} s) follows {float(time[k])!r} s")
     if step.size:
         check_rate(file, field_, float(1.0 / np.median(step)))
     return time

@@ -2,18 +2,37 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
-from .trial import SEGMENTS, Trial, TrialError
+from .trial import SEGMENTS, Trial, TrialError, check_positions, check_time, interpolate_to
+
+#: A marker is taken as assigned to the wrong bone when its position in the other
+#: bone's frame varies this many times less over the trial than in its own.
+SWAP_RATIO = 2.0
+#: ... provided it moves at least this much (m RMS) in the frame of the wrong bone
+#: (a knee that hardly moves cannot tell thigh from shank).
+SWAP_MIN_SPREAD_M = 0.01
 
 
-def validate_for_mko(trial: Trial, min_markers=3):
+def validate_for_mko(trial: Trial, min_markers=3, landmark_of=None):
     """Raise :class:`TrialError` if the trial cannot be solved; return warnings otherwise.
 
-    Checks: segments assigned; every marker of a segment has some data (a marker that is
-    NaN throughout is an error: it is most likely mislabelled); each segment has at least
-    one frame with ``min_markers`` visible markers; the reference, if any, overlaps the
-    marker time range.
+    Checks: finite, increasing time stamps and physical coordinates (whatever reader
+    made the trial); segments assigned; every marker of a segment has some data (a
+    marker that is NaN throughout is an error: it is most likely mislabelled); each
+    segment has at least one frame with ``min_markers`` visible markers; the reference,
+    if any, overlaps the marker time range; thigh and shank markers are on the right
+    bones (:func:`segment_swap_check`).
+
+    Parameters
+    ----------
+    trial : Trial
+    min_markers : int
+    landmark_of : dict role -> label, optional
+        Landmark markers of the trial (``MarkerSet.resolve``'s second result): with the
+        knee and ankle landmarks, markers are also checked against the leg's axis.
 
     Returns
     -------
@@ -21,9 +40,15 @@ def validate_for_mko(trial: Trial, min_markers=3):
         Warnings (frames where a segment has too few markers, partial reference overlap).
     """
     f = trial.provenance.file
-    warnings = []
+    notes = []
     if not trial.n_frames:
         raise TrialError(f, "markers", "the trial has no frames")
+    check_time(f, "time", trial.time)
+    check_positions(f, "markers", trial.markers, trial.labels)
+    if trial.reference is not None:
+        check_time(f, "reference time", trial.reference.time)
+        for seg, o in trial.reference.origin.items():
+            check_positions(f, f"reference {seg} origin", o)
     for seg in SEGMENTS:
         labels = trial.segment_markers(seg)
         if not labels:
@@ -41,7 +66,7 @@ def validate_for_mko(trial: Trial, min_markers=3):
                              f"in the same frame (at most {counts.max()}); it cannot be solved")
         short = int(np.sum(counts < min_markers))
         if short:
-            warnings.append(f"{seg}: {short} of {trial.n_frames} frames have fewer than "
+            notes.append(f"{seg}: {short} of {trial.n_frames} frames have fewer than "
                             f"{min_markers} visible markers")
     ref = trial.reference
     if ref is not None:
@@ -52,6 +77,95 @@ def validate_for_mko(trial: Trial, min_markers=3):
                              f"({t0:.3f}-{t1:.3f} s) and the reference time range "
                              f"({ref.time[0]:.3f}-{ref.time[-1]:.3f} s)")
         if not inside.all():
-            warnings.append(f"{int((~inside).sum())} reference frames lie outside the marker "
+            notes.append(f"{int((~inside).sum())} reference frames lie outside the marker "
                             "time range and are left out")
-    return warnings
+    notes += segment_swap_check(trial, landmark_of)
+    return notes
+
+
+def _spread_in_frames(trial, labels, ref):
+    """RMS (m) of each marker's motion in the thigh and in the shank bone frame."""
+    idx = [trial.labels.index(lab) for lab in labels]
+    m = interpolate_to(trial.time, trial.markers[:, idx], ref.time)  # (Fr, k, 3)
+    out = {}
+    for seg in SEGMENTS:
+        R, o = ref.rotation[seg], ref.origin[seg]
+        local = np.einsum("fji,fkj->fki", R, m - o[:, None, :])  # R^T (m - o)
+        dev = local - np.nanmean(local, axis=0, keepdims=True)
+        out[seg] = np.sqrt(np.nanmean(np.sum(dev ** 2, axis=2), axis=0))
+    return out
+
+
+def segment_swap_check(trial: Trial, landmark_of=None):
+    """Warn, or refuse when certain, when markers are assigned to the wrong segment.
+
+    With reference bone poses: a skin marker moves little in its own bone's frame
+    (soft tissue artefact, centimetres) and a lot in the other bone's frame when the
+    knee bends, so a thigh marker that is steadier in the tibia's frame than in the
+    femur's (by :data:`SWAP_RATIO`) is on the shank. With knee and ankle landmarks
+    (``landmark_of``): shank markers project between ankle and knee on the leg axis,
+    thigh markers above the knee. Every marker of both segments on the wrong side is
+    certain (thigh and shank lists swapped): a :class:`TrialError`; some: a warning.
+
+    Returns
+    -------
+    list of str
+        Warnings.
+    """
+    f = trial.provenance.file
+    labels = [lab for seg in SEGMENTS for lab in trial.segment_markers(seg)]
+    if not labels:
+        return []
+    own = np.array([SEGMENTS.index(trial.segment_of[lab]) for lab in labels])
+    wrong, how, group = None, "", [False, False]
+    ref = trial.reference
+    if ref is not None and all(s in ref.rotation and s in ref.origin for s in SEGMENTS):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN frames (gaps)
+            spread = _spread_in_frames(trial, labels, ref)
+        s = np.stack([spread[seg] for seg in SEGMENTS], axis=1)  # (k, 2)
+        mine, other = s[np.arange(len(labels)), own], s[np.arange(len(labels)), 1 - own]
+        judged = np.isfinite(mine) & np.isfinite(other) & (mine >= SWAP_MIN_SPREAD_M)
+        wrong = judged & (mine > SWAP_RATIO * other)
+        # A segment as a whole: its markers' typical motion in either frame (markers
+        # near the joint move little in both, so single markers cannot decide).
+        group = []
+        for k in range(2):
+            a, b = np.nanmedian(mine[own == k]), np.nanmedian(other[own == k])
+            group.append(bool(a >= SWAP_MIN_SPREAD_M and a > SWAP_RATIO * b))
+        how = ("they move less in the other bone's frame of the reference poses than in "
+               "their own")
+    elif landmark_of:
+        wrong = _wrong_side_of_knee(trial, labels, own, landmark_of)
+        if wrong is not None:
+            group = [bool(wrong[own == k].all()) for k in range(2)]
+        how = "on the leg axis they lie on the other side of the knee landmarks"
+    if wrong is None or not (wrong.any() or any(group)):
+        return []
+    wrong |= np.array([group[k] for k in own])
+    names = [f"{lab} ({trial.segment_of[lab]})" for lab, w in zip(labels, wrong) if w]
+    if all(group):
+        raise TrialError(f, "marker set", "the thigh and shank markers look swapped: "
+                         f"{how} ({', '.join(names)}); assign the thigh markers to the thigh "
+                         "and the shank markers to the shank")
+    return [f"marker(s) {', '.join(names)} may be assigned to the wrong segment: {how}"]
+
+
+def _wrong_side_of_knee(trial, labels, own, landmark_of):
+    """Markers whose projection on the ankle->knee axis is on the other segment's side."""
+    pairs = (("lateral_epicondyle", "medial_epicondyle"), ("lateral_malleolus",
+                                                            "medial_malleolus"))
+    if not all(r in landmark_of and landmark_of[r] in trial.labels for p in pairs for r in p):
+        return None
+    mk = [trial.marker(landmark_of[r]) for p in pairs for r in p]
+    knee, ankle = 0.5 * (mk[0] + mk[1]), 0.5 * (mk[2] + mk[3])
+    axis = knee - ankle
+    length = np.linalg.norm(axis, axis=1)
+    m = np.stack([trial.marker(lab) for lab in labels], axis=1)  # (F, k, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN frames (gaps)
+        # 0 at the ankle, 1 at the knee; the median over frames resists gaps and STA.
+        t = np.nanmedian(np.einsum("fkj,fj->fk", m - ankle[:, None], axis)
+                         / (length ** 2)[:, None], axis=0)
+    thigh = own == SEGMENTS.index("thigh")
+    return np.isfinite(t) & np.where(thigh, t < 0.9, (t > 1.1) | (t < -0.1))
