@@ -2,7 +2,9 @@
 
 Run as ``python -m app.bench_gui`` in a fresh process (so start-up is real); prints
 one JSON object: start-up to the demo loaded, elastic re-solve plus redraw after a w
-change, and Cancel to idle during a sensitivity run.
+change, and Cancel to idle during a sensitivity run. The window autosaves into a
+temporary session folder of its own, removed at the end: the user's autosaves (and a
+crashed window's work waiting there to be recovered) are never touched.
 """
 
 from __future__ import annotations
@@ -14,6 +16,13 @@ T0 = time.perf_counter()
 
 
 def main():
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="kneemko-bench-session-") as folder:
+        _bench(folder)
+
+
+def _bench(session_folder):
     from .environment import demo_study_path, headless_environment
 
     headless_environment()
@@ -23,7 +32,7 @@ def main():
     from .main_window import MainWindow
 
     app = QApplication.instance() or QApplication(["kneemko-bench"])
-    win = MainWindow()
+    win = MainWindow(session_folder=session_folder)
     win.show()
     s = win.state
 

@@ -3,6 +3,13 @@
 With no file the bundled demo study opens. ``--screenshot`` opens the file, with
 ``--run`` solves every chosen model and waits for the results, saves a picture of the
 whole window (3D view included) and exits: used by tests and for documentation.
+
+At start, the autosaves left by windows that did not close properly are offered for
+recovery (``--recover ask``: one question, or a list to choose from when there are
+several; ``yes``: the newest is recovered, the others are kept; ``no``: none is
+recovered and all are kept for a later start). Then the temporary folders of synthetic
+trials left by killed KneeMKO processes are removed (except those an autosave still
+names). A full disk does not stop the start: autosave is off and the window says so.
 """
 
 from __future__ import annotations
@@ -43,7 +50,9 @@ def run_gui(argv):
         print(f"kneemko: {path}: file not found", file=sys.stderr)
         return 1
     recovered = None if args.screenshot else _recovery(win, args.recover)
-    win.autosave.start()
+    if not win.autosave.start():
+        print(f"kneemko: {win.autosave.error}", file=sys.stderr)
+    _clean_temporary_folders(win)
     if args.screenshot:
         win.resize(1920, 1200)  # a fixed size: documentation images look the same
     else:
@@ -59,31 +68,57 @@ def run_gui(argv):
     return _screenshot(app, win, path, args.screenshot, args.run, args.timeout, QTimer)
 
 
+def _clean_temporary_folders(win):
+    """Remove synthetic-trial folders of killed processes that no autosave needs."""
+    from .dialogs.synthetic_dialog import clean_stale_session_dirs
+    from .session import autosave_files
+
+    try:
+        clean_stale_session_dirs(keep=autosave_files(win.autosave.folder))
+    except OSError as err:  # cleaning is a courtesy; never a reason not to start
+        print(f"kneemko: temporary folders not cleaned ({err})", file=sys.stderr)
+
+
+def choose_recovery(win, entries):
+    """Ask which autosave to recover: ("recover", entry), ("discard", None) or ("later", None)."""
+    from .dialogs.recovery_dialog import RecoveryDialog
+
+    dialog = RecoveryDialog(entries, win)
+    dialog.exec()
+    return dialog.choice, (dialog.selected() if dialog.choice == "recover" else None)
+
+
 def _recovery(win, mode):
-    """The study to recover after a crash, if there is one and the user agrees."""
-    from PySide6.QtWidgets import QMessageBox
+    """The study to recover after a crash, if there is one and the user agrees.
 
-    doc = win.autosave.pending_recovery()
-    if doc is None or mode == "no":
-        if doc is not None:
-            win.autosave.discard()
+    ``mode`` "yes" takes the newest autosave, "no" none, "ask" lets the user choose
+    (:func:`choose_recovery`). Autosaves not recovered stay for a later start unless the
+    user discards them; the recovered one is removed once this window's own autosave
+    holds the study.
+    """
+    from .session import discard
+
+    entries = win.autosave.pending_recoveries()
+    if not entries or mode == "no":
         return None
-    if mode == "ask":
-        import time
-
-        when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(doc.get("saved", 0)))
-        answer = QMessageBox.question(
-            win, "KneeMKO", f"KneeMKO did not close properly. Recover the study you were "
-            f"working on (autosaved {when})?", QMessageBox.Yes | QMessageBox.No)
-        if answer != QMessageBox.Yes:
-            win.autosave.discard()
+    if mode == "yes":
+        entry = entries[0]
+    else:
+        choice, entry = choose_recovery(win, entries)
+        if choice == "discard":
+            for e in entries:
+                discard(e)
+            return None
+        if entry is None:
             return None
     try:
-        study = win.autosave.recovered_study(doc)
+        study = win.autosave.recovered_study(entry["doc"])
     except Exception as err:  # noqa: BLE001 - a bad autosave must not stop the start
-        print(f"kneemko: could not recover the autosaved study ({err})", file=sys.stderr)
+        print(f"kneemko: could not recover the autosaved study {entry['path']} ({err}); "
+              "it is kept", file=sys.stderr)
         return None
-    print("kneemko: recovered the autosaved study", file=sys.stderr)
+    win.autosave.adopt(entry)
+    print(f"kneemko: recovered the autosaved study ({entry['path']})", file=sys.stderr)
     return study
 
 

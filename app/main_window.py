@@ -94,6 +94,7 @@ class MainWindow(QMainWindow):
         s.sig_time.connect(self._on_time)
         s.sig_result.connect(self._on_result)
         s.sig_settings_changed.connect(self._on_settings)
+        self.autosave.sig_state.connect(self._on_autosave_state)
         self._play = QTimer(self)
         self._play.setInterval(33)
         self._play.timeout.connect(self._step_time)
@@ -142,10 +143,12 @@ class MainWindow(QMainWindow):
         self.act_open = QAction("Open…", self, shortcut=QKeySequence.Open,
                                 triggered=self.open_dialog)
         self.act_save = QAction("Save study", self, shortcut=QKeySequence.Save,
-                                triggered=self.save_study)
+                                triggered=lambda checked=False: self.save_study())
         self.act_save_as = QAction("Save study as…", self, shortcut=QKeySequence.SaveAs,
                                    triggered=lambda: self.save_study(ask=True))
-        self.act_export = QAction("Export report…", self, triggered=self.export_report)
+        # triggered(bool) would pass `checked` as the path: call without arguments.
+        self.act_export = QAction("Export report…", self,
+                                  triggered=lambda checked=False: self.export_report())
         self.act_run = QAction("Run", self, shortcut="Ctrl+R", triggered=self.run)
         self.act_cancel = QAction("Cancel", self, shortcut="Esc", triggered=self.state.cancel)
         self.act_cancel.setEnabled(False)
@@ -208,6 +211,11 @@ class MainWindow(QMainWindow):
             lay.addWidget(pb)
             self.progress[name] = pb
         bar.addPermanentWidget(box)
+        # Shown while autosave cannot write (full or read-only disk).
+        self.autosave_label = QLabel("Autosave off")
+        self.autosave_label.setStyleSheet("color: #b00; font-weight: bold;")
+        self.autosave_label.hide()
+        bar.addPermanentWidget(self.autosave_label)
 
     # ----------------------------------------------------------------- actions
     def _settings(self):
@@ -272,14 +280,30 @@ class MainWindow(QMainWindow):
         return new or None
 
     def save_study(self, ask=False, path=None):
-        """Save the study (the same file ``kneemko run`` reads; paths relative to it)."""
+        """Save the study (the same file ``kneemko run`` reads; paths relative to it).
+
+        A study that lives in a KneeMKO temporary folder (a synthetic trial, removed at
+        exit) is never saved there: Save asks for a place, and the files the study names
+        in the temporary folder are copied beside the chosen study file (never over a
+        file already there) so that the saved study still opens after exit.
+
+        Returns
+        -------
+        str or None
+            The path written, or None (cancelled, refused or failed: a message says why).
+        """
         import os
+
+        from solver.trials import TrialError
+
+        from .dialogs.synthetic_dialog import is_session_path
 
         s = self.state
         if s.study is None:
             return None
-        path = path or (None if ask else self.autosave.source
-                        if str(self.autosave.source or "").endswith(".json") else None)
+        source = str(self.autosave.source or "")
+        if not path and not ask and source.endswith(".json") and not is_session_path(source):
+            path = source
         if not path:
             path, _ = QFileDialog.getSaveFileName(self, "Save study", self._last_folder(),
                                                   "Study (*.json)")
@@ -287,33 +311,126 @@ class MainWindow(QMainWindow):
                 return None
             if not path.lower().endswith(".json"):
                 path += ".json"
-        s.study.save(path)
-        s.study.folder, s.study.path = os.path.dirname(os.path.abspath(path)), path
-        self.autosave.source = os.path.abspath(path)
+        path = os.path.abspath(os.fspath(path))
+        if is_session_path(path):
+            self._show_message("error", f"{path}: this is a temporary folder removed when "
+                                        "KneeMKO exits; save the study somewhere else")
+            return None
+        try:
+            copied = self._keep_temporary_files(s.study, os.path.dirname(path))
+            s.study.save(path)
+        except (TrialError, OSError) as err:
+            self._show_message("error", f"{path}: the study could not be saved "
+                                        f"({getattr(err, 'strerror', None) or err})")
+            return None
+        s.study.folder, s.study.path = os.path.dirname(path), path
+        self.autosave.source = path
         self.autosave.dirty = False
         self.autosave.save_now()
-        self.message.setText(f"Study saved to {path}")
+        extra = f" with its {len(copied)} trial file(s) copied beside it" if copied else ""
+        self.message.setText(f"Study saved to {path}{extra}")
         return path
 
+    @staticmethod
+    def _keep_temporary_files(study, folder):
+        """Copy the files the study names in a KneeMKO temporary folder into ``folder``.
+
+        The study's settings then name the copies. An existing file is never replaced: a
+        copy with the same content is reused, otherwise the copy gets a free name.
+        Returns the paths copied.
+        """
+        import filecmp
+        import os
+        import shutil
+
+        from .dialogs.synthetic_dialog import is_session_path
+        from .session import FILE_KEYS
+
+        os.makedirs(folder, exist_ok=True)
+        copied = []
+        for key in FILE_KEYS:
+            src = study.resolve(key)
+            if not src or src == "trial" or str(src).startswith("preset:"):
+                continue
+            if not is_session_path(src) or not os.path.isfile(src):
+                continue
+            stem, ext = os.path.splitext(os.path.basename(src))
+            for n in range(1, 1000):
+                dst = os.path.join(folder, stem + (f"-{n}" if n > 1 else "") + ext)
+                if os.path.exists(dst):
+                    if os.path.isfile(dst) and filecmp.cmp(src, dst, shallow=False):
+                        break  # the same file is already there
+                    continue
+                try:
+                    with open(src, "rb") as fin, open(dst, "xb") as fout:  # x: never replace
+                        shutil.copyfileobj(fin, fout)
+                except FileExistsError:
+                    continue
+                except BaseException:
+                    if os.path.exists(dst):
+                        os.unlink(dst)  # our own half copy
+                    raise
+                copied.append(dst)
+                break
+            else:
+                raise OSError(f"no free name for a copy of {src} in {folder}")
+            study.settings[key] = os.path.abspath(dst)
+        return copied
+
     def export_report(self, path=None):
-        """Write the results shown (as a results folder next to it) and a PDF/HTML report."""
+        """Write the results shown (as a results folder next to it) and a PDF/HTML report.
+
+        The results go to ``<report>_results``. If a folder of that name exists that
+        KneeMKO did not write, ``write_results`` refuses to replace it and the results are
+        written beside it, in ``<report>_results-2`` (-3, ...). Any failure is shown as
+        one message; nothing half-written is left.
+
+        Returns
+        -------
+        str or None
+            The report's path, or None (nothing to export, cancelled, or failed).
+        """
         import os
 
         s = self.state
         if not s.runs:
             self._show_message("warning", "run the models before exporting a report")
             return None
-        if path is None:
-            path, _ = QFileDialog.getSaveFileName(self, "Export report", self._last_folder(),
-                                                  "PDF (*.pdf);;HTML (*.html)")
+        if not path:
+            path, chosen = QFileDialog.getSaveFileName(self, "Export report", self._last_folder(),
+                                                       "PDF (*.pdf);;HTML (*.html)")
             if not path:
                 return None
+            if not path.lower().endswith((".pdf", ".html")):
+                path += ".html" if "html" in (chosen or "").lower() else ".pdf"
+        path = os.path.abspath(os.fspath(path))
+        try:
+            folder, moved = self._write_results_beside(path)
+            from .report import write_report
+
+            write_report(folder, path)
+        except Exception as err:  # noqa: BLE001 - one message, the window stays usable
+            from solver.trials import TrialError
+
+            text = str(err) if isinstance(err, TrialError) else (
+                f"{path}: the report could not be exported "
+                f"({getattr(err, 'strerror', None) or err})")
+            self._show_message("error", text)
+            return None
+        note = (f"; {moved} was not written by KneeMKO and was left as it is" if moved else "")
+        self.message.setText(f"Report written to {path} (results in {folder}{note})")
+        return path
+
+    def _write_results_beside(self, report_path):
+        """Write the results folder for a report; returns (folder, foreign folder or None)."""
+        import os
+
         from solver.study.results import write_results
         from solver.study.run import StudyResults
+        from solver.trials import TrialError
         from solver.trials.load import describe
 
-        from .report import write_report
-
+        s = self.state
         p = s.prepared
         U_ref, what = s.comparison()
         res = StudyResults(name=s.settings.get("name") or "", settings=s.study.to_dict(),
@@ -321,11 +438,17 @@ class MainWindow(QMainWindow):
                            U_reference=p.U_reference, compared_with=what,
                            runs=dict(s.runs), sensitivity=s.sensitivity, sweep=s.sweep,
                            notes=list(p.notes), time_solve=p.time_solve)
-        folder = os.path.splitext(path)[0] + "_results"
-        write_results(res, folder)
-        write_report(folder, path)
-        self.message.setText(f"Report written to {path} (results in {folder})")
-        return path
+        base = os.path.splitext(report_path)[0] + "_results"
+        for n in range(1, 100):
+            folder = base if n == 1 else f"{base}-{n}"
+            try:
+                return write_results(res, folder), (base if n > 1 else None)
+            except TrialError:
+                if not os.path.lexists(folder):
+                    raise  # not about an existing folder: a real failure
+                # A folder KneeMKO did not write: write_results refused it, go beside.
+        raise TrialError(base, "", "too many folders of this name exist; choose another "
+                                   "report name")
 
     #: Run also starts the w sweep and the sensitivity analysis when they are this cheap
     #: (frames x runs problems), so that after one click no panel is left empty.
@@ -417,6 +540,14 @@ class MainWindow(QMainWindow):
 
     def _on_busy(self, busy):
         self.act_cancel.setEnabled(busy)
+
+    def _on_autosave_state(self, on, why):
+        self.autosave_label.setVisible(not on)
+        self.autosave_label.setToolTip(why)
+        if on:
+            self.message.setText("Autosave is on again.")
+        else:
+            self._show_message("warning", why[:1].upper() + why[1:])
 
     def _show_message(self, level, text):
         self.message.setText(text.splitlines()[0] if text else "")

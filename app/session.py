@@ -1,19 +1,25 @@
 """Sessions: autosave while the user works, recovery after a crash, moved files.
 
-Autosave writes the study being edited (its settings, with absolute paths) to
-``<folder>/autosave.json`` atomically, a moment after each change, and keeps a
-``session.lock`` naming the running process. A clean exit removes both. At start,
-an autosave whose lock names a process that is no longer alive is a crash to
-recover from. The default folder is Qt's per-user application data location.
+Every window has its own autosave: ``<folder>/autosave-<pid>-<n>.json`` (n counts the
+windows of one process), written atomically a moment after each change, and its own
+lock ``session-<pid>-<n>.lock`` naming the running process. A clean exit removes that
+window's two files only, never another window's or another process's. At start, every
+autosave whose process is no longer alive is a crash to recover from
+(:func:`pending_recoveries`, newest first; ``app.main`` lists them when there are
+several). The default folder is Qt's per-user application data location; ``kneemko
+bench`` uses a folder of its own. A full or read-only disk turns autosave off (the
+window says so) instead of stopping the application.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+import re
 import time
 
-from PySide6.QtCore import QObject, QStandardPaths, QTimer
+from PySide6.QtCore import QObject, QStandardPaths, QTimer, Signal
 
 from solver.files import atomic_write_text
 from solver.study.study_file import Study
@@ -34,8 +40,10 @@ def default_folder():
 def _pid_alive(pid):
     try:
         os.kill(int(pid), 0)
-    except (OSError, ValueError):
+    except (ProcessLookupError, ValueError, OverflowError):
         return False
+    except OSError:
+        return True  # it exists but belongs to another user
     return True
 
 
@@ -65,18 +73,120 @@ def relocate(study: Study, key, new_path):
     return study
 
 
+_AUTOSAVE = re.compile(r"autosave-(\d+)-(\d+)\.json$")
+#: The single autosave of versions before per-window autosaves (still recovered).
+_LEGACY = ("autosave.json", "session.lock")
+_counter = itertools.count(1)
+
+
+def _read_json(path):
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None
+
+
+def pending_recoveries(folder):
+    """Every autosave in ``folder`` left by a session whose process is dead.
+
+    Parameters
+    ----------
+    folder : str
+        The session folder.
+
+    Returns
+    -------
+    list of dict
+        Newest first; each has ``path`` (the autosave), ``lock``, ``pid``, ``saved``
+        (time of the autosave), ``source`` (the study file it came from, or None) and
+        ``doc`` (the autosave document). Unreadable autosaves are left out (and left
+        in place).
+    """
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return []
+    out = []
+    for name in names:
+        m = _AUTOSAVE.match(name)
+        if m:
+            pid, lock = int(m.group(1)), f"session-{m.group(1)}-{m.group(2)}.lock"
+        elif name == _LEGACY[0]:
+            pid, lock = None, _LEGACY[1]
+        else:
+            continue
+        lock = os.path.join(folder, lock)
+        info = _read_json(lock) if os.path.exists(lock) else None
+        if isinstance(info, dict) and info.get("pid") is not None:
+            pid = info["pid"]
+        try:
+            pid = None if pid is None else int(pid)
+        except (TypeError, ValueError):
+            pid = None
+        if pid is not None and (pid == os.getpid() or _pid_alive(pid)):
+            continue  # a running window owns it
+        doc = _read_json(os.path.join(folder, name))
+        if not isinstance(doc, dict) or not isinstance(doc.get("settings"), dict):
+            continue
+        out.append({"path": os.path.join(folder, name), "lock": lock, "pid": pid,
+                    "saved": float(doc.get("saved") or 0.0), "source": doc.get("source"),
+                    "doc": doc})
+    out.sort(key=lambda e: e["saved"], reverse=True)
+    return out
+
+
+def autosave_files(folder):
+    """Every file path named by every autosave in ``folder`` (live or not).
+
+    Used at start so that a temporary folder an autosave still needs is not cleaned.
+    """
+    paths = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return paths
+    for name in names:
+        if _AUTOSAVE.match(name) or name == _LEGACY[0]:
+            doc = _read_json(os.path.join(folder, name))
+            settings = doc.get("settings") if isinstance(doc, dict) else None
+            if isinstance(settings, dict):
+                paths += [settings[k] for k in FILE_KEYS if isinstance(settings.get(k), str)]
+    return paths
+
+
+def discard(entry):
+    """Remove a dead session's autosave and lock (the user chose not to recover it)."""
+    for p in (entry["path"], entry["lock"]):
+        try:
+            os.unlink(p)
+        except FileNotFoundError:
+            pass
+
+
 class Autosave(QObject):
-    """Autosave of the StudyState's study; construct once per window."""
+    """Autosave of the StudyState's study, one per window.
+
+    Writing failures (full disk, read-only folder) never raise: autosave is then off,
+    :attr:`error` says why and :attr:`sig_state` tells the window; it is tried again at
+    the next change and comes back on when a write succeeds.
+    """
+
+    sig_state = Signal(bool, str)
+    """Autosave turned on (True, "") or off (False, why)."""
 
     def __init__(self, state, folder=None, delay_ms=500, parent=None):
         super().__init__(parent)
         self.state = state
         self.folder = folder or default_folder()
-        os.makedirs(self.folder, exist_ok=True)
-        self.path = os.path.join(self.folder, "autosave.json")
-        self.lock = os.path.join(self.folder, "session.lock")
+        n = next(_counter)
+        self.path = os.path.join(self.folder, f"autosave-{os.getpid()}-{n}.json")
+        self.lock = os.path.join(self.folder, f"session-{os.getpid()}-{n}.lock")
         self.source = None  # the file the study came from (or was saved to)
         self.dirty = False
+        self.error = None  # why autosave is off, or None
+        #: Dead sessions' autosaves this window recovered: removed once its own is saved.
+        self.adopted = []
         self._timer = QTimer(self)
         self._timer.setSingleShot(True)
         self._timer.setInterval(delay_ms)
@@ -84,40 +194,51 @@ class Autosave(QObject):
         state.sig_settings_changed.connect(self._changed)
         state.sig_study_loaded.connect(self._loaded)
 
-    # ---------------------------------------------------------------- recovery
-    def pending_recovery(self):
-        """The autosaved document left by a crashed session, or None."""
-        if not os.path.exists(self.path):
-            return None
-        if os.path.exists(self.lock):
-            try:
-                with open(self.lock, encoding="utf-8") as fh:
-                    pid = json.load(fh).get("pid")
-            except (OSError, ValueError):
-                pid = None
-            if pid is not None and int(pid) != os.getpid() and _pid_alive(pid):
-                return None  # another window is running and owns it
+    @property
+    def enabled(self):
+        return self.error is None
+
+    def _write(self, path, text):
+        """Write one of this window's files; False (autosave off) when that fails."""
         try:
-            with open(self.path, encoding="utf-8") as fh:
-                doc = json.load(fh)
-        except (OSError, ValueError):
-            return None
-        return doc
+            os.makedirs(self.folder, exist_ok=True)
+            atomic_write_text(path, text)
+        except OSError as err:
+            was_on, self.error = self.error is None, (
+                f"autosave is off: {self.folder} cannot be written "
+                f"({err.strerror or err}); save the study yourself")
+            if was_on:
+                self.sig_state.emit(False, self.error)
+            return False
+        if self.error is not None:
+            self.error = None
+            self.sig_state.emit(True, "")
+        return True
+
+    # ---------------------------------------------------------------- recovery
+    def pending_recoveries(self):
+        """Autosaves of dead sessions in this window's folder (:func:`pending_recoveries`)."""
+        return pending_recoveries(self.folder)
+
+    def pending_recovery(self):
+        """The newest autosaved document left by a crashed session, or None."""
+        found = self.pending_recoveries()
+        return found[0]["doc"] if found else None
 
     def recovered_study(self, doc):
         """A Study from an autosave document (paths are absolute)."""
         return Study.from_dict(doc["settings"], folder=os.path.dirname(doc.get("source") or "."),
                                path=doc.get("source") or "")
 
-    def discard(self):
-        for p in (self.path,):
-            if os.path.exists(p):
-                os.unlink(p)
+    def adopt(self, entry):
+        """This window continues a dead session's work: its autosave goes once ours exists."""
+        self.adopted.append(entry)
 
     # ------------------------------------------------------------------ saving
     def start(self):
-        """Take the lock for this process."""
-        atomic_write_text(self.lock, json.dumps({"pid": os.getpid(), "since": time.time()}))
+        """Take this window's lock; returns False (autosave off) if it cannot be written."""
+        return self._write(self.lock, json.dumps({"pid": os.getpid(), "since": time.time(),
+                                                  "autosave": os.path.basename(self.path)}))
 
     def _loaded(self):
         self.dirty = False
@@ -131,15 +252,22 @@ class Autosave(QObject):
         self._timer.start()
 
     def save_now(self):
+        """Write the autosave now; returns whether it was written."""
         if self.state.study is None:
-            return
+            return False
         doc = {"format": "kneemko-autosave", "saved": time.time(), "source": self.source,
                "dirty": self.dirty, "settings": absolute_settings(self.state.study)}
-        atomic_write_text(self.path, json.dumps(doc, indent=1))
+        if not self._write(self.path, json.dumps(doc, indent=1)):
+            return False
+        while self.adopted:  # the recovered work is safe in our own autosave now
+            discard(self.adopted.pop())
+        return True
 
     def clean_exit(self):
-        """Remove the autosave and the lock (nothing to recover)."""
+        """Remove this window's autosave and lock (nothing to recover), and only those."""
         self._timer.stop()
         for p in (self.path, self.lock):
-            if os.path.exists(p):
+            try:
                 os.unlink(p)
+            except OSError:
+                pass

@@ -4,7 +4,8 @@ The dialog asks for a motor task (:data:`solver.synthetic.tasks.TASKS`), the sof
 tissue artefact amplitude (``sta_scale``: 0 none, 1 the literature's amplitude, up to
 2), the marker noise, the seed and the knee model the truth obeys, then writes a
 complete study with :func:`solver.synthetic.demo.make_demo` into a temporary folder
-(one per trial, kept for the session and removed when the application exits) in a
+(one per trial, kept for the session and removed when the application exits; one
+left by a killed process is removed at the next start) in a
 worker of the state's runner, and loads its ``study.json``. A teacher can turn the
 artefact up and watch each model cope; with "solve the models after loading" the
 chosen models run as soon as the trial is open.
@@ -13,7 +14,10 @@ chosen models run as soon as the trial is open.
 from __future__ import annotations
 
 import atexit
+import os
+import re
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 
@@ -56,6 +60,12 @@ TRUTH_TEXT = {
 #: Slider steps per unit of sta_scale.
 STA_STEPS = 100
 
+#: Temporary folders are named ``<PREFIX><pid>_<random>`` in the system's temporary
+#: folder: the pid says which process owns one, so a later start can remove those of a
+#: process that was killed (:func:`clean_stale_session_dirs`).
+PREFIX = "kneemko_synthetic_"
+_NAME = re.compile(re.escape(PREFIX) + r"(\d+)_[A-Za-z0-9_]{8}$")
+
 _SESSION_DIRS: list[str] = []
 
 
@@ -69,9 +79,69 @@ atexit.register(_remove_session_dirs)
 
 def session_dir():
     """A new temporary folder for one synthetic study (removed when the process exits)."""
-    d = tempfile.mkdtemp(prefix="kneemko_synthetic_")
+    d = tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}_")
     _SESSION_DIRS.append(d)
     return d
+
+
+def is_session_path(path):
+    """Whether ``path`` lies in a KneeMKO temporary folder (this process's or another's)."""
+    if not path:
+        return False
+    tmp = os.path.realpath(tempfile.gettempdir())
+    rel = os.path.relpath(os.path.realpath(os.fspath(path)), tmp)
+    first = rel.split(os.sep, 1)[0]
+    return not rel.startswith("..") and first.startswith(PREFIX)
+
+
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # exists, but belongs to someone else
+    return True
+
+
+def clean_stale_session_dirs(keep=()):
+    """Remove the temporary folders of KneeMKO processes that were killed.
+
+    Only folders that are certainly KneeMKO's and abandoned are removed: in the system's
+    temporary folder, named by :func:`session_dir` (with the owner's pid), real folders
+    (not links) owned by this user, whose process is no longer alive, and holding none
+    of the paths in ``keep`` (e.g. the trial of an autosave still to be recovered).
+
+    Returns
+    -------
+    list of str
+        The folders removed.
+    """
+    tmp = tempfile.gettempdir()
+    keep = [os.path.realpath(os.fspath(k)) for k in keep if k]
+    removed = []
+    try:
+        names = os.listdir(tmp)
+    except OSError:
+        return removed
+    for name in names:
+        m = _NAME.match(name)
+        if m is None or int(m.group(1)) == os.getpid() or _pid_alive(int(m.group(1))):
+            continue
+        d = os.path.join(tmp, name)
+        try:
+            st = os.lstat(d)
+        except OSError:
+            continue
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
+            continue
+        real = os.path.realpath(d)
+        if any(k == real or k.startswith(real + os.sep) for k in keep):
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        if not os.path.exists(d):
+            removed.append(d)
+    return removed
 
 
 class SyntheticTrialDialog(QDialog):

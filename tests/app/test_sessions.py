@@ -58,7 +58,9 @@ def _python(code, *args):
 def test_killed_session_is_recovered_with_its_unsaved_edits(tmp_path):
     crashed = _python(CRASHING_SESSION, str(tmp_path))
     assert crashed.returncode != 0  # killed by SIGKILL
-    assert (tmp_path / "autosave.json").exists() and (tmp_path / "session.lock").exists()
+    names = sorted(os.listdir(tmp_path))  # the killed window's own autosave and lock
+    assert len(names) == 2 and names[0].startswith("autosave-") and names[1].startswith(
+        "session-")
     out = _python(RECOVERING_SESSION, str(tmp_path))
     assert out.returncode == 0, out.stderr
     settings = json.loads(out.stdout.strip().splitlines()[-1])
@@ -78,10 +80,10 @@ def test_clean_exit_leaves_nothing_to_recover(qtbot, tmp_path, demo_path):
     win.autosave.start()
     with qtbot.waitSignal(win.state.sig_study_loaded, timeout=60000):
         win.open_path(demo_path)
-    assert (tmp_path / "autosave.json").exists()
+    assert os.path.exists(win.autosave.path) and os.path.exists(win.autosave.lock)
     win.close()
-    assert not (tmp_path / "autosave.json").exists()
-    assert MainWindow(session_folder=str(tmp_path)).autosave.pending_recovery() is None
+    assert os.listdir(tmp_path) == []
+    assert MainWindow(session_folder=str(tmp_path)).autosave.pending_recoveries() == []
 
 
 def test_interrupted_save_leaves_the_previous_study_intact(tmp_path, demo_path, monkeypatch):
