@@ -139,6 +139,34 @@ def test_a_kneemko_folder_is_replaced_but_not_one_holding_a_users_file(demo_resu
     assert [p for p in os.listdir(tmp_path) if p.startswith(".")] == []
 
 
+def test_rerun_from_inside_the_results_folder_keeps_the_folder(demo_results, tmp_path,
+                                                               monkeypatch):
+    out = tmp_path / "res"
+    write_results(demo_results, out)
+    (out / "statistics.csv").write_text("stale")
+    inode = out.stat().st_ino
+    monkeypatch.chdir(out)  # a shell sitting in the folder: kneemko run ... --out .
+    assert results_mod.check_results_folder(".") == "refill"
+    assert write_results(demo_results, ".") == str(out)
+    assert os.stat(".").st_ino == inode and os.path.samefile(os.getcwd(), out)
+    assert (out / "statistics.csv").read_text() != "stale"
+    assert sorted(os.listdir(out)) == sorted(json.loads((out / MARKER).read_text())["files"]
+                                             + [MARKER])
+    # A failure while swapping the files puts the previous ones back.
+    before = _tree(out)
+    real_replace = os.replace
+
+    def fail_on_marker(src, dst):
+        if os.path.basename(os.path.dirname(src)).startswith(".kneemko-results-"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", fail_on_marker)
+    with pytest.raises(TrialError, match="No space left"):
+        write_results(demo_results, ".")
+    assert _tree(out) == before
+
+
 def test_results_of_an_older_kneemko_without_marker_are_refused_with_advice(demo_results,
                                                                             tmp_path):
     out = tmp_path / "res"

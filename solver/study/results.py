@@ -25,7 +25,9 @@ overwritten; :func:`check_results_folder` says in advance):
 - a path that does not exist: created (with its missing parent folders);
 - an existing empty folder (``mkdir out; kneemko run ... --out out``): filled in
   place, the folder itself (its permissions, a shell sitting in it) is kept;
-- a folder KneeMKO wrote (it holds the marker) and nothing else: replaced;
+- a folder KneeMKO wrote (it holds the marker) and nothing else: replaced (when it
+  is the current folder or a mount point, which must stay, its files are replaced:
+  old ones moved aside, new ones in, the marker listing both meanwhile);
 - anything else is refused with a :class:`~solver.trials.trial.TrialError`: a file,
   a folder without the marker (results of an older KneeMKO included: delete them
   yourself), a results folder holding files KneeMKO did not write;
@@ -59,6 +61,7 @@ import numpy as np
 
 from .. import __version__
 from ..files import (
+    atomic_write_text,
     is_temporary_name,
     make_temporary_folder,
     may_write,
@@ -201,8 +204,19 @@ def _plan(out_dir, field):
     if foreign:
         raise TrialError(path, field, f"this KneeMKO results folder also holds files KneeMKO "
                          f"did not write ({_names(foreign)}); move them out or {other}")
+    if _must_stay(real):
+        writable(real)
+        return "refill", real
     writable(os.path.dirname(real))
     return "replace", real
+
+
+def _must_stay(folder):
+    """Whether a folder may not be renamed away: the current folder, a mount point."""
+    try:
+        return os.path.ismount(folder) or os.path.samefile(folder, os.getcwd())
+    except OSError:
+        return False
 
 
 def check_results_folder(out_dir, field="results folder"):
@@ -218,8 +232,9 @@ def check_results_folder(out_dir, field="results folder"):
     Returns
     -------
     str
-        How it would be written: "create", "fill" (an empty folder) or "replace"
-        (a results folder KneeMKO wrote).
+        How it would be written: "create", "fill" (an empty folder), "replace"
+        (a results folder KneeMKO wrote) or "refill" (one that is the current folder
+        or a mount point: its files are replaced, the folder itself stays).
 
     Raises
     ------
@@ -271,7 +286,7 @@ def write_results(results, out_dir, field="results folder"):
         parent = os.path.dirname(real)
         if mode == "create":
             created = _makedirs(parent)
-        where = real if mode == "fill" else parent
+        where = real if mode in ("fill", "refill") else parent
         remove_stale_temporaries(where)
         tmp = make_temporary_folder(where, "kneemko-results")
         try:
@@ -281,6 +296,8 @@ def write_results(results, out_dir, field="results folder"):
                 os.rename(tmp, real)
             elif mode == "replace":
                 _replace(tmp, real)
+            elif mode == "refill":
+                _refill(tmp, real)
             else:
                 _fill(tmp, real)
         except BaseException:
@@ -318,6 +335,48 @@ def _replace(tmp, real):
         os.rename(old, real)
         raise
     shutil.rmtree(old, ignore_errors=True)
+
+
+def _refill(tmp, real):
+    """Replace the files of a results folder that must stay where it is.
+
+    The marker first lists old and new files (the folder stays recognisable as
+    KneeMKO's throughout), the old files are moved aside, the new ones in, then the
+    new marker replaces the old one; undone on failure.
+    """
+    marker_path = os.path.join(real, MARKER)
+    with open(marker_path, encoding="utf-8") as fh:
+        old_text = fh.read()
+    old_files = [n for n in json.loads(old_text)["files"]
+                 if n != MARKER and os.path.lexists(os.path.join(real, n))]
+    new_files = [n for n in os.listdir(tmp) if n != MARKER]
+    with open(os.path.join(tmp, MARKER), encoding="utf-8") as fh:
+        both = json.load(fh)
+    both["files"] = sorted(set(old_files) | set(new_files))
+    aside = make_temporary_folder(real, "kneemko-old")
+    moved_aside, moved_in = [], []
+    try:
+        atomic_write_text(marker_path, json.dumps(both, indent=1) + "\n")
+        for n in old_files:
+            os.rename(os.path.join(real, n), os.path.join(aside, n))
+            moved_aside.append(n)
+        for n in new_files:
+            os.rename(os.path.join(tmp, n), os.path.join(real, n))
+            moved_in.append(n)
+        os.replace(os.path.join(tmp, MARKER), marker_path)
+        os.rmdir(tmp)
+    except BaseException:
+        try:
+            for n in moved_in:
+                os.unlink(os.path.join(real, n))
+            for n in moved_aside:
+                os.rename(os.path.join(aside, n), os.path.join(real, n))
+            atomic_write_text(marker_path, old_text)
+            os.rmdir(aside)
+        except OSError:
+            pass  # the old files stay in the folder set aside rather than be lost
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def _fill(tmp, real):
