@@ -296,6 +296,15 @@ def test_report_runs_the_study_into_the_default_place_and_says_so(study, tmp_pat
     err = capsys.readouterr().err
     assert "thesis.html" in err and "-o" in err and "Traceback" not in err
     assert mine.read_text() == "<html>my thesis</html>"
+    # The same for PDF (KneeMKO is the creator of its reports).
+    pdf = tmp_path / "report.pdf"
+    assert main(["report", str(study), "-o", str(pdf)]) == 0
+    assert main(["report", str(study), "-o", str(pdf)]) == 0
+    mine = tmp_path / "thesis.pdf"
+    mine.write_bytes(b"%PDF-1.4 my thesis, which cites KneeMKO")
+    assert main(["report", str(study), "-o", str(mine)]) == 1
+    assert "thesis.pdf" in capsys.readouterr().err
+    assert mine.read_bytes() == b"%PDF-1.4 my thesis, which cites KneeMKO"
 
 
 # ---------------------------------------------------------------- 3. every command says where
