@@ -93,6 +93,8 @@ def _make_temporary_file(folder, suffix):
 
 
 def _process_gone(pid):
+    if os.name == "nt":
+        return False  # os.kill would terminate the process there: never clean
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
