@@ -462,6 +462,14 @@ def test_demo_does_not_overwrite_a_users_files(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "study.json" in err and str(d) in err and "Traceback" not in err
     assert _tree(d) == {"study.json": b"my study", "other.txt": b"other"}
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o555)  # refused by permission bits, for root too
+    try:
+        assert demo_main(ro / "demo") == 1
+        assert "not writable" in capsys.readouterr().err and os.listdir(ro) == []
+    finally:
+        os.chmod(ro, 0o755)
     # A folder the demo wrote is regenerated; files it did not write stay as they are.
     e = tmp_path / "e"
     make_demo(e, **SHORT)

@@ -18,7 +18,8 @@ file of a demo file's name, it goes on only if the marker says KneeMKO wrote tha
 file and the file is unchanged since (a demo file the user edited is theirs);
 otherwise it refuses, naming the files, and writes nothing. Other files in the
 folder are left alone. The files are made in a temporary folder inside the target
-and renamed into place, so an interrupted run leaves the previous demo (or none).
+and renamed into place (the marker accepting old and new versions meanwhile), so an
+interrupted run leaves whole files, old or new, that the next run may replace.
 """
 
 from __future__ import annotations
@@ -34,7 +35,13 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..files import atomic_write_text, make_temporary_folder, remove_stale_temporaries
+from ..files import (
+    atomic_write_text,
+    make_temporary_folder,
+    may_write,
+    nearest_existing_folder,
+    remove_stale_temporaries,
+)
 from ..resources import resource_path
 from .generator import MARKER_SETS, generate_trial
 
@@ -160,13 +167,20 @@ def check_demo_folder(out_dir):
     ------
     TrialError
         Naming the folder and the files (absent, or written by ``kneemko demo`` and
-        unchanged since, are the only files it replaces), or when it is not a folder.
+        unchanged since, are the only files it replaces), or when it is not a folder
+        or not writable.
     """
     from ..trials.trial import TrialError
 
     out = Path(os.path.abspath(os.fspath(out_dir)))
     if os.path.lexists(out) and not out.is_dir():
         raise TrialError(out, "--out", "is a file, not a folder; choose another folder")
+    where = nearest_existing_folder(out)
+    if not os.path.isdir(where):
+        raise TrialError(out, "--out", f"{where} is a file, not a folder; choose another "
+                         "folder")
+    if not may_write(where):
+        raise TrialError(out, "--out", f"{where} is not writable; choose another folder")
     if not out.is_dir():
         return
     before = _written_before(out)
