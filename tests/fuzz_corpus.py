@@ -114,6 +114,36 @@ def garbage(rng, n=None):
     return rng.integers(0, 256, n or int(rng.integers(1, 4096))).astype(np.uint8).tobytes()
 
 
+def degenerate(rng, pts):
+    """Markers (F, m, 3) that read fine but cannot make a model: coincident, frozen,
+    collinear, missing... Returns (points, note)."""
+    pts = np.array(pts, float)
+    op = _pick(rng, ["coincident", "zeros", "collinear", "marker missing", "one frame",
+                     "scaled 1e4", "scaled 1e-9", "frozen", "swapped", "jitter 1 m"])
+    j = int(rng.integers(pts.shape[1])) if pts.shape[1] else 0
+    if op == "coincident":
+        pts[:] = pts[:, :1]
+    elif op == "zeros":
+        pts[:] = 0.0
+    elif op == "collinear":
+        pts[..., 1:] = 0.0
+    elif op == "marker missing" and pts.shape[1]:
+        pts[:, j] = np.nan
+    elif op == "one frame":
+        pts[1:] = np.nan
+    elif op == "scaled 1e4":
+        pts *= 1e4
+    elif op == "scaled 1e-9":
+        pts *= 1e-9
+    elif op == "frozen":
+        pts[:] = pts[:1]
+    elif op == "swapped" and pts.shape[1] > 1:
+        pts[:, [0, j]] = pts[:, [j, 0]]
+    elif op == "jitter 1 m":
+        pts += rng.normal(0, 1.0 if np.nanmax(np.abs(pts)) < 10 else 1000.0, pts.shape)
+    return pts, op
+
+
 def _byte_mutation(rng, data):
     """Flips, truncation, a random block inserted, or pure garbage."""
     kind = int(rng.integers(4))
@@ -281,13 +311,15 @@ def _c3d_param_mutation(rng, data):
     return bytes(b), f"{key[0]}:{key[1]} bytes {j}.. = {fill!r}"
 
 
-def _c3d_written(rng, out):
+def _c3d_written(rng, out, static=False):
     """A C3D written by the project's own writer from bad-but-writable content."""
     from solver.trials.c3d import write_c3d
 
     trial = _demo_trial()
+    if static:
+        trial = trial.static
     pts, labels = trial.markers.copy(), list(trial.labels)
-    kind = int(rng.integers(6))
+    kind = int(rng.integers(8))
     rate, units, events, note = 60.0, "mm", None, ""
     if kind == 0:
         pts[rng.integers(len(pts), size=5), int(rng.integers(pts.shape[1]))] = \
@@ -307,9 +339,12 @@ def _c3d_written(rng, out):
         events = [(_pick(rng, ["Left Foot Strike", "", "General x"]),
                    _pick(rng, [float("nan"), -5.0, 1e9, 0.0])) for _ in range(3)]
         note = f"events {events}"
-    else:
+    elif kind == 5:
         units = _pick(rng, ["in", "dm", "m", "cm"])
         note = f"units {units}"
+    else:
+        pts, note = degenerate(rng, pts)
+        note = f"degenerate markers: {note}"
     try:
         write_c3d(out, labels, pts, rate, units=units, events=events)
     except Exception as exc:  # the writer refused: a byte mutation of the demo instead
@@ -336,7 +371,7 @@ def build_c3d(rng, src, out):
         mutated, note = _c3d_param_mutation(rng, data)
         out.write_bytes(mutated)
         return note
-    return _c3d_written(rng, out)
+    return _c3d_written(rng, out, static="static" in Path(src).name)
 
 
 # ============================================================================= ISB .mat
@@ -375,7 +410,34 @@ def _isb_semantic(rng, tree, mat=True):
     seg = _pick(rng, segs)
     snode = _get(tree, seg)
     trial = seg[:-1]
-    kind = int(rng.integers(13))
+    kind = int(rng.integers(15))
+    if kind in (13, 14):  # readable numbers that make no model
+        op = _pick(rng, ["coincident markers", "frozen poses", "thigh = shank",
+                         "one marker per segment", "markers at the origin"])
+        parent = _get(tree, trial)
+        segnodes = [parent[k] for k in parent if re.match(r"^[RL]_(thigh|shank)$", k)
+                    and isinstance(parent[k], dict)]
+        for sn in segnodes:
+            mrk = sn.get("mrk") if isinstance(sn.get("mrk"), dict) else {}
+            names = list(mrk)
+            if op == "coincident markers" and names:
+                for m in names:
+                    mrk[m] = copy.deepcopy(mrk[names[0]])
+            elif op == "markers at the origin":
+                for m in names:
+                    mrk[m] = np.zeros_like(np.asarray(mrk[m], float))
+            elif op == "one marker per segment":
+                for m in names[1:]:
+                    del mrk[m]
+            elif op == "frozen poses":
+                for f in ("gRa", "gta"):
+                    a = np.asarray(sn.get(f), float)
+                    if a.ndim == 2:
+                        sn[f] = np.repeat(a[:1], len(a), axis=0)
+        if op == "thigh = shank" and len(segnodes) == 2:
+            for f in ("gRa", "gta"):
+                segnodes[1][f] = copy.deepcopy(segnodes[0].get(f))
+        return tree, op
     if kind == 0:
         p = _pick(rng, [p for p in _paths(tree) if p])
         _delete(tree, p)
@@ -488,8 +550,9 @@ def _mat_elements(data):
     return out
 
 
-def _mat_matrix(name, rows, cols, data_nbytes=None, data=b""):
-    """A miMATRIX element of doubles, its header as declared (sizes may lie)."""
+def _mat_matrix(name, rows, cols, data_nbytes=None, data=b"", whole=False):
+    """A miMATRIX element of doubles, its header as declared (sizes may lie);
+    ``whole``: the matrix tag counts the declared data (it follows elsewhere)."""
     def el(t, payload, declared=None):
         n = len(payload) if declared is None else declared
         return struct.pack("<II", t, n) + payload + b"\0" * ((-len(payload)) % 8)
@@ -497,7 +560,8 @@ def _mat_matrix(name, rows, cols, data_nbytes=None, data=b""):
     nm = name.encode()
     body = (el(6, struct.pack("<II", 6, 0)) + el(5, struct.pack("<ii", rows, cols)) + el(1, nm)
             + struct.pack("<II", 9, len(data) if data_nbytes is None else data_nbytes) + data)
-    return struct.pack("<II", 14, len(body)) + body
+    extra = (data_nbytes or 0) - len(data) if whole else 0
+    return struct.pack("<II", 14, len(body) + extra) + body
 
 
 @functools.lru_cache(maxsize=4)
@@ -507,7 +571,7 @@ def _zeros_bomb(n_bytes):
     chunk = 1 << 24
     n_bytes -= n_bytes % chunk
     n = n_bytes // 8
-    head = _mat_matrix("bomb", 1, n, data_nbytes=n_bytes)
+    head = _mat_matrix("bomb", 1, n, data_nbytes=n_bytes, whole=True)
     c = zlib.compressobj(9)
     start = c.compress(head) + c.flush(zlib.Z_FULL_FLUSH)
     block = c.compress(bytes(chunk)) + c.flush(zlib.Z_FULL_FLUSH)
@@ -703,7 +767,7 @@ def build_trc(rng, src, out):
     head, rows = _trc_parts(src)
     head = list(head)
     rows = [list(r) for r in rows[:int(rng.integers(5, 40))]]
-    kind = int(rng.integers(14))
+    kind = int(rng.integers(16))
     keys, vals = head[1].split("\t"), head[2].split("\t")
     note = ""
     if kind == 0:
@@ -784,6 +848,14 @@ def build_trc(rng, src, out):
     elif kind == 12:
         del head[4 if rng.integers(2) else 0]
         note = "a header line removed"
+    elif kind in (14, 15):  # readable numbers that make no model
+        n = (len(rows[0]) - 2) // 3
+        a = np.array([[float(c) if c.strip() else np.nan for c in r[2:2 + 3 * n]]
+                      + [np.nan] * (3 * n - len(r[2:2 + 3 * n])) for r in rows])
+        pts, note = degenerate(rng, a.reshape(len(rows), n, 3))
+        rows = [r[:2] + ["" if not np.isfinite(v) else repr(float(v)) for v in p.ravel()]
+                for r, p in zip(rows, pts)]
+        note = f"degenerate markers: {note}"
     else:
         data, note = _byte_mutation(rng, _bytes(src)[:20000])
         out.write_bytes(data)
@@ -826,7 +898,7 @@ def _quaternion_table(header, rows, rng):
 def build_poses_csv(rng, src, out):
     comments, header, rows = _csv_parts(src)
     header, rows = list(header), [list(r) for r in rows[:int(rng.integers(4, 60))]]
-    kind = int(rng.integers(14))
+    kind = int(rng.integers(16))
     eol, note = "\n", ""
     if kind == 0:
         j = int(rng.integers(len(header)))
@@ -897,6 +969,25 @@ def build_poses_csv(rng, src, out):
         header = header + ["origin_x_m", "origin_y_m", "origin_z_m"]
         rows = [r + ["1e9", "x", ""] for r in rows]
         note = "origin columns in both mm and m"
+    elif kind in (14, 15):  # readable poses that make no model
+        op = _pick(rng, ["identity at the origin", "thigh = shank", "frozen", "nan origins",
+                         "origins 1e6 mm"])
+        first = {}
+        for r in rows:
+            if op == "identity at the origin":
+                r[2:14] = ["1", "0", "0", "0", "1", "0", "0", "0", "1", "0", "0", "0"]
+            elif op == "thigh = shank":
+                if r[1] == "thigh":
+                    first["thigh"] = r[2:]
+                elif "thigh" in first:
+                    r[2:] = first["thigh"]
+            elif op == "frozen":
+                r[2:] = first.setdefault(r[1], r[2:])
+            elif op == "nan origins":
+                r[11:14] = ["nan"] * 3
+            else:
+                r[11:14] = ["1e6"] * 3
+        note = f"degenerate poses: {op}"
     else:
         data, note = _byte_mutation(rng, _bytes(src)[:8000])
         out.write_bytes(data)
@@ -1167,6 +1258,16 @@ def run_entry(case, shared, stage):
             stage[0] = "run.run_study"
             run_study(study, prepared=p)
         return None
+    if fmt == "marker_set" and case.k % 3 == 0:  # a third through a study run
+        from solver.study.run import prepare, run_study
+
+        stage[0] = "pipeline: study"
+        study = _marker_set_study(case, shared)
+        stage[0] = "pipeline: run.prepare"
+        p = prepare(study)
+        stage[0] = "pipeline: run.run_study"
+        run_study(study, prepared=p)
+        return None
     if fmt == "marker_set":
         from solver.trials.marker_sets import MarkerSet, assign_segments, build_model_from_static
         from solver.trials.validate import validate_for_mko
@@ -1194,7 +1295,61 @@ def run_entry(case, shared, stage):
     trial = load_trial(path)
     stage[0] = "describe (kneemko inspect)"
     format_description(json.loads(json.dumps(describe(trial))))
+    if case.k % 3 == 0:  # a third of the trial files go on through a study run
+        from solver.study.run import prepare, run_study
+
+        stage[0] = "pipeline: study"
+        study = _pipeline_study(case, shared)
+        if study is not None:
+            stage[0] = "pipeline: run.prepare"
+            p = prepare(study)
+            stage[0] = "pipeline: run.run_study"
+            run_study(study, prepared=p)
     return None
+
+
+def _marker_set_study(case, shared):
+    """A study naming the mutated marker set, around the trial it is meant for."""
+    from solver.study.study_file import Study
+
+    path = os.path.abspath(case.path)
+    sh = Path(shared) if shared else None
+    name = Path(case.source).stem
+    kw = dict(marker_set=path, models=list(CHEAP_MODELS))
+    if sh is not None and name == "isb_sta":
+        return Study.for_trial(str(sh / "isb_sta/dataSample_NTU_stepUp.mat"), **kw)
+    if sh is not None and name == "opensim_gait2392":
+        return Study.for_trial(str(sh / "trc/subject01_walk1.trc"),
+                               static=str(sh / "trc/subject01_static.trc"), **kw)
+    if sh is not None and name == "clusters_hybrid_static":
+        c = sh / "c3d/c3d_org"
+        return Study.for_trial(str(c / "Walking_Hybrid_1_1.c3d"),
+                               static=str(c / "Standing_Hybrid_1.c3d"), **kw)
+    d = dict(_json_of(DEMO / "study.json"), **kw)
+    return Study.from_dict(d, folder=str(DEMO), path=str(DEMO / "study.json"))
+
+
+def _pipeline_study(case, shared):
+    """The study ``kneemko run`` would make of the mutated file (three cheap models):
+    the demo study with the file in its place, ISB files on their own, a TRC with the
+    other OpenSim trial as static or dynamic."""
+    from solver.study.study_file import Study
+
+    path = os.path.abspath(case.path)
+    if case.fmt in ("isb_mat", "isb_xml"):
+        return Study.for_trial(path, models=list(CHEAP_MODELS))
+    if case.fmt == "trc":
+        trc = Path(shared or SHARED) / "trc"
+        if "static" in case.source:
+            return Study.for_trial(str(trc / "subject01_walk1.trc"), static=path,
+                                   models=list(CHEAP_MODELS))
+        return Study.for_trial(path, static=str(trc / "subject01_static.trc"),
+                               models=list(CHEAP_MODELS))
+    key = {("c3d", True): "static", ("c3d", False): "trial",
+           ("poses_csv", True): "static_reference",
+           ("poses_csv", False): "reference"}[(case.fmt, "static" in case.source)]
+    d = dict(_json_of(DEMO / "study.json"), models=list(CHEAP_MODELS), **{key: path})
+    return Study.from_dict(d, folder=str(DEMO), path=str(DEMO / "study.json"))
 
 
 def _where(tb, n=2):
