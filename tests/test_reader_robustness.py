@@ -367,12 +367,11 @@ def test_swapped_thigh_and_shank_markers_are_refused(shared_data):
 
 def test_swapped_markers_detected_from_knee_and_ankle_landmarks():
     frames = 30
-    z = np.linspace(0.0, 0.9, 10)  # ankle at 0, knee at 0.45 m, hip at 0.9 m up the leg
+    # Ankle at 0, knee at 0.45 m up the leg; thigh markers above, shank markers between.
     base = {"LM": [0.03, 0, 0.0], "MM": [-0.03, 0, 0.0], "LE": [0.05, 0, 0.45],
             "ME": [-0.05, 0, 0.45], "T1": [0.06, 0, 0.6], "T2": [0.07, 0.02, 0.7],
             "T3": [0.06, -0.02, 0.8], "S1": [0.05, 0, 0.1], "S2": [0.05, 0.02, 0.2],
             "S3": [0.05, -0.02, 0.3]}
-    assert z.size
     labels = tuple(base)
     wobble = np.linspace(0, 0.01, frames)[:, None, None]
     markers = np.array([base[lab] for lab in labels])[None] + wobble
@@ -384,3 +383,22 @@ def test_swapped_markers_detected_from_knee_and_ankle_landmarks():
     swapped = {lab: "shank" if s == "thigh" else "thigh" for lab, s in seg.items()}
     with pytest.raises(TrialError, match="look swapped"):
         validate_for_mko(replace(trial, segment_of=swapped), landmark_of=roles)
+
+
+def test_swapped_demo_marker_set_is_refused_with_reference_and_with_landmarks():
+    from solver.resources import resource_path
+    from solver.trials.marker_sets import MarkerSet
+
+    demo = resource_path("demo")
+    ms = MarkerSet.load(demo / "markerset.json")
+    dynamic = replace(load_trial(demo / "dynamic.c3d", marker_set=ms),
+                      reference=read_poses_csv(demo / "reference_poses.csv"))
+    static = load_trial(demo / "static.c3d", marker_set=ms)
+    roles = ms.resolve(static.labels, static.side)[1]
+    assert not any("wrong segment" in w for w in validate_for_mko(dynamic))
+    assert not any("wrong segment" in w for w in validate_for_mko(static, landmark_of=roles))
+    for trial, kw in ((dynamic, {}), (static, {"landmark_of": roles})):
+        swapped = {lab: "shank" if s == "thigh" else "thigh"
+                   for lab, s in trial.segment_of.items()}
+        with pytest.raises(TrialError, match="look swapped"):
+            validate_for_mko(replace(trial, segment_of=swapped), **kw)

@@ -14,6 +14,9 @@ SWAP_RATIO = 2.0
 #: ... provided it moves at least this much (m RMS) in the frame of the wrong bone
 #: (a knee that hardly moves cannot tell thigh from shank).
 SWAP_MIN_SPREAD_M = 0.01
+#: With landmarks: fraction of the shank length about the knee where a marker's side
+#: is not judged (the epicondyles and markers next to the joint line).
+_KNEE_ZONE = 0.15
 
 
 def validate_for_mko(trial: Trial, min_markers=3, landmark_of=None):
@@ -103,9 +106,9 @@ def segment_swap_check(trial: Trial, landmark_of=None):
     (soft tissue artefact, centimetres) and a lot in the other bone's frame when the
     knee bends, so a thigh marker that is steadier in the tibia's frame than in the
     femur's (by :data:`SWAP_RATIO`) is on the shank. With knee and ankle landmarks
-    (``landmark_of``): shank markers project between ankle and knee on the leg axis,
-    thigh markers above the knee. Every marker of both segments on the wrong side is
-    certain (thigh and shank lists swapped): a :class:`TrialError`; some: a warning.
+    (``landmark_of``): shank markers project below the knee on the ankle-knee axis,
+    thigh markers above it. Both segments wrong as a whole (thigh and shank lists
+    swapped) is certain: a :class:`TrialError`; single markers: a warning.
 
     Returns
     -------
@@ -123,22 +126,25 @@ def segment_swap_check(trial: Trial, landmark_of=None):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN frames (gaps)
             spread = _spread_in_frames(trial, labels, ref)
-        s = np.stack([spread[seg] for seg in SEGMENTS], axis=1)  # (k, 2)
-        mine, other = s[np.arange(len(labels)), own], s[np.arange(len(labels)), 1 - own]
-        judged = np.isfinite(mine) & np.isfinite(other) & (mine >= SWAP_MIN_SPREAD_M)
-        wrong = judged & (mine > SWAP_RATIO * other)
-        # A segment as a whole: its markers' typical motion in either frame (markers
-        # near the joint move little in both, so single markers cannot decide).
-        group = []
-        for k in range(2):
-            a, b = np.nanmedian(mine[own == k]), np.nanmedian(other[own == k])
-            group.append(bool(a >= SWAP_MIN_SPREAD_M and a > SWAP_RATIO * b))
+            s = np.stack([spread[seg] for seg in SEGMENTS], axis=1)  # (k, 2)
+            mine, other = s[np.arange(len(labels)), own], s[np.arange(len(labels)), 1 - own]
+            judged = np.isfinite(mine) & np.isfinite(other) & (mine >= SWAP_MIN_SPREAD_M)
+            wrong = judged & (mine > SWAP_RATIO * other)
+            # A segment as a whole: its markers' typical motion in either frame (markers
+            # near the joint move little in both, so single markers cannot decide).
+            group = []
+            for k in range(2):
+                a, b = np.nanmedian(mine[own == k]), np.nanmedian(other[own == k])
+                group.append(bool(a >= SWAP_MIN_SPREAD_M and a > SWAP_RATIO * b))
         how = ("they move less in the other bone's frame of the reference poses than in "
                "their own")
     elif landmark_of:
-        wrong = _wrong_side_of_knee(trial, labels, own, landmark_of)
-        if wrong is not None:
-            group = [bool(wrong[own == k].all()) for k in range(2)]
+        found = _wrong_side_of_knee(trial, labels, own, landmark_of)
+        if found is not None:
+            wrong, decided = found
+            # Markers at the knee (the epicondyles themselves) decide nothing.
+            group = [bool(decided[own == k].sum() >= 2 and wrong[decided & (own == k)].all())
+                     for k in range(2)]
         how = "on the leg axis they lie on the other side of the knee landmarks"
     if wrong is None or not (wrong.any() or any(group)):
         return []
@@ -152,7 +158,12 @@ def segment_swap_check(trial: Trial, landmark_of=None):
 
 
 def _wrong_side_of_knee(trial, labels, own, landmark_of):
-    """Markers whose projection on the ankle->knee axis is on the other segment's side."""
+    """Markers whose projection on the ankle->knee axis is on the other segment's side.
+
+    Returns
+    -------
+    (wrong, decided) : bool arrays (k,), or None without the four landmarks
+    """
     pairs = (("lateral_epicondyle", "medial_epicondyle"), ("lateral_malleolus",
                                                             "medial_malleolus"))
     if not all(r in landmark_of and landmark_of[r] in trial.labels for p in pairs for r in p):
@@ -168,4 +179,6 @@ def _wrong_side_of_knee(trial, labels, own, landmark_of):
         t = np.nanmedian(np.einsum("fkj,fj->fk", m - ankle[:, None], axis)
                          / (length ** 2)[:, None], axis=0)
     thigh = own == SEGMENTS.index("thigh")
-    return np.isfinite(t) & np.where(thigh, t < 0.9, (t > 1.1) | (t < -0.1))
+    decided = np.isfinite(t) & (np.abs(t - 1.0) > _KNEE_ZONE)
+    return decided & np.where(thigh, t < 1.0, t > 1.0), decided
+
