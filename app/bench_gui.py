@@ -56,12 +56,15 @@ def _bench(session_folder):
     app.processEvents()
     t_loaded = time.perf_counter() - T0
     pending = set(s.models())
+
+    def all_solved(code):
+        # Counted in the condition: several results can arrive in one loop iteration,
+        # and waiting for them one by one lost all but the first (a 120 s time-out).
+        pending.discard(code)
+        return not pending
+
     s.run_models()
-    while pending:
-        args = wait(s.sig_result)
-        if args is None:
-            break
-        pending.discard(args[0])
+    wait(s.sig_result, timeout=300.0, condition=all_solved)
     app.processEvents()
     times = []
     for w in (2e-8, 5e-9, 1e-8, 3e-8, 1e-8):

@@ -503,7 +503,8 @@ class MainWindow(QMainWindow):
         self._on_time(0)
         name = s.settings.get("name") or s.prepared.trial.provenance.file
         self.setWindowTitle(f"KneeMKO – {name}")
-        self.message.setText(f"Loaded {name}: {n} frames. Press Run to solve the models.")
+        off = "" if self.autosave.enabled else " Autosave is off (the disk cannot be written)."
+        self.message.setText(f"Loaded {name}: {n} frames. Press Run to solve the models.{off}")
 
     def _on_time(self, index):
         if self.state.prepared is None:

@@ -46,16 +46,20 @@ def test_report_command_exits_cleanly(tmp_path, ext):
     assert out.stat().st_size > 10000 and "report written" in proc.stdout
 
 
-def test_report_leaves_no_plot_widget_alive(results_folder, tmp_path):
+def test_report_leaves_no_plot_widget_alive(qapp, results_folder, tmp_path):
+    import pyqtgraph as pg
+    import shiboken6
     from PySide6.QtWidgets import QApplication
 
     from app.report import write_report
 
-    write_report(results_folder, str(tmp_path / "r.html"))
-    import pyqtgraph as pg
+    def plots():  # other tests' windows may still be alive: compare before and after
+        return {shiboken6.getCppPointer(w)[0] for w in QApplication.allWidgets()
+                if isinstance(w, pg.GraphicsView)}
 
-    alive = [w for w in QApplication.allWidgets() if isinstance(w, pg.GraphicsView)]
-    assert alive == []
+    before = plots()
+    write_report(results_folder, str(tmp_path / "r.html"))
+    assert plots() - before == set()
 
 
 @pytest.mark.parametrize("keep", [0, 3000, -30])

@@ -188,6 +188,7 @@ BENCH_LIKE = textwrap.dedent("""
 
 def test_the_gui_benchmark_never_touches_the_users_autosaves(tmp_path, demo_settings):
     crashed = _fake_crashed_session(tmp_path, demo_settings, _dead_pid())
+    (tmp_path / "autosave.json").write_text("{}")  # the name every window used before
     before = {n: open(tmp_path / n, "rb").read() for n in os.listdir(tmp_path)}
     proc = subprocess.run([sys.executable, "-c", BENCH_LIKE, str(tmp_path)], cwd=ROOT,
                           capture_output=True, text=True, timeout=180)
