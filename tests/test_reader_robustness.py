@@ -19,6 +19,7 @@ import scipy.io
 
 from solver.trials import isb_sta
 from solver.trials.c3d import read_c3d, write_c3d
+from solver.trials.conditioning import crop_events, crop_frames, fill_gaps, lowpass
 from solver.trials.isb_sta import load_isb_sta
 from solver.trials.load import load_trial
 from solver.trials.poses_csv import read_poses_csv
@@ -402,3 +403,54 @@ def test_swapped_demo_marker_set_is_refused_with_reference_and_with_landmarks():
                    for lab, s in trial.segment_of.items()}
         with pytest.raises(TrialError, match="look swapped"):
             validate_for_mko(replace(trial, segment_of=swapped), **kw)
+
+
+# ------------------------------------------------------------ settings and helpers
+def _small_trial():
+    t = np.arange(40) / 100.0
+    m = np.stack([np.column_stack([t, t, t])] * 3, axis=1)
+    return Trial(m, ("a", "b", "c"), t, events=[("FS", 0.05), ("FO", 0.3)])
+
+
+@pytest.mark.parametrize("call, field", [
+    (lambda t: crop_frames(t, "3", 10), "frame range"),
+    (lambda t: crop_frames(t, 2.5, 10), "frame range"),
+    (lambda t: crop_events(t, "FS", "FO", occurrence=-1), "events"),
+    (lambda t: fill_gaps(t, max_gap=float("nan")), "max_gap"),
+    (lambda t: lowpass(t, cutoff_hz="6"), "cut-off"),
+    (lambda t: lowpass(t, cutoff_hz=6.0, order=0), "filter order"),
+    (lambda t: lowpass(t, cutoff_hz=6.0, order=400), "filter order"),
+])
+def test_conditioning_settings_of_the_wrong_kind_are_refused(call, field):
+    with pytest.raises(TrialError) as err:
+        call(_small_trial())
+    assert err.value.field == field
+
+
+def test_a_marker_set_path_that_is_a_fifo_does_not_block(tmp_path):
+    trc = _trc(tmp_path / "ok.trc", ["A", "B"], _trc_rows())
+    fifo = tmp_path / "markerset.json"
+    os.mkfifo(fifo)
+    with deadline(20), pytest.raises(TrialError, match="named pipe"):
+        load_trial(trc, marker_set=str(fifo))
+
+
+def test_trc_in_latin1_with_a_bom_less_windows_label_reads(tmp_path):
+    path = _trc(tmp_path / "latin.trc", ["Genou", "Cuisse"], _trc_rows())
+    path.write_bytes(path.read_bytes().replace(b"Genou", "Genoué".encode("latin-1")))
+    assert read_trc(path).labels == ("Genoué", "Cuisse")
+
+
+def test_a_missing_landmark_gets_its_own_message():
+    # The message used to crash while being formatted (a list joined as a string).
+    from solver.resources import resource_path
+    from solver.trials.marker_sets import MarkerSet, segments_from_landmarks
+
+    demo = resource_path("demo")
+    ms = MarkerSet.load(demo / "markerset.json")
+    static = load_trial(demo / "static.c3d", marker_set=ms)
+    keep = [j for j, lab in enumerate(static.labels) if lab != "LE"]
+    without = replace(static, markers=static.markers[:, keep],
+                      labels=tuple(static.labels[j] for j in keep))
+    with pytest.raises(TrialError, match="needs the landmarks lateral_epicondyle"):
+        segments_from_landmarks(without, ms)

@@ -432,7 +432,7 @@ def run_batch(jobs, out_dir, limits, start_limit=30.0, mem_limit=None):
     start_limit : float
         Seconds allowed for the child to start.
     mem_limit : int, optional
-        Address-space limit of the child (bytes); default 2 GiB + 64 x the largest file.
+        Address-space limit of the child (bytes); default 2 GiB + 20 x the largest file.
 
     Returns
     -------
@@ -448,7 +448,8 @@ def run_batch(jobs, out_dir, limits, start_limit=30.0, mem_limit=None):
     import threading
 
     jobs = [[int(j[0]), str(j[1])] + list(j[2:]) for j in jobs]
-    limit = mem_limit or 2 * 1024**3 + 64 * max(os.path.getsize(j[1]) for j in jobs)
+    # ezc3d holds about 13 bytes per byte of float C3D (25 MB file: 325 MB).
+    limit = mem_limit or 2 * 1024**3 + 20 * max(os.path.getsize(j[1]) for j in jobs)
     cmd = [sys.executable, WORKER_SCRIPT, out_dir, "--mem-limit", str(limit)]
     flags = {"creationflags": subprocess.CREATE_NO_WINDOW} if os.name == "nt" else {}
     results, remaining, ready, failure = {}, [j[0] for j in jobs], False, None

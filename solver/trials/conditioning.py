@@ -6,6 +6,7 @@ None of these functions modifies its input: each returns a new Trial.
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import replace
 
 import numpy as np
@@ -21,10 +22,24 @@ def _provenance_with(trial, step):
                          "conditioning": list(p.conditioning) + [step]})
 
 
+def _whole(trial, field_, value, low=0):
+    """An integer >= ``low`` from a setting (a study file may hold anything)."""
+    try:
+        ok = (isinstance(value, numbers.Real) and not isinstance(value, bool)
+              and float(value) == int(value) and int(value) >= low)
+    except (ValueError, OverflowError):  # NaN, infinity
+        ok = False
+    if not ok:
+        raise TrialError(trial.provenance.file, field_,
+                         f"expected a whole number >= {low}, got {value!r}")
+    return int(value)
+
+
 def crop_frames(trial: Trial, first, last):
     """Keep marker frames ``first..last`` (0-based, inclusive); the reference, if any, is
     cropped to the same time window."""
     n = trial.n_frames
+    first, last = (_whole(trial, "frame range", v) for v in (first, last))
     if not (0 <= first <= last < n):
         raise TrialError(trial.provenance.file, "frame range",
                          f"expected 0 <= first <= last < {n}, got {first}..{last}")
@@ -56,6 +71,7 @@ def crop_events(trial: Trial, start_event, end_event, occurrence=0):
                              f"has events: {', '.join(have)}")
         return times[occurrence]
 
+    occurrence = _whole(trial, "events", occurrence)
     ta = find(start_event, occurrence=occurrence)
     tb = find(end_event, after=ta)  # strictly after: the same label twice = the next one
     # Event times are often float32 (2.8 s reads 2.79999995 s): half a sample of slack.
@@ -71,8 +87,7 @@ def fill_gaps(trial: Trial, max_gap):
     """Fill gaps of at most ``max_gap`` samples by cubic spline through each marker's
     valid samples; longer gaps stay NaN. The number of filled samples per marker is
     recorded in the provenance."""
-    if max_gap < 1:
-        raise TrialError(trial.provenance.file, "max_gap", "expected a gap length >= 1 sample")
+    max_gap = _whole(trial, "max_gap", max_gap, low=1)
     m = trial.markers.copy()
     filled = {}
     frames = np.arange(trial.n_frames)
@@ -105,6 +120,13 @@ def lowpass(trial: Trial, cutoff_hz, order=4):
     effective order doubles). Each gap-free stretch is filtered on its own; stretches
     too short for the filter are left as they are."""
     rate = trial.rate
+    order = _whole(trial, "filter order", order, low=1)
+    if order > 10:  # beyond this the Butterworth sections lose precision
+        raise TrialError(trial.provenance.file, "filter order",
+                         f"expected an order from 1 to 10, got {order}")
+    if not isinstance(cutoff_hz, numbers.Real) or isinstance(cutoff_hz, bool):
+        raise TrialError(trial.provenance.file, "cut-off",
+                         f"expected a number of Hz, got {cutoff_hz!r}")
     if not np.isfinite(rate) or not (0 < cutoff_hz < rate / 2):
         raise TrialError(trial.provenance.file, "cut-off",
                          f"expected 0 < cut-off < {rate / 2:.4g} Hz (half the {rate:.4g} Hz "

@@ -71,9 +71,13 @@ def load_trial(path, marker_set=None, side=None):
         trial = replace(trial, side=side)
     if trial.segment_of:
         return trial
-    if isinstance(marker_set, str):
-        marker_set = (MarkerSet.load(marker_set) if os.path.exists(marker_set)
-                      else MarkerSet.preset(marker_set))
+    if isinstance(marker_set, (str, os.PathLike)):
+        if os.path.exists(marker_set):
+            # A FIFO or a device given as the marker set would block or never end.
+            check_input_file(marker_set, "text", "a marker-set .json file")
+            marker_set = MarkerSet.load(marker_set)
+        else:
+            marker_set = MarkerSet.preset(os.fspath(marker_set))
     if marker_set is None:
         for s in ([side] if side else ["right", "left"]):
             marker_set = find_preset(trial.labels, s)

@@ -31,15 +31,22 @@ def read_trc(path) -> Trial:
     path = os.fspath(path)
     check_input_file(path, "text", "an OpenSim .trc text file")
     try:
-        # utf-8-sig: a byte-order mark (Excel, Windows editors) is not part of line 1.
-        with open(path, encoding="utf-8-sig", errors="strict") as fh:
-            lines = fh.read().splitlines()
+        with open(path, "rb") as fh:
+            raw = fh.read()
     except FileNotFoundError:
         raise TrialError(path, "", "file not found") from None
-    except UnicodeDecodeError:
-        raise TrialError(path, "", "not a TRC text file") from None
     except OSError as exc:
         raise TrialError(path, "", f"cannot be read ({exc.strerror or exc})") from None
+    if b"\0" in raw[:65536]:
+        raise TrialError(path, "", "not a TRC text file (binary content)")
+    try:
+        # utf-8-sig: a byte-order mark (Excel, Windows editors) is not part of line 1.
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")  # older Windows tools write labels in Latin-1
+    del raw
+    lines = text.splitlines()
+    del text
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise TrialError(path, "header", "not a TRC file (expected 'PathFileType' on line 1)")
     keys = lines[1].split("\t")

@@ -19,10 +19,11 @@ import numpy as np
 
 SEGMENTS = ("thigh", "shank")
 
-#: Largest trial file read (bytes), per kind. An hour of 60 markers at 200 Hz is about
-#: 700 MB of float C3D, and an hour of poses at 100 Hz about 150 MB of CSV; anything
-#: larger is refused before it is read (text readers hold about 8 bytes per value).
-MAX_FILE_BYTES = {"C3D": 2 * 1024**3, "text": 256 * 1024**2, "MATLAB": 256 * 1024**2,
+#: Largest trial file read (bytes), per kind; anything larger is refused before it is
+#: read. 512 MB of float C3D is 45 minutes of 60 markers at 200 Hz (ezc3d then needs
+#: about 7 GB in its child process); 256 MB of CSV is hours of poses at 100 Hz (text
+#: readers hold about 8 bytes per value).
+MAX_FILE_BYTES = {"C3D": 512 * 1024**2, "text": 256 * 1024**2, "MATLAB": 256 * 1024**2,
                   "XML": 256 * 1024**2}
 #: Coordinates beyond this (m) from the lab origin are not physical for a knee
 #: trial (the largest gait labs are tens of metres across).
