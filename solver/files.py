@@ -271,23 +271,40 @@ def atomic_write_text(path, text):
     return atomic_write(path, write)
 
 
+#: Largest JSON document read (studies, marker sets, sessions are a few kB).
+MAX_JSON_BYTES = 64 * 1024 * 1024
+
+
 def read_json(path, what):
-    """Parse a JSON file; a missing or unreadable file is a TrialError naming it.
+    """Parse a JSON file; a missing, unreadable or unusable file is a TrialError naming it.
+
+    Only regular files up to :data:`MAX_JSON_BYTES` are read (a link to ``/dev/zero``
+    or a pipe must not read forever or exhaust memory).
 
     Parameters
     ----------
     what : str
         What the file should be ("study file", "marker-set file"), for the message.
     """
+    import stat
+
     from .trials.trial import TrialError
 
     path = os.fspath(path)
     try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise TrialError(path, "", f"not a {what} (not a regular file)")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_JSON_BYTES + 1)
+        if len(data) > MAX_JSON_BYTES:
+            raise TrialError(path, "", f"not a {what} (larger than "
+                             f"{MAX_JSON_BYTES // 2**20} MB)")
+        return json.loads(data.decode("utf-8-sig"))  # Windows editors write a BOM
     except FileNotFoundError:
         raise TrialError(path, "", f"{what} not found") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise TrialError(path, "", f"not a JSON {what} ({err})") from None
+    except RecursionError:
+        raise TrialError(path, "", f"not a {what} (JSON nested too deeply)") from None
     except OSError as err:
         raise TrialError(path, "", f"{what} cannot be read ({err.strerror or err})") from None

@@ -551,3 +551,25 @@ def test_atomic_write_temporaries_are_named_with_pid_and_permissions_of_open(tmp
         os.umask(old)
     assert seen[0].startswith(files.temporary_prefix("tmp-kneemko"))
     assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
+
+
+# ---------------------------------------------------------------- reading JSON documents
+def test_read_json_refuses_devices_pipes_and_deep_nesting_with_one_message(tmp_path):
+    """Before: a marker set linked to /dev/zero read until memory ran out (MemoryError),
+    a pipe blocked forever, deep nesting raised RecursionError."""
+    zero = tmp_path / "zero.json"
+    zero.symlink_to("/dev/zero")
+    with pytest.raises(TrialError, match="zero.json.*not a regular file"):
+        files.read_json(zero, "marker-set file")
+    if hasattr(os, "mkfifo"):
+        pipe = tmp_path / "pipe.json"
+        os.mkfifo(pipe)
+        with pytest.raises(TrialError, match="not a regular file"):
+            files.read_json(pipe, "study file")
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000)
+    with pytest.raises(TrialError, match="nested too deeply"):
+        files.read_json(deep, "study file")
+    bom = tmp_path / "bom.json"
+    bom.write_text('{"a": 1}', encoding="utf-8-sig")  # as Windows Notepad saves it
+    assert files.read_json(bom, "study file") == {"a": 1}
