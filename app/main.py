@@ -28,7 +28,9 @@ def _parser():
     p.add_argument("--run", action="store_true", help="with --screenshot: run all models first")
     p.add_argument("--timeout", type=float, default=300.0, help="with --screenshot: seconds")
     p.add_argument("--recover", choices=("ask", "yes", "no"), default="ask",
-                   help="after a crash: recover the unsaved study (default: ask)")
+                   help="after a crash: recover unsaved work (ask: choose, from a list when "
+                        "several windows crashed; yes: the newest; no: none, all kept for "
+                        "later; default: ask)")
     return p
 
 

@@ -77,6 +77,10 @@ _AUTOSAVE = re.compile(r"autosave-(\d+)-(\d+)\.json$")
 #: The single autosave of versions before per-window autosaves (still recovered).
 _LEGACY = ("autosave.json", "session.lock")
 _counter = itertools.count(1)
+#: Autosaves written by this process's windows. Another file with this process's pid was
+#: left by an earlier process that had the same pid (pids are reused, often the same one
+#: in a container): that process is dead, so its work is recoverable, not ours.
+_OWN: set[str] = set()
 
 
 def _read_json(path):
@@ -124,12 +128,15 @@ def pending_recoveries(folder):
             pid = None if pid is None else int(pid)
         except (TypeError, ValueError):
             pid = None
-        if pid is not None and (pid == os.getpid() or _pid_alive(pid)):
+        path = os.path.join(folder, name)
+        if os.path.abspath(path) in _OWN:
+            continue  # one of this process's windows
+        if pid is not None and pid != os.getpid() and _pid_alive(pid):
             continue  # a running window owns it
-        doc = _read_json(os.path.join(folder, name))
+        doc = _read_json(path)
         if not isinstance(doc, dict) or not isinstance(doc.get("settings"), dict):
             continue
-        out.append({"path": os.path.join(folder, name), "lock": lock, "pid": pid,
+        out.append({"path": path, "lock": lock, "pid": pid,
                     "saved": float(doc.get("saved") or 0.0), "source": doc.get("source"),
                     "doc": doc})
     out.sort(key=lambda e: e["saved"], reverse=True)
@@ -179,9 +186,13 @@ class Autosave(QObject):
         super().__init__(parent)
         self.state = state
         self.folder = folder or default_folder()
-        n = next(_counter)
-        self.path = os.path.join(self.folder, f"autosave-{os.getpid()}-{n}.json")
-        self.lock = os.path.join(self.folder, f"session-{os.getpid()}-{n}.lock")
+        while True:  # never the name of a file a dead process with our pid left
+            n = next(_counter)
+            self.path = os.path.join(self.folder, f"autosave-{os.getpid()}-{n}.json")
+            self.lock = os.path.join(self.folder, f"session-{os.getpid()}-{n}.lock")
+            if not (os.path.lexists(self.path) or os.path.lexists(self.lock)):
+                break
+        _OWN.add(os.path.abspath(self.path))
         self.source = None  # the file the study came from (or was saved to)
         self.dirty = False
         self.error = None  # why autosave is off, or None

@@ -100,6 +100,23 @@ def test_a_killed_sessions_work_survives_another_windows_clean_exit(qtbot, tmp_p
     assert json.load(open(nxt.autosave.path))["settings"]["models"] == ["hinge"]
 
 
+def test_a_dead_process_that_had_our_pid_is_recovered_not_overwritten(qtbot, tmp_path,
+                                                                     demo_path,
+                                                                     demo_settings):
+    # Pids are reused (in a container KneeMKO may get the same pid at every start).
+    from app.session import _counter
+
+    n = next(_counter) + 1
+    crashed = _fake_crashed_session(tmp_path, demo_settings, os.getpid(), n=n,
+                                    name="before the crash")
+    before = open(crashed, "rb").read()
+    w = _window(qtbot, tmp_path, demo_path)
+    assert w.autosave.path != crashed
+    assert [e["path"] for e in w.autosave.pending_recoveries()] == [crashed]
+    w.close()
+    assert open(crashed, "rb").read() == before
+
+
 def test_a_running_sessions_autosave_is_not_offered(qtbot, tmp_path, demo_settings):
     # A live process (this one's parent) owns the autosave: not a crash.
     _fake_crashed_session(tmp_path, demo_settings, os.getppid())
