@@ -126,9 +126,11 @@ def clean_stale_session_dirs(keep=()):
         return removed
     for name in names:
         m = _NAME.match(name)
-        if m is None or int(m.group(1)) == os.getpid() or _pid_alive(int(m.group(1))):
-            continue
         d = os.path.join(tmp, name)
+        pid = int(m.group(1)) if m else None
+        # Our own pid but not our folder: left by an earlier process with the same pid.
+        if m is None or d in _SESSION_DIRS or (pid != os.getpid() and _pid_alive(pid)):
+            continue
         try:
             st = os.lstat(d)
         except OSError:

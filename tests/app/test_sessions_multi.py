@@ -236,11 +236,13 @@ def test_stale_synthetic_folders_of_dead_processes_are_cleaned_at_start(tmp_path
     users.mkdir()
     link = tmp_path / f"kneemko_synthetic_{dead}_link0000"
     link.symlink_to(users, target_is_directory=True)
+    same_pid = tmp_path / f"kneemko_synthetic_{os.getpid()}_abcd1234"  # an earlier process
+    same_pid.mkdir()
     mine = sd.session_dir()
     assert os.path.basename(mine).startswith(f"kneemko_synthetic_{os.getpid()}_")
     removed = sd.clean_stale_session_dirs(keep=[str(needed / "study.json")])
-    assert removed == [str(stale)]
-    assert not stale.exists()
+    assert sorted(removed) == sorted([str(stale), str(same_pid)])
+    assert not stale.exists() and not same_pid.exists()
     for d in (running, needed, old_style, lookalike, users, link):
         assert d.exists()
     assert os.path.isdir(mine)
