@@ -32,7 +32,8 @@ from .plausibility import implausibility_notes
 from .study_file import SCHEMA, Study
 
 #: Most problems (frames x parameter sets) one sensitivity analysis or w sweep solves:
-#: the solver keeps ~0.6 kB of results and start per problem, so 5e6 is ~3 GB.
+#: ~0.5 kB of memory a problem (measured: a sweep of 400 w on the demo's 169 frames), so
+#: 5e6 is ~3 GB, and ~20 min on two cores.
 MAX_BATCH_PROBLEMS = 5_000_000
 
 
@@ -104,8 +105,20 @@ def _checked_models(models, path):
     return validate(doc, {"models": SCHEMA["models"]}, path or "(study settings)")["models"]
 
 
-def _check_batch(study, frames):
-    """Refuse a sensitivity analysis or w sweep too large to hold in memory."""
+def check_batch(study, frames):
+    """Refuse a sensitivity analysis or w sweep too large to hold in memory.
+
+    Parameters
+    ----------
+    study : Study
+    frames : int
+        Frames solved (``len(prepared.time_solve)``).
+
+    Raises
+    ------
+    TrialError
+        When runs (or values of w) times frames exceeds :data:`MAX_BATCH_PROBLEMS`.
+    """
     s = study.settings
     for key, on, n in (("sensitivity.runs", s["sensitivity"]["enabled"],
                         s["sensitivity"]["runs"]),
@@ -249,7 +262,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
     s = study.settings
     codes = list(s["models"]) if models is None else _checked_models(models, study.path)
     p = prepared or prepare(study)
-    _check_batch(study, len(p.time_solve))
+    check_batch(study, len(p.time_solve))
     opts = SolverOptions(**{k: v for k, v in s["solver"].items()})
     runs = {}
     n_steps = len(codes) + int(s["sensitivity"]["enabled"]) + int(s["w_sweep"]["enabled"])
@@ -324,4 +337,4 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
 
 
 __all__ = ["ModelRun", "Prepared", "StudyResults", "prepare", "run_study", "joint_for",
-           "DOF_NAMES"]
+           "check_batch", "DOF_NAMES"]

@@ -55,7 +55,7 @@ class SensitivitySettings:
     def check(self):
         """Raise ValueError unless every setting is of its type and within the bounds
         of the study file's schema (``solver.study.study_file.SCHEMA``): the design is
-        drawn at once, so ``candidates`` bounds the memory (1e7 x 15 values = 1.2 GB)."""
+        drawn at once, so ``candidates`` bounds the memory (~360 bytes a candidate)."""
         from ..schema import Invalid, short
         from .study_file import SCHEMA
 

@@ -161,9 +161,10 @@ SCHEMA = {
     "parallel.calibration": (Choice("study", "extension"), "which pose calibrates lengths"),
     "sensitivity.enabled": (Bool(), ""),
     "sensitivity.runs": (Int(1, 100_000), "R2016 kept 511; every run is a solve of every "
-                         "frame (see also the limit on runs x frames in run_study)"),
-    "sensitivity.candidates": (Int(1, 10_000_000), "R2016 drew 1.6e6; the Latin hypercube "
-                               "is drawn at once (10^7 x 15 numbers = 1.2 GB)"),
+                         "frame (runs x frames is bounded too: run.MAX_BATCH_PROBLEMS)"),
+    "sensitivity.candidates": (Int(1, 4_000_000), "R2016 drew 1.6e6; the Latin hypercube "
+                               "is drawn at once, ~360 bytes a candidate at peak (measured): "
+                               "4e6 is 1.4 GB"),
     "sensitivity.spread": (Real(0.0, 10_000.0, lo_open=True), "sd in multiples of |nominal| "
                            "(R2016: 50)"),
     "sensitivity.zero_spread": (Real(0.0, 100.0), "sd of a zero coefficient, relative"),

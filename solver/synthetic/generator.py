@@ -397,6 +397,37 @@ def _global_markers(kin, x, subj, labels, displacement=None):
 
 
 # ---------------------------------------------------------------------- public
+#: Most frames of any generated trial (an hour at 100 Hz is 360,000).
+MAX_FRAMES = 1_000_000
+
+
+def _checked(seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, reference_error,
+             subject_scale, static_s):
+    """The numeric generator settings, type- and range-checked (ValueError naming the
+    first bad one). The bounds keep every array bounded and the subject human."""
+    from ..schema import Int, Invalid, Nullable, Real, Tuple, short
+
+    rules = (("seed", Int(0, 2**32 - 1)), ("n_cycles", Int(1, 1000)),
+             ("rate", Real(0.0, 10_000.0, lo_open=True, unit="Hz")),
+             ("sta_scale", Real(0.0, 10.0)), ("noise_mm", Real(0.0, 100.0, unit="mm")),
+             ("reference_rate", Nullable(Real(0.0, 10_000.0, lo_open=True, unit="Hz"))),
+             ("reference_error", Tuple(Real(0.0, 100.0), Real(0.0, 90.0),
+                                       what="(mm in [0, 100], deg in [0, 90])")),
+             ("subject_scale", Real(0.3, 3.0)),
+             ("static_s", Real(0.0, 600.0, lo_open=True, unit="s")))
+    values = (seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, reference_error,
+              subject_scale, static_s)
+    out = []
+    for (name, rule), v in zip(rules, values):
+        try:
+            out.append(rule(v))
+        except Invalid:
+            raise ValueError(f"synthetic trial: {name}: expected {rule.expected}, got "
+                             f"{short(v)}") from None
+    out[6] = tuple(out[6])
+    return out
+
+
 def generate_trial(task="stair_ascent", seed=0, n_cycles=1, rate=100.0, side="right",
                    marker_set="r2016", sta_scale=1.0, noise_mm=0.5, reference_rate=None,
                    reference_error=(0.5, 0.6), subject_scale=1.0, knee_model="none",
@@ -450,11 +481,12 @@ def generate_trial(task="stair_ascent", seed=0, n_cycles=1, rate=100.0, side="ri
     -------
     GeneratedTrial
     """
-    s = GeneratorSettings(task, int(seed), int(n_cycles), float(rate), side, marker_set,
-                          float(sta_scale), float(noise_mm),
-                          None if reference_rate is None else float(reference_rate),
-                          tuple(float(v) for v in reference_error), float(subject_scale),
-                          knee_model, float(static_s))
+    seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, reference_error, \
+        subject_scale, static_s = _checked(seed, n_cycles, rate, sta_scale, noise_mm,
+                                           reference_rate, reference_error, subject_scale,
+                                           static_s)
+    s = GeneratorSettings(task, seed, n_cycles, rate, side, marker_set, sta_scale, noise_mm,
+                          reference_rate, reference_error, subject_scale, knee_model, static_s)
     if side not in ("right", "left"):
         raise ValueError(f"side must be 'right' or 'left', got {side!r}")
     if marker_set not in MARKER_SETS:
@@ -463,9 +495,13 @@ def generate_trial(task="stair_ascent", seed=0, n_cycles=1, rate=100.0, side="ri
     if knee_model not in KNEE_MODELS:
         raise ValueError(f"unknown knee model {knee_model!r}; expected one of "
                          f"{', '.join(KNEE_MODELS)}")
-    if rate <= 0 or n_cycles < 1:
-        raise ValueError("rate must be positive and n_cycles at least 1")
     tk = get_task(task)
+    for what, n in (("marker frames", n_cycles * tk.cycle_s * rate),
+                    ("reference frames", n_cycles * tk.cycle_s * (reference_rate or rate)),
+                    ("static frames", static_s * rate)):
+        if n > MAX_FRAMES:
+            raise ValueError(f"synthetic trial: {n:,.0f} {what} asked; at most {MAX_FRAMES:,} "
+                             "(fewer cycles, a lower rate or a shorter static trial)")
     ms = MarkerSet.preset(MARKER_SETS[marker_set])
     rng_layout, rng_knee, rng_sta, rng_noise, rng_static, rng_ref = (
         np.random.default_rng(c) for c in np.random.SeedSequence(int(seed)).spawn(6))

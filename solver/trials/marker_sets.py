@@ -294,12 +294,13 @@ def segments_from_landmarks(trial: Trial, marker_set: MarkerSet):
     need = ["lateral_epicondyle", "medial_epicondyle", "lateral_malleolus", "medial_malleolus"]
     absent = [r for r in need if r not in lm]
     if absent:
-        # Each role with the labels it looks for (a list of alternatives, or none set).
-        wanted = "; ".join(f"{r}: {' or '.join(_alternatives(marker_set.landmarks.get(r))) or '(no label set)'}"  # noqa: E501
-                           for r in absent)
+        # Each role with the labels it looks for (alternatives, or none set).
+        letter = "R" if trial.side == "right" else "L"
+        alts = {r: " or ".join(_alternatives(marker_set.landmarks.get(r))).replace("{S}", letter)
+                for r in absent}
+        wanted = ", ".join(f"{r} ({alts[r] or 'no label set'})" for r in absent)
         raise TrialError(f, "landmarks", f"marker set '{marker_set.name}' needs the landmarks "
-                         f"{', '.join(absent)} ({wanted}) to build the segments; they are not "
-                         "in this trial")
+                         f"{wanted} to build the segments; they are not in this trial")
     LE, ME = trial.marker(lm["lateral_epicondyle"]), trial.marker(lm["medial_epicondyle"])
     LM, MM = trial.marker(lm["lateral_malleolus"]), trial.marker(lm["medial_malleolus"])
     knee, ankle = 0.5 * (LE + ME), 0.5 * (LM + MM)
