@@ -59,6 +59,30 @@ def test_c3d_with_70000_frames_reads_back_every_frame(tmp_path):
     assert any("70000 frames" in w for w in c.warnings)
 
 
+def test_c3d_long_file_counted_by_trial_fields_only_as_vicon_writes_it(tmp_path):
+    import ezc3d
+    from ezc3d import ezc3d as swig
+
+    frames = 66000
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([50.0])
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["A"]
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    data = np.ones((4, 1, frames))
+    data[:3] = 1.0 + np.arange(frames)
+    c["data"]["points"] = data
+    for name, (lo, hi) in (("ACTUAL_START_FIELD", (1, 0)),
+                           ("ACTUAL_END_FIELD", (frames & 0xFFFF, frames >> 16))):
+        c.add_parameter("TRIAL", name, [float(lo), float(hi)])
+        c["parameters"]["TRIAL"][name]["type"] = swig.INT
+        c["parameters"]["TRIAL"][name]["value"] = np.array([lo, hi])
+    c.write(str(tmp_path / "vicon_style.c3d"))
+    content = read_c3d(tmp_path / "vicon_style.c3d")
+    assert content.n_frames == frames
+    assert np.allclose(content.points[:, 0, 0], (1.0 + np.arange(frames)) * 1e-3)
+    assert any("TRIAL:ACTUAL_START_FIELD" in w for w in content.warnings)
+
+
 def test_c3d_first_frame_beyond_the_header_word(tmp_path):
     pts = np.full((50, 1, 3), 0.25)
     write_c3d(tmp_path / "late.c3d", ["A"], pts, 200.0, first_frame=70001)

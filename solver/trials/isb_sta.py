@@ -484,7 +484,11 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
         als = snode.get("ALs")
         if isinstance(als, dict):
             for lname, value in als.items():
-                arr = np.asarray(value, dtype=float)
+                try:
+                    arr = np.asarray(value, dtype=float)
+                except (TypeError, ValueError):
+                    raise TrialError(path, _join(sw, "ALs", lname), "not numeric; expected 3 "
+                                     "coordinates (mm) in the bone's anatomical frame") from None
                 if arr.ndim == 2 and arr.shape[1] == 3:  # per-frame: use the mean
                     prov.warn(f"{_join(sw, 'ALs', lname)} is given per frame; its mean "
                               "over the trial is used")
