@@ -478,3 +478,15 @@ def test_a_missing_landmark_gets_its_own_message():
                       labels=tuple(static.labels[j] for j in keep))
     with pytest.raises(TrialError, match="needs the landmarks lateral_epicondyle"):
         segments_from_landmarks(without, ms)
+
+
+def test_a_file_name_with_a_nul_byte_is_refused():
+    with pytest.raises(TrialError, match="not a valid file name"):
+        load_trial("trial\0.c3d")
+
+
+def test_trc_single_frame_with_upper_case_units(tmp_path):
+    path = _trc(tmp_path / "one.trc", ["A"], [[1, 0.0, 1.0, 2.0, 3.0]])
+    path.write_text(path.read_text().replace("\tmm\n", "\tMM\n"))
+    trial = read_trc(path)
+    assert np.allclose(trial.markers, [[[0.001, 0.002, 0.003]]])

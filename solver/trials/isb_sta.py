@@ -408,9 +408,12 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
     """
     path = os.fspath(path)
     size = check_input_file(path, "MATLAB", "an ISB STA .mat or .xml file")
-    is_xml = path.lower().endswith(".xml") or _sniff_xml(path)
-    fmt = "xml" if is_xml else "mat"
-    name, root = _read_xml(path) if is_xml else _read_mat(path, size)
+    try:
+        is_xml = path.lower().endswith(".xml") or _sniff_xml(path)
+        fmt = "xml" if is_xml else "mat"
+        name, root = _read_xml(path) if is_xml else _read_mat(path, size)
+    except OSError as exc:  # e.g. no permission to read it
+        raise TrialError(path, "", f"cannot be read ({exc.strerror or exc})") from None
     prov = Provenance(file=path, format=f"ISB STA data sharing (.{fmt})",
                       acknowledgement=ACKNOWLEDGEMENT)
 

@@ -53,6 +53,7 @@ def read_trc(path) -> Trial:
     vals = lines[2].split("\t")
     header = {k.strip(): v.strip() for k, v in zip(keys, vals)}
     unit = header.get("Units", "")
+    unit = unit.lower() if unit.lower() in UNITS else unit  # "MM" is mm
     if unit not in UNITS:
         raise TrialError(path, "Units", f"unknown unit {unit!r}; expected one of "
                          f"{', '.join(UNITS)}")
@@ -92,7 +93,7 @@ def read_trc(path) -> Trial:
         prov.warn(f"DataRate {declared!r} is not a number; time taken from the Time column")
     if declared and (not np.isnan(rate) or declared.strip().lower() == "nan"):
         check_rate(path, "DataRate", rate)
-    if np.isfinite(rate):
+    if np.isfinite(rate) and len(time) > 1:  # one frame: nothing to compare
         if abs(rate - 1.0 / np.median(np.diff(time))) <= 0.05 * rate:
             # OpenSim rounds the Time column to the millisecond: use the exact rate.
             time = time[0] + np.arange(len(time)) / rate

@@ -233,6 +233,8 @@ def check_input_file(path, kind, expected):
         raise TrialError(path, "", "file not found") from None
     except OSError as exc:
         raise TrialError(path, "", f"cannot be opened ({exc.strerror or exc})") from None
+    except ValueError:  # a NUL byte in the name
+        raise TrialError(repr(path), "", "not a valid file name") from None
     if not stat.S_ISREG(st.st_mode):
         what = ("a folder" if stat.S_ISDIR(st.st_mode) else
                 "a named pipe (FIFO)" if stat.S_ISFIFO(st.st_mode) else
