@@ -9,7 +9,7 @@ signatures (format, outcome, exception type, where it was raised) with one case 
 Usage::
 
     .venv/bin/python benchmarks/fuzz_inputs.py [--cases 3000] [--seed 20261215]
-    .venv/bin/python benchmarks/fuzz_inputs.py --replay isb_xml:66 [--keep DIR]
+    .venv/bin/python benchmarks/fuzz_inputs.py --replay isb_xml:213[:SEED] [--keep DIR]
 
 ``--replay`` rebuilds one case, says how it was made and runs it in this process
 (under the same memory limit), printing the full traceback.
@@ -67,7 +67,8 @@ def report(results, seed, elapsed, out=sys.stdout):
     print(f"\n{len(sigs)} distinct failure signatures", file=out)
     for (fmt, outcome, exc, where), (n, r) in sorted(sigs.items(), key=lambda x: -x[1][0]):
         print(f"- [{n}x] {fmt} {outcome} {exc} at {where}\n"
-              f"    e.g. --replay {r['fmt']}:{r['k']} ({r['source']}: {r['note'][:100]})\n"
+              f"    e.g. --replay {r['fmt']}:{r['k']}:{r['seed']} ({r['source']}: "
+              f"{r['note'][:100]})\n"
               f"    stage {r['stage'] or '?'}: {r['msg'][:200]}\n"
               f"    frames: {' -> '.join(r['where'])}", file=out)
 
@@ -75,7 +76,8 @@ def report(results, seed, elapsed, out=sys.stdout):
 def replay(spec, seed, keep, mem_gb, shared):
     import resource
 
-    fmt, k = spec.split(":")
+    fmt, k, *rest = spec.split(":")
+    seed = int(rest[0]) if rest else seed
     folder = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="kneemko-fuzz-"))
     srcs = fc.sources(shared)
     case = fc.build(fmt, int(k), seed, folder / "cases", srcs)
@@ -107,7 +109,7 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=None, help="seconds for the whole run")
     ap.add_argument("--no-shared", action="store_true", help="ignore ../shared/data")
     ap.add_argument("--json", help="write every case's result to this file")
-    ap.add_argument("--replay", help="FORMAT:INDEX: rebuild one case and run it here")
+    ap.add_argument("--replay", help="FORMAT:INDEX[:SEED]: rebuild one case, run it here")
     ap.add_argument("--keep", help="folder for --replay's files (default: a temporary one)")
     a = ap.parse_args(argv)
     shared = None if a.no_shared or not fc.SHARED.is_dir() else fc.SHARED

@@ -1004,6 +1004,32 @@ PREPARE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set"
 #: Cheap knee models for the cases that run the study (about 60 ms on the demo).
 CHEAP_MODELS = ["none", "hinge", "elastic"]
 FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set")
+#: In-range but extreme settings for the demo (169 frames at 60 Hz, five gait events).
+EDGES = {
+    ("conditioning", "crop"): [[0, 0], [0, 1], [168, 168], [0, 168], [5, 10 ** 9], [3, 2]],
+    ("conditioning", "between_events"): [["Right Foot Strike", "Right Foot Strike"],
+                                         ["Right Foot Off", "Right Foot Strike", 100000],
+                                         ["Right Foot Strike", "Right Foot Off", 1],
+                                         ["Right Foot Off", "Right Foot Off"]],
+    ("conditioning", "fill_gaps"): [0, 1, 100000],
+    ("conditioning", "lowpass_hz"): [1e-300, 1e-6, 0.01, 29.99, 30.0, 100000.0],
+    ("elastic", "w"): [1e-300, 5e-324, 1.0, 0.5],
+    ("elastic", "U0"): [[180, 180, 180, 200, 200, 200], [-180, -180, -180, -200, -200, -200],
+                        "calibration"],
+    ("parallel", "scale"): [0.1, 10.0],
+    ("parallel", "calibration"): ["extension"],
+    ("solver", "max_iterations"): [1, 2],
+    ("solver", "step_tolerance"): [1e-300, 0.999],
+    ("solver", "constraint_tolerance"): [1e-300, 0.999],
+    ("model_building", "knee_centre"): ["functional", "epicondyles"],
+    ("model_building", "route"): ["reference", "static"],
+    ("model_building", "align"): [False],
+    ("", "side"): ["left", "right"],
+    ("", "baseline"): ["parallel", "coupling", "elastic"],
+    ("", "models"): [["parallel", "coupling"], ["parallel_soft"], ["spherical"]],
+    ("", "reference"): [None, "trial"],
+    ("", "static"): [None],
+}
 
 
 def _special_path(rng, folder, key):
@@ -1044,8 +1070,19 @@ def build_study(rng, src, out, run_share):
     if run_share:
         base = dict(base, models=list(CHEAP_MODELS))
     kind = int(rng.integers(6))
-    if run_share and kind in (3, 4, 5):  # the run share: mostly settings prepare reads
-        kind = 2 if kind != 5 else 5
+    if run_share and kind in (3, 4):  # the run share: in-range extremes, two at once
+        d = dict(base)
+        notes = []
+        for _ in range(2):
+            (sec, key), values = _pick(rng, list(EDGES.items()))
+            v = _pick(rng, values)
+            if sec:
+                d[sec] = dict(d.get(sec) or {}, **{key: v})
+            else:
+                d[key] = v
+            notes.append(f"{sec + '.' if sec else ''}{key} = {json.dumps(v)}")
+        out.write_text(json.dumps(d), encoding="utf-8")
+        return "extremes: " + ", ".join(notes)
     if kind <= 1:  # a path setting
         key = _pick(rng, FILE_KEYS)
         value, how = _special_path(rng, out.parent, key)
@@ -1295,6 +1332,11 @@ def run_entry(case, shared, stage):
     trial = load_trial(path)
     stage[0] = "describe (kneemko inspect)"
     format_description(json.loads(json.dumps(describe(trial))))
+    if trial.segment_of:  # as kneemko inspect does
+        from solver.trials.validate import validate_for_mko
+
+        stage[0] = "validate_for_mko (kneemko inspect)"
+        validate_for_mko(trial)
     if case.k % 3 == 0:  # a third of the trial files go on through a study run
         from solver.study.run import prepare, run_study
 
@@ -1499,14 +1541,15 @@ def child_main():
                         ignore=shutil.ignore_patterns("__init__.py", "__pycache__"))
     srcs = sources(job["shared"])
     _say({"ready": True})
-    for fmt, k in job["cases"]:
-        _say({"start": [fmt, k]})
+    for fmt, k, seed in job["cases"]:
+        _say({"start": [fmt, k, seed]})
         faulthandler.dump_traceback_later(job["timeout"], exit=True)
         try:
-            case = build(fmt, k, job["seed"], folder / "cases", srcs)
+            case = build(fmt, k, seed, folder / "cases", srcs)
         except Exception as exc:  # noqa: BLE001 - a harness bug, reported as such
             faulthandler.cancel_dump_traceback_later()
-            _say({"result": {"fmt": fmt, "k": k, "source": "", "note": "", "stage": "build",
+            _say({"result": {"fmt": fmt, "k": k, "seed": seed, "source": "", "note": "",
+                             "stage": "build",
                              "outcome": "generator", "exc": type(exc).__name__,
                              "msg": str(exc)[:300], "where": _where(exc.__traceback__),
                              "seconds": 0.0, "peak_mb": 0.0}})
@@ -1517,7 +1560,7 @@ def child_main():
         finally:
             faulthandler.cancel_dump_traceback_later()
         _cleanup(case)
-        _say({"result": res})
+        _say({"result": dict(res, seed=seed)})
     return 0
 
 
@@ -1540,8 +1583,9 @@ def _faulthandler_frames(stderr, n=2):
     return _with_origin([f"{_short_path(f)}:{line} {fn}" for f, line, fn in frames][::-1], n)
 
 
-def _died(case_fmt, k, rc, stderr, timeout):
-    res = {"fmt": case_fmt, "k": k, "source": "", "note": "", "stage": "", "exc": "",
+def _died(case_fmt, k, seed, rc, stderr, timeout):
+    res = {"fmt": case_fmt, "k": k, "seed": seed, "source": "", "note": "", "stage": "",
+           "exc": "",
            "msg": "", "where": _faulthandler_frames(stderr), "seconds": timeout,
            "peak_mb": 0.0}
     if "Timeout (" in stderr or rc == "watchdog":
@@ -1557,7 +1601,7 @@ def _died(case_fmt, k, rc, stderr, timeout):
     return res
 
 
-def _drive(cases, out, *, seed, shared, folder, timeout, mem_limit, deadline, on_result):
+def _drive(cases, out, *, shared, folder, timeout, mem_limit, deadline, on_result):
     """Run ``cases`` in successive children until all have a result (thread body)."""
     import queue
     import tempfile
@@ -1567,13 +1611,14 @@ def _drive(cases, out, *, seed, shared, folder, timeout, mem_limit, deadline, on
                MKL_NUM_THREADS="1", PYTHONDONTWRITEBYTECODE="1")
     while todo:
         if time.monotonic() > deadline:
-            for fmt, k in todo:
-                on_result(out, {"fmt": fmt, "k": k, "outcome": "not_run", "exc": "",
+            for fmt, k, seed in todo:
+                on_result(out, {"fmt": fmt, "k": k, "seed": seed, "outcome": "not_run",
+                                "exc": "",
                                 "msg": "the run's time budget was spent", "where": [],
                                 "note": "", "source": "", "stage": "", "seconds": 0.0,
                                 "peak_mb": 0.0})
             return
-        job = {"seed": seed, "shared": str(shared) if shared else None, "folder": str(folder),
+        job = {"shared": str(shared) if shared else None, "folder": str(folder),
                "timeout": timeout, "mem_limit": mem_limit, "cases": todo}
         with tempfile.TemporaryFile() as err:
             proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child"],
@@ -1614,12 +1659,12 @@ def _drive(cases, out, *, seed, shared, folder, timeout, mem_limit, deadline, on
             err.seek(0)
             stderr = err.read()[-20000:].decode("utf-8", "replace")
         if current is not None:  # the child died or hung in this case
-            on_result(out, dict(_died(current[0], current[1], code if rc is None else rc,
-                                      stderr, timeout), **built))
+            on_result(out, dict(_died(*current, code if rc is None else rc, stderr, timeout),
+                                **built))
             todo.pop(0)
         elif todo:  # died or hung between cases (start-up): give up on the rest
-            for fmt, k in todo:
-                on_result(out, _died(fmt, k, code, stderr, timeout))
+            for fmt, k, seed in todo:
+                on_result(out, _died(fmt, k, seed, code, stderr, timeout))
             return
 
 
@@ -1633,7 +1678,8 @@ def _kill_group(proc):
 
 def run_cases(cases, *, seed, shared, folder, workers=2, timeout=10.0, mem_limit=2 << 30,
               budget=None, progress=None):
-    """Run cases ``[(fmt, k)]`` in ``workers`` children in parallel; results in order.
+    """Run cases ``[(fmt, k)]`` or ``[(fmt, k, seed)]`` (default ``seed``) in ``workers``
+    children in parallel; results in order.
 
     Parameters
     ----------
@@ -1646,6 +1692,7 @@ def run_cases(cases, *, seed, shared, folder, workers=2, timeout=10.0, mem_limit
         Seconds after which no new child is started (remaining cases: ``not_run``).
     """
     folder = Path(folder)
+    cases = [(c[0], int(c[1]), int(c[2] if len(c) > 2 else seed)) for c in cases]
     deadline = time.monotonic() + (budget if budget else 1e9)
     chunks = [cases[i::workers] for i in range(workers)]
     results, lock = [], threading.Lock()
@@ -1657,15 +1704,15 @@ def run_cases(cases, *, seed, shared, folder, workers=2, timeout=10.0, mem_limit
                 progress(res)
 
     threads = [threading.Thread(target=_drive, args=(chunk, results), kwargs=dict(
-        seed=seed, shared=shared, folder=folder / f"w{i}", timeout=timeout,
+        shared=shared, folder=folder / f"w{i}", timeout=timeout,
         mem_limit=mem_limit, deadline=deadline, on_result=on_result))
         for i, chunk in enumerate(chunks) if chunk]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    order = {(f, k): i for i, (f, k) in enumerate(cases)}
-    return sorted(results, key=lambda r: order.get((r["fmt"], r["k"]), 1 << 30))
+    order = {c: i for i, c in enumerate(cases)}
+    return sorted(results, key=lambda r: order.get((r["fmt"], r["k"], r["seed"]), 1 << 30))
 
 
 def plan(quotas, srcs):
@@ -1686,12 +1733,14 @@ def failures(results):
     return [r for r in results if r["outcome"] not in ACCEPTABLE]
 
 
-def table(results, seed, limit=200):
-    """A compact table of failures: one line per case, enough to replay it."""
-    rows = [f"{'format':<10} {'case':>5} {'outcome':<14} {'exception':<18} stage / mutation "
-            f"(seed {seed}) / message / last frames"]
+def table(results, limit=200):
+    """A compact table of failures: one line per case, enough to replay it
+    (``--replay FORMAT:CASE:SEED``)."""
+    rows = [f"{'format:case:seed':<26} {'outcome':<14} {'exception':<18} stage | source "
+            "mutation | message | frames (innermost first)"]
     for r in failures(results)[:limit]:
-        rows.append(f"{r['fmt']:<10} {r['k']:>5} {r['outcome']:<14} {r['exc'][:18]:<18} "
+        rows.append(f"{r['fmt'] + ':' + str(r['k']) + ':' + str(r['seed']):<26} "
+                    f"{r['outcome']:<14} {r['exc'][:18]:<18} "
                     f"{r['stage']} | {r['source']} {r['note'][:80]} | {r['msg'][:120]} | "
                     f"{' <- '.join(reversed(r['where']))}")
     if len(failures(results)) > limit:

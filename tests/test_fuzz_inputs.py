@@ -48,7 +48,7 @@ def test_mutated_inputs_load_or_raise_trial_error(tmp_path, capsys):
     bad = failures(results)
     assert not bad, (f"{len(bad)} of {len(results)} mutated inputs did not end in success or "
                      f"a TrialError ({len(distinct(results))} distinct signatures):\n"
-                     + table(results, SEED))
+                     + table(results))
 
 
 # ------------------------------------------------------------------- the harness itself
