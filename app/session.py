@@ -136,8 +136,12 @@ def pending_recoveries(folder):
         doc = _read_json(path)
         if not isinstance(doc, dict) or not isinstance(doc.get("settings"), dict):
             continue
+        try:
+            saved = float(doc.get("saved") or 0.0)
+        except (TypeError, ValueError):
+            saved = 0.0  # a damaged time: still recoverable, listed last
         out.append({"path": path, "lock": lock, "pid": pid,
-                    "saved": float(doc.get("saved") or 0.0), "source": doc.get("source"),
+                    "saved": saved, "source": doc.get("source"),
                     "doc": doc})
     out.sort(key=lambda e: e["saved"], reverse=True)
     return out

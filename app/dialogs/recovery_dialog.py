@@ -23,7 +23,10 @@ from PySide6.QtWidgets import (
 
 def describe(entry):
     """One line for an autosave entry of :func:`app.session.pending_recoveries`."""
-    when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(entry["saved"]))
+    try:
+        when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(entry["saved"]))
+    except (OverflowError, OSError, ValueError):
+        when = "unknown time"
     settings = entry["doc"].get("settings", {})
     name = settings.get("name") or os.path.basename(str(settings.get("trial") or "")) or "study"
     source = entry.get("source") or "never saved"

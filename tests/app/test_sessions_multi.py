@@ -161,6 +161,29 @@ def test_recovery_lists_every_dead_session_and_yes_takes_the_newest(qtbot, tmp_p
     assert not os.path.exists(old) and not os.path.exists(new)
 
 
+def test_damaged_autosaves_do_not_stop_the_start(qtbot, tmp_path, demo_settings):
+    from app.dialogs.recovery_dialog import RecoveryDialog
+    from app.main_window import MainWindow
+
+    dead = _dead_pid()
+    odd = _fake_crashed_session(tmp_path, demo_settings, dead, n=1)
+    doc = json.load(open(odd))
+    doc["saved"] = "yesterday"
+    json.dump(doc, open(odd, "w"))
+    huge = _fake_crashed_session(tmp_path, demo_settings, dead, n=2, saved=1e300)
+    cut = tmp_path / f"autosave-{dead}-3.json"
+    cut.write_text('{"format": "kneemko-autosave", "sett')
+    (tmp_path / f"autosave-{dead}-4.json").write_text("[1, 2]")
+    w = MainWindow(session_folder=str(tmp_path))
+    qtbot.addWidget(w)
+    entries = w.autosave.pending_recoveries()
+    assert [e["path"] for e in entries] == [huge, odd]
+    dialog = RecoveryDialog(entries)
+    qtbot.addWidget(dialog)
+    assert "unknown time" in dialog.list.item(0).text()
+    assert cut.exists()  # unreadable: not offered, not deleted either
+
+
 def test_an_autosave_of_the_previous_version_is_still_recovered(qtbot, tmp_path,
                                                                 demo_settings):
     from app.main import _recovery
