@@ -425,7 +425,7 @@ class MainWindow(QMainWindow):
         """Write the results folder for a report; returns (folder, foreign folder or None)."""
         import os
 
-        from solver.study.results import write_results
+        from solver.study.results import check_results_folder, write_results
         from solver.study.run import StudyResults
         from solver.trials import TrialError
         from solver.trials.load import describe
@@ -442,11 +442,12 @@ class MainWindow(QMainWindow):
         for n in range(1, 100):
             folder = base if n == 1 else f"{base}-{n}"
             try:
-                return write_results(res, folder), (base if n > 1 else None)
+                check_results_folder(folder)  # writes nothing: choose first, write once
             except TrialError:
                 if not os.path.lexists(folder):
                     raise  # not about an existing folder: a real failure
-                # A folder KneeMKO did not write: write_results refused it, go beside.
+                continue  # a folder KneeMKO did not write: go beside it
+            return write_results(res, folder), (base if n > 1 else None)
         raise TrialError(base, "", "too many folders of this name exist; choose another "
                                    "report name")
 
