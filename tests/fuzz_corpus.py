@@ -1001,6 +1001,9 @@ def build_poses_csv(rng, src, out):
 PREPARE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set", "side",
                 "conditioning", "model_building", "models", "baseline", "elastic",
                 "parallel", "solver")
+#: Conditioning of the trial files' study runs, in turn.
+PIPELINE_CONDITIONING = [{}, {"lowpass_hz": 6.0}, {"fill_gaps": 10}, {"crop": [0, 5]},
+                         {"fill_gaps": 100000, "lowpass_hz": 6.0}]
 #: Cheap knee models for the cases that run the study (about 60 ms on the demo).
 CHEAP_MODELS = ["none", "hinge", "elastic"]
 FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set")
@@ -1073,6 +1076,12 @@ def build_study(rng, src, out, run_share):
     if run_share and kind in (3, 4):  # the run share: in-range extremes, two at once
         d = dict(base)
         notes = []
+        if rng.integers(3) == 0:  # a valid stiffness matrix, scaled to an extreme
+            st = json.loads(json.dumps(default_settings()["elastic"]["stiffness"]))
+            f = _pick(rng, [1e-300, 1e-30, 1e30, 1e300])
+            st["upper_triangle"] = [[v * f for v in row] for row in st["upper_triangle"]]
+            d["elastic"] = {"stiffness": st}
+            notes.append(f"elastic.stiffness x {f:g}")
         for _ in range(2):
             (sec, key), values = _pick(rng, list(EDGES.items()))
             v = _pick(rng, values)
@@ -1378,19 +1387,21 @@ def _pipeline_study(case, shared):
     from solver.study.study_file import Study
 
     path = os.path.abspath(case.path)
+    # Conditioning too (kneemko inspect --lowpass/--fill-gaps/--crop): one per case.
+    kw = dict(models=list(CHEAP_MODELS), conditioning=PIPELINE_CONDITIONING[
+        (case.k // 3) % len(PIPELINE_CONDITIONING)])
     if case.fmt in ("isb_mat", "isb_xml"):
-        return Study.for_trial(path, models=list(CHEAP_MODELS))
+        centre = ("functional", "epicondyles")[(case.k // 3) % 2]
+        return Study.for_trial(path, model_building={"knee_centre": centre}, **kw)
     if case.fmt == "trc":
         trc = Path(shared or SHARED) / "trc"
         if "static" in case.source:
-            return Study.for_trial(str(trc / "subject01_walk1.trc"), static=path,
-                                   models=list(CHEAP_MODELS))
-        return Study.for_trial(path, static=str(trc / "subject01_static.trc"),
-                               models=list(CHEAP_MODELS))
+            return Study.for_trial(str(trc / "subject01_walk1.trc"), static=path, **kw)
+        return Study.for_trial(path, static=str(trc / "subject01_static.trc"), **kw)
     key = {("c3d", True): "static", ("c3d", False): "trial",
            ("poses_csv", True): "static_reference",
            ("poses_csv", False): "reference"}[(case.fmt, "static" in case.source)]
-    d = dict(_json_of(DEMO / "study.json"), models=list(CHEAP_MODELS), **{key: path})
+    d = dict(_json_of(DEMO / "study.json"), **kw, **{key: path})
     return Study.from_dict(d, folder=str(DEMO), path=str(DEMO / "study.json"))
 
 

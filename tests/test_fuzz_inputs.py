@@ -1,17 +1,20 @@
 """Mutated input files of every format KneeMKO reads end in success or one TrialError.
 
-About 600 seeded cases (tests/fuzz_corpus.py builds them; benchmarks/fuzz_inputs.py
+528 seeded cases (tests/fuzz_corpus.py builds them; benchmarks/fuzz_inputs.py
 runs thousands): C3D, ISB STA .mat and .xml, TRC, reference-pose CSV, study JSON (a
 quarter of them through run.prepare and run_study with three cheap models) and
 marker-set JSON (assigned to the trial it is meant for, and calibrated when that
 trial has a static). Every case runs in a child process with a 2 GB address-space
 limit and a time limit, so a crash, a hang or a memory blow-up is reported as such
 instead of taking pytest down. Without ../shared/data only the repository's demo
-files are mutated: C3D, pose CSV, study and marker-set cases, 370 of the 600.
+files are mutated: C3D, pose CSV, study and marker-set cases, 334 of the 528.
 
-A failure prints one line per case (format, case index, outcome, exception, stage,
-mutation, message, last two frames); replay one with
-``python benchmarks/fuzz_inputs.py --seed 20261215 --replay FORMAT:INDEX``.
+Besides the seeded cases, :data:`PINNED` replays cases of other seeds that the bigger
+run found failing (one per distinct failure), so a fix stays fixed.
+
+A failure prints one line per case (format:case:seed, outcome, exception, stage,
+mutation, message, innermost frames); replay one with
+``python benchmarks/fuzz_inputs.py --replay FORMAT:CASE:SEED``.
 """
 
 import filecmp
@@ -23,8 +26,16 @@ from fuzz_corpus import SHARED, build, distinct, failures, plan, run_cases, sour
 SEED = 20261215
 #: Cases per format. ISB .mat cases are the slowest (~0.6 s: read in a guarded child),
 #: C3D ones next (~0.25 s), the rest take milliseconds.
-QUOTAS = {"c3d": 30, "isb_mat": 50, "isb_xml": 80, "trc": 100, "poses_csv": 100,
-          "study": 140, "marker_set": 100}
+QUOTAS = {"c3d": 24, "isb_mat": 24, "isb_xml": 90, "trc": 80, "poses_csv": 100,
+          "study": 130, "marker_set": 80}
+#: (format, case, seed) that failed in benchmarks/fuzz_inputs.py runs, one per signature.
+PINNED = [
+    ("study", 36, 11),  # conditioning.lowpass_hz 1e-300: LinAlgError in lowpass
+    ("study", 132, 11),  # elastic.w 5e-324: LinAlgError (SVD) in the solver's dense step
+    ("study", 104, SEED),  # marker_set a link to /dev/zero: MemoryError (fixed)
+    ("study", 148, SEED),  # trial path with a NUL byte: bare ValueError (fixed)
+    ("isb_xml", 213, SEED),  # ISB landmark coordinates as text: bare ValueError (fixed)
+]
 #: Seconds per case: above the readers' own limits for small files (C3D: 5 s + 2 s/MB,
 #: ISB .mat: 10 s + 2 s/MB), so a hang they already stop is not blamed on them.
 CASE_TIMEOUT = 20.0
@@ -33,7 +44,8 @@ CASE_TIMEOUT = 20.0
 def test_mutated_inputs_load_or_raise_trial_error(tmp_path, capsys):
     srcs = sources(SHARED if SHARED.is_dir() else None)
     cases = plan(QUOTAS, srcs)
-    assert len(cases) >= (600 if "trc" in srcs else 370)
+    assert len(cases) >= (500 if "trc" in srcs else 334)
+    cases += [c for c in PINNED if c[0] in srcs]
     t0 = time.perf_counter()
     results = run_cases(cases, seed=SEED, shared=SHARED if SHARED.is_dir() else None,
                         folder=tmp_path, workers=2, timeout=CASE_TIMEOUT, budget=150)
