@@ -228,18 +228,30 @@ def test_mat_decompression_bomb_is_refused_without_the_memory(tmp_path):
     _write_mat_bomb(bomb, 500_000_000)  # 4 GB of zeros in about 4 MB
     assert bomb.stat().st_size < 8e6
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    with deadline(60), pytest.raises(TrialError, match="more data than can be held"):
+    with deadline(60), pytest.raises(TrialError, match="more than 64 MB of data once "
+                                                       "decompressed") as err:
         load_isb_sta(bomb)
+    assert err.value.file == str(bomb)
     grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
     assert grown_mb < 200
 
 
-def test_mat_content_over_the_bound_is_refused(tmp_path, monkeypatch):
+def test_mat_whose_size_cannot_be_read_is_loaded_first_in_the_guarded_child(tmp_path,
+                                                                           monkeypatch):
+    import resource
+
+    monkeypatch.setattr(isb_sta, "mat_v5_content_bytes", lambda path, stop=None: None)
+    bomb = tmp_path / "bomb.mat"
+    _write_mat_bomb(bomb, 500_000_000)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with deadline(60), pytest.raises(TrialError, match="more data than can be held"):
+        load_isb_sta(bomb)
+    assert (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024 < 200
     monkeypatch.setattr(isb_sta, "MAX_MAT_CONTENT", 1_000_000)
-    path = tmp_path / "big.mat"
-    _write_mat_bomb(path, 500_000)  # 4 MB decompressed
+    big = tmp_path / "big.mat"
+    _write_mat_bomb(big, 500_000)  # 4 MB decompressed: loads in the child, then refused
     with pytest.raises(TrialError, match="4 MB of data once decompressed"):
-        load_isb_sta(path)
+        load_isb_sta(big)
 
 
 def test_xml_entity_expansion_is_refused(tmp_path):

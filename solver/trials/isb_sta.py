@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import os
 import re
+import struct
 import xml.etree.ElementTree as ET
+import zlib
 from xml.parsers import expat
 
 import numpy as np
@@ -50,12 +52,14 @@ _SIDE = {"R": "right", "L": "left"}
 _ROTATION_TOLERANCE = 1e-4
 #: Values of a "warning" field that mean "nothing to report".
 _NO_WARNING = {"", "none", "no", "n/a", "na", "-"}
-#: A .mat is first loaded in a child process with this address-space limit (bytes)...
+#: A .mat that is not a v5/v7 file (whose content size cannot be read from its tags)
+#: is first loaded in a child process with this address-space limit (bytes)...
 MAT_CHILD_MEMORY = 2 * 1024**3
-#: ... within this many seconds at most ...
+#: ... and within this many seconds at most.
 MAT_TIMEOUT = 60.0
-#: ... and its content must not exceed this once decompressed (bytes).
-MAX_MAT_CONTENT = 256 * 1024**2
+#: A .mat whose variables hold more than this once decompressed (bytes) is refused
+#: (ISB trials hold about 1 MB; scipy's objects add a few times this in memory).
+MAX_MAT_CONTENT = 64_000_000
 
 
 # ----------------------------------------------------------------------------- reading
@@ -106,11 +110,74 @@ def _probe_mat(path, size):
     raise TrialError(path, "", problem.format(detail))
 
 
+def mat_v5_content_bytes(path, stop=None):
+    """Bytes the variables of a MATLAB v5/v7 file hold once decompressed, or None.
+
+    Reads the element tags and streams each compressed element through zlib, keeping
+    nothing: a few kilobytes that inflate to gigabytes are measured (up to ``stop``)
+    without being held.
+
+    Parameters
+    ----------
+    path : str
+    stop : int, optional
+        Stop counting (and return a value above it) once this is exceeded.
+
+    Returns
+    -------
+    int or None
+        None when the file is not a v5/v7 MAT-file (v4, v7.3/HDF5, not MATLAB).
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(128)
+        if len(head) < 128 or head[126:128] not in (b"IM", b"MI") or head[:6] != b"MATLAB":
+            return None
+        if head[124:126] not in (b"\x00\x01", b"\x01\x00"):  # version 0x0100
+            return None
+        order = "<" if head[126:128] == b"IM" else ">"
+        total = 0
+        while True:
+            tag = fh.read(8)
+            if len(tag) < 8:
+                return total
+            kind, nbytes = struct.unpack(order + "II", tag)
+            if kind >> 16:  # small data element: the data sits in the tag itself
+                continue
+            if kind != 15:  # miCOMPRESSED
+                total += nbytes
+                fh.seek(nbytes + (-nbytes % 8), os.SEEK_CUR)
+            else:
+                inflate, left = zlib.decompressobj(), nbytes
+                while left > 0:
+                    chunk = fh.read(min(left, 1 << 16))
+                    if not chunk:
+                        break
+                    left -= len(chunk)
+                    # Bounded output per call: a bomb is counted, never held.
+                    data = inflate.decompress(chunk, 1 << 20)
+                    while data:
+                        total += len(data)
+                        if stop is not None and total > stop:
+                            return total
+                        data = inflate.decompress(inflate.unconsumed_tail, 1 << 20)
+            if stop is not None and total > stop:
+                return total
+
+
 def _read_mat(path, size=0):
     """Root struct of a .mat file, as nested dicts, and the variable name."""
     import scipy.io
 
-    _probe_mat(path, size)
+    try:
+        content = mat_v5_content_bytes(path, stop=MAX_MAT_CONTENT)
+    except (zlib.error, struct.error, OSError, ValueError) as exc:
+        raise TrialError(path, "", f"not a readable MATLAB .mat file ({exc})") from None
+    if content is None:  # v4 or unusual: measured by loading it in the guarded child
+        _probe_mat(path, size)
+    elif content > MAX_MAT_CONTENT:
+        raise TrialError(path, "", f"the file holds more than {MAX_MAT_CONTENT / 1e6:.0f} MB "
+                         "of data once decompressed; it is not read (an ISB STA trial holds "
+                         "a few MB)")
     try:
         data = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
     except NotImplementedError as exc:  # MATLAB v7.3 (HDF5) files
