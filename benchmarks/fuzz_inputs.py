@@ -34,7 +34,7 @@ import fuzz_corpus as fc  # noqa: E402
 #: Share of the cases per format (renormalised over the formats that have sources).
 WEIGHTS = {"c3d": 0.06, "isb_mat": 0.10, "isb_xml": 0.14, "trc": 0.17, "poses_csv": 0.17,
            "study": 0.20, "marker_set": 0.16}
-OUTCOMES = ("ok", "TrialError", "exception", "memory", "timeout", "crash", "modified_input",
+OUTCOMES = ("ok", "TrialError", "exception", "crash", "timeout", "memory", "modified_input",
             "wrote_files", "generator", "not_run")
 
 
@@ -48,7 +48,8 @@ def quotas(n, srcs, only=None):
 def report(results, seed, elapsed, out=sys.stdout):
     by = Counter((r["fmt"], r["outcome"]) for r in results)
     fmts = [f for f in fc.FORMATS if any(r["fmt"] == f for r in results)]
-    cols = [o for o in OUTCOMES if any(r["outcome"] == o for r in results)]
+    # The six main outcomes always; the harness's own (generator, not_run...) when present.
+    cols = [o for o in OUTCOMES if o in OUTCOMES[:6] or any(r["outcome"] == o for r in results)]
     print(f"\n{len(results)} cases, seed {seed}, {elapsed:.0f} s", file=out)
     print(f"{'format':<11}" + "".join(f"{c:>12}" for c in cols) + f"{'total':>8}", file=out)
     for f in fmts:
