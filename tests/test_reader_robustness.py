@@ -236,6 +236,19 @@ def test_mat_decompression_bomb_is_refused_without_the_memory(tmp_path):
     assert grown_mb < 200
 
 
+def test_mat_cell_declaring_millions_of_empty_elements_is_refused(tmp_path):
+    # 180 bytes declaring a 4000 x 4000 cell: scipy allocates the object array first
+    # (40000 x 40000: 12 GB) before finding that no element follows.
+    sub = (struct.pack("<IIII", 6, 8, 1, 0) + struct.pack("<IIii", 5, 8, 4000, 4000)
+           + struct.pack("<HH", 1, 1) + b"c\0\0\0")
+    head = (b"MATLAB 5.0 MAT-file".ljust(116, b" ") + bytes(8) + struct.pack("<H", 0x0100)
+            + b"IM")
+    path = tmp_path / "cell.mat"
+    path.write_bytes(head + struct.pack("<II", 14, len(sub)) + sub)
+    with deadline(20), pytest.raises(TrialError, match="holds or declares more than 64 MB"):
+        load_isb_sta(path)
+
+
 def test_mat_whose_size_cannot_be_read_is_loaded_first_in_the_guarded_child(tmp_path,
                                                                            monkeypatch):
     import resource

@@ -110,12 +110,47 @@ def _probe_mat(path, size):
     raise TrialError(path, "", problem.format(detail))
 
 
-def mat_v5_content_bytes(path, stop=None):
-    """Bytes the variables of a MATLAB v5/v7 file hold once decompressed, or None.
+def _declared_elements(buf, order, depth=0):
+    """Elements the arrays of a run of MAT v5 data elements declare (dims products).
 
-    Reads the element tags and streams each compressed element through zlib, keeping
-    nothing: a few kilobytes that inflate to gigabytes are measured (up to ``stop``)
-    without being held.
+    scipy allocates what the dimensions declare (an object array for a cell or a
+    struct array) before reading the elements, so a cell of 100000 x 100000 empty
+    elements costs 80 GB from a few bytes. Nested arrays are found generically: every
+    sub-element of type miMATRIX after the flags, dimensions and name.
+    """
+    if depth > 100:
+        raise ValueError("arrays nested deeper than 100 levels")
+    total, pos, end = 0, 0, len(buf)
+    while pos + 8 <= end:
+        kind, nbytes = struct.unpack_from(order + "II", buf, pos)
+        if kind >> 16:  # small data element: type and size in one word, data in the tag
+            pos += 8
+            continue
+        body = buf[pos + 8:pos + 8 + nbytes]
+        pos += 8 + nbytes + (-nbytes % 8)
+        if kind != 14 or len(body) < 16:  # not an miMATRIX
+            continue
+        sub = 16  # array flags
+        dkind, dbytes = struct.unpack_from(order + "II", body, sub)
+        if dkind >> 16:
+            dims, sub = [struct.unpack_from(order + "i", body, sub + 4)[0]], sub + 8
+        else:
+            dims = struct.unpack_from(order + f"{dbytes // 4}i", body, sub + 8)
+            sub += 8 + dbytes + (-dbytes % 8)
+        count = 1
+        for d in dims:
+            count *= max(int(d), 0)
+        total += count + _declared_elements(body[sub:], order, depth + 1)
+    return total
+
+
+def mat_v5_content_bytes(path, stop=None):
+    """Bytes the variables of a MATLAB v5/v7 file hold and declare, or None.
+
+    Reads the element tags and streams each compressed element through zlib, so a
+    few kilobytes that inflate to gigabytes are measured (up to ``stop``) without
+    being held. Within the limit, the arrays' declared sizes count too (8 bytes per
+    declared element): scipy allocates them before reading anything.
 
     Parameters
     ----------
@@ -135,33 +170,39 @@ def mat_v5_content_bytes(path, stop=None):
         if head[124:126] not in (b"\x00\x01", b"\x01\x00"):  # version 0x0100
             return None
         order = "<" if head[126:128] == b"IM" else ">"
-        total = 0
+        total, declared = 0, 0
         while True:
             tag = fh.read(8)
             if len(tag) < 8:
-                return total
+                return max(total, 8 * declared)
             kind, nbytes = struct.unpack(order + "II", tag)
             if kind >> 16:  # small data element: the data sits in the tag itself
                 continue
-            if kind != 15:  # miCOMPRESSED
+            if kind != 15:  # not miCOMPRESSED
                 total += nbytes
-                fh.seek(nbytes + (-nbytes % 8), os.SEEK_CUR)
+                if stop is not None and total > stop:
+                    return total
+                data = tag + fh.read(nbytes)
+                fh.seek(-nbytes % 8, os.SEEK_CUR)
             else:
-                inflate, left = zlib.decompressobj(), nbytes
+                inflate, left, parts = zlib.decompressobj(), nbytes, []
                 while left > 0:
                     chunk = fh.read(min(left, 1 << 16))
                     if not chunk:
                         break
                     left -= len(chunk)
                     # Bounded output per call: a bomb is counted, never held.
-                    data = inflate.decompress(chunk, 1 << 20)
-                    while data:
-                        total += len(data)
+                    out = inflate.decompress(chunk, 1 << 20)
+                    while out:
+                        total += len(out)
                         if stop is not None and total > stop:
                             return total
-                        data = inflate.decompress(inflate.unconsumed_tail, 1 << 20)
-            if stop is not None and total > stop:
-                return total
+                        parts.append(out)
+                        out = inflate.decompress(inflate.unconsumed_tail, 1 << 20)
+                data = b"".join(parts)
+            declared += _declared_elements(data, order)
+            if stop is not None and 8 * declared > stop:
+                return 8 * declared
 
 
 def _read_mat(path, size=0):
@@ -175,9 +216,9 @@ def _read_mat(path, size=0):
     if content is None:  # v4 or unusual: measured by loading it in the guarded child
         _probe_mat(path, size)
     elif content > MAX_MAT_CONTENT:
-        raise TrialError(path, "", f"the file holds more than {MAX_MAT_CONTENT / 1e6:.0f} MB "
-                         "of data once decompressed; it is not read (an ISB STA trial holds "
-                         "a few MB)")
+        raise TrialError(path, "", f"the file holds or declares more than "
+                         f"{MAX_MAT_CONTENT / 1e6:.0f} MB of data once decompressed; it is not "
+                         "read (an ISB STA trial holds a few MB)")
     try:
         data = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
     except NotImplementedError as exc:  # MATLAB v7.3 (HDF5) files
