@@ -515,7 +515,8 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
         that cannot be determined.
     """
     path = os.fspath(path)
-    size = check_input_file(path, "MATLAB", "an ISB STA .mat or .xml file")
+    size = check_input_file(path, "XML" if path.lower().endswith(".xml") else "MATLAB",
+                            "an ISB STA .mat or .xml file")
     try:
         is_xml = path.lower().endswith(".xml") or _sniff_xml(path)
         fmt = "xml" if is_xml else "mat"

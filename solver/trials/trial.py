@@ -22,9 +22,10 @@ SEGMENTS = ("thigh", "shank")
 #: Largest trial file read (bytes), per kind; anything larger is refused before it is
 #: read. 512 MB of float C3D is 45 minutes of 60 markers at 200 Hz (ezc3d then needs
 #: about 7 GB in its child process); 256 MB of CSV is hours of poses at 100 Hz (text
-#: readers hold about 8 bytes per value).
+#: readers hold about 8 bytes per value); an ISB trial is about 1 MB (.mat) or 100 kB
+#: (.xml, whose element tree takes about ten times the file).
 MAX_FILE_BYTES = {"C3D": 512_000_000, "text": 256_000_000, "MATLAB": 256_000_000,
-                  "XML": 256_000_000}
+                  "XML": 64_000_000}
 #: Coordinates beyond this (m) from the lab origin are not physical for a knee
 #: trial (the largest gait labs are tens of metres across).
 MAX_ABS_POSITION_M = 100.0
