@@ -1032,6 +1032,16 @@ EDGES = {
     ("", "models"): [["parallel", "coupling"], ["parallel_soft"], ["spherical"]],
     ("", "reference"): [None, "trial"],
     ("", "static"): [None],
+    # Small but extreme analyses (each a few solves of the demo).
+    ("", "sensitivity"): [{"enabled": True, "runs": 1, "candidates": 1},
+                          {"enabled": True, "runs": 2, "candidates": 3, "spread": 1e-300},
+                          {"enabled": True, "runs": 3, "candidates": 3, "spread": 10000.0,
+                           "zero_spread": 100.0},
+                          {"enabled": True, "runs": 3, "candidates": 2, "seed": 2 ** 32 - 1}],
+    ("", "w_sweep"): [{"enabled": True, "lo": 1e-300, "hi": 1e-300, "n": 2},
+                      {"enabled": True, "lo": 1e-5, "hi": 1e-11, "n": 3},
+                      {"enabled": True, "lo": 5e-324, "hi": 1.0, "n": 3},
+                      {"enabled": True, "lo": 1e-8, "hi": 1e-8, "n": 2}],
 }
 
 
@@ -1260,7 +1270,8 @@ def build(fmt, k, seed, folder, srcs):
 
 
 #: Deterministic misbehaviours that prove the runner classifies them (tests only).
-SELFTESTS = ("ok", "trial_error", "key_error", "segfault", "hang", "allocate", "wrapped_memory")
+SELFTESTS = ("ok", "trial_error", "key_error", "segfault", "hang", "allocate", "wrapped_memory",
+             "modify_input", "write_file")
 
 
 def _selftest(kind, path):
@@ -1279,6 +1290,10 @@ def _selftest(kind, path):
             time.sleep(0.01)
     if kind == "allocate":
         return np.ones(3 << 30, dtype=np.uint8).sum()
+    if kind == "modify_input":
+        Path(path).write_text("changed")
+    if kind == "write_file":
+        Path(path).with_name("written.txt").write_text("x")
     if kind == "wrapped_memory":
         try:
             bytearray(8 << 30)

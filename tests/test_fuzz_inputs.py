@@ -34,6 +34,7 @@ PINNED = [
     ("study", 132, 11),  # elastic.w 5e-324: LinAlgError (SVD) in the solver's dense step
     ("study", 20, 21),  # stiffness x 1e-300 and w 1e-300: the same LinAlgError
     ("study", 796, 21),  # stiffness not SPD once EF is removed: StiffnessMatrixError at run
+    ("study", 440, 51),  # sensitivity draws no SPD candidate: StiffnessMatrixError at run
     ("study", 104, SEED),  # marker_set a link to /dev/zero: MemoryError (fixed)
     ("study", 148, SEED),  # trial path with a NUL byte: bare ValueError (fixed)
     ("isb_xml", 213, SEED),  # ISB landmark coordinates as text: bare ValueError (fixed)
@@ -68,19 +69,19 @@ def test_mutated_inputs_load_or_raise_trial_error(tmp_path, capsys):
 # ------------------------------------------------------------------- the harness itself
 def test_runner_reports_crashes_hangs_memory_and_bare_exceptions(tmp_path):
     """Each misbehaviour of a case is classified, and costs only that case."""
-    cases = [("selftest", k) for k in range(7)]
+    cases = [("selftest", k) for k in range(9)]
     results = run_cases(cases, seed=SEED, shared=None, folder=tmp_path, workers=1,
                         timeout=2.0, mem_limit=2 << 30)
     got = {r["k"]: r for r in results}
-    assert [got[k]["outcome"] for k in range(7)] == [
-        "ok", "TrialError", "exception", "crash", "timeout", "memory", "memory"]
+    assert [got[k]["outcome"] for k in range(9)] == [
+        "ok", "TrialError", "exception", "crash", "timeout", "memory", "memory",
+        "modified_input", "wrote_files"]
     assert got[2]["exc"] == "KeyError" and got[2]["where"][-1].endswith("_selftest")
     assert got[3]["exc"] == "SIGSEGV"
     assert any("_selftest" in w for w in got[4]["where"])  # where it hung
     assert got[5]["exc"] == "MemoryError"
     assert got[6]["exc"] == "TrialError"  # a TrialError hiding a MemoryError still counts
-    assert [r["outcome"] for r in failures(results)] == ["exception", "crash", "timeout",
-                                                          "memory", "memory"]
+    assert len(failures(results)) == 7
 
 
 @pytest.mark.parametrize("fmt", ["c3d", "poses_csv", "study", "marker_set"])
