@@ -347,10 +347,9 @@ def test_swapped_thigh_and_shank_markers_are_warned_in_the_results(tmp_path, mon
     res = run_study(st)
     for code in ("none", "hinge"):
         w = res.runs[code].warnings
-        assert any(n.startswith(f"warning: {code}: flexion RMSE") for n in w), w
-        assert any("hyperextends" in n for n in w), w
-        assert all(n in res.notes for n in w)
-    assert any("swapped" in n for n in res.notes)
+        assert len(w) == 1 and w[0].startswith(f"warning: {code}: implausible results"), w
+        assert "flexion RMSE against the reference" in w[0] and "hyperextends" in w[0]
+        assert w[0] in res.notes and "swapped" in w[0]
 
 
 def test_swapped_markers_are_warned_without_a_reference(tmp_path):
@@ -362,7 +361,8 @@ def test_swapped_markers_are_warned_without_a_reference(tmp_path):
     st.settings["models"] = ["none", "elastic"]
     res = run_study(st)
     assert res.compared_with == "model:none"
-    assert any(n.startswith("warning: elastic: the knee hyperextends") for n in res.notes)
+    assert any(n.startswith("warning: elastic: implausible results (the knee hyperextends")
+               for n in res.notes)
     assert res.runs["none"].warnings  # the baseline is checked too
 
 

@@ -32,17 +32,18 @@ MAX_RESIDUAL_MM = 50.0
 #: Share of frames beyond the translation bound before it is reported (a few outlier
 #: frames near gaps are not a finding).
 FRAME_SHARE = 0.05
-_CAUSES = ("check that the thigh and shank markers are not swapped and that the marker set "
-           "matches the file")
+_CAUSES = ("check that the thigh and shank markers are not swapped, that the marker set "
+           "matches the file and that the static trial is of the same session")
 
 
 def implausibility_notes(code, result, U=None, agreement=None, compared_with="reference"):
-    """Warnings on one model's run (empty when its results are plausible).
+    """The warning on one model's run: empty when its results are plausible, else one
+    note listing every bound exceeded.
 
     Parameters
     ----------
     code : str
-        The knee model, named in the notes.
+        The knee model, named in the note.
     result : SolveResult
         The model's solution (its ``U`` (F, 6) and ``rms_mm`` (F,)).
     U : array (F, 6), optional
@@ -55,36 +56,32 @@ def implausibility_notes(code, result, U=None, agreement=None, compared_with="re
     Returns
     -------
     list of str
-        Each starts with "warning: <code>:".
+        ``[]`` or ``["warning: <code>: implausible results (...): check ..."]``.
     """
-    U = np.asarray(result.U if U is None else U, float)
+    U = np.asarray(result.U if U is None else U, float).reshape(-1, 6)
     rms = np.asarray(result.rms_mm, float)
-    notes = []
+    found = []
     if agreement is not None and compared_with == "reference" and "EF" in agreement:
         rmse = float(agreement["EF"].rmse)
         if np.isfinite(rmse) and rmse > MAX_FLEXION_RMSE_DEG:
-            notes.append(f"warning: {code}: flexion RMSE against the reference is "
-                         f"{rmse:.1f} deg (above {MAX_FLEXION_RMSE_DEG:g} deg): implausible; "
-                         + _CAUSES)
-    ef = U.reshape(-1, 6)[:, 0]
-    ef = ef[np.isfinite(ef)]
+            found.append(f"flexion RMSE against the reference {rmse:.1f} deg, above "
+                         f"{MAX_FLEXION_RMSE_DEG:g} deg")
+    ef = U[np.isfinite(U[:, 0]), 0]
     share = float(np.mean(ef > MAX_HYPEREXTENSION_DEG)) if ef.size else 0.0
     if share > FRAME_SHARE:
-        notes.append(f"warning: {code}: the knee hyperextends by more than "
-                     f"{MAX_HYPEREXTENSION_DEG:g} deg in {100 * share:.0f}% of the solved "
-                     f"frames (up to {ef.max():.0f} deg): implausible; " + _CAUSES)
-    trans = np.abs(U.reshape(-1, 6)[:, 3:])
-    solved = np.all(np.isfinite(trans), axis=1)
-    if solved.any():
-        beyond = np.any(trans[solved] > MAX_TRANSLATION_MM, axis=1)
-        if beyond.mean() > FRAME_SHARE:
-            notes.append(f"warning: {code}: knee translation above {MAX_TRANSLATION_MM:g} mm "
-                         f"in {100 * beyond.mean():.0f}% of the solved frames (largest "
-                         f"{np.max(trans[solved]):.0f} mm): implausible; " + _CAUSES)
+        found.append(f"the knee hyperextends by more than {MAX_HYPEREXTENSION_DEG:g} deg in "
+                     f"{100 * share:.0f}% of the solved frames, up to {ef.max():.0f} deg")
+    trans = np.abs(U[:, 3:])
+    trans = trans[np.all(np.isfinite(trans), axis=1)]
+    share = float(np.mean(np.any(trans > MAX_TRANSLATION_MM, axis=1))) if len(trans) else 0.0
+    if share > FRAME_SHARE:
+        found.append(f"knee translation above {MAX_TRANSLATION_MM:g} mm in {100 * share:.0f}% "
+                     f"of the solved frames, up to {trans.max():.0f} mm")
     if np.isfinite(rms).any():
         med = float(np.nanmedian(rms))
         if med > MAX_RESIDUAL_MM:
-            notes.append(f"warning: {code}: median marker RMS residual {med:.0f} mm (above "
-                         f"{MAX_RESIDUAL_MM:g} mm): the model cannot follow the markers; "
-                         + _CAUSES)
-    return notes
+            found.append(f"median marker RMS residual {med:.0f} mm, above "
+                         f"{MAX_RESIDUAL_MM:g} mm: the model cannot follow the markers")
+    if not found:
+        return []
+    return [f"warning: {code}: implausible results ({'; '.join(found)}): {_CAUSES}"]
