@@ -29,11 +29,11 @@ SEED = 20261215
 QUOTAS = {"c3d": 24, "isb_mat": 24, "isb_xml": 90, "trc": 80, "poses_csv": 100,
           "study": 130, "marker_set": 80}
 #: (format, case, seed) that failed in benchmarks/fuzz_inputs.py runs, one per signature.
+#: They depend on the generator: after changing tests/fuzz_corpus.py, re-derive them.
 PINNED = [
-    ("study", 36, 11),  # conditioning.lowpass_hz 1e-300: LinAlgError in lowpass
-    ("study", 132, 11),  # elastic.w 5e-324: LinAlgError (SVD) in the solver's dense step
-    ("study", 20, 21),  # stiffness x 1e-300 and w 1e-300: the same LinAlgError
-    ("study", 796, 21),  # stiffness not SPD once EF is removed: StiffnessMatrixError at run
+    ("study", 16, 51),  # conditioning.lowpass_hz 1e-300: LinAlgError in lowpass
+    ("study", 12, 51),  # stiffness x 1e-30, tolerance 1e-300: LinAlgError (SVD) in the solver
+    ("study", 448, 51),  # stiffness not SPD once EF is removed: StiffnessMatrixError at run
     ("study", 440, 51),  # sensitivity draws no SPD candidate: StiffnessMatrixError at run
     ("study", 104, SEED),  # marker_set a link to /dev/zero: MemoryError (fixed)
     ("study", 148, SEED),  # trial path with a NUL byte: bare ValueError (fixed)
