@@ -387,8 +387,16 @@ def test_trc_bad_values_are_refused(tmp_path, rows, rate, field, message):
 
 
 def test_c3d_absurd_rate_and_positions_are_refused(tmp_path):
+    import ezc3d
+
     pts = np.zeros((10, 1, 3)) + 0.5
-    write_c3d(tmp_path / "fast.c3d", ["A"], pts, 3e38)
+    with pytest.raises(TrialError, match="rate"):  # KneeMKO does not write what it refuses
+        write_c3d(tmp_path / "fast.c3d", ["A"], pts, 3e38)
+    c = ezc3d.c3d()  # another writer does
+    c["parameters"]["POINT"]["RATE"]["value"] = np.array([3e38])
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["A"]
+    c["data"]["points"] = np.ones((4, 1, 10))
+    c.write(str(tmp_path / "fast.c3d"))
     with pytest.raises(TrialError, match=r"POINT:RATE\]: .*sampling rate"):
         read_c3d(tmp_path / "fast.c3d")
     pts[4, 0, 1] = 1e27  # 1e30 mm: float32 holds it, no lab does
@@ -503,6 +511,17 @@ def test_a_missing_landmark_gets_its_own_message():
                       labels=tuple(static.labels[j] for j in keep))
     with pytest.raises(TrialError, match="needs the landmarks lateral_epicondyle"):
         segments_from_landmarks(without, ms)
+
+
+def test_c3d_labels_are_written_as_they_read_back(tmp_path):
+    pts = np.zeros((3, 2, 3))
+    with pytest.raises(TrialError, match="unique labels, none empty"):
+        write_c3d(tmp_path / "x.c3d", ["x", " x "], pts, 100.0)  # the same once stripped
+    with pytest.raises(TrialError, match="unique labels, none empty"):
+        write_c3d(tmp_path / "x.c3d", ["x", "  "], pts, 100.0)
+    write_c3d(tmp_path / "x.c3d", ["Matt:RKNE", "é Ω"], pts, 100.0)
+    assert read_c3d(tmp_path / "x.c3d").file_labels == ("Matt:RKNE", "é Ω")
+    assert [p.name for p in tmp_path.iterdir()] == ["x.c3d"]  # refusals wrote nothing
 
 
 def test_a_file_name_with_a_nul_byte_is_refused():

@@ -563,21 +563,24 @@ def write_c3d(path, labels, points_m, rate, first_frame=1, events=None, units="m
     """
     import ezc3d  # writing our own clean data does not need the child process
 
-    labels = [str(s) for s in labels]
+    # The reader strips labels and names empty ones: write only what reads back the same.
+    labels = [str(s).strip() for s in labels]
     pts = np.asarray(points_m, dtype=float)
     key = _unit_key(units)
     if pts.ndim != 3 or pts.shape[2] != 3 or pts.shape[0] < 1:
         raise _error(path, "points", f"expected an array (frames >= 1, markers, 3), got "
                                      f"{pts.shape}", "write")
-    if len(labels) != pts.shape[1] or len(set(labels)) != len(labels):
-        raise _error(path, "labels", f"expected {pts.shape[1]} unique labels, got "
-                                     f"{len(labels)} ({len(set(labels))} unique)", "write")
+    if len(labels) != pts.shape[1] or len(set(labels)) != len(labels) or "" in labels:
+        raise _error(path, "labels", f"expected {pts.shape[1]} unique labels, none empty once "
+                                     f"stripped; got {len(labels)} ({len(set(labels))} unique "
+                                     "once stripped)", "write")
     if key not in UNIT_FACTORS:
         raise _error(path, "POINT:UNITS", f"unknown unit {units!r}; accepted: {ACCEPTED_UNITS}",
                      "write")
-    if not (np.isfinite(rate) and rate > 0) or int(first_frame) < 1:
-        raise _error(path, "POINT:RATE", f"expected rate > 0 Hz and first_frame >= 1, got "
-                                         f"{rate!r}, {first_frame!r}", "write")
+    if not (np.isfinite(rate) and 0 < rate <= MAX_RATE_HZ) or not 1 <= int(first_frame) < 2**31:
+        raise _error(path, "POINT:RATE", f"expected 0 < rate <= {MAX_RATE_HZ:g} Hz and "
+                                         f"first_frame >= 1, got {rate!r}, {first_frame!r}",
+                     "write")
     valid = np.isfinite(pts).all(axis=2)  # (F, m)
     data = np.ones((4, pts.shape[1], pts.shape[0]))
     data[:3] = np.where(valid[..., None], pts / UNIT_FACTORS[key], 0.0).transpose(2, 1, 0)
