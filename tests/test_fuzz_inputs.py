@@ -24,8 +24,9 @@ import pytest
 from fuzz_corpus import SHARED, build, distinct, failures, plan, run_cases, sources, table
 
 SEED = 20261215
-#: Cases per format. ISB .mat cases are the slowest (~0.6 s: read in a guarded child),
-#: C3D ones next (~0.25 s), the rest take milliseconds.
+#: Cases per format. C3D and ISB .mat cases are the slowest (a guarded child process
+#: reads C3D files, and some .mat files), the rest take milliseconds; a third of the
+#: trial and marker-set cases also run a study (~0.3 s).
 QUOTAS = {"c3d": 24, "isb_mat": 24, "isb_xml": 90, "trc": 80, "poses_csv": 100,
           "study": 130, "marker_set": 80}
 #: (format, case, seed) that failed in benchmarks/fuzz_inputs.py runs, one per signature.
