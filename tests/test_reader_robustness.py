@@ -352,6 +352,25 @@ def test_pose_csv_bad_values_are_refused(tmp_path, rows, field, message):
     assert err.value.field == field and err.value.file == str(path)
 
 
+def test_pose_csv_writer_refuses_what_the_reader_would(tmp_path):
+    from solver.trials.poses_csv import write_poses_csv
+    from solver.trials.trial import ReferencePoses
+
+    t = np.arange(3) / 100.0
+    R, o = np.tile(np.eye(3), (3, 1, 1)), np.zeros((3, 3))
+    one = ReferencePoses(t, {"thigh": R}, {"thigh": o})
+    with pytest.raises(TrialError, match="no shank pose"):
+        write_poses_csv(tmp_path / "one.csv", one)
+    far = ReferencePoses(t, {"thigh": R, "shank": R}, {"thigh": o, "shank": o + 1e300})
+    with pytest.raises(TrialError, match="not physical"):
+        write_poses_csv(tmp_path / "far.csv", far)
+    assert list(tmp_path.iterdir()) == []
+    both = ReferencePoses(t, {"thigh": R, "shank": R}, {"thigh": o, "shank": o + 0.1})
+    write_poses_csv(tmp_path / "ok.csv", both)
+    back = read_poses_csv(tmp_path / "ok.csv")
+    assert np.array_equal(back.time, t) and np.allclose(back.origin["shank"], 0.1)
+
+
 # ----------------------------------------------------------------------------- TRC
 def _trc(path, labels, rows, rate="100"):
     head = ["PathFileType\t4\t(X/Y/Z)\tx.trc",

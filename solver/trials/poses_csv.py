@@ -164,8 +164,22 @@ def read_poses_csv(path):
 
 
 def write_poses_csv(path, poses, unit="mm", comment=None):
-    """Write reference poses (rotation row by row) atomically (temp file, then rename)."""
+    """Write reference poses (rotation row by row) atomically (temp file, then rename).
+
+    Raises
+    ------
+    TrialError
+        A segment missing, or time stamps or origins that :func:`read_poses_csv` would
+        refuse (nothing is written: KneeMKO reads every file it writes).
+    """
     path = os.fspath(path)
+    absent = [s for s in SEGMENTS if s not in poses.rotation or s not in poses.origin]
+    if absent:
+        raise TrialError(path, "segment", f"no {' or '.join(absent)} pose to write; a "
+                         "reference-pose CSV holds both the thigh and the shank")
+    check_time(path, "time_s", poses.time)
+    for s in SEGMENTS:
+        check_positions(path, f"{s} origin", poses.origin[s])
     scale = 1e3 if unit == "mm" else 1.0
     header = ["time_s", "segment"] + R_COLS + [f"origin_{a}_{unit}" for a in "xyz"]
     buf = io.StringIO()
