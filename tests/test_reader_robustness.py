@@ -494,6 +494,7 @@ def _small_trial():
     (lambda t: crop_events(t, "FS", "FO", occurrence=-1), "events"),
     (lambda t: fill_gaps(t, max_gap=float("nan")), "max_gap"),
     (lambda t: lowpass(t, cutoff_hz="6"), "cut-off"),
+    (lambda t: lowpass(t, cutoff_hz=1e-300), "cut-off"),  # was a LinAlgError
     (lambda t: lowpass(t, cutoff_hz=6.0, order=0), "filter order"),
     (lambda t: lowpass(t, cutoff_hz=6.0, order=400), "filter order"),
 ])

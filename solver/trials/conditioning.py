@@ -127,10 +127,12 @@ def lowpass(trial: Trial, cutoff_hz, order=4):
     if not isinstance(cutoff_hz, numbers.Real) or isinstance(cutoff_hz, bool):
         raise TrialError(trial.provenance.file, "cut-off",
                          f"expected a number of Hz, got {cutoff_hz!r}")
-    if not np.isfinite(rate) or not (0 < cutoff_hz < rate / 2):
+    # Below rate / 20000 (normalised cut-off 1e-4) the filter's sections become singular
+    # (1e-10 of the rate: LinAlgError) or amplify rounding; no motion is that slow.
+    if not np.isfinite(rate) or not (rate / 20000 <= cutoff_hz < rate / 2):
         raise TrialError(trial.provenance.file, "cut-off",
-                         f"expected 0 < cut-off < {rate / 2:.4g} Hz (half the {rate:.4g} Hz "
-                         f"rate), got {cutoff_hz}")
+                         f"expected {rate / 20000:.4g} <= cut-off < {rate / 2:.4g} Hz (from "
+                         f"1/20000 to half the {rate:.4g} Hz rate), got {cutoff_hz}")
     sos = butter(order, cutoff_hz, fs=rate, output="sos")
     pad = 3 * (2 * len(sos) + 1)
     m = trial.markers.copy()
