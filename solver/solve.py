@@ -87,14 +87,15 @@ class SolverOptions:
         """Raise ValueError naming the first option out of its bounds.
 
         The iteration limit is what ends a frame that never converges, so it must be a
-        positive integer, and bounded (10,000: the default 60 suffices); a tolerance of
-        0 can never be met. The study file documents the same bounds.
+        positive integer, and bounded (10,000: the default 60 suffices); a tolerance
+        below 1e-15 (float64 resolution of positions near 1 m) can never be met, one
+        above 1 cm solves nothing. The study file documents the same bounds.
         """
         from .schema import Int, Invalid, Real, short
 
         rules = {"max_iterations": Int(1, 10_000),
-                 "step_tolerance": Real(0.0, 1.0, lo_open=True, hi_open=True),
-                 "constraint_tolerance": Real(0.0, 1.0, lo_open=True, hi_open=True),
+                 "step_tolerance": Real(1e-15, 0.01),
+                 "constraint_tolerance": Real(1e-15, 0.01),
                  "chunk_size": Int(1, 1_000_000),
                  "max_step": Real(0.0, 1e3, lo_open=True),
                  "curvature_below": Real(0.0, 1e3)}

@@ -91,6 +91,15 @@ BAD_STUDY = [
     ({"solver": {"constraint_tolerance": -1e-9}}, "solver.constraint_tolerance"),
     ({"sensitivity": {"spread": -50}}, "sensitivity.spread"),
     ({"w_sweep": {"lo": 1e-5, "hi": 1e-11}}, "w_sweep.hi"),
+    ({"w_sweep": {"lo": 5e-324}}, "w_sweep.lo"),
+    ({"solver": {"constraint_tolerance": 1e-300}}, "solver.constraint_tolerance"),
+    ({"elastic": {"w": 1e-15, "stiffness": {"upper_triangle": [[1.0] * 6, [1e-20, 0, 0, 0, 0],
+                                                                [1e-20, 0, 0, 0], [1e-20, 0, 0],
+                                                                [1e-20, 0], [1e-20]]}}},
+     "elastic.w"),
+    ({"elastic": {"stiffness": {"upper_triangle": [[1.0] * 6, [1e300, 0, 0, 0, 0],
+                                                   [1, 0, 0, 0], [1, 0, 0], [1, 0], [1]]}}},
+     "elastic.stiffness"),
     ({"models": ["none", "none"]}, "models"),
     ({"version": 2}, "version"),
     # unbounded before: MemoryError or endless runs
@@ -231,7 +240,7 @@ def test_solver_options_are_bounded(small, opts, name):
 
 def test_solver_iteration_limit_ends_a_solve(small):
     res = solve(small.model, small.joint, small.markers,
-                options=SolverOptions(max_iterations=3, step_tolerance=1e-300))
+                options=SolverOptions(max_iterations=3, step_tolerance=1e-15))
     assert res.iterations.max() <= 3
 
 
@@ -393,3 +402,19 @@ def test_translation_and_residual_bounds_without_a_reference():
     assert implausibility_notes("none", _Result(few, np.full(100, 8.0))) == []
     notes = implausibility_notes("hinge", _Result(U, np.full(100, 70.0)))
     assert len(notes) == 1 and "residual 70 mm" in notes[0]
+
+
+def test_unusable_stiffness_in_a_study_is_a_trial_error_naming_the_field(tmp_path):
+    st = Study.load(_demo_copy(tmp_path))
+    st.settings["models"] = ["elastic"]
+    S = StiffnessMatrix.r2016().to_dict()
+    S["upper_triangle"][1][0] = -1.0  # AA-AA: the reduced block is not positive definite
+    st.settings["elastic"]["stiffness"] = S
+    with pytest.raises(TrialError, match="not positive definite") as info:
+        run_study(st)
+    assert info.value.field == "elastic.stiffness" and info.value.file == st.path
+    st.settings["elastic"]["stiffness"] = StiffnessMatrix.r2016().to_dict()
+    st.settings["sensitivity"].update(enabled=True, runs=3, candidates=3, spread=10_000.0)
+    with pytest.raises(TrialError, match="positive definite") as info:
+        run_study(st)
+    assert info.value.field == "sensitivity"

@@ -21,6 +21,7 @@ from ..joint_models import make_model
 from ..kinematics import DOF_NAMES
 from ..schema import validate
 from ..solve import SolverOptions, solve
+from ..stiffness import StiffnessMatrixError
 from ..trials import conditioning as cond
 from ..trials.load import describe, load_trial
 from ..trials.marker_sets import MarkerSet, build_model_from_static, find_preset
@@ -263,6 +264,14 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
     codes = list(s["models"]) if models is None else _checked_models(models, study.path)
     p = prepared or prepare(study)
     check_batch(study, len(p.time_solve))
+    file = study.path or "(study settings)"
+
+    def calibrated(code):
+        # A stiffness matrix the elastic model cannot use is a fault of the study file.
+        try:
+            return joint_for(study, code, p.model.kinematics, p.x_calibration)
+        except StiffnessMatrixError as err:
+            raise TrialError(file, "elastic.stiffness", str(err)) from None
     opts = SolverOptions(**{k: v for k, v in s["solver"].items()})
     runs = {}
     n_steps = len(codes) + int(s["sensitivity"]["enabled"]) + int(s["w_sweep"]["enabled"])
@@ -271,7 +280,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
             if progress:
                 progress((k + f) / n_steps, f"{code}: {msg}")
 
-        joint = joint_for(study, code, p.model.kinematics, p.x_calibration)
+        joint = calibrated(code)
         t0 = _time.perf_counter()
         res = solve(p.model, joint, p.markers, options=opts, progress=prog, cancel=cancel)
         runs[code] = ModelRun(code, joint.label, joint.dof_status, res, p.to_compare(res.U),
@@ -281,7 +290,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
     else:
         base = s["baseline"]
         if base not in runs:
-            joint = joint_for(study, base, p.model.kinematics, p.x_calibration)
+            joint = calibrated(base)
             res = solve(p.model, joint, p.markers, options=opts, cancel=cancel)
             U_base = p.to_compare(res.U)
         else:
@@ -302,17 +311,21 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
         st = SensitivitySettings(runs=int(cfg["runs"]), candidates=int(cfg["candidates"]),
                                  spread=float(cfg["spread"]),
                                  zero_spread=float(cfg["zero_spread"]), seed=int(cfg["seed"]))
-        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        nominal = calibrated("elastic")
         x_nom = runs["elastic"].result.x if "elastic" in runs else None
-        sens = run_sensitivity(p.model, nominal, p.markers, st, x_nominal=x_nom, options=opts,
-                               progress=lambda f, m: progress and progress(
-                                   (step + f) / n_steps, f"sensitivity: {m}"), cancel=cancel)
+        try:
+            sens = run_sensitivity(p.model, nominal, p.markers, st, x_nominal=x_nom,
+                                   options=opts, progress=lambda f, m: progress and progress(
+                                       (step + f) / n_steps, f"sensitivity: {m}"),
+                                   cancel=cancel)
+        except StiffnessMatrixError as err:  # e.g. too few SPD candidates
+            raise TrialError(file, "sensitivity", str(err)) from None
         step += 1
     if s["w_sweep"]["enabled"]:
         from .w_sweep import log_range, sweep_w
 
         cfg = s["w_sweep"]
-        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        nominal = calibrated("elastic")
         sweep = sweep_w(p.model, nominal, p.markers,
                         log_range(float(cfg["lo"]), float(cfg["hi"]), int(cfg["n"])),
                         options=opts, cancel=cancel,

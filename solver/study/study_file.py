@@ -50,6 +50,8 @@ import json
 import os
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..joint_models import MODELS
 from ..schema import (
     AnyOf,
@@ -98,9 +100,20 @@ def default_settings():
     }
 
 
+#: Largest |coefficient| of a stiffness matrix (R2016's largest is 8,819).
+MAX_STIFFNESS = 1e9
+#: Smallest w x (smallest eigenvalue of the reduced stiffness): the compliance
+#: 1 / (w S) stays below 1e30 (the solver was checked to 3e30; far below this floor the
+#: elastic knee is the model "none" anyway, and near 1e-308 the compliance overflows).
+MIN_W_STIFFNESS = 1e-30
+
+
 def _stiffness(v):
     """The preset layout, parsed; other keys may only carry short notes."""
-    StiffnessMatrix.from_dict(v)
+    S = StiffnessMatrix.from_dict(v)
+    if np.max(np.abs(S.values)) > MAX_STIFFNESS:
+        raise Invalid(f"a coefficient of magnitude {np.max(np.abs(S.values)):.3g}; at most "
+                      f"{MAX_STIFFNESS:g}")
     for k, x in v.items():
         if k in ("upper_triangle", "provenance_upper_triangle"):
             continue
@@ -149,9 +162,9 @@ SCHEMA = {
     "baseline": (Choice(*MODELS), "compared against when there is no reference"),
     "elastic.stiffness": (Custom(_stiffness, "a stiffness matrix in the preset layout"),
                           "6x6 upper triangle with provenance"),
-    "elastic.w": (Real(0.0, 1.0, lo_open=True),
-                  "0 is the model \"none\"; 1 is five decades above the stiffest useful w "
-                  "(R2016: 1e-8; the sweep default ends at 1e-5)"),
+    "elastic.w": (Real(1e-15, 1.0),
+                  "0 is the model \"none\" (so is 1e-15 to 1e-10 deg); 1 is five decades "
+                  "above the stiffest useful w (R2016: 1e-8; the sweep default ends at 1e-5)"),
     "elastic.U0": (AnyOf(Choice("calibration"), Tuple(*[_ANGLE] * 3, *[_SHIFT] * 3),
                          expected="\"calibration\" or 6 numbers [EF, AA, IER in [-180, 180] "
                          "deg, LM, AP, PD in [-200, 200] mm]"),
@@ -170,16 +183,17 @@ SCHEMA = {
     "sensitivity.zero_spread": (Real(0.0, 100.0), "sd of a zero coefficient, relative"),
     "sensitivity.seed": (Int(0, 2**32 - 1), "numpy's seed range"),
     "w_sweep.enabled": (Bool(), ""),
-    "w_sweep.lo": (Real(0.0, 1.0, lo_open=True), "as elastic.w"),
-    "w_sweep.hi": (Real(0.0, 1.0, lo_open=True), "as elastic.w; above lo"),
+    "w_sweep.lo": (Real(1e-15, 1.0), "as elastic.w"),
+    "w_sweep.hi": (Real(1e-15, 1.0), "as elastic.w; above lo"),
     "w_sweep.n": (Int(2, 1000), "1000 values of w over 10 decades is 100 per decade; each is "
                   "a solve of every frame"),
     "solver.max_iterations": (Int(1, 10_000), "the default 60 suffices; 10,000 keeps a "
                               "non-converging frame from running for hours"),
-    "solver.step_tolerance": (Real(0.0, 1.0, lo_open=True, hi_open=True, unit="m"),
-                              "0 can never be met"),
-    "solver.constraint_tolerance": (Real(0.0, 1.0, lo_open=True, hi_open=True),
-                                    "m or rad; 0 can never be met"),
+    "solver.step_tolerance": (Real(1e-15, 0.01, unit="m"),
+                              "below 1e-15 m (float64 resolution of positions near 1 m) it "
+                              "can never be met; above 1 cm a frame is not solved"),
+    "solver.constraint_tolerance": (Real(1e-15, 0.01),
+                                    "m or rad; the same reasons"),
 }
 _SECTIONS = ("conditioning", "model_building", "elastic", "parallel", "sensitivity", "w_sweep",
              "solver")
@@ -217,6 +231,14 @@ def check_settings(s, path=""):
     if not sw["lo"] < sw["hi"]:
         raise TrialError(path, "w_sweep.hi", f"expected a value above w_sweep.lo "
                          f"({sw['lo']:g}), got {sw['hi']:g}")
+    ev = StiffnessMatrix.from_dict(s["elastic"]["stiffness"]).reduced_eigenvalues()[0]
+    if ev > 0:  # a matrix that is not SPD is refused when the elastic model is built
+        for key, w in (("elastic.w", s["elastic"]["w"]), ("w_sweep.lo", sw["lo"])):
+            if w * ev < MIN_W_STIFFNESS:
+                raise TrialError(path, key, f"expected w x the smallest eigenvalue of the "
+                                 f"reduced stiffness matrix >= {MIN_W_STIFFNESS:g} (else the "
+                                 f"compliance 1/(w S) is unusable), got {w:g} x {ev:.3g} = "
+                                 f"{w * ev:.3g}: use a larger w or a stiffer matrix")
     return s
 
 
