@@ -252,6 +252,76 @@ def test_coupling_trial_follows_the_curves_in_clinical_signs(side):
     assert np.min(tr.U_true[:, 0]) < -60.0
 
 
+# A calibration pose far from Walker's zero, as an ISB lab frame reads it (issue 10).
+U_SHIFTED_CAL = np.array([-52.0, -3.0, -36.0, 2.0, -6.0, 4.0])
+
+
+def shifted_coupling_trial(side):
+    """Noise-free knee obeying Walker's curves shifted through U_SHIFTED_CAL, over 5-110 deg
+    of flexion, with the synthetic trial's thigh path and markers."""
+    base = trial("coupling", side)
+    kin = base.model.kinematics
+    theta1 = -np.linspace(5.0, 110.0, N_FRAMES)
+    U = np.zeros((N_FRAMES, 6))
+    U[:, 0] = theta1
+    U[:, 1:] = (coupled_secondary(theta1) - coupled_secondary(U_SHIFTED_CAL[0])
+                + U_SHIFTED_CAL[1:])
+    x = kin.x_from_U(base.x_true[:, :12], U)
+    x_cal = kin.x_from_U(base.x_true[:1, :12], U_SHIFTED_CAL[None])
+    return base.model, x, base.model.markers_from_x(x), x_cal
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_coupling_calibrated_passes_through_the_calibration_pose(side):
+    model, x, _, x_cal = shifted_coupling_trial(side)
+    kin = model.kinematics
+    cal = make_model("coupling").calibrate(kin, x_cal)
+    assert cal.mode == "calibrated"
+    np.testing.assert_allclose(cal.secondary(U_SHIFTED_CAL[0]), U_SHIFTED_CAL[1:], atol=1e-9)
+    # The curves keep Walker's shape: the difference between two flexions is Walker's.
+    np.testing.assert_allclose(cal.secondary(-80.0) - cal.secondary(-20.0),
+                               coupled_secondary(-80.0) - coupled_secondary(-20.0), atol=1e-12)
+    np.testing.assert_allclose(cal.general_rows(kin, x)[0], 0.0, atol=1e-12)
+    # The absolute mode keeps Walker's values wherever it is calibrated (45 deg test).
+    ab = make_model("coupling", mode="absolute").calibrate(kin, x_cal)
+    np.testing.assert_allclose(np.round(ab.secondary(-45.0), 1), [1.9, 11.3, 0.0, 4.8, 1.6])
+    assert np.max(np.abs(ab.general_rows(kin, x)[0])) > 0.1  # rad or m: far off
+    with pytest.raises(ValueError, match="coupling mode"):
+        make_model("coupling", mode="walker")
+    with pytest.raises(ValueError, match="no finite calibration pose"):
+        make_model("coupling").calibrate(kin, np.full((1, 24), np.nan))
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_coupling_calibrated_jacobian(side):
+    model, x, _, x_cal = shifted_coupling_trial(side)
+    kin = model.kinematics
+    joint = make_model("coupling").calibrate(kin, x_cal)
+    assert np.max(np.abs(joint.offset)) > 5.0  # a real shift, not Walker's zero
+    xp = perturbed(x, 8)
+    val, jac = joint.general_rows(kin, xp)
+    assert_jacobian_close(jac, central_differences(lambda y: joint.general_rows(kin, y)[0], xp,
+                                                   1e-6))
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_coupling_calibrated_recovers_a_knee_on_shifted_curves(side):
+    """Regression (issue 10): Walker's absolute curves cannot follow a knee whose lab
+    frames put the calibration pose far from Walker's zero; the shifted curves can."""
+    from solver.solve import solve
+
+    model, x, markers, x_cal = shifted_coupling_trial(side)
+    kin = model.kinematics
+    U_true = kin.U(x)
+    got = {}
+    for mode in ("calibrated", "absolute"):
+        res = solve(model, make_model("coupling", mode=mode).calibrate(kin, x_cal), markers)
+        assert res.converged.all()
+        got[mode] = np.max(np.abs(res.U - U_true))
+    assert got["calibrated"] <= 1e-6, got
+    assert got["absolute"] > 1.0, got
+
+
 # ----------------------------------------------------------------- DoF status
 EXPECTED_STATUS = {
     "none": (FREE,) * 6,

@@ -12,9 +12,18 @@ Walker's translations describe the femur relative to the tibia, hence the minus
 signs for the tibia relative to the femur. U already carries clinical signs for
 both sides, so a left knee uses the same curves. At 45 deg of flexion this gives
 adduction +1.9 deg, internal rotation +11.3 deg, anterior +4.8 mm, proximal +1.6 mm.
+
+By default ("calibrated", METHOD Sections 5 and 10 revised) the curves are shifted to
+pass through the calibration pose U_cal, since lab bone frames differ from Walker's:
+
+    secondary_k(theta1) = f_k(theta1) - f_k(theta1_cal) + U_cal,k
+
+The "absolute" mode keeps Walker's values.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.polynomial import polynomial as P
@@ -54,8 +63,25 @@ def _derivative(theta1):
     return out
 
 
+MODES = ("calibrated", "absolute")
+
+
+@dataclass
 class CouplingCurves(KneeModel):
-    """Model C: LM impeded and AA, IER, AP, PD functions of flexion (5 hard equations)."""
+    """Model C: LM impeded and AA, IER, AP, PD functions of flexion (5 hard equations).
+
+    Parameters
+    ----------
+    mode : {"calibrated", "absolute"}
+        "calibrated" (default): the curves shifted to pass through the calibration pose;
+        "absolute": Walker's values as they are.
+    offset : array (5,) or None
+        Secondary DoFs (deg, mm) added to Walker's curves; measured by :meth:`calibrate`
+        (zero in the absolute mode).
+    """
+
+    mode: str = "calibrated"
+    offset: np.ndarray | None = field(default=None, repr=False)
 
     code = "coupling"
     label = "Coupling curves (Walker 1988)"
@@ -63,6 +89,43 @@ class CouplingCurves(KneeModel):
     relative_dofs = 1
     source = "R2017; Walker, Rovick, Robertson 1988 (J Biomech 21:965)."
     n_general = 5
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"coupling mode {self.mode!r}; expected one of {', '.join(MODES)}")
+
+    def calibrate(self, kinematics, x_calibration):
+        """Return a copy whose curves pass through the calibration pose (mode "calibrated").
+
+        Parameters
+        ----------
+        kinematics : KneeKinematics
+        x_calibration : array (n, 24)
+            Calibration pose(s); several poses give their mean kinematics U_cal.
+
+        Returns
+        -------
+        CouplingCurves
+            With ``offset = U_cal[1:] - f(theta1_cal)`` (zero in the absolute mode).
+
+        Raises
+        ------
+        ValueError
+            If no calibration pose is finite.
+        """
+        if self.mode == "absolute":
+            return CouplingCurves(self.mode, np.zeros(5))
+        x = np.atleast_2d(np.asarray(x_calibration, float))
+        x = x[np.all(np.isfinite(x), axis=1)]
+        if len(x) == 0:
+            raise ValueError(f"{self.label}: no finite calibration pose")
+        U_cal = kinematics.U(x).mean(axis=0)
+        return CouplingCurves(self.mode, U_cal[1:] - coupled_secondary(U_cal[0]))
+
+    def secondary(self, theta1):
+        """Secondary DoFs [AA, IER, LM, AP, PD] (deg, mm) imposed at theta1 (deg)."""
+        off = np.zeros(5) if self.offset is None else self.offset
+        return coupled_secondary(theta1) + off
 
     def needs_kinematics(self):
         return True
@@ -72,7 +135,7 @@ class CouplingCurves(KneeModel):
         given and J None, only the values (the Jacobian entry is None)."""
         if U is None:
             U, J = kinematics.U_and_jacobian(x)
-        val = (U[:, 1:] - coupled_secondary(U[:, 0])) * U_TO_SI[1:]
+        val = (U[:, 1:] - self.secondary(U[:, 0])) * U_TO_SI[1:]
         if J is None:
             return val, None
         jac = (J[:, 1:, :] - _derivative(U[:, 0])[..., None] * J[:, 0:1, :]) \
