@@ -4,9 +4,11 @@
 The segments follow each lab's bone (anatomical) frames: u = X and w = Z of the
 bone frame, v = P - D. The points are
 
-- knee centre (thigh D = shank P): by default the *functional* centre, the point
-  fixed in both bone frames that best explains the reference motion (linear least
-  squares, :func:`functional_knee_centre`); or mid-epicondyles (LE, ME landmarks);
+- knee centre (thigh D = shank P): by default ("auto", :func:`resolve_knee_centre`)
+  the *anatomical* centre, mid-epicondyles (LE, ME landmarks), where the file has
+  them; otherwise the *functional* centre, the point fixed in both bone frames that
+  best explains the reference motion (linear least squares,
+  :func:`functional_knee_centre`), with a note saying so (METHOD Section 10);
 - thigh P: a hip centre landmark when the file has one, otherwise a virtual point
   ``hip_offset`` up the thigh's +Y from the knee centre;
 - shank D: mid-malleoli (LM, MM landmarks) when present, otherwise a virtual point
@@ -30,7 +32,12 @@ from ..model import MultibodyModel
 from ..natural_coordinates import Q_from_bone_frame, frame, proximal_frame
 from .trial import Trial, TrialError, interpolate_to
 
-KNEE_CENTRE_METHODS = ("functional", "epicondyles")
+#: Study values of ``model_building.knee_centre``: "auto" resolves to one of the next two.
+KNEE_CENTRE_METHODS = ("auto", "anatomical", "functional", "epicondyles")
+#: Older names kept working.
+KNEE_CENTRE_ALIASES = {"epicondyles": "anatomical"}
+#: What "auto" prefers (METHOD Section 10, revised).
+DEFAULT_KNEE_CENTRE = "auto"
 
 #: Landmark names accepted for each role (first found wins), as the labs spell them.
 LANDMARK_ALIASES = {
@@ -166,11 +173,12 @@ class ReferenceModel:
         RMS distance between the thigh's and the shank's knee points over the
         reference frames (mm): how far the reference motion is from a spherical joint
         at that point.
-    knee_centre_method : str
+    knee_centre_method : {"anatomical", "functional"}
+        The method used (``"auto"`` and the alias resolved).
     points : dict segment -> (P_local, D_local)
         The points used (m, bone frames).
     knee_fit : KneeCentreFit or None
-        The functional fit (also computed with the epicondyle method, for comparison,
+        The functional fit (also computed with the anatomical method, for comparison,
         when possible).
     notes : list of str
         What was done and assumed, for reports.
@@ -206,13 +214,59 @@ def _landmark(trial, segment, role):
     return None
 
 
+def resolve_knee_centre(trial: Trial, requested=DEFAULT_KNEE_CENTRE):
+    """The knee-centre method a trial gets, and why (METHOD Section 10).
+
+    Parameters
+    ----------
+    trial : Trial
+    requested : {"auto", "anatomical", "functional", "epicondyles"}
+        "auto": anatomical where the thigh has both epicondyle landmarks (LE and ME,
+        or an alias of :data:`LANDMARK_ALIASES`), functional otherwise;
+        "epicondyles" is an alias of "anatomical".
+
+    Returns
+    -------
+    method : {"anatomical", "functional"}
+    note : str or None
+        Set when "auto" fell back to the functional centre: what was used and why,
+        for the results and reports.
+
+    Raises
+    ------
+    ValueError
+        ``requested`` is not a method (a study's settings are checked before this).
+    TrialError
+        "anatomical" asked for and the file has no LE and ME.
+    """
+    if requested not in KNEE_CENTRE_METHODS:
+        raise ValueError(f"knee_centre must be one of {KNEE_CENTRE_METHODS}, "
+                         f"got {requested!r}")
+    method = KNEE_CENTRE_ALIASES.get(requested, requested)
+    have = (_landmark(trial, "thigh", "lateral_epicondyle") is not None
+            and _landmark(trial, "thigh", "medial_epicondyle") is not None)
+    if method == "anatomical" and not have:
+        raise TrialError(trial.provenance.file, "landmarks",
+                         f"knee_centre={requested!r} needs the LE and ME thigh landmarks; this "
+                         f"file has {', '.join(trial.landmarks) or 'none'} (use 'functional' "
+                         "or 'auto')")
+    if method != "auto":
+        return method, None
+    if have:
+        return "anatomical", None
+    return "functional", ("knee centre: functional (fitted to the reference poses), because "
+                          "the file has no LE and ME thigh landmarks for the anatomical centre; "
+                          "a centre fitted to the reference flatters the displacement biases "
+                          "(METHOD Section 10)")
+
+
 def _angle_deg(Ra, Rb):
     """Rotation angle (deg) between frames, per frame."""
     c = (np.trace(np.swapaxes(Ra, -1, -2) @ Rb, axis1=-2, axis2=-1) - 1.0) / 2.0
     return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def build_from_reference(trial: Trial, knee_centre="functional", hip_offset=0.4,
+def build_from_reference(trial: Trial, knee_centre=DEFAULT_KNEE_CENTRE, hip_offset=0.4,
                          ankle_offset=0.4):
     """Build the multi-body model from a trial's reference bone poses (METHOD Section 10).
 
@@ -221,9 +275,11 @@ def build_from_reference(trial: Trial, knee_centre="functional", hip_offset=0.4,
     trial : Trial
         With ``trial.reference`` (thigh and shank poses). Markers at other time stamps
         than the poses are linearly interpolated onto the reference time stamps.
-    knee_centre : {"functional", "epicondyles"}
-        Functional centre from the reference motion, or mid-epicondyles (LE and ME
-        thigh landmarks, expressed in the shank as its trial mean).
+    knee_centre : {"auto", "anatomical", "functional", "epicondyles"}
+        Mid-epicondyles ("anatomical", alias "epicondyles": LE and ME thigh landmarks,
+        expressed in the shank as its trial mean), the functional centre from the
+        reference motion, or "auto" (:func:`resolve_knee_centre`: anatomical where the
+        landmarks exist). The method used is ``ReferenceModel.knee_centre_method``.
     hip_offset, ankle_offset : float
         Distances (m) of the virtual thigh P (+Y) and shank D (-Y) from the knee centre
         where the file has no hip centre / malleoli.
@@ -251,7 +307,8 @@ def build_from_reference(trial: Trial, knee_centre="functional", hip_offset=0.4,
     for seg in ("thigh", "shank"):
         if seg not in ref.rotation or seg not in ref.origin:
             raise TrialError(file, f"reference.{seg}", "no reference pose for this segment")
-    notes = []
+    method, centre_note = resolve_knee_centre(trial, knee_centre)
+    notes = [centre_note] if centre_note else []
     if trial.static is not None:
         notes.append("the trial has a static trial; it is not used (model from the "
                      "reference poses)")
@@ -279,9 +336,9 @@ def build_from_reference(trial: Trial, knee_centre="functional", hip_offset=0.4,
     try:
         fit = functional_knee_centre(Rt, tt, Rs, ts)
     except ValueError as exc:
-        if knee_centre == "functional":
+        if method == "functional":
             raise TrialError(file, "reference", str(exc)) from None
-    if knee_centre == "functional":
+    if method == "functional":
         c_t, c_s = fit.thigh, fit.shank
         residual = fit.residual_mm
         notes.append(
@@ -295,10 +352,6 @@ def build_from_reference(trial: Trial, knee_centre="functional", hip_offset=0.4,
     else:
         le = _landmark(trial, "thigh", "lateral_epicondyle")
         me = _landmark(trial, "thigh", "medial_epicondyle")
-        if le is None or me is None:
-            raise TrialError(file, "landmarks", "knee_centre='epicondyles' needs the LE and "
-                             "ME thigh landmarks; this file has "
-                             f"{', '.join(trial.landmarks) or 'none'} (use 'functional')")
         c_t = 0.5 * (le[1] + me[1])
         # The same point in the shank: its trial mean in the shank frame.
         g = np.einsum("fij,j->fi", Rt, c_t) + tt
@@ -309,7 +362,8 @@ def build_from_reference(trial: Trial, knee_centre="functional", hip_offset=0.4,
         c_s = in_s[ok].mean(axis=0)
         e = np.linalg.norm(np.einsum("fij,j->fi", Rs[ok], c_s) + ts[ok] - g[ok], axis=1)
         residual = float(np.sqrt(np.mean(e**2)) * 1e3)
-        notes.append(f"knee centre: mid-epicondyles ({le[0]}, {me[0]}), shank point = its "
+        notes.append(f"knee centre: anatomical, mid-epicondyles ({le[0]}, {me[0]}), "
+                     "shank point = its "
                      f"trial mean in the shank frame; RMS residual {residual:.2f} mm")
         if fit is not None:
             notes.append("functional centre for comparison: "
@@ -368,5 +422,5 @@ def build_from_reference(trial: Trial, knee_centre="functional", hip_offset=0.4,
     return ReferenceModel(model=model, x_reference=x_ref, x_calibration=x_cal,
                           time=np.asarray(ref.time, float).copy(), markers=markers,
                           knee_centre_local={"thigh": np.asarray(c_t), "shank": np.asarray(c_s)},
-                          knee_centre_residual_mm=residual, knee_centre_method=knee_centre,
+                          knee_centre_residual_mm=residual, knee_centre_method=method,
                           points=points, knee_fit=fit, notes=notes)
