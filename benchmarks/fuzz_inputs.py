@@ -82,7 +82,7 @@ def replay(spec, seed, keep, mem_gb, shared):
     folder = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="kneemko-fuzz-"))
     srcs = fc.sources(shared)
     case = fc.build(fmt, int(k), seed, folder / "cases", srcs)
-    if fmt == "study":
+    if fmt in ("study", "study_regression"):
         import shutil
 
         for p in fc.DEMO.iterdir():

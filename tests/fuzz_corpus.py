@@ -1015,15 +1015,16 @@ EDGES = {
                                          ["Right Foot Strike", "Right Foot Off", 1],
                                          ["Right Foot Off", "Right Foot Off"]],
     ("conditioning", "fill_gaps"): [0, 1, 100000],
-    ("conditioning", "lowpass_hz"): [1e-300, 1e-6, 0.01, 29.99, 30.0, 100000.0],
-    ("elastic", "w"): [1e-300, 5e-324, 1.0, 0.5],
+    ("conditioning", "lowpass_hz"): [1e-300, 1e-6, 0.01, 29.99, 30.0, 100000.0, 0.003,
+                                     0.0031, 29.999],
+    ("elastic", "w"): [1e-300, 5e-324, 1.0, 0.5, 1e-15, 2e-15],
     ("elastic", "U0"): [[180, 180, 180, 200, 200, 200], [-180, -180, -180, -200, -200, -200],
                         "calibration"],
     ("parallel", "scale"): [0.1, 10.0],
     ("parallel", "calibration"): ["extension"],
-    ("solver", "max_iterations"): [1, 2],
-    ("solver", "step_tolerance"): [1e-300, 0.999],
-    ("solver", "constraint_tolerance"): [1e-300, 0.999],
+    ("solver", "max_iterations"): [1, 2, 10000],
+    ("solver", "step_tolerance"): [1e-300, 0.999, 1e-15, 0.01],
+    ("solver", "constraint_tolerance"): [1e-300, 0.999, 1e-15, 0.01],
     ("model_building", "knee_centre"): ["functional", "epicondyles"],
     ("model_building", "route"): ["reference", "static"],
     ("model_building", "align"): [False],
@@ -1088,7 +1089,7 @@ def build_study(rng, src, out, run_share):
         notes = []
         if rng.integers(3) == 0:  # a valid stiffness matrix, scaled to an extreme
             st = json.loads(json.dumps(default_settings()["elastic"]["stiffness"]))
-            f = _pick(rng, [1e-300, 1e-30, 1e30, 1e300])
+            f = _pick(rng, [1e-300, 1e-30, 1e30, 1e300, 1e-9, 1e-3, 1e3, 1e5])
             st["upper_triangle"] = [[v * f for v in row] for row in st["upper_triangle"]]
             d["elastic"] = {"stiffness": st}
             notes.append(f"elastic.stiffness x {f:g}")
@@ -1243,12 +1244,61 @@ class Case:
     note: str = ""
     path: str = ""
     run_share: bool = False
+    fmt_entry: str = ""  # the entry points to drive, when not those of ``fmt``
+
+
+#: Study documents that failed once (found by the fuzz runs), rebuilt exactly whatever the
+#: generator becomes: (what, settings over the demo study with CHEAP_MODELS). In
+#: "elastic", "stiffness_scale" scales the R2016 matrix and "stiffness_set" sets one
+#: upper-triangle entry [row, column, value].
+REGRESSION_STUDIES = [
+    ("lowpass 1e-300 Hz: LinAlgError in conditioning.lowpass",
+     {"conditioning": {"lowpass_hz": 1e-300}}),
+    ("elastic.w 5e-324: LinAlgError (SVD) in solve._dense_step",
+     {"elastic": {"w": 5e-324}}),
+    ("stiffness x 1e-30, tolerance 1e-300: LinAlgError (SVD) in solve._dense_step",
+     {"elastic": {"stiffness_scale": 1e-30}, "solver": {"constraint_tolerance": 1e-300}}),
+    ("w sweep from 5e-324: LinAlgError (SVD) in solve._dense_step",
+     {"w_sweep": {"enabled": True, "lo": 5e-324, "hi": 1.0, "n": 3}}),
+    ("reduced stiffness not SPD: StiffnessMatrixError from joint_models.elastic",
+     {"elastic": {"stiffness_set": [3, 2, 1e308]}}),
+    ("sensitivity draws no SPD candidate: StiffnessMatrixError from sample_stiffness",
+     {"sensitivity": {"enabled": True, "runs": 3, "candidates": 3, "spread": 10000.0,
+                      "zero_spread": 100.0}}),
+]
+
+
+def _regression_study(k, out):
+    from solver.study.study_file import default_settings
+
+    what, over = REGRESSION_STUDIES[k % len(REGRESSION_STUDIES)]
+    d = dict(_json_of(DEMO / "study.json"), models=list(CHEAP_MODELS))
+    for sec, v in over.items():
+        v = dict(v)
+        st = json.loads(json.dumps(default_settings()["elastic"]["stiffness"]))
+        if "stiffness_scale" in v:
+            f = v.pop("stiffness_scale")
+            st["upper_triangle"] = [[x * f for x in row] for row in st["upper_triangle"]]
+            v["stiffness"] = st
+        if "stiffness_set" in v:
+            i, j, x = v.pop("stiffness_set")
+            st["upper_triangle"][i][j] = x
+            v["stiffness"] = st
+        d[sec] = v
+    out.write_text(json.dumps(d), encoding="utf-8")
+    return what
 
 
 def build(fmt, k, seed, folder, srcs):
     """Write case ``(fmt, k)`` into ``folder`` (study files go in its ``demo/`` copy)."""
     rng = _rng(seed, fmt, k)
     case = Case(fmt, k)
+    if fmt == "study_regression":  # exact documents, run like the study run share
+        case.fmt_entry, case.run_share, case.source = "study", True, "study.json"
+        path = Path(folder) / "demo" / f"regression{k}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        case.note, case.path = _regression_study(k, path), str(path)
+        return case
     if fmt == "selftest":
         case.note = SELFTESTS[k % len(SELFTESTS)]
         case.path = str(Path(folder) / f"self{k}.txt")
@@ -1303,7 +1353,7 @@ def _selftest(kind, path):
 
 def run_entry(case, shared, stage):
     """Drive the entry points for one case; ``stage[0]`` says how far it got."""
-    fmt, path = case.fmt, case.path
+    fmt, path = case.fmt_entry or case.fmt, case.path
     if fmt == "selftest":
         stage[0] = "selftest"
         return _selftest(case.note, path)

@@ -21,7 +21,17 @@ import filecmp
 import time
 
 import pytest
-from fuzz_corpus import SHARED, build, distinct, failures, plan, run_cases, sources, table
+from fuzz_corpus import (
+    REGRESSION_STUDIES,
+    SHARED,
+    build,
+    distinct,
+    failures,
+    plan,
+    run_cases,
+    sources,
+    table,
+)
 
 SEED = 20261215
 #: Cases per format. C3D and ISB .mat cases are the slowest (a guarded child process
@@ -29,16 +39,13 @@ SEED = 20261215
 #: trial and marker-set cases also run a study (~0.3 s).
 QUOTAS = {"c3d": 24, "isb_mat": 24, "isb_xml": 90, "trc": 80, "poses_csv": 100,
           "study": 130, "marker_set": 80}
-#: (format, case, seed) that failed in benchmarks/fuzz_inputs.py runs, one per signature.
-#: They depend on the generator: after changing tests/fuzz_corpus.py, re-derive them.
-PINNED = [
-    ("study", 16, 51),  # conditioning.lowpass_hz 1e-300: LinAlgError in lowpass
-    ("study", 12, 51),  # stiffness x 1e-30, tolerance 1e-300: LinAlgError (SVD) in the solver
-    ("study", 448, 51),  # stiffness not SPD once EF is removed: StiffnessMatrixError at run
-    ("study", 440, 51),  # sensitivity draws no SPD candidate: StiffnessMatrixError at run
-    ("study", 104, SEED),  # marker_set a link to /dev/zero: MemoryError (fixed)
-    ("study", 148, SEED),  # trial path with a NUL byte: bare ValueError (fixed)
-    ("isb_xml", 213, SEED),  # ISB landmark coordinates as text: bare ValueError (fixed)
+#: Cases that failed in benchmarks/fuzz_inputs.py runs (one per signature, all fixed since):
+#: exact study documents (fuzz_corpus.REGRESSION_STUDIES), and (format, case, seed) from
+#: parts of the generator that are kept stable.
+PINNED = [("study_regression", k) for k in range(len(REGRESSION_STUDIES))] + [
+    ("study", 104, SEED),  # marker_set a link to /dev/zero: MemoryError
+    ("study", 148, SEED),  # trial path with a NUL byte: bare ValueError
+    ("isb_xml", 213, SEED),  # ISB landmark coordinates as text: bare ValueError
 ]
 #: Seconds per case: above the readers' own limits for small files (C3D: 5 s + 2 s/MB,
 #: ISB .mat: 10 s + 2 s/MB), so a hang they already stop is not blamed on them.
@@ -49,7 +56,7 @@ def test_mutated_inputs_load_or_raise_trial_error(tmp_path, capsys):
     srcs = sources(SHARED if SHARED.is_dir() else None)
     cases = plan(QUOTAS, srcs)
     assert len(cases) >= (500 if "trc" in srcs else 334)
-    cases += [c for c in PINNED if c[0] in srcs]
+    cases += [c for c in PINNED if c[0] in srcs or c[0] == "study_regression"]
     t0 = time.perf_counter()
     results = run_cases(cases, seed=SEED, shared=SHARED if SHARED.is_dir() else None,
                         folder=tmp_path, workers=2, timeout=CASE_TIMEOUT, budget=150)
