@@ -376,6 +376,47 @@ def _join(*parts):
     return ".".join(p for p in parts if p)
 
 
+#: Field names that hold joint angles or kinematics rather than bone poses.
+_ANGLES_RE = re.compile(r"angle|^ang(?:_|$|s$)|kinemat|jcs|euler|cardan|flex|^rot(?:ation)?s?$",
+                        re.IGNORECASE)
+
+
+def _fields(node, where="", depth=0):
+    """(dotted path, name) of every field of the nested dicts (bounded depth)."""
+    if not isinstance(node, dict) or depth > 8:
+        return []
+    out = []
+    for k, v in node.items():
+        out.append((_join(where, k), str(k)))
+        out += _fields(v, _join(where, k), depth + 1)
+    return out
+
+
+def _refuse_angles_only(path, root):
+    """Refuse, explaining why, a file that holds reference angles but no bone poses.
+
+    KneeMKO builds the model and the reference kinematics from the bone poses with its
+    own points and frames (METHOD Section 10); angles computed with another lab's
+    axes cannot be compared with them, nor place the markers on the bones.
+    """
+    fields = _fields(root)
+    names = {name for _, name in fields}
+    if {"gRa", "gta"} <= names:
+        return
+    angles = [f for f, name in fields if _ANGLES_RE.search(name)]
+    if not angles:
+        return
+    has_landmarks = "ALs" in names
+    raise TrialError(path, angles[0], "the file holds reference angles ("
+                     f"{', '.join(angles[:4])}{', ...' if len(angles) > 4 else ''}) but no bone "
+                     "poses (gRa and gta for thigh and shank)"
+                     + ("" if has_landmarks else " and no anatomical landmarks (ALs)")
+                     + ": KneeMKO computes the reference kinematics from the bone poses with "
+                     "the model's own points and frames, so angles computed elsewhere, in "
+                     "another lab's axes, cannot be compared with its estimates; a file with "
+                     "gRa and gta per segment is needed")
+
+
 def _find_trial(path, root, subject, trial, prov):
     """The struct holding the segments, and its dotted path in the file."""
     if _segments_in(root):
@@ -421,16 +462,55 @@ def _text(value):
 #: A number as people write it (scientific notation included, so that "3e38 Hz" is
 #: read whole and refused rather than taken as 38 Hz).
 _NUMBER = r"(?<![\w.+-])(\d+(?:\.\d*)?(?:[eE][+-]?\d+)?)"
-_RATE_RE = re.compile(_NUMBER + r"\s*(?:hz|fps|frames?\s*(?:/|per)\s*s)", re.IGNORECASE)
+#: Units of a rate, and what they multiply the number by.
+_UNIT = (r"(k?hz|k?hertz|fps|frames?\s*(?:/|per)\s*s(?:ec(?:ond)?)?|samples?\s*(?:/|per)\s*"
+         r"s(?:ec(?:ond)?)?|s\^?-1|/s)(?![a-z])")
+_RATE_RE = re.compile(_NUMBER + r"\s*" + _UNIT, re.IGNORECASE)
+#: Words after which the rate of the stored frames follows: the data were down-, re-
+#: or up-sampled, synchronised (also misspelt "sinchronised"), interpolated or
+#: decimated to it.
+_RESAMPLED_RE = re.compile(r"(?:(?:down|re|sub|up|over)[- ]?sampl|s[iy]nch?roni[sz]|interpolat"
+                           r"|decimat)\w*", re.IGNORECASE)
+#: A label that makes a bare number a rate ("sampling frequency: 120", "rate=60", "fs 100").
+_LABELLED_RE = re.compile(r"(?:freq\w*|rate|fs|f|sampl\w*)\s*(?:[:=]|is|of)?\s*" + _NUMBER
+                          + r"(?!\s*[a-z%])", re.IGNORECASE)
+
+
+def _rate_value(number, unit):
+    return float(number) * (1000.0 if unit and unit.lower().startswith("k") else 1.0)
+
+
+def _resampled_rate(text):
+    """The rate named right after the last resampling word ("downsampled st 6Hz",
+    "resampled from 60 to 30 Hz", "synchronised at 30"), None without one, NaN when
+    it names a factor ("downsampled by 2")."""
+    for m in reversed(list(_RESAMPLED_RE.finditer(text))):
+        tail = text[m.end():]
+        # "from A to B": B; otherwise the first number within a few words.
+        hit = re.match(r"[^\d;]{0,40}?\bfrom\s+\d[^;]{0,30}?\b(?:to|at)\s+" + _NUMBER
+                       + r"\s*(?:" + _UNIT + ")?", tail, re.IGNORECASE) \
+            or re.match(r"[^\d;]{0,40}?" + _NUMBER + r"\s*(?:" + _UNIT + ")?", tail, re.IGNORECASE)
+        if hit and re.search(r"\bby\b|factor", hit.group(0), re.IGNORECASE):
+            return np.nan  # "downsampled by 2": a factor, not a rate; not guessed
+        if hit:
+            return _rate_value(hit.group(1), hit.group(2))
+    return None
 
 
 def parse_rate(text):
-    """Sampling rate (Hz) from an ISB info text, or None when it cannot be read.
+    """Sampling rate (Hz) of the stored frames from an ISB info text, or None.
 
-    Rules: a rate is a number followed by "Hz" or "fps"; when the text says the data
-    were down- or re-sampled ("60 Hz downsample to 30Hz"), the rate after "to" is the
-    one of the stored frames; otherwise every rate named must agree. A bare number
-    ("120") is read as Hz.
+    Rules, in order:
+
+    1. after a resampling word ("downsampled", "resampled", "synchronised",
+       "interpolated", ...), the rate named next is the one of the stored frames:
+       "acquired at 50Hz and fluoroscopic data at 6Hz, thus sinchronised data are all
+       downsampled st 6Hz" -> 6, "120Hz (markers), 30 Hz (fluoro) resampled to 30 Hz"
+       -> 30, "upsampled from 30 to 60 Hz" -> 60;
+    2. otherwise every rate with a unit (Hz, kHz, fps, frames/s, samples/s, s^-1) must
+       agree: "100 Hz", "f = 1.2 kHz" -> 1200; two different ones are ambiguous (None);
+    3. a bare number is a rate when it is the whole text ("120") or follows a label
+       ("sampling frequency: 120", "rate=60", "fs 100"), and no other number does.
 
     Examples
     --------
@@ -440,16 +520,18 @@ def parse_rate(text):
     t = _text(text)
     if not t:
         return None
-    m = re.search(r"(?:down|re|sub|up)[- ]?sampl\w*\s+(?:to|at)\s+" + _NUMBER, t,
-                  re.IGNORECASE)
-    if m:
-        return float(m.group(1))
-    rates = {float(x) for x in _RATE_RE.findall(t)}
+    resampled = _resampled_rate(t)
+    if resampled is not None:
+        return None if np.isnan(resampled) else resampled
+    rates = {_rate_value(n, u) for n, u in _RATE_RE.findall(t)}
     if len(rates) == 1:
         return rates.pop()
-    if not rates and re.fullmatch(_NUMBER, t):
+    if rates:
+        return None
+    if re.fullmatch(_NUMBER, t):
         return float(t)
-    return None
+    labelled = {float(x) for x in _LABELLED_RE.findall(t)}
+    return labelled.pop() if len(labelled) == 1 else None
 
 
 def _warnings_of(node, where, out):
@@ -526,6 +608,7 @@ def load_isb_sta(path, subject=None, trial=None, side=None, rate=None):
     prov = Provenance(file=path, format=f"ISB STA data sharing (.{fmt})",
                       acknowledgement=ACKNOWLEDGEMENT)
 
+    _refuse_angles_only(path, root)
     node, where = _find_trial(path, root, subject, trial, prov)
     found = _segments_in(node)
     by_side = {}

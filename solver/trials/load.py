@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .marker_sets import MarkerSet, assign_segments, find_preset
-from .trial import SEGMENTS, Trial, TrialError, check_input_file
+from .trial import SEGMENTS, Trial, TrialError, check_input_file, check_rate
 
 EXTENSIONS = {".c3d": "C3D", ".mat": "ISB STA (MATLAB)", ".xml": "ISB STA (XML)",
               ".trc": "OpenSim TRC", ".csv": "reference poses CSV"}
@@ -22,7 +22,7 @@ EXTENSIONS = {".c3d": "C3D", ".mat": "ISB STA (MATLAB)", ".xml": "ISB STA (XML)"
 _KINDS = {".c3d": "C3D", ".mat": "MATLAB", ".xml": "XML", ".trc": "text", ".csv": "text"}
 
 
-def load_trial(path, marker_set=None, side=None):
+def load_trial(path, marker_set=None, side=None, rate=None):
     """Load a trial file; assign segments from ``marker_set`` or a matching preset.
 
     Parameters
@@ -30,6 +30,10 @@ def load_trial(path, marker_set=None, side=None):
     path : str or Path
     marker_set : MarkerSet, str (preset name or file path) or None
     side : "right", "left" or None (from the file or the matching preset)
+    rate : float or None
+        Sampling rate (Hz) that overrides the free-text one of an ISB STA file (a
+        study's or the command line's). Other formats state their rate in a numeric
+        field: a different rate is refused there rather than silently re-timing them.
 
     Returns
     -------
@@ -46,6 +50,8 @@ def load_trial(path, marker_set=None, side=None):
     if ext not in EXTENSIONS:
         raise TrialError(path, "", f"unsupported file type {ext or '(none)'}; expected one of "
                          f"{', '.join(EXTENSIONS)}")
+    if rate is not None:
+        rate = check_rate(path, "rate", rate)
     if ext == ".c3d":
         from .c3d import c3d_to_trial, read_c3d
 
@@ -53,7 +59,7 @@ def load_trial(path, marker_set=None, side=None):
     elif ext in (".mat", ".xml"):
         from .isb_sta import load_isb_sta
 
-        trial = load_isb_sta(path)
+        trial = load_isb_sta(path, rate=rate)
     elif ext == ".trc":
         from .trc import read_trc
 
@@ -64,6 +70,12 @@ def load_trial(path, marker_set=None, side=None):
         poses = read_poses_csv(path)
         trial = Trial(np.zeros((len(poses.time), 0, 3)), (), poses.time, reference=poses)
         trial.provenance.file, trial.provenance.format = path, "reference poses CSV"
+    if rate is not None and ext not in (".mat", ".xml") and trial.n_frames > 1 \
+            and abs(trial.rate - rate) > 1e-6 * rate:
+        raise TrialError(path, "rate", f"a rate of {rate:g} Hz was given, but this "
+                         f"{EXTENSIONS[ext]} file's own time stamps are at {trial.rate:.6g} Hz; "
+                         "a rate override is only for ISB STA files, whose rate is free text")
+    if ext == ".csv":
         return trial
     if side is not None and side != trial.side:
         from dataclasses import replace
