@@ -1256,8 +1256,8 @@ REGRESSION_STUDIES = [
      {"conditioning": {"lowpass_hz": 1e-300}}),
     ("elastic.w 5e-324: LinAlgError (SVD) in solve._dense_step",
      {"elastic": {"w": 5e-324}}),
-    ("stiffness x 1e-30, tolerance 1e-300: LinAlgError (SVD) in solve._dense_step",
-     {"elastic": {"stiffness_scale": 1e-30}, "solver": {"constraint_tolerance": 1e-300}}),
+    ("stiffness x 1e-300 and w 1e-300: LinAlgError (SVD) in solve._dense_step",
+     {"elastic": {"stiffness_scale": 1e-300, "w": 1e-300}, "static": None}),
     ("w sweep from 5e-324: LinAlgError (SVD) in solve._dense_step",
      {"w_sweep": {"enabled": True, "lo": 5e-324, "hi": 1.0, "n": 3}}),
     ("reduced stiffness not SPD: StiffnessMatrixError from joint_models.elastic",
@@ -1274,6 +1274,9 @@ def _regression_study(k, out):
     what, over = REGRESSION_STUDIES[k % len(REGRESSION_STUDIES)]
     d = dict(_json_of(DEMO / "study.json"), models=list(CHEAP_MODELS))
     for sec, v in over.items():
+        if not isinstance(v, dict):
+            d[sec] = v
+            continue
         v = dict(v)
         st = json.loads(json.dumps(default_settings()["elastic"]["stiffness"]))
         if "stiffness_scale" in v:

@@ -39,7 +39,8 @@ SEED = 20261215
 #: trial and marker-set cases also run a study (~0.3 s).
 QUOTAS = {"c3d": 24, "isb_mat": 24, "isb_xml": 90, "trc": 80, "poses_csv": 100,
           "study": 130, "marker_set": 80}
-#: Cases that failed in benchmarks/fuzz_inputs.py runs (one per signature, all fixed since):
+#: Cases that failed in benchmarks/fuzz_inputs.py runs (one per signature; each fails on
+#: the code of commit 02371a6 or earlier, all fixed since):
 #: exact study documents (fuzz_corpus.REGRESSION_STUDIES), and (format, case, seed) from
 #: parts of the generator that are kept stable.
 PINNED = [("study_regression", k) for k in range(len(REGRESSION_STUDIES))] + [
