@@ -4,8 +4,15 @@ Two sphere-on-plane contacts ``(r_centre,femur - r_contact,tibia) . n_tibia - R 
 and ligaments ``|r_lig,femur - r_lig,tibia|``. Femur points are given in the
 femur frame (origin thigh D, axes of B'), tibia points in the tibia frame (origin
 shank P, aligned axes), as in the generic geometry of METHOD Section 5. Radii and
-lengths are measured on that geometry in the calibration pose, so the mechanism
-assembles exactly there.
+lengths are measured on that geometry in one pose, so the mechanism assembles exactly
+there.
+
+Which pose (METHOD Section 10, revised): "mean" measures them on the pose with the
+calibration poses' mean kinematics (the trial-mean pose on ISB trials); from a flexed
+pose the mechanism may then not extend to the trial's extended frames. "range" (the
+default) is given the motion's poses and measures them on the motion pose nearest in
+flexion to the calibration pose whose assembly path spans the motion's whole flexion
+range (checked by continuation); without motion poses it is the "mean" calibration.
 """
 
 from __future__ import annotations
@@ -18,6 +25,12 @@ from ..resources import load_json
 from .base import FREE, IMPOSED, PENALISED, RDT, RPS, KneeModel, Rows, unit
 
 LIGAMENTS = ("ACL", "PCL", "MCL", "LCL")
+CALIBRATIONS = ("range", "mean")
+#: Margin (deg) by which the path must extend past the motion's flexion range: marker
+#: noise moves solutions a little past the reference's extremes.
+RANGE_MARGIN = 5.0
+#: At most this many motion poses are tried (one per 2 deg of flexion, nearest first).
+MAX_CANDIDATES = 40
 
 
 @dataclass
@@ -140,6 +153,11 @@ class ParallelMechanism(KneeModel):
         Isotropic scale of the generic geometry (1 = generic adult knee).
     radii, lengths : dict or None
         Measured in the calibration pose by :meth:`calibrate`.
+    calibration : {"range", "mean"}
+        Which pose they are measured on (module docstring); "mean" is the trial-mean
+        calibration of earlier versions.
+    poses : array (n, 24) or None
+        The motion's poses (e.g. the trial's reference poses) for the "range" calibration.
     """
 
     scale: float = 1.0
@@ -147,6 +165,9 @@ class ParallelMechanism(KneeModel):
     lengths: dict | None = None
     geometry: KneeGeometry | None = field(default=None, repr=False)
     path_table: np.ndarray | None = field(default=None, repr=False)
+    calibration: str = "range"
+    poses: np.ndarray | None = field(default=None, repr=False)
+    calibration_U: np.ndarray | None = field(default=None, repr=False)
 
     code = "parallel"
     label = "Parallel mechanism (R2016)"
@@ -162,12 +183,31 @@ class ParallelMechanism(KneeModel):
     def _geometry(self, kin):
         return self.geometry or KneeGeometry.generic(kin.side, self.scale)
 
+    def __post_init__(self):
+        if self.calibration not in CALIBRATIONS:
+            raise ValueError(f"parallel calibration {self.calibration!r}; expected one of "
+                             f"{', '.join(CALIBRATIONS)}")
+
     def calibrate(self, kinematics, x_calibration):
-        """Measure radii and ligament lengths on ONE calibration pose.
+        """Measure radii and ligament lengths on ONE pose (see the module docstring).
 
         Averaging lengths over several poses would give a mechanism that assembles in
         none of them, and a single noisy frame can leave it a short assembly path; given
-        several poses, the (rigid) pose with their mean kinematics U is built and used.
+        several calibration poses, the (rigid) pose with their mean kinematics U is used.
+        In the "range" calibration with motion poses (``poses``), the pose is the motion
+        pose, nearest in flexion to that one, whose assembly path spans the motion's
+        flexion range (or, if none does, the one covering most of it).
+
+        Parameters
+        ----------
+        kinematics : KneeKinematics
+        x_calibration : array (n, 24)
+            The study's calibration pose(s).
+
+        Returns
+        -------
+        ParallelMechanism
+            Calibrated copy; ``calibration_U`` is the U (deg, mm) of the pose used.
 
         Raises
         ------
@@ -182,19 +222,57 @@ class ParallelMechanism(KneeModel):
         # A rigid pose with the poses' mean kinematics. Static poses built from noisy
         # landmarks are not exactly rigid for the calibrated segment parameters, and a
         # mechanism measured on a sheared femur frame does not assemble on rigid ones.
-        x_cal = kinematics.pose_at(kinematics.U(x_cal).mean(axis=0, keepdims=True))
-        radii = {s: _measure(a, d, x_cal)
-                 for s, (a, d) in zip(("medial", "lateral"), _contact_vectors(kinematics, g))}
-        lengths = {k: np.sqrt(_measure(a, a, x_cal))
-                   for k, a in zip(LIGAMENTS, _ligament_vectors(kinematics, g, LIGAMENTS))}
-        out = type(self)(**{**self.__dict__, "radii": radii, "lengths": lengths, "geometry": g,
-                            "path_table": None})
-        U_cal = kinematics.U(x_cal)[0]
+        U_cal = kinematics.U(x_cal).mean(axis=0)
+        if self.calibration == "range" and self.poses is not None:
+            U_cal = self._spanning_pose(kinematics, g, U_cal)
+        out = self._measured(kinematics, g, U_cal)
         out.path_table = assembly_path(kinematics, out._five_rows(kinematics), U_cal)
         if len(out.path_table) < 2:
             raise ValueError(f"{self.label}: the mechanism cannot be assembled around the "
                              f"calibration pose (flexion {-U_cal[0]:.1f} deg)")
         return out
+
+    def _measured(self, kin, g, U):
+        """A copy with radii and lengths measured at the rigid pose of kinematics U."""
+        x = kin.pose_at(np.asarray(U, float)[None])
+        radii = {s: _measure(a, d, x)
+                 for s, (a, d) in zip(("medial", "lateral"), _contact_vectors(kin, g))}
+        lengths = {k: np.sqrt(_measure(a, a, x))
+                   for k, a in zip(LIGAMENTS, _ligament_vectors(kin, g, LIGAMENTS))}
+        return type(self)(**{**self.__dict__, "radii": radii, "lengths": lengths,
+                             "geometry": g, "path_table": None,
+                             "calibration_U": np.array(U, float)})
+
+    def _spanning_pose(self, kin, g, U_cal):
+        """U of the pose whose assembly path spans the motion's flexion range.
+
+        ``U_cal`` itself is tried first (it is kept when its path spans the range), then
+        the motion's poses, one per 2 deg of flexion, nearest in flexion first; each
+        one's path is traced over the range (plus a margin) and the first that spans it
+        is taken, else the one covering most of it.
+        """
+        x = np.atleast_2d(np.asarray(self.poses, float))
+        U = kin.U(x[np.all(np.isfinite(x), axis=1)])
+        U = U[np.all(np.isfinite(U), axis=1)]
+        if len(U) == 0:
+            return U_cal
+        lo, hi = U[:, 0].min() - RANGE_MARGIN, U[:, 0].max() + RANGE_MARGIN
+        order = np.argsort(np.abs(U[:, 0] - U_cal[0]), kind="stable")
+        _, first = np.unique(np.floor(U[order, 0] / 2.0), return_index=True)
+        picks = order[np.sort(first)][:MAX_CANDIDATES]  # one per bin, nearest bins first
+        best, best_cover = U_cal, -np.inf
+        for U_c in np.vstack([U_cal[None], U[picks]]):
+            try:
+                trial = self._measured(kin, g, U_c)
+                t = assembly_path(kin, trial._five_rows(kin), U_c, lo=lo, hi=hi)[:, 0]
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+            cover = min(t[-1], hi) - max(t[0], lo) if len(t) > 1 else -np.inf
+            if cover > best_cover:
+                best, best_cover = U_c, cover
+            if t[0] <= lo + 0.5 and t[-1] >= hi - 0.5:  # the path's grid is 1 deg
+                break
+        return best
 
     @property
     def flexion_range(self):

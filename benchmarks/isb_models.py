@@ -1,0 +1,99 @@
+"""Before/after table of the seven knee models on the shared ISB trials (issue 10).
+
+BEFORE is the behaviour of earlier versions: coupling curves at Walker's absolute
+values, the parallel mechanisms calibrated at the trial-mean pose. AFTER: coupling
+curves through the calibration pose, parallel mechanisms calibrated on the reference
+pose whose assembly path spans the trial's flexion range (METHOD Sections 5, 10).
+The other models are the same in both. Per trial and model: converged frames (of the
+frames with marker data) and bias / RMSE of each DoF against the reference (deg, mm,
+angle differences wrapped to (-180, 180]) over the frames each model solved.
+
+Usage: ``.venv/bin/python benchmarks/isb_models.py [DATA_FOLDER]`` (default
+../shared/data/isb_sta beside the checkout).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from solver.joint_models import make_model
+from solver.kinematics import DOF_NAMES
+from solver.solve import solve
+from solver.study.run import joint_for, prepare
+from solver.study.study_file import ALL_MODELS, Study
+
+DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "isb_sta"
+
+
+def wrap(d):
+    """Angle differences (deg) wrapped to (-180, 180]."""
+    return -((-d + 180.0) % 360.0 - 180.0)
+
+
+def joints(study, p, code):
+    """(before, after) calibrated joint models; the same object where nothing changed."""
+    kin, x_cal = p.model.kinematics, p.x_calibration
+    if code == "coupling":
+        return (make_model(code, mode="absolute").calibrate(kin, x_cal),
+                make_model(code, mode="calibrated").calibrate(kin, x_cal))
+    if code in ("parallel", "parallel_soft"):
+        scale = float(study.settings["parallel"]["scale"])
+        ok = np.all(np.isfinite(p.U_reference), axis=1)
+        poses = kin.pose_at(p.U_reference[ok])
+        return (make_model(code, scale=scale, calibration="mean").calibrate(kin, x_cal),
+                make_model(code, scale=scale, calibration="range", poses=poses)
+                .calibrate(kin, x_cal))
+    j = joint_for(study, code, kin, x_cal)
+    return j, j
+
+
+def scores(p, joint):
+    """Converged count, frames with data, bias (6,) and RMSE (6,) on the converged frames."""
+    res = solve(p.model, joint, p.markers)
+    U = p.to_compare(res.U)
+    ok = res.converged & np.all(np.isfinite(U), axis=1) & np.all(
+        np.isfinite(p.U_reference), axis=1)
+    e = U[ok] - p.U_reference[ok]
+    e[:, :3] = wrap(e[:, :3])
+    data = int(np.sum(np.any(np.isfinite(p.markers).all(-1), axis=1)))
+    return int(res.converged.sum()), data, e.mean(axis=0), np.sqrt(np.mean(e**2, axis=0))
+
+
+def main(folder=DEFAULT):
+    files = sorted(Path(folder).glob("*.mat"))
+    if not files:
+        sys.exit(f"no ISB .mat trials in {folder}")
+    head = " ".join(f"{n:>17}" for n in DOF_NAMES)
+    print("bias / RMSE per DoF (deg, mm) vs the reference, on each model's converged frames;")
+    print("B = before (coupling absolute, parallel trial-mean), A = after; conv = converged /"
+          " frames with marker data")
+    for f in files:
+        t0 = time.perf_counter()
+        study = Study.for_trial(f)
+        p = prepare(study)
+        print(f"\n{f.stem.replace('dataSample_', '')} ({p.model.kinematics.side} knee, "
+              f"reference flexion {-np.nanmax(p.U_reference[:, 0]):.0f}.."
+              f"{-np.nanmin(p.U_reference[:, 0]):.0f} deg)")
+        print(f"{'model':<14}   {'conv':>7} {head}")
+        for code in ALL_MODELS:
+            before, after = joints(study, p, code)
+            rows = [("B", scores(p, before))]
+            rows.append(("A", rows[0][1] if after is before else scores(p, after)))
+            for tag, (n, data, bias, rmse) in rows:
+                cells = " ".join(f"{b:+7.1f} / {r:6.1f}  " for b, r in zip(bias, rmse))
+                print(f"{code:<14} {tag} {n:>3}/{data:<3} {cells}")
+            if after is not before and hasattr(after, "calibration_U") \
+                    and after.calibration_U is not None:
+                print(f"{'':<14}   calibration pose B flexion {-before.calibration_U[0]:.1f} "
+                      f"deg, path {-before.flexion_range[1]:.0f}..{-before.flexion_range[0]:.0f}"
+                      f"; A flexion {-after.calibration_U[0]:.1f} deg, path "
+                      f"{-after.flexion_range[1]:.0f}..{-after.flexion_range[0]:.0f} deg flexion")
+        print(f"({time.perf_counter() - t0:.1f} s)")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:2])

@@ -1,0 +1,119 @@
+"""Calibrations that hold on real trials (issue 10; METHOD Sections 5 and 10 revised).
+
+The parallel mechanism calibrated on a flexed trial-mean pose cannot extend to the
+trial's extended frames; the "range" calibration measures it on a motion pose whose
+assembly path spans the trial. Coupling curves pass through the calibration pose.
+"""
+
+from functools import cache
+
+import numpy as np
+import pytest
+
+from solver.joint_models import make_model
+from solver.kinematics import KneeKinematics, rotation_from_zxy
+from solver.model import MultibodyModel
+from solver.natural_coordinates import Q_from_proximal_frame, SegmentParameters
+from solver.solve import solve
+
+N_FRAMES = 121
+NO_LCL = {"ACL": 1e3, "PCL": 1e4, "MCL": 1e2, "LCL": 0.0}
+
+
+#: Segments as the NTU lab frames give them (an oblique shank frame, METHOD Section 10)
+#: and the mechanism's true calibration pose near extension, with lab-frame offsets: the
+#: combination with which a trial-mean calibration cannot reach extension on NTU trials.
+THIGH = SegmentParameters(0.40)
+SHANK = SegmentParameters(0.39, np.deg2rad(92.6), np.pi / 2, np.deg2rad(84.2))
+U_TRUTH_CAL = np.array([0.0, -0.6, 7.8, 3.6, -1.0, -2.3])
+
+
+@cache
+def mechanism_trial(side):
+    """A noise-free knee obeying a parallel mechanism over 0-120 deg of flexion.
+
+    Flexion ``120 t^1.4`` (integer degrees) puts the trial mean at 50 deg; each frame's
+    secondary DoFs are a row of the true mechanism's exactly closed path table. The
+    study's calibration pose is the trial-mean pose (the rigid pose of the mean
+    kinematics), as the reference route builds it.
+
+    Returns
+    -------
+    model, truth (calibrated joint), x_true (F, 24), U_true (F, 6), x_cal (1, 24)
+    """
+    kin = KneeKinematics(THIGH, SHANK, side)
+    truth = make_model("parallel").calibrate(kin, kin.pose_at(U_TRUTH_CAL[None]))
+    table = truth.path_table
+    flex = np.round(120.0 * np.linspace(0.0, 1.0, N_FRAMES) ** 1.4)
+    rows = np.argmin(np.abs(table[:, 0][None] + flex[:, None]), axis=1)
+    assert np.allclose(table[rows, 0], -flex, atol=1e-9)
+    U_true = table[rows]
+    t = np.linspace(0.0, 1.0, N_FRAMES)
+    R = rotation_from_zxy(np.stack([0.3 * np.sin(2 * np.pi * t) + 0.1,
+                                    0.08 * np.cos(2 * np.pi * t), 0.1 * t], axis=-1))
+    o = np.stack([0.6 * t, 0.5 + 0.02 * np.sin(2 * np.pi * t), 0.05 * t], axis=-1)
+    x_true = kin.x_from_U(Q_from_proximal_frame(R, o, THIGH), U_true)
+    mirror = np.array([1.0, 1.0, -1.0 if side == "left" else 1.0])
+    local = np.array([[0.25, 0.55, 0.30], [0.20, 0.35, 0.35], [0.30, 0.45, -0.25],
+                      [-0.05, 0.60, 0.45], [0.10, -0.08, 0.12], [0.20, -0.25, 0.0],
+                      [0.05, -0.90, 0.10], [0.03, -0.92, -0.10]]) * mirror
+    model = MultibodyModel(kin, tuple(f"M{i}" for i in range(8)), [0] * 4 + [1] * 4, local)
+    x_cal = kin.pose_at(U_true.mean(axis=0, keepdims=True))
+    return model, truth, x_true, U_true, x_cal
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_synthetic_trial_is_what_it_claims(side):
+    model, truth, x_true, U_true, x_cal = mechanism_trial(side)
+    kin = model.kinematics
+    assert -U_true[:, 0].max() == pytest.approx(0.0, abs=1e-9)
+    assert -U_true[:, 0].min() == pytest.approx(120.0)
+    assert -kin.U(x_cal)[0, 0] == pytest.approx(50.0, abs=0.5)
+    rows = truth.bilinear_rows(kin)
+    X = x_true.reshape(-1, 8, 3)
+    res = (np.sum((rows.alpha @ X) * (rows.delta @ X), -1) - rows.target) / rows.scale
+    assert np.max(np.abs(res)) < 1e-9  # every frame on the mechanism
+
+
+@pytest.mark.parametrize("code", ["parallel", "parallel_soft"])
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_range_calibration_assembles_and_recovers_0_to_120_deg(code, side):
+    """Regression (issue 10): calibrated at the trial-mean pose (50 deg), the mechanism
+    does not reach extension; calibrated by "range" on the motion's poses it assembles
+    every frame and recovers the noise-free truth exactly."""
+    model, truth, x_true, U_true, x_cal = mechanism_trial(side)
+    kin = model.kinematics
+    markers = model.markers_from_x(x_true)
+    poses = kin.pose_at(U_true)
+    # The soft variant is exact where the lengths it penalises stay constant: no LCL.
+    params = {"weights": NO_LCL} if code == "parallel_soft" else {}
+    new = make_model(code, poses=poses, **params).calibrate(kin, x_cal)
+    assert new.calibration == "range"
+    lo, hi = new.flexion_range
+    assert lo <= -125.0 and hi >= 5.0
+    # Measured on a pose of the motion near 50 deg: the truth's own constants.
+    assert -new.calibration_U[0] == pytest.approx(50.0, abs=2.0)
+    for k, r in truth.radii.items():
+        assert new.radii[k] == pytest.approx(r, abs=1e-12)
+    for k in ("ACL", "PCL", "MCL"):  # the LCL is not kept constant by the mechanism
+        assert new.lengths[k] == pytest.approx(truth.lengths[k], abs=1e-12)
+    res = solve(model, new, markers)
+    assert res.converged.all()
+    assert np.max(np.abs(res.U - U_true)) <= 1e-6
+
+    old = make_model(code, calibration="mean", poses=poses, **params).calibrate(kin, x_cal)
+    assert old.flexion_range[1] < -10.0  # cannot extend past 10 deg of flexion
+    if code == "parallel":
+        res = solve(model, old, markers)
+        near_extension = -U_true[:, 0] < 10.0
+        assert not res.converged[near_extension].any()
+
+
+def test_range_calibration_without_motion_poses_is_the_mean_one():
+    model, truth, x_true, U_true, x_cal = mechanism_trial("right")
+    kin = model.kinematics
+    a = make_model("parallel").calibrate(kin, x_cal)
+    b = make_model("parallel", calibration="mean").calibrate(kin, x_cal)
+    assert a.lengths == b.lengths and a.radii == b.radii
+    with pytest.raises(ValueError, match="parallel calibration"):
+        make_model("parallel", calibration="static")
