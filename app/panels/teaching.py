@@ -118,8 +118,12 @@ def explanation_parts(code):
                     "|r<sub>lig,femur</sub> − r<sub>lig,tibia</sub>|² − d² = 0 &nbsp; "
                     "(ACL, PCL, MCL)"),
                 "5 equations, 1 DoF: every secondary DoF follows flexion along the "
-                "mechanism's path. Radii R and lengths d are measured in the calibration "
-                "pose, so the mechanism assembles exactly there.")
+                "mechanism's path. Radii R and lengths d are measured in one pose, so the "
+                "mechanism assembles exactly there, and only as far along the path as it "
+                "closes. By default (\"range\") that pose is the trial's pose nearest the "
+                "calibration pose whose path spans the trial's whole flexion range; the "
+                "trial-mean pose (\"mean\") of a flexed trial gives a mechanism that may "
+                "not reach extension, and those frames then do not assemble.")
     if code == "parallel_soft":
         return ("The two contacts stay hard; the ligaments may stretch, their length "
                 "variations being penalised as a weighted soft term next to the marker "
@@ -142,7 +146,11 @@ def explanation_parts(code):
                 "Walker's translations describe the femur on the tibia, hence the minus "
                 "signs (the project's reading; R2017's adaptation is not published). At "
                 "45° of flexion: adduction +1.9°, internal rotation +11.3°, anterior "
-                "+4.8 mm, proximal +1.6 mm.")
+                "+4.8 mm, proximal +1.6 mm. By default the curves are shifted to pass "
+                "through the calibration pose U<sub>cal</sub>, since a lab's bone frames "
+                "differ from Walker's: secondary<sub>k</sub>(θ<sub>1</sub>) = "
+                "f<sub>k</sub>(θ<sub>1</sub>) − f<sub>k</sub>(θ<sub>1,cal</sub>) + "
+                "U<sub>cal,k</sub>; the \"absolute\" option keeps Walker's values.")
     if code == "elastic":
         w, U0 = _r2016_w_U0()
         return ("No hard constraint: the deformation energy of a knee stiffness matrix S "
