@@ -156,6 +156,100 @@ def test_parse_rate():
     assert parse_rate("") is None
 
 
+# Every shared file's info.sampling_frequency, and other labs' phrasings (issue 10):
+# the rate of the stored (synchronised) frames, or None where the text does not say.
+RATE_TEXTS = {
+    "120 Hz": 120.0, "200 Hz": 200.0, "60 Hz downsample to 30Hz": 30.0,
+    "acquired at 50Hz and fluoroscopic data at 6Hz, thus sinchronised data are all "
+    "downsampled st 6Hz": 6.0,
+    "100 Hz": 100.0,
+    "sampling frequency: 120": 120.0,
+    "120Hz (markers), 30 Hz (fluoro) resampled to 30 Hz": 30.0,
+    "f = 1.2 kHz": 1200.0,
+    "rate=60": 60.0,
+    "Fs = 100": 100.0,
+    "markers 120 Hz, fluoroscopy 30 Hz, synchronised at 30": 30.0,
+    "upsampled from 30 to 60 Hz": 60.0,
+    "downsampled to 1.2 kHz": 1200.0,  # was 1.2: the unit after "to" was not read
+    "100 frames per second": 100.0,
+    "250 samples/s": 250.0,
+    "recorded in 2005 at 100 Hz": 100.0,
+    "markers and fluoroscopy synchronised with a trigger; 120 Hz": 120.0,
+    # Not guessed: a factor, two rates without saying which frames are stored, a year.
+    "60 Hz, downsampled by 2": None,
+    "acquired at 50Hz and fluoroscopic data at 6Hz": None,
+    "recorded in 2005": None,
+}
+
+
+@pytest.mark.parametrize("text", sorted(RATE_TEXTS))
+def test_parse_rate_in_the_labs_styles(text):
+    assert parse_rate(text) == RATE_TEXTS[text]
+
+
+def test_every_shared_file_states_a_rate_the_parser_reads(shared_data):
+    for name in FILES:
+        path = _path(shared_data, name)
+        if name.endswith(".mat"):
+            d = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
+            text = str(d[next(k for k in d if not k.startswith("__"))].info.sampling_frequency)
+            assert parse_rate(text) == EXPECTED[name][1], text
+
+
+def test_rate_from_free_text_and_the_override(tmp_path):
+    text = next(t for t, r in RATE_TEXTS.items() if r == 6.0)
+    path = _write(tmp_path, _isb(rate=text))
+    trial = load_isb_sta(path)
+    assert trial.rate == pytest.approx(6.0) and "from info.sampling_frequency" in \
+        trial.provenance.units
+    # The caller's rate wins over the text, and says so; load_trial passes it through.
+    from solver.trials.load import load_trial
+
+    for t in (load_isb_sta(path, rate=12.5), load_trial(path, rate=12.5)):
+        assert t.rate == pytest.approx(12.5) and t.time[1] == pytest.approx(0.08)
+        assert "given by the caller" in t.provenance.units
+        assert any("differs from the file's" in w for w in t.provenance.warnings)
+    with pytest.raises(TrialError) as exc:
+        load_trial(path, rate=-1)
+    assert exc.value.field == "rate"
+
+
+def test_rate_override_refused_for_files_with_their_own_time_stamps(tmp_path):
+    from solver.trials.load import load_trial
+    from solver.trials.poses_csv import write_poses_csv
+    from solver.trials.trial import ReferencePoses
+
+    F = 5
+    poses = ReferencePoses(np.arange(F) / 100.0, {s: np.repeat(np.eye(3)[None], F, 0)
+                                                   for s in ("thigh", "shank")},
+                           {s: np.zeros((F, 3)) + [0, i, 0] for i, s in
+                            enumerate(("thigh", "shank"))})
+    csv = tmp_path / "poses.csv"
+    write_poses_csv(csv, poses)
+    assert load_trial(csv, rate=100.0).n_frames == F  # the same rate: nothing to refuse
+    with pytest.raises(TrialError, match="only for ISB STA files") as exc:
+        load_trial(csv, rate=50.0)
+    assert exc.value.field == "rate" and exc.value.file == str(csv)
+
+
+def test_reference_angles_without_bone_poses_are_refused_with_the_reason(tmp_path):
+    angles = np.zeros((10, 3))
+    # Segments holding angles instead of gRa/gta, and a trial holding only knee angles.
+    content = _isb()
+    for seg in ("R_thigh", "R_shank"):
+        for key in ("gRa", "gta"):
+            del content["subj01"]["trial01"][seg][key]
+    content["subj01"]["trial01"]["R_shank"]["angles"] = angles
+    only = _isb()
+    only["subj01"]["trial01"] = {"knee_angles": angles, "time": np.arange(10.0)}
+    for c in (content, only):
+        with pytest.raises(TrialError) as exc:
+            load_isb_sta(_write(tmp_path, c))
+        assert "reference angles" in exc.value.problem and "no bone poses" in \
+            exc.value.problem and "gRa and gta" in exc.value.problem
+        assert exc.value.field.endswith("angles")
+
+
 # ---------------------------------------------------------------- reference model
 # Flexion is theta1 < 0 (extension-positive convention): expected maximum flexion (deg).
 MAX_FLEXION = {
