@@ -17,7 +17,8 @@ from solver.joint_models import MODELS
 from solver.kinematics import DOF_NAMES
 from solver.stiffness import StiffnessMatrix, StiffnessMatrixError
 from solver.study.bland_altman import agreement_table, r2016_summary
-from solver.study.run import ModelRun, joint_for, prepare
+from solver.study.plausibility import implausibility_notes
+from solver.study.run import ModelRun, check_batch, joint_for, prepare
 from solver.study.study_file import Study
 
 from .workers import TaskRunner
@@ -247,6 +248,8 @@ class StudyState(QObject):
             return
         codes = codes or self.models()
         p, study = self.prepared, self.study
+        if not self._settings_valid():
+            return
         from solver.solve import SolverOptions, solve
 
         opts = SolverOptions(**study.settings["solver"])
@@ -283,6 +286,21 @@ class StudyState(QObject):
             return self.runs[base].U, f"model:{base}"
         return None, f"model:{base}"
 
+    def _settings_valid(self, **batch):
+        """Check the settings as ``run_study`` does (edits may have made them invalid),
+        and with ``runs=`` / ``n_w=`` the size of an analysis (``check_batch``); False
+        after telling the user why."""
+        from solver.trials.trial import TrialError
+
+        try:
+            self.study.check()
+            if batch:
+                check_batch(self.study, len(self.prepared.time_solve), **batch)
+        except (TrialError, ValueError) as err:
+            self.sig_message.emit("error", str(err))
+            return False
+        return True
+
     def _agree(self, run):
         U_cmp, what = self.comparison()
         if U_cmp is None or what == f"model:{run.code}":
@@ -290,6 +308,7 @@ class StudyState(QObject):
         else:
             run.agreement = agreement_table(run.U, U_cmp)
             run.summary = r2016_summary(run.agreement)
+        run.warnings = implausibility_notes(run.code, run.result, run.U, run.agreement, what)
 
     # ------------------------------------------------------------- analyses
     def run_sensitivity(self, runs=None, seed=None):
@@ -299,11 +318,17 @@ class StudyState(QObject):
             return
         p, study = self.prepared, self.study
         cfg = study.settings["sensitivity"]
+        if not self._settings_valid(runs=int(runs or cfg["runs"])):
+            return
         st = SensitivitySettings(runs=int(runs or cfg["runs"]), candidates=int(cfg["candidates"]),
                                  spread=float(cfg["spread"]),
                                  zero_spread=float(cfg["zero_spread"]),
                                  seed=int(cfg["seed"] if seed is None else seed))
-        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        try:
+            nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        except (ValueError, StiffnessMatrixError) as err:
+            self.sig_message.emit("error", f"{MODEL_SHORT['elastic']}: {err}")
+            return
         x_nom = self.runs["elastic"].result.x if "elastic" in self.runs else None
         self.sig_busy.emit(True)
         self.runner.start("sensitivity", lambda progress, cancel: run_sensitivity(
@@ -316,8 +341,18 @@ class StudyState(QObject):
             return
         p, study = self.prepared, self.study
         cfg = study.settings["w_sweep"]
-        w = log_range(float(lo or cfg["lo"]), float(hi or cfg["hi"]), int(n or cfg["n"]))
-        nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        if not self._settings_valid(n_w=int(n or cfg["n"])):
+            return
+        try:
+            w = log_range(float(lo or cfg["lo"]), float(hi or cfg["hi"]), int(n or cfg["n"]))
+        except ValueError as err:
+            self.sig_message.emit("error", f"w sweep: {err}")
+            return
+        try:
+            nominal = joint_for(study, "elastic", p.model.kinematics, p.x_calibration)
+        except (ValueError, StiffnessMatrixError) as err:
+            self.sig_message.emit("error", f"{MODEL_SHORT['elastic']}: {err}")
+            return
 
         def task(progress, cancel):
             res = sweep_w(p.model, nominal, p.markers, w, progress=progress, cancel=cancel)
@@ -362,6 +397,8 @@ class StudyState(QObject):
             run.joint = joint
             self.runs[code] = run
             self._agree(run)
+            for note in run.warnings:
+                self.sig_message.emit("warning", note)
             if self.prepared.U_reference is None and code == self.settings["baseline"]:
                 for other in self.runs.values():
                     if other.code != code:

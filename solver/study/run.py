@@ -106,7 +106,7 @@ def _checked_models(models, path):
     return validate(doc, {"models": SCHEMA["models"]}, path or "(study settings)")["models"]
 
 
-def check_batch(study, frames):
+def check_batch(study, frames, runs=None, n_w=None):
     """Refuse a sensitivity analysis or w sweep too large to hold in memory.
 
     Parameters
@@ -114,6 +114,10 @@ def check_batch(study, frames):
     study : Study
     frames : int
         Frames solved (``len(prepared.time_solve)``).
+    runs, n_w : int, optional
+        Sensitivity runs / values of w asked for now (the GUI starts either on
+        demand): checked whatever the study enables. By default the analyses the
+        study enables are checked with the study's sizes.
 
     Raises
     ------
@@ -121,10 +125,11 @@ def check_batch(study, frames):
         When runs (or values of w) times frames exceeds :data:`MAX_BATCH_PROBLEMS`.
     """
     s = study.settings
-    for key, on, n in (("sensitivity.runs", s["sensitivity"]["enabled"],
-                        s["sensitivity"]["runs"]),
-                       ("w_sweep.n", s["w_sweep"]["enabled"], s["w_sweep"]["n"])):
-        if on and n * frames > MAX_BATCH_PROBLEMS:
+    for key, on, n, asked in (("sensitivity.runs", s["sensitivity"]["enabled"],
+                               s["sensitivity"]["runs"], runs),
+                              ("w_sweep.n", s["w_sweep"]["enabled"], s["w_sweep"]["n"], n_w)):
+        n = n if asked is None else int(asked)
+        if (on or asked is not None) and n * frames > MAX_BATCH_PROBLEMS:
             raise TrialError(study.path or "(study settings)", key,
                              f"{n:,} x {frames:,} frames = {n * frames:,} problems; at most "
                              f"{MAX_BATCH_PROBLEMS:,} are solved together (about 3 GB): "

@@ -93,3 +93,40 @@ def test_bad_file_gives_a_message_and_changes_nothing(qtbot, state, tmp_path):
     level, text = blocker.args
     assert level == "error" and "broken.c3d" in text
     assert state.prepared is before
+
+
+def test_settings_made_invalid_after_loading_are_refused_before_any_work(state):
+    """The GUI validates as run_study does: no task starts on invalid or oversized settings."""
+    s = state
+    messages = []
+    s.sig_message.connect(lambda level, text: messages.append((level, text)))
+    started = []
+    s.runner.start = lambda name, fn: started.append(name)  # nothing may reach the pool
+    s.study.settings["solver"]["max_iterations"] = 0
+    s.run_models()
+    assert started == [] and messages[-1][0] == "error"
+    assert "solver.max_iterations" in messages[-1][1]
+    s.study.settings["solver"]["max_iterations"] = 60
+    frames = len(s.prepared.time_solve)
+    s.run_sensitivity(runs=5_000_000 // frames + 1)  # over the batch bound
+    assert started == [] and "sensitivity.runs" in messages[-1][1]
+    s.run_sweep(n=5_000_000 // frames + 1)
+    assert started == [] and "w_sweep.n" in messages[-1][1]
+    s.run_sweep(lo=1e-5, hi=1e-11, n=1)
+    assert started == [] and messages[-1][0] == "error"
+    s.run_models(["hinge"])
+    assert started == ["solve:hinge"]
+
+
+def test_implausible_results_reach_the_user(qtbot, state, monkeypatch):
+    """A model's implausibility note (plausibility.py) is shown as a warning."""
+    import app.state as st
+
+    monkeypatch.setattr(st, "implausibility_notes",
+                        lambda code, *a, **k: [f"warning: {code}: implausible results (test)"])
+    messages = []
+    state.sig_message.connect(lambda level, text: messages.append((level, text)))
+    with qtbot.waitSignal(state.sig_result, timeout=60000):
+        state.run_models(["none"])
+    assert ("warning", "warning: none: implausible results (test)") in messages
+    assert state.runs["none"].warnings == ["warning: none: implausible results (test)"]
