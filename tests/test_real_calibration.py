@@ -117,3 +117,73 @@ def test_range_calibration_without_motion_poses_is_the_mean_one():
     assert a.lengths == b.lengths and a.radii == b.radii
     with pytest.raises(ValueError, match="parallel calibration"):
         make_model("parallel", calibration="static")
+
+
+# ------------------------------------------------------------- shared ISB trials
+ISB_TRIALS = ("CSUOHIO_running", "NTU_kneeFlex", "NTU_stepUp", "NTU_walking", "OTTAWA_walking")
+
+
+@cache
+def _prepared(path):
+    from solver.study.run import prepare
+    from solver.study.study_file import Study
+
+    return prepare(Study.for_trial(path))
+
+
+def isb(shared_data, name):
+    path = shared_data / "isb_sta" / f"dataSample_{name}.mat"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    p = _prepared(str(path))
+    ok = np.all(np.isfinite(p.U_reference), axis=1)
+    return p, p.model.kinematics.pose_at(p.U_reference[ok])
+
+
+def _with_data(p):
+    return np.all(np.isfinite(p.markers), axis=(1, 2))
+
+
+@pytest.mark.parametrize("name", ISB_TRIALS)
+def test_isb_range_calibration_assembles_every_frame(shared_data, name):
+    """Every frame with marker data converges; where the trial-mean mechanism already
+    spans the trial, the same pose (and so the same results) is kept."""
+    p, poses = isb(shared_data, name)
+    kin = p.model.kinematics
+    new = make_model("parallel", poses=poses).calibrate(kin, p.x_calibration)
+    old = make_model("parallel", calibration="mean").calibrate(kin, p.x_calibration)
+    lo, hi = new.flexion_range
+    assert lo <= np.nanmin(p.U_reference[:, 0]) and hi >= np.nanmax(p.U_reference[:, 0])
+    res = solve(p.model, new, p.markers)
+    data = _with_data(p)
+    assert res.converged[data].all()
+    old_spans = (old.flexion_range[0] <= np.nanmin(p.U_reference[:, 0]) - 5.0
+                 and old.flexion_range[1] >= np.nanmax(p.U_reference[:, 0]) + 5.0)
+    if old_spans:
+        np.testing.assert_array_equal(new.calibration_U, old.calibration_U)
+    else:  # the regression of issue 10: NTU_kneeFlex 110/120, NTU_stepUp 130/136
+        assert not solve(p.model, old, p.markers).converged[data].all()
+
+
+def test_isb_ntu_trials_need_the_range_calibration(shared_data):
+    for name in ("NTU_kneeFlex", "NTU_stepUp"):
+        p, _ = isb(shared_data, name)
+        old = make_model("parallel", calibration="mean").calibrate(p.model.kinematics,
+                                                                   p.x_calibration)
+        # It stops at least 10 deg short of the trial's most extended frame.
+        assert old.flexion_range[1] < np.nanmax(p.U_reference[:, 0]) - 10.0, name
+
+
+def test_isb_coupling_through_the_calibration_pose_removes_the_ier_bias(shared_data):
+    """NTU_kneeFlex: Walker's absolute curves gave an IER bias of +17 deg (issue 10)."""
+    p, _ = isb(shared_data, "NTU_kneeFlex")
+    kin = p.model.kinematics
+    bias = {}
+    for mode in ("calibrated", "absolute"):
+        res = solve(p.model, make_model("coupling", mode=mode).calibrate(kin, p.x_calibration),
+                    p.markers)
+        ok = res.converged & np.all(np.isfinite(p.U_reference), axis=1)
+        e = p.to_compare(res.U)[ok] - p.U_reference[ok]
+        bias[mode] = (e[:, 2] + 180.0) % 360.0 - 180.0
+    assert np.mean(bias["absolute"]) > 10.0
+    assert abs(np.mean(bias["calibrated"])) < 5.0
