@@ -275,16 +275,19 @@ def atomic_write_text(path, text):
 MAX_JSON_BYTES = 64 * 1024 * 1024
 
 
-def read_json(path, what):
+def read_json(path, what, max_bytes=MAX_JSON_BYTES):
     """Parse a JSON file; a missing, unreadable or unusable file is a TrialError naming it.
 
-    Only regular files up to :data:`MAX_JSON_BYTES` are read (a link to ``/dev/zero``
-    or a pipe must not read forever or exhaust memory).
+    Only regular files up to ``max_bytes`` are read (a link to ``/dev/zero`` or a
+    pipe must not read forever or exhaust memory); deep nesting and a UTF-8 BOM are
+    handled.
 
     Parameters
     ----------
     what : str
         What the file should be ("study file", "marker-set file"), for the message.
+    max_bytes : int
+        Larger files are refused (default :data:`MAX_JSON_BYTES`).
     """
     import stat
 
@@ -295,10 +298,10 @@ def read_json(path, what):
         if not stat.S_ISREG(os.stat(path).st_mode):
             raise TrialError(path, "", f"not a {what} (not a regular file)")
         with open(path, "rb") as fh:
-            data = fh.read(MAX_JSON_BYTES + 1)
-        if len(data) > MAX_JSON_BYTES:
-            raise TrialError(path, "", f"not a {what} (larger than "
-                             f"{MAX_JSON_BYTES // 2**20} MB)")
+            data = fh.read(max_bytes + 1)
+        if len(data) > max_bytes:
+            raise TrialError(path, "", f"not a {what} (larger than {max_bytes:,} bytes; "
+                             "is this the right file?)")
         return json.loads(data.decode("utf-8-sig"))  # Windows editors write a BOM
     except FileNotFoundError:
         raise TrialError(path, "", f"{what} not found") from None

@@ -297,14 +297,7 @@ class Study:
         from ..files import read_json
 
         path = os.fspath(path)
-        if os.path.isfile(path) and os.path.getsize(path) > MAX_FILE_BYTES:
-            raise TrialError(path, "", f"a study file of {os.path.getsize(path):,} bytes is not "
-                             f"plausible (at most {MAX_FILE_BYTES:,}); is this the right file?")
-        try:
-            doc = read_json(path, "study file")
-        except RecursionError:
-            # json.load recurses once per nesting level ([[[[...]]]]).
-            raise TrialError(path, "", "not a study file: JSON nested too deeply") from None
+        doc = read_json(path, "study file", max_bytes=MAX_FILE_BYTES)
         return cls.from_dict(doc, os.path.dirname(os.path.abspath(path)), path)
 
     @classmethod

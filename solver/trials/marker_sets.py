@@ -160,14 +160,7 @@ class MarkerSet:
         from ..files import read_json
 
         path = os.fspath(path)
-        if os.path.isfile(path) and os.path.getsize(path) > MAX_FILE_BYTES:
-            raise TrialError(path, "", f"a marker-set file of {os.path.getsize(path):,} bytes "
-                             f"is not plausible (at most {MAX_FILE_BYTES:,})")
-        try:
-            doc = read_json(path, "marker-set file")
-        except RecursionError:
-            # json.load recurses once per nesting level ([[[[...]]]]).
-            raise TrialError(path, "", "not a marker-set file: JSON nested too deeply") from None
+        doc = read_json(path, "marker-set file", max_bytes=MAX_FILE_BYTES)
         return cls.from_dict(doc, path)
 
     @classmethod
