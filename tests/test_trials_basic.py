@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from solver.joint_models import make_model
 from solver.kinematics import rotation_from_zxy
 from solver.trials import ReferencePoses, Trial, TrialError, interpolate_to
 from solver.trials.conditioning import crop_events, crop_frames, fill_gaps, lowpass
@@ -305,7 +306,13 @@ def test_validation_messages_name_file_and_problem():
     t = _assigned_trial()
     t.markers[::2, 0] = np.nan
     t.markers[1::2, 1] = np.nan
-    with pytest.raises(TrialError, match="thigh never has 3 visible markers"):
+    # Two visible thigh markers: model None cannot solve it, a spherical knee can.
+    with pytest.raises(TrialError, match="thigh never has 3 visible markers.*none needs 3"):
+        validate_for_mko(t, models=["none"])
+    assert any("none cannot solve" in n for n in validate_for_mko(t, models=["none", "hinge"]))
+    # One shank marker besides two thigh ones: no knee model can.
+    t.segment_of = {k: v for k, v in t.segment_of.items() if k not in ("S2", "S3")}
+    with pytest.raises(TrialError, match="no knee model asked for can solve it"):
         validate_for_mko(t)
     t = _assigned_trial()
     t.markers[:5, 3] = np.nan
@@ -317,6 +324,84 @@ def test_validation_messages_name_file_and_problem():
     t.segment_of = {}
     with pytest.raises(TrialError, match="no marker is assigned to the thigh"):
         validate_for_mko(t)
+
+
+def _two_marker_shank(truth, keep=("S3", "S4"), seed=2):
+    """A known-answer trial whose shank carries only two markers: the Trial and the
+    model restricted to its markers."""
+    from solver.model import MultibodyModel
+    from solver.synthetic import make_trial as pose_trial
+
+    tr = pose_trial(truth, 40, seed=seed)
+    mb = tr.model
+    idx = [i for i, n in enumerate(mb.marker_names) if not n.startswith("S") or n in keep]
+    model = MultibodyModel(mb.kinematics, [mb.marker_names[i] for i in idx],
+                           mb.marker_segment[idx], mb.marker_local[idx])
+    labels = model.marker_names
+    trial = Trial(tr.markers[:, idx], labels, tr.time,
+                  segment_of={lab: ("thigh", "shank")[s] for lab, s in
+                              zip(labels, model.marker_segment)})
+    trial.provenance.file = "two_marker_shank.c3d"
+    return tr, model, trial
+
+
+def test_two_marker_shank_is_accepted_for_the_models_that_can_solve_it():
+    from solver.solve import CONVERGED, UNDERDETERMINED, solve
+    from solver.trials.validate import solvable_models, validate_for_mko
+
+    for truth in ("hinge", "spherical"):
+        tr, model, trial = _two_marker_shank(truth)
+        ok, skipped, _ = solvable_models(trial, ["none", "spherical", "hinge", "elastic"],
+                                         joints={"elastic": make_model("elastic", w=0.0)})
+        assert ok == ["spherical", "hinge"]
+        assert set(skipped) == {"none", "elastic"}
+        assert "needs 3 visible markers on each segment" in skipped["none"]
+        assert "the shank at most 2" in skipped["none"]
+        notes = validate_for_mko(trial, models=["none", "hinge", "spherical"])
+        assert any(n.startswith("model none cannot solve this trial") and "is skipped" in n
+                   for n in notes), notes
+        # Known answer: the model the knee obeys recovers the true poses exactly.
+        joint = tr.joint if truth == "hinge" else make_model("spherical").calibrate(
+            model.kinematics, tr.x_calibration)
+        res = solve(model, joint, trial.markers)
+        assert np.all(res.status == CONVERGED), res.summary()
+        np.testing.assert_allclose(res.x, tr.x_true, atol=1e-9)
+        # ... and the solver agrees that model None cannot.
+        none = make_model("none").calibrate(model.kinematics, tr.x_calibration)
+        assert np.all(solve(model, none, trial.markers).status == UNDERDETERMINED)
+    # Refused for none and a zero-weight elastic knee (model None) together, naming both.
+    with pytest.raises(TrialError, match=r"none needs 3 .*elastic needs 3") as exc:
+        validate_for_mko(trial, models=["none", "elastic"],
+                         joints={"elastic": make_model("elastic", w=0.0)})
+    assert exc.value.file == "two_marker_shank.c3d" and exc.value.field == "markers"
+
+
+def test_two_marker_shank_elastic_follows_the_solver():
+    """An elastic knee with w > 0 constrains every DoF but flexion (relative_dofs 1),
+    so the solver solves a two-marker shank with it: the energy fixes the rotation the
+    two markers leave free. On a knee at U0 (zero energy) that is the exact answer."""
+    from solver.solve import solve
+    from solver.trials.validate import solvable_models
+
+    tr, model, trial = _two_marker_shank("elastic")
+    ok, skipped, _ = solvable_models(trial, ["none", "elastic"])
+    assert ok == ["elastic"] and list(skipped) == ["none"]
+    res = solve(model, tr.joint, trial.markers)
+    assert res.converged.all()
+    np.testing.assert_allclose(res.x, tr.x_true, atol=1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="solver.solve.initial_guess gives a two-marker "
+                   "segment an arbitrary rotation about its marker line; a hinge then "
+                   "converges on a wrong assembly (IER off by 174 deg, rms 67 mm) in 4 of 40 "
+                   "frames. A start placing the segment's knee point on the other "
+                   "segment's would cure it (solve.py is not in trials/)")
+def test_two_proximal_shank_markers_with_a_hinge():
+    from solver.solve import solve
+
+    tr, model, trial = _two_marker_shank("hinge", keep=("S1", "S2"))
+    res = solve(model, tr.joint, trial.markers)
+    np.testing.assert_allclose(res.x, tr.x_true, atol=1e-9)
 
 
 def test_pin_cluster_reference_carries_the_static_segment_frames():

@@ -19,28 +19,105 @@ SWAP_MIN_SPREAD_M = 0.01
 _KNEE_ZONE = 0.15
 
 
-def validate_for_mko(trial: Trial, min_markers=3, landmark_of=None):
+def _visible_counts(trial):
+    """Visible markers per frame of each segment, (F, 2) in :data:`SEGMENTS` order."""
+    out = []
+    for seg in SEGMENTS:
+        idx = [trial.labels.index(lab) for lab in trial.segment_markers(seg)]
+        out.append(np.all(np.isfinite(trial.markers[:, idx]), axis=2).sum(1) if idx
+                   else np.zeros(trial.n_frames, int))
+    return np.stack(out, axis=1)
+
+
+def _needs(relative_dofs):
+    """What :func:`solver.solve.solvable` asks of the visible markers, in words."""
+    if relative_dofs >= 6:
+        return "3 visible markers on each segment"
+    if relative_dofs >= 3:
+        return "3 visible markers on one segment and 2 on the other"
+    return "3 visible markers on one segment and 1 on the other, or 2 on each"
+
+
+def solvable_models(trial: Trial, models=None, joints=None):
+    """Which knee models can solve the trial with its visible markers, and why not the others.
+
+    A segment alone needs three markers; a knee model that leaves fewer relative DoFs
+    lets a segment do with fewer (:func:`solver.solve.solvable`, the solver's own
+    test, frame by frame): a two-marker shank can be solved with a spherical knee or a
+    hinge, not with model None.
+
+    Parameters
+    ----------
+    trial : Trial
+        With segments assigned.
+    models : sequence of str, optional
+        Model codes (default: every model of :data:`solver.joint_models.MODELS`).
+    joints : dict code -> KneeModel, optional
+        The models as they will be solved (their ``relative_dofs`` is used: an elastic
+        knee with w = 0 leaves 6, with w > 0 one); a code without an entry is judged
+        on its default parameters.
+
+    Returns
+    -------
+    ok : list of str
+        Codes of the models that can solve at least one frame, in the order given.
+    skipped : dict code -> str
+        The others, each with the reason (what the model needs, what the trial has).
+    unsolved : dict code -> int
+        For every code, the frames with some visible marker that it cannot solve.
+    """
+    from ..joint_models import MODELS, make_model
+    from ..solve import solvable
+
+    codes = list(MODELS) if models is None else list(models)
+    counts = _visible_counts(trial)
+    most = counts.max(axis=0) if len(counts) else np.zeros(2, int)
+    ok, skipped, unsolved = [], {}, {}
+    for code in codes:
+        joint = (joints or {}).get(code)
+        dofs = int((joint if joint is not None else make_model(code)).relative_dofs)
+        frames = solvable(counts[:, 0], counts[:, 1], dofs)
+        unsolved[code] = int(np.sum(~frames & (counts.sum(1) > 0)))  # not the empty frames
+        if frames.any():
+            ok.append(code)
+        else:
+            skipped[code] = (f"needs {_needs(dofs)} in the same frame; the thigh has at most "
+                             f"{most[0]} and the shank at most {most[1]}")
+    return ok, skipped, unsolved
+
+
+def validate_for_mko(trial: Trial, min_markers=3, landmark_of=None, models=None, joints=None):
     """Raise :class:`TrialError` if the trial cannot be solved; return warnings otherwise.
 
     Checks: finite, increasing time stamps and physical coordinates (whatever reader
     made the trial); segments assigned; every marker of a segment has some data (a
-    marker that is NaN throughout is an error: it is most likely mislabelled); each
-    segment has at least one frame with ``min_markers`` visible markers; the reference,
-    if any, overlaps the marker time range; thigh and shank markers are on the right
-    bones (:func:`segment_swap_check`).
+    marker that is NaN throughout is an error: it is most likely mislabelled); at
+    least one of ``models`` can solve some frame with the visible markers
+    (:func:`solvable_models`: a segment with two markers is accepted for a spherical
+    knee or a hinge); the reference, if any, overlaps the marker time range; thigh and
+    shank markers are on the right bones (:func:`segment_swap_check`).
 
     Parameters
     ----------
     trial : Trial
     min_markers : int
+        Markers that make a segment solvable on its own (3: a rigid body); frames
+        where a segment has fewer are counted in the warnings.
     landmark_of : dict role -> label, optional
         Landmark markers of the trial (``MarkerSet.resolve``'s second result): with the
         knee and ankle landmarks, markers are also checked against the leg's axis.
+    models : sequence of str, optional
+        The knee models to be run (default: every model). Those that cannot solve the
+        trial are named in a warning; :func:`solvable_models` lists them for a run to
+        skip.
+    joints : dict code -> KneeModel, optional
+        As :func:`solvable_models`.
 
     Returns
     -------
     list of str
-        Warnings (frames where a segment has too few markers, partial reference overlap).
+        Warnings (frames where a segment has too few markers, models that cannot solve
+        the trial, partial reference overlap).
     """
     f = trial.provenance.file
     notes = []
@@ -63,14 +140,32 @@ def validate_for_mko(trial: Trial, min_markers=3, landmark_of=None):
         if empty:
             raise TrialError(f, "markers", f"{seg} marker(s) {', '.join(empty)} have no data in "
                              "any frame (all samples missing)")
-        counts = vis.sum(1)
-        if counts.max() < min_markers:
-            raise TrialError(f, "markers", f"the {seg} never has {min_markers} visible markers "
-                             f"in the same frame (at most {counts.max()}); it cannot be solved")
-        short = int(np.sum(counts < min_markers))
+    counts = _visible_counts(trial)
+    ok, skipped, unsolved = solvable_models(trial, models, joints)
+    if not ok:
+        lacking = [f"the {seg} never has {min_markers} visible markers in the same frame (at "
+                   f"most {counts[:, k].max()})" for k, seg in enumerate(SEGMENTS)
+                   if counts[:, k].max() < min_markers] \
+            or ["the thigh and the shank never have enough visible markers in the same frame"]
+        raise TrialError(f, "markers", "; ".join(lacking) + "; no knee model asked for can "
+                         "solve it (" + "; ".join(f"{c} {r}" for c, r in skipped.items())
+                         + ")")
+    for k, seg in enumerate(SEGMENTS):
+        short = int(np.sum(counts[:, k] < min_markers))
         if short:
             notes.append(f"{seg}: {short} of {trial.n_frames} frames have fewer than "
-                            f"{min_markers} visible markers")
+                         f"{min_markers} visible markers")
+    if skipped:
+        notes.append(f"model{'s' if len(skipped) > 1 else ''} {', '.join(skipped)} cannot "
+                     "solve this trial with its visible markers and "
+                     f"{'are' if len(skipped) > 1 else 'is'} skipped: "
+                     + "; ".join(f"{c} {r}" for c, r in skipped.items()))
+    by_count = {}
+    for c in ok:
+        by_count.setdefault(unsolved[c], []).append(c)
+    if len(by_count) > 1:  # the same count for every model says no more than the above
+        notes.append("frames left unsolved by too few visible markers: " + "; ".join(
+            f"{n} of {trial.n_frames} for {', '.join(cs)}" for n, cs in by_count.items()))
     ref = trial.reference
     if ref is not None:
         t0, t1 = trial.time[0], trial.time[-1]
