@@ -51,16 +51,19 @@ def joints(study, p, code):
     return j, j
 
 
-def scores(p, joint):
-    """Converged count, frames with data, bias (6,) and RMSE (6,) on the converged frames."""
+def scores(p, joint, frames=None):
+    """Converged count, frames with data, bias (6,), RMSE (6,) on the converged frames (or
+    on those of them in ``frames``), and the converged frames."""
     res = solve(p.model, joint, p.markers)
     U = p.to_compare(res.U)
     ok = res.converged & np.all(np.isfinite(U), axis=1) & np.all(
         np.isfinite(p.U_reference), axis=1)
-    e = U[ok] - p.U_reference[ok]
+    used = ok if frames is None else ok & frames
+    e = U[used] - p.U_reference[used]
     e[:, :3] = wrap(e[:, :3])
     data = int(np.sum(np.any(np.isfinite(p.markers).all(-1), axis=1)))
-    return int(res.converged.sum()), data, e.mean(axis=0), np.sqrt(np.mean(e**2, axis=0))
+    return (int(res.converged.sum()), data, e.mean(axis=0), np.sqrt(np.mean(e**2, axis=0)),
+            ok)
 
 
 def main(folder=DEFAULT):
@@ -69,8 +72,8 @@ def main(folder=DEFAULT):
         sys.exit(f"no ISB .mat trials in {folder}")
     head = " ".join(f"{n:>17}" for n in DOF_NAMES)
     print("bias / RMSE per DoF (deg, mm) vs the reference, on each model's converged frames;")
-    print("B = before (coupling absolute, parallel trial-mean), A = after; conv = converged /"
-          " frames with marker data")
+    print("B = before (coupling absolute, parallel trial-mean), A = after; a = after on the "
+          "frames B solved; conv = converged / frames with marker data")
     for f in files:
         t0 = time.perf_counter()
         study = Study.for_trial(f)
@@ -83,7 +86,10 @@ def main(folder=DEFAULT):
             before, after = joints(study, p, code)
             rows = [("B", scores(p, before))]
             rows.append(("A", rows[0][1] if after is before else scores(p, after)))
-            for tag, (n, data, bias, rmse) in rows:
+            if after is not before and not np.array_equal(rows[0][1][4], rows[1][1][4]):
+                # After, scored on the frames that converged before (issue 10's criterion).
+                rows.append(("a", scores(p, after, frames=rows[0][1][4])))
+            for tag, (n, data, bias, rmse, _) in rows:
                 cells = " ".join(f"{b:+7.1f} / {r:6.1f}  " for b, r in zip(bias, rmse))
                 print(f"{code:<14} {tag} {n:>3}/{data:<3} {cells}")
             if after is not before and hasattr(after, "calibration_U") \

@@ -10,9 +10,10 @@ there.
 Which pose (METHOD Section 10, revised): "mean" measures them on the pose with the
 calibration poses' mean kinematics (the trial-mean pose on ISB trials); from a flexed
 pose the mechanism may then not extend to the trial's extended frames. "range" (the
-default) is given the motion's poses and measures them on the motion pose nearest in
-flexion to the calibration pose whose assembly path spans the motion's whole flexion
-range (checked by continuation); without motion poses it is the "mean" calibration.
+default) keeps that pose if its assembly path spans the motion's whole flexion range
+(checked by continuation); otherwise, given the motion's poses, it measures them on the
+motion pose near the calibration pose in flexion whose path spans the range and passes
+closest to the calibration pose. Without motion poses it is the "mean" calibration.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ CALIBRATIONS = ("range", "mean")
 #: noise moves solutions a little past the reference's extremes.
 RANGE_MARGIN = 5.0
 #: At most this many motion poses are tried (one per 2 deg of flexion, nearest first).
-MAX_CANDIDATES = 40
+MAX_CANDIDATES = 20
 
 
 @dataclass
@@ -194,9 +195,9 @@ class ParallelMechanism(KneeModel):
         Averaging lengths over several poses would give a mechanism that assembles in
         none of them, and a single noisy frame can leave it a short assembly path; given
         several calibration poses, the (rigid) pose with their mean kinematics U is used.
-        In the "range" calibration with motion poses (``poses``), the pose is the motion
-        pose, nearest in flexion to that one, whose assembly path spans the motion's
-        flexion range (or, if none does, the one covering most of it).
+        In the "range" calibration with motion poses (``poses``), that pose is kept if its
+        assembly path spans the motion's flexion range, else a motion pose whose path
+        does is used (:meth:`_spanning_pose`).
 
         Parameters
         ----------
@@ -246,10 +247,12 @@ class ParallelMechanism(KneeModel):
     def _spanning_pose(self, kin, g, U_cal):
         """U of the pose whose assembly path spans the motion's flexion range.
 
-        ``U_cal`` itself is tried first (it is kept when its path spans the range), then
-        the motion's poses, one per 2 deg of flexion, nearest in flexion first; each
-        one's path is traced over the range (plus a margin) and the first that spans it
-        is taken, else the one covering most of it.
+        ``U_cal`` itself is kept when its path spans the range (plus a margin). Otherwise
+        the candidates are the motion's poses, one per 2 deg of flexion, the nearest
+        ``MAX_CANDIDATES`` in flexion to ``U_cal``; among those whose path spans the
+        range, the one whose path passes closest to ``U_cal`` (secondary DoFs at its
+        flexion, deg and mm) is taken: the spanning mechanism most like the one ``U_cal``
+        gives. If none spans it, the one covering most of it.
         """
         x = np.atleast_2d(np.asarray(self.poses, float))
         U = kin.U(x[np.all(np.isfinite(x), axis=1)])
@@ -260,18 +263,25 @@ class ParallelMechanism(KneeModel):
         order = np.argsort(np.abs(U[:, 0] - U_cal[0]), kind="stable")
         _, first = np.unique(np.floor(U[order, 0] / 2.0), return_index=True)
         picks = order[np.sort(first)][:MAX_CANDIDATES]  # one per bin, nearest bins first
-        best, best_cover = U_cal, -np.inf
-        for U_c in np.vstack([U_cal[None], U[picks]]):
+        best, best_key = U_cal, (np.inf, np.inf)
+        for i, U_c in enumerate(np.vstack([U_cal[None], U[picks]])):
             try:
                 trial = self._measured(kin, g, U_c)
-                t = assembly_path(kin, trial._five_rows(kin), U_c, lo=lo, hi=hi)[:, 0]
+                t = assembly_path(kin, trial._five_rows(kin), U_c, lo=lo, hi=hi)
             except (ValueError, np.linalg.LinAlgError):
                 continue
-            cover = min(t[-1], hi) - max(t[0], lo) if len(t) > 1 else -np.inf
-            if cover > best_cover:
-                best, best_cover = U_c, cover
-            if t[0] <= lo + 0.5 and t[-1] >= hi - 0.5:  # the path's grid is 1 deg
-                break
+            if len(t) < 2:
+                continue
+            spans = t[0, 0] <= lo + 0.5 and t[-1, 0] >= hi - 0.5  # the path's grid is 1 deg
+            if spans and i == 0:
+                return U_cal
+            if spans:
+                at = np.array([np.interp(U_cal[0], t[:, 0], t[:, k]) for k in range(1, 6)])
+                key = (0.0, float(np.linalg.norm(at - U_cal[1:])))
+            else:
+                key = (1.0, -(min(t[-1, 0], hi) - max(t[0, 0], lo)))  # more covered first
+            if key < best_key:
+                best, best_key = U_c, key
         return best
 
     @property
