@@ -418,3 +418,25 @@ def test_unusable_stiffness_in_a_study_is_a_trial_error_naming_the_field(tmp_pat
     with pytest.raises(TrialError, match="positive definite") as info:
         run_study(st)
     assert info.value.field == "sensitivity"
+
+
+def test_a_preset_name_is_never_read_as_a_path(tmp_path, monkeypatch):
+    """"preset:../../x" named a file relative to the current folder, which was read."""
+    from solver.study.run import prepare
+    from solver.study.study_file import Study
+    from solver.trials import TrialError
+    from solver.trials.marker_sets import MarkerSet
+
+    study = _demo_copy(tmp_path / "demo")
+    demo = study.parent
+    shutil.copyfile(demo / "markerset.json", tmp_path / "evil")  # a valid marker set
+    cwd = tmp_path / "a" / "b"
+    cwd.mkdir(parents=True)
+    monkeypatch.chdir(cwd)
+    d = json.loads((demo / "study.json").read_text())
+    d["marker_set"] = "preset:../../evil"
+    (demo / "study.json").write_text(json.dumps(d))
+    with pytest.raises(TrialError, match="no marker-set preset named '../../evil'"):
+        prepare(Study.load(demo / "study.json"))
+    with pytest.raises(TrialError, match="no marker-set preset"):
+        MarkerSet.preset("../marker_sets/r2016_10_markers")

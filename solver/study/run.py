@@ -168,8 +168,10 @@ def prepare(study: Study) -> Prepared:
     ms_spec = s["marker_set"]
     ms_arg = None
     if ms_spec is not None:
-        ms_arg = ms_spec[len("preset:"):] if str(ms_spec).startswith("preset:") else \
-            study.resolve("marker_set")
+        # Resolved here, not handed on as a string: load_trial reads a string as a file
+        # when one exists by that name, so "preset:../../x" would have read a file.
+        ms_arg = (MarkerSet.preset(ms_spec[len("preset:"):]) if str(ms_spec).startswith(
+            "preset:") else MarkerSet.load(study.resolve("marker_set")))
     trial = load_trial(study.resolve("trial"), marker_set=ms_arg, side=s["side"])
     if s["static"]:
         trial = replace(trial, static=load_trial(study.resolve("static"), marker_set=ms_arg,

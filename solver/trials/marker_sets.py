@@ -166,10 +166,10 @@ class MarkerSet:
     @classmethod
     def preset(cls, name):
         """A marker set shipped in resources/presets/marker_sets (name without .json)."""
-        p = resource_path("presets", "marker_sets", f"{name}.json")
-        if not p.is_file():
+        if name not in preset_names():  # a name, never a path ("../../x")
             raise TrialError(name, "", f"no marker-set preset named {name!r}; presets: "
                              f"{', '.join(preset_names())}")
+        p = resource_path("presets", "marker_sets", f"{name}.json")
         return cls.from_dict(json.loads(p.read_text(encoding="utf-8")), f"preset:{name}")
 
     def to_dict(self):
