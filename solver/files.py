@@ -294,6 +294,8 @@ def read_json(path, what, max_bytes=MAX_JSON_BYTES):
     from .trials.trial import TrialError
 
     path = os.fspath(path)
+    if "\0" in path:  # os.stat would raise a bare ValueError
+        raise TrialError(repr(path), "", f"not a valid file name for a {what}")
     try:
         if not stat.S_ISREG(os.stat(path).st_mode):
             raise TrialError(path, "", f"not a {what} (not a regular file)")

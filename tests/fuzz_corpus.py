@@ -375,20 +375,12 @@ def build_c3d(rng, src, out):
 
 
 # ============================================================================= ISB .mat
-def _from_mat(obj):
-    if hasattr(obj, "_fieldnames"):
-        return {name: _from_mat(getattr(obj, name)) for name in obj._fieldnames}
-    if isinstance(obj, np.ndarray) and obj.dtype == object:
-        return [_from_mat(o) for o in obj.flat]
-    if isinstance(obj, np.ndarray) and obj.dtype.kind in "US":
-        return str(obj) if obj.ndim == 0 else " ".join(str(s) for s in obj.flat)
-    return obj
-
-
 @functools.cache
 def _isb_tree(path):
     """(variable name, nested dict) of an ISB .mat (or of the .mat beside an .xml)."""
     import scipy.io
+
+    from solver.trials.isb_sta import _from_mat  # the reader's own reading of the tree
 
     path = Path(path)
     if path.suffix.lower() == ".xml":
