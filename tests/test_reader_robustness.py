@@ -249,6 +249,21 @@ def test_mat_cell_declaring_millions_of_empty_elements_is_refused(tmp_path):
         load_isb_sta(path)
 
 
+def test_mat_element_declaring_more_bytes_than_it_holds_is_refused(tmp_path):
+    # One flipped size word in an array's name element (found by the input fuzz:
+    # isb_mat:106): scipy allocates the 3.9 GB it declares before reading it.
+    name = struct.pack("<II", 1, 3_858_759_692) + b"x\0\0\0\0\0\0\0"
+    sub = (struct.pack("<IIII", 6, 8, 6, 0) + struct.pack("<IIii", 5, 8, 1, 1) + name
+           + struct.pack("<II", 9, 8) + struct.pack("<d", 1.0))
+    head = (b"MATLAB 5.0 MAT-file".ljust(116, b" ") + bytes(8) + struct.pack("<H", 0x0100)
+            + b"IM")
+    path = tmp_path / "name.mat"
+    path.write_bytes(head + struct.pack("<II", 14, len(sub)) + sub)
+    with deadline(20), pytest.raises(TrialError, match="declares 3,858,759,692 bytes") as err:
+        load_isb_sta(path)
+    assert err.value.file == str(path)
+
+
 def test_mat_whose_size_cannot_be_read_is_loaded_first_in_the_guarded_child(tmp_path,
                                                                            monkeypatch):
     import resource

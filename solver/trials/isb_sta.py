@@ -126,6 +126,11 @@ def _declared_elements(buf, order, depth=0):
         if kind >> 16:  # small data element: type and size in one word, data in the tag
             pos += 8
             continue
+        if pos + 8 + nbytes > end:
+            # scipy allocates what a tag declares before reading it: a flipped size
+            # word in a name or data element would cost gigabytes.
+            raise ValueError(f"a data element declares {nbytes:,} bytes where "
+                             f"{end - pos - 8:,} remain; the file is corrupted")
         body = buf[pos + 8:pos + 8 + nbytes]
         pos += 8 + nbytes + (-nbytes % 8)
         if kind != 14 or len(body) < 16:  # not an miMATRIX
