@@ -208,15 +208,16 @@ class StudyState(QObject):
 
     def set_parallel(self, scale=None, calibration=None):
         """Parallel mechanism options, used at its next run: geometry scale (> 0) and
-        calibration pose ("study" or "extension")."""
+        calibration pose ("range", "mean", "study" = "mean", or "extension")."""
         p = self.settings["parallel"]
         if scale is not None:
             if not (np.isfinite(scale) and scale > 0):
                 raise ValueError("the parallel mechanism's scale must be a positive number")
             p["scale"] = float(scale)
         if calibration is not None:
-            if calibration not in ("study", "extension"):
-                raise ValueError('the calibration pose must be "study" or "extension"')
+            if calibration not in ("range", "mean", "study", "extension"):
+                raise ValueError('the calibration pose must be "range", "mean" or '
+                                 '"extension"')
             p["calibration"] = calibration
         self.sig_settings_changed.emit("parallel")
 
@@ -256,7 +257,8 @@ class StudyState(QObject):
         self.sig_busy.emit(True)
         for code in codes:
             try:
-                joint = joint_for(study, code, p.model.kinematics, p.x_calibration)
+                joint = joint_for(study, code, p.model.kinematics, p.x_calibration,
+                                  p.x_motion)
             except (ValueError, StiffnessMatrixError) as err:
                 self.sig_message.emit("error", f"{MODEL_SHORT[code]}: {err}")
                 continue

@@ -158,9 +158,13 @@ def test_results_written_back_to_c3d_read_back_identically(tmp_path):
 
 def test_parallel_calibration_at_extension_assembles_over_the_whole_trial(shared_data):
     """Calibrated at the trial-mean pose (METHOD 10), the generic mechanism of NTU
-    knee flexion cannot reach extension; calibrated at the geometry's own pose it can."""
+    knee flexion cannot reach extension; calibrated at the geometry's own pose, or by
+    default on a pose whose path spans the trial ("range"), it can."""
     path = shared_data / "isb_sta" / "dataSample_NTU_kneeFlex.mat"
-    mean = run_study(Study.for_trial(path, models=["parallel"]))
+    mean = run_study(Study.for_trial(path, models=["parallel"],
+                                     parallel={"calibration": "mean"}))
+    assert run_study(Study.for_trial(path, models=["parallel"])).runs[
+        "parallel"].result.converged.all()
     ext = run_study(Study.for_trial(path, models=["parallel"],
                                     parallel={"calibration": "extension"}))
     assert not mean.runs["parallel"].result.converged.all()

@@ -218,7 +218,8 @@ class ModelsPanel(QWidget):
                               "(Gasparutto 2015); 1 = generic")
         self.scale.valueChanged.connect(lambda v: self._set_parallel(scale=v))
         self.calibration = QComboBox()
-        self.calibration.addItem("Study's calibration pose", "study")
+        self.calibration.addItem("A pose spanning the trial's flexion", "range")
+        self.calibration.addItem("Study's calibration pose (trial mean)", "mean")
         self.calibration.addItem("Geometry's extension pose (U = 0)", "extension")
         self.calibration.setToolTip("Pose in which the contact radii and ligament lengths "
                                     "are measured so that the mechanism assembles")
@@ -344,7 +345,8 @@ class ModelsPanel(QWidget):
         self.scale.setValue(float(par["scale"]))
         self.scale.blockSignals(False)
         self.calibration.blockSignals(True)
-        self.calibration.setCurrentIndex(max(self.calibration.findData(par["calibration"]), 0))
+        how = "mean" if par["calibration"] == "study" else par["calibration"]  # an alias
+        self.calibration.setCurrentIndex(max(self.calibration.findData(how), 0))
         self.calibration.blockSignals(False)
         self._show_w()
         self._show_u0()

@@ -66,6 +66,9 @@ class Prepared:
     U_reference: np.ndarray | None  # (Fc, 6)
     route: str
     notes: list = field(default_factory=list)
+    #: Rigid poses of the motion (reference route: the reference kinematics), for the
+    #: parallel mechanism's "range" calibration; None on the static route.
+    x_motion: np.ndarray | None = None
 
     def to_compare(self, U):
         """Kinematics at the solve times -> at the comparison times."""
@@ -196,8 +199,10 @@ def prepare(study: Study) -> Prepared:
                              "reference bone poses (or give a static trial)")
         rm = build_from_reference(trial, knee_centre=s["model_building"]["knee_centre"])
         notes += list(rm.notes)
+        U_ref = rm.U_reference
+        x_motion = rm.model.kinematics.pose_at(U_ref[np.all(np.isfinite(U_ref), axis=1)])
         return Prepared(trial, rm.model, rm.x_calibration, rm.markers, rm.time, rm.time,
-                        rm.U_reference, route, notes)
+                        U_ref, route, notes, x_motion)
     ms = _marker_set(study, trial)
     if ms is None:
         raise TrialError(trial.provenance.file, "marker_set", "no marker set matches the "
@@ -241,15 +246,25 @@ def neutral_pose(U0, kinematics, x_calibration):
     return np.asarray(U0, float)
 
 
-def joint_for(study: Study, code, kinematics, x_calibration):
-    """The calibrated joint model ``code`` with the study's parameters."""
+def joint_for(study: Study, code, kinematics, x_calibration, x_motion=None):
+    """The calibrated joint model ``code`` with the study's parameters.
+
+    ``x_motion`` (the motion's poses, :attr:`Prepared.x_motion`) lets the parallel
+    mechanisms' "range" calibration span the trial's flexion range.
+    """
     s = study.settings
     params = {}
     if code in ("parallel", "parallel_soft"):
         params["scale"] = float(s["parallel"]["scale"])
-        if s["parallel"]["calibration"] == "extension":
+        how = s["parallel"]["calibration"]
+        params["calibration"] = "range" if how == "range" else "mean"
+        if how == "range":
+            params["poses"] = x_motion
+        if how == "extension":
             # The generic geometry's own pose: femur and tibia frames coinciding (U = 0).
             x_calibration = kinematics.pose_at(np.zeros((1, 6)))
+    if code == "coupling":
+        params["mode"] = s["coupling"]["curves"]
     if code == "elastic":
         params = {"stiffness": study.stiffness(), "w": float(s["elastic"]["w"]),
                   "U0": neutral_pose(s["elastic"]["U0"], kinematics, x_calibration)}
@@ -276,7 +291,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
     def calibrated(code):
         # A stiffness matrix the elastic model cannot use is a fault of the study file.
         try:
-            return joint_for(study, code, p.model.kinematics, p.x_calibration)
+            return joint_for(study, code, p.model.kinematics, p.x_calibration, p.x_motion)
         except StiffnessMatrixError as err:
             raise TrialError(file, "elastic.stiffness", str(err)) from None
     opts = SolverOptions(**{k: v for k, v in s["solver"].items()})

@@ -20,8 +20,13 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "elastic": {"stiffness": {...preset layout...}, "w": 1e-8, "U0": [...]},
                                               # U0 may be "calibration": U of the
                                               # calibration pose (default for ISB trials)
-      "parallel": {"scale": 1.0, "calibration": "study"},  # or "extension": lengths
-                                              # measured with the frames coinciding (U = 0)
+      "parallel": {"scale": 1.0, "calibration": "range"},  # "range": lengths measured
+                                              # on a pose whose assembly path spans the
+                                              # trial's flexion; "mean" (alias "study"):
+                                              # the calibration (trial-mean) pose;
+                                              # "extension": frames coinciding (U = 0)
+      "coupling": {"curves": "calibrated"},   # through the calibration pose; "absolute":
+                                              # Walker's values
       "sensitivity": {"enabled": false, "runs": 511, "candidates": 100000,
                       "spread": 50.0, "zero_spread": 0.1, "seed": 0},
       "w_sweep": {"enabled": false, "lo": 1e-11, "hi": 1e-5, "n": 13},
@@ -91,7 +96,8 @@ def default_settings():
         "baseline": "none",
         "elastic": {"stiffness": StiffnessMatrix.r2016().to_dict(), "w": r2016_weight(),
                     "U0": [float(v) for v in r2016_neutral_pose()]},
-        "parallel": {"scale": 1.0, "calibration": "study"},
+        "parallel": {"scale": 1.0, "calibration": "range"},
+        "coupling": {"curves": "calibrated"},
         "sensitivity": {"enabled": False, "runs": 511, "candidates": 100_000,
                         "spread": 50.0, "zero_spread": 0.1, "seed": 0},
         "w_sweep": {"enabled": False, "lo": 1e-11, "hi": 1e-5, "n": 13},
@@ -171,7 +177,11 @@ SCHEMA = {
                    "angles are defined to 180 deg; 200 mm is far beyond any knee's translation"),
     "parallel.scale": (Real(0.1, 10.0), "the generic geometry scaled to a subject; the GUI "
                        "offers 0.5..2"),
-    "parallel.calibration": (Choice("study", "extension"), "which pose calibrates lengths"),
+    "parallel.calibration": (Choice("range", "mean", "study", "extension"),
+                             "which pose calibrates lengths (\"study\" = \"mean\", the "
+                             "earlier default; METHOD Section 10)"),
+    "coupling.curves": (Choice("calibrated", "absolute"), "through the calibration pose or "
+                        "Walker's values (METHOD Section 5)"),
     "sensitivity.enabled": (Bool(), ""),
     "sensitivity.runs": (Int(1, 100_000), "R2016 kept 511; every run is a solve of every "
                          "frame (runs x frames is bounded too: run.MAX_BATCH_PROBLEMS)"),
@@ -195,7 +205,8 @@ SCHEMA = {
     "solver.constraint_tolerance": (Real(1e-15, 0.01),
                                     "m or rad; the same reasons"),
 }
-_SECTIONS = ("conditioning", "model_building", "elastic", "parallel", "sensitivity", "w_sweep",
+_SECTIONS = ("conditioning", "model_building", "elastic", "parallel", "coupling", "sensitivity",
+             "w_sweep",
              "solver")
 
 
