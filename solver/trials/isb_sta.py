@@ -18,8 +18,11 @@ Global marker positions are ``R m + t``: the markers and the reference poses sha
 their frames and time stamps. Frames where a bone pose is unknown are NaN and stay
 NaN. The reader converts mm to m, labels the markers ``thigh_Mnn`` / ``shank_Mnn``
 (unique across segments), takes the knee side from the segment names and the
-sampling rate from the info text ("120 Hz", "60 Hz downsample to 30Hz" -> 30 Hz,
-"30fps"). Everything it assumed is recorded in the trial's provenance.
+sampling rate of the stored frames from the info text (:func:`parse_rate`: "120 Hz",
+"60 Hz downsample to 30Hz" -> 30 Hz, "... thus sinchronised data are all downsampled
+st 6Hz" -> 6 Hz, "f = 1.2 kHz", "rate=60"), unless the caller gives one. A file with
+reference angles but no bone poses is refused with the reason. Everything it assumed
+is recorded in the trial's provenance.
 """
 
 from __future__ import annotations
@@ -75,13 +78,24 @@ def _from_mat(obj):
     return obj
 
 
+#: Files a child has loaded without harm: (real path, size, mtime, inode) -> True.
+_PROBED = {}
+
+
 def _probe_mat(path, size):
     """Load the .mat once in a child process with memory and time limits (as the C3D
     reader does): a compressed file can declare gigabytes in a few kilobytes, and
-    scipy would allocate them in this process before anything could refuse it."""
+    scipy would allocate them in this process before anything could refuse it; on
+    some corrupted files scipy's reader crashes the process (SIGSEGV, found by the
+    input fuzz). A file is probed once per content (about 0.3 s)."""
     import tempfile
 
     from .c3d_worker import run_batch
+
+    st = os.stat(path)
+    key = (os.path.realpath(path), st.st_size, st.st_mtime_ns, st.st_ino)
+    if key in _PROBED:
+        return
 
     seconds = min(MAT_TIMEOUT, 10.0 + 2.0 * size / 1e6)
     with tempfile.TemporaryDirectory(prefix="kneemko-mat-") as out_dir:
@@ -93,6 +107,7 @@ def _probe_mat(path, size):
             raise TrialError(path, "", f"the file holds {nbytes / 1e6:.0f} MB of data once "
                              f"decompressed; more than {MAX_MAT_CONTENT / 1e6:.0f} MB is not "
                              "read (an ISB STA trial holds a few MB)")
+        _PROBED[key] = True
         return
     detail = res[0]
     if kind == "reader" and detail.startswith("NotImplementedError"):  # v7.3 (HDF5)
@@ -218,12 +233,13 @@ def _read_mat(path, size=0):
         content = mat_v5_content_bytes(path, stop=MAX_MAT_CONTENT)
     except (zlib.error, struct.error, OSError, ValueError) as exc:
         raise TrialError(path, "", f"not a readable MATLAB .mat file ({exc})") from None
-    if content is None:  # v4 or unusual: measured by loading it in the guarded child
-        _probe_mat(path, size)
-    elif content > MAX_MAT_CONTENT:
+    if content is not None and content > MAX_MAT_CONTENT:
         raise TrialError(path, "", f"the file holds or declares more than "
                          f"{MAX_MAT_CONTENT / 1e6:.0f} MB of data once decompressed; it is not "
                          "read (an ISB STA trial holds a few MB)")
+    # Every file is loaded first in the guarded child (v4 and unusual files are
+    # measured there; scipy can crash on corrupted ones), then here.
+    _probe_mat(path, size)
     try:
         data = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
     except NotImplementedError as exc:  # MATLAB v7.3 (HDF5) files
