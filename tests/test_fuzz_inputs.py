@@ -48,6 +48,7 @@ PINNED = [("study_regression", k) for k in range(len(REGRESSION_STUDIES))] + [
     ("study", 148, SEED),  # trial path with a NUL byte: bare ValueError
     ("isb_xml", 213, SEED),  # ISB landmark coordinates as text: bare ValueError
     ("isb_mat", 106, SEED),  # a name element declaring 3.9 GB: allocated by scipy
+    ("isb_mat", 43, 7),  # payload flips on which scipy's loadmat segfaults
 ]
 #: Seconds per case: above the readers' own limits for small files (C3D: 5 s + 2 s/MB,
 #: ISB .mat: 10 s + 2 s/MB), so a hang they already stop is not blamed on them.

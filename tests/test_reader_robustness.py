@@ -264,6 +264,30 @@ def test_mat_element_declaring_more_bytes_than_it_holds_is_refused(tmp_path):
     assert err.value.file == str(path)
 
 
+def test_every_mat_is_loaded_first_in_the_guarded_child_once(shared_data, tmp_path,
+                                                              monkeypatch):
+    # scipy's loadmat segfaults on some corrupted files (fuzz isb_mat:43:7): no .mat
+    # reaches it in this process before a child has loaded it; once per content.
+    import shutil
+
+    from solver.trials import c3d_worker
+
+    calls = []
+    real = c3d_worker.run_batch
+    monkeypatch.setattr(c3d_worker, "run_batch", lambda *a, **k: calls.append(a) or real(*a, **k))
+    path = tmp_path / "trial.mat"
+    shutil.copyfile(shared_data / "isb_sta" / "dataSample_NTU_walking.mat", path)
+    load_isb_sta(path)
+    load_isb_sta(path)
+    assert len(calls) == 1 and calls[0][0][0][2] == "mat"
+    path.write_bytes(path.read_bytes() + bytes(8))  # another content: probed again
+    try:
+        load_isb_sta(path)
+    except TrialError:
+        pass
+    assert len(calls) == 2
+
+
 def test_mat_whose_size_cannot_be_read_is_loaded_first_in_the_guarded_child(tmp_path,
                                                                            monkeypatch):
     import resource
