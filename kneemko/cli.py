@@ -31,6 +31,8 @@ def _parser():
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.add_argument("--marker-set", default=None, help="marker-set preset name or file")
     i.add_argument("--side", choices=("right", "left"), default=None)
+    i.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="sampling rate of an ISB file, instead of its free-text one")
     i.add_argument("--static", default=None, help="static (calibration) trial file")
     i.add_argument("--reference", default=None, help="reference-pose CSV file")
     i.add_argument("--crop", nargs=2, type=int, metavar=("FIRST", "LAST"),
@@ -48,6 +50,8 @@ def _parser():
         r.add_argument("--models", default=None,
                        help="all, or comma-separated codes (none,spherical,hinge,parallel,"
                             "parallel_soft,coupling,elastic)")
+        r.add_argument("--rate", type=float, default=None, metavar="HZ",
+                       help="sampling rate of an ISB trial, instead of its free-text one")
         r.add_argument("--out", default=None,
                        help="results folder: new, empty, or one KneeMKO wrote (default: "
                             "beside the study, kneemko_results/<name>)")
@@ -82,7 +86,8 @@ def _inspect(args):
     from solver.trials.load import describe, format_description, load_trial
 
     try:
-        trial = load_trial(args.file, marker_set=args.marker_set, side=args.side)
+        trial = load_trial(args.file, marker_set=args.marker_set, side=args.side,
+                           rate=args.rate)
         if args.static:
             static = load_trial(args.static, marker_set=args.marker_set, side=trial.side)
             trial = replace(trial, static=static)
@@ -189,6 +194,8 @@ def _run(args):
             s["models"] = models
         elif args.models == "all":
             s["models"] = list(MODELS)
+        if args.rate is not None:
+            s["rate"] = args.rate
         if args.command == "sensitivity":
             s["sensitivity"]["enabled"] = True
         if args.command == "sweep-w":

@@ -161,7 +161,9 @@ def initial_guess(mb, markers):
     """Marker-based start: a weighted least-squares rigid fit (Kabsch/SVD) per segment.
 
     Frames where a segment has fewer than three visible markers take that segment
-    from the nearest frame where it has three.
+    from the nearest frame where it has three. A segment that never has three is fitted
+    to its two markers, which leave a turn about their line free: it is turned so that
+    its knee point meets the other segment's (:func:`_turn_to_knee`).
 
     Parameters
     ----------
@@ -175,6 +177,7 @@ def initial_guess(mb, markers):
     F = markers.shape[0]
     x0 = np.full((F, 24), np.nan)
     vis = np.all(np.isfinite(markers), axis=-1)
+    two_marker = []
     for seg, params in enumerate(mb.segments):
         idx = mb.segment_markers(seg)
         local = mb.marker_local[idx] @ params.B().T  # SCS coordinates, origin P
@@ -185,6 +188,7 @@ def initial_guess(mb, markers):
         Q = Q_from_frame(R, t, params)
         if not ok.any():
             ok = sw > 0  # best effort: two-marker fit
+            two_marker.append(seg)
         good = np.flatnonzero(ok)
         if good.size:
             nearest = good[np.clip(np.searchsorted(good, np.arange(F)), 0, good.size - 1)]
@@ -193,6 +197,48 @@ def initial_guess(mb, markers):
                             prev, nearest)
             Q = Q[pick]
         x0[:, 12 * seg:12 * seg + 12] = Q
+    for seg in two_marker:
+        x0 = _turn_to_knee(mb, markers, x0, seg)
+    return x0
+
+
+def _turn_to_knee(mb, markers, x0, seg):
+    """Turn a two-marker start of segment ``seg`` about its marker line so that its knee
+    point (thigh D, shank P) comes nearest the other segment's, in the frames where it
+    has exactly two visible markers and the other segment three.
+
+    Two markers fix a segment but for that turn, and the two-point rigid fit leaves it
+    arbitrary: a hinge or a mechanism started there converges on a wrong assembly
+    (IER off by about 174 deg, rms 67-120 mm on the synthetic known-answer trials).
+    """
+    vis = np.all(np.isfinite(markers), axis=-1)
+    idx = mb.segment_markers(seg)
+    other = mb.segment_markers(1 - seg)
+    f = np.flatnonzero((vis[:, idx].sum(1) == 2) & (vis[:, other].sum(1) >= 3))
+    if not f.size:
+        return x0
+    v = vis[f][:, idx]
+    first = np.asarray(idx)[np.argmax(v, axis=1)]
+    last = np.asarray(idx)[v.shape[1] - 1 - np.argmax(v[:, ::-1], axis=1)]
+    a, b = markers[f, first], markers[f, last]
+    n = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    knee = {0: slice(6, 9), 1: slice(15, 18)}  # thigh rD, shank rP in x
+
+    def perp(d):
+        return d - np.sum(d * n, axis=1, keepdims=True) * n
+
+    r, t = perp(x0[f, knee[seg]] - a), perp(x0[f, knee[1 - seg]] - a)
+    phi = np.arctan2(np.sum(np.cross(r, t) * n, axis=1), np.sum(r * t, axis=1))
+    c, s = np.cos(phi)[:, None], np.sin(phi)[:, None]
+
+    def turn(d):  # Rodrigues' rotation about n by phi
+        return d * c + np.cross(n, d) * s + n * np.sum(n * d, axis=1, keepdims=True) * (1 - c)
+
+    Q = x0[f, 12 * seg:12 * seg + 12].reshape(-1, 4, 3)  # u, rP, rD, w
+    x0 = x0.copy()
+    x0[f, 12 * seg:12 * seg + 12] = np.stack(
+        [turn(Q[:, 0]), a + turn(Q[:, 1] - a), a + turn(Q[:, 2] - a), turn(Q[:, 3])],
+        axis=1).reshape(-1, 12)
     return x0
 
 

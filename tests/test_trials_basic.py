@@ -391,12 +391,10 @@ def test_two_marker_shank_elastic_follows_the_solver():
     np.testing.assert_allclose(res.x, tr.x_true, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="solver.solve.initial_guess gives a two-marker "
-                   "segment an arbitrary rotation about its marker line; a hinge then "
-                   "converges on a wrong assembly (IER off by 174 deg, rms 67 mm) in 4 of 40 "
-                   "frames. A start placing the segment's knee point on the other "
-                   "segment's would cure it (solve.py is not in trials/)")
 def test_two_proximal_shank_markers_with_a_hinge():
+    # The start turns a two-marker segment about its marker line so that its knee point
+    # meets the other segment's (solve._turn_to_knee); without it a hinge converged on a
+    # wrong assembly (IER off by 174 deg, rms 67 mm) in 4 of 40 frames.
     from solver.solve import solve
 
     tr, model, trial = _two_marker_shank("hinge", keep=("S1", "S2"))

@@ -27,7 +27,7 @@ from ..trials.load import describe, load_trial
 from ..trials.marker_sets import MarkerSet, build_model_from_static, find_preset
 from ..trials.poses_csv import read_poses_csv
 from ..trials.trial import TrialError, interpolate_to
-from ..trials.validate import validate_for_mko
+from ..trials.validate import solvable_models, validate_for_mko
 from .bland_altman import agreement_table, r2016_summary
 from .plausibility import implausibility_notes
 from .study_file import SCHEMA, Study
@@ -175,7 +175,8 @@ def prepare(study: Study) -> Prepared:
         # when one exists by that name, so "preset:../../x" would have read a file.
         ms_arg = (MarkerSet.preset(ms_spec[len("preset:"):]) if str(ms_spec).startswith(
             "preset:") else MarkerSet.load(study.resolve("marker_set")))
-    trial = load_trial(study.resolve("trial"), marker_set=ms_arg, side=s["side"])
+    trial = load_trial(study.resolve("trial"), marker_set=ms_arg, side=s["side"],
+                       rate=s["rate"])
     if s["static"]:
         trial = replace(trial, static=load_trial(study.resolve("static"), marker_set=ms_arg,
                                                  side=trial.side))
@@ -185,7 +186,7 @@ def prepare(study: Study) -> Prepared:
     elif ref_spec is None and trial.reference is not None and s["static"]:
         pass  # a trial carrying its own reference keeps it
     trial = _conditioned(study, trial)
-    notes = list(validate_for_mko(trial))
+    notes = list(validate_for_mko(trial, models=s["models"]))
     route = s["model_building"]["route"]
     if route == "auto":
         # A static trial, or no reference at all (landmarks from the trial itself): static.
@@ -285,6 +286,17 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
     s = study.settings
     codes = list(s["models"]) if models is None else _checked_models(models, study.path)
     p = prepared or prepare(study)
+    # Models the visible markers cannot determine (e.g. None with a two-marker shank)
+    # are skipped with a note; validation already refused a trial none can solve.
+    ok, skipped, _ = solvable_models(p.trial, codes)
+    if skipped:
+        codes = [c for c in codes if c in ok]
+        p.notes.append("skipped (too few visible markers for these models): " + "; ".join(
+            f"{c} {why}" for c, why in skipped.items()))
+    if not codes:
+        raise TrialError(study.path or "(study settings)", "models", "none of the models "
+                         "asked for can solve this trial: " + "; ".join(
+                             f"{c} {why}" for c, why in skipped.items()))
     check_batch(study, len(p.time_solve))
     file = study.path or "(study settings)"
 

@@ -13,7 +13,8 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "side": null,                           # "right" / "left"; null: from the file
       "conditioning": {"crop": null, "between_events": null, "fill_gaps": null,
                        "lowpass_hz": null},
-      "model_building": {"route": "auto", "knee_centre": "functional", "align": true},
+      "rate": null,                           # Hz: overrides an ISB file's free-text rate
+      "model_building": {"route": "auto", "knee_centre": "auto", "align": true},
       "models": ["none", "spherical", "hinge", "parallel", "parallel_soft", "coupling",
                  "elastic"],
       "baseline": "none",                     # compared against when there is no reference
@@ -37,6 +38,9 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
 ``route``: "reference" builds the model from the reference bone poses (METHOD
 Section 10, no static trial needed), "static" from the static trial's landmarks
 (R2016), "auto" picks "static" when a static trial is given, else "reference".
+``knee_centre`` (reference route): "anatomical" (mid-epicondyles; "epicondyles" is an
+alias), "functional" (fitted to the reference poses), or "auto": anatomical where the
+file has the LE and ME landmarks, functional otherwise with a note (METHOD Section 10).
 The stiffness matrix is stored with the provenance of every coefficient.
 
 Every setting is checked against :data:`SCHEMA` (type, allowed values or range, and why
@@ -75,7 +79,7 @@ from ..schema import (
 )
 from ..stiffness import StiffnessMatrix, r2016_neutral_pose, r2016_weight
 from ..trials.reference_model import KNEE_CENTRE_METHODS
-from ..trials.trial import TrialError
+from ..trials.trial import MAX_RATE_HZ, TrialError
 
 FORMAT = "kneemko-study"
 ALL_MODELS = ["none", "spherical", "hinge", "parallel", "parallel_soft", "coupling", "elastic"]
@@ -88,10 +92,10 @@ def default_settings():
     return {
         "format": FORMAT, "version": 1, "name": "",
         "trial": None, "static": None, "reference": None, "static_reference": None,
-        "marker_set": None, "side": None,
+        "marker_set": None, "side": None, "rate": None,
         "conditioning": {"crop": None, "between_events": None, "fill_gaps": None,
                          "lowpass_hz": None},
-        "model_building": {"route": "auto", "knee_centre": "functional", "align": True},
+        "model_building": {"route": "auto", "knee_centre": "auto", "align": True},
         "models": list(ALL_MODELS),
         "baseline": "none",
         "elastic": {"stiffness": StiffnessMatrix.r2016().to_dict(), "w": r2016_weight(),
@@ -148,6 +152,9 @@ SCHEMA = {
     "static_reference": (Nullable(_PATH), "a pose CSV path, or none"),
     "marker_set": (Nullable(_PATH), "a marker-set path, \"preset:NAME\", or none (auto)"),
     "side": (Choice(None, "right", "left"), "null: from the file"),
+    "rate": (Nullable(Real(0.0, MAX_RATE_HZ, unit="Hz", lo_open=True)),
+             "null: from the file; overrides an ISB file's free-text rate (other formats "
+             "refuse a rate that differs from their time stamps)"),
     "conditioning.crop": (Nullable(Tuple(_INDEX, _INDEX, what="[first, last] frame indices, "
                                          "integers 0..10^9")),
                           "0-based inclusive frames; checked against the trial's length when "
@@ -162,7 +169,9 @@ SCHEMA = {
                                 "cut-off (0 or null: off); checked against half the rate "
                                 "when filtering"),
     "model_building.route": (Choice("auto", "static", "reference"), "see above"),
-    "model_building.knee_centre": (Choice(*KNEE_CENTRE_METHODS), "reference route only"),
+    "model_building.knee_centre": (Choice(*KNEE_CENTRE_METHODS),
+                                   "reference route only; auto: anatomical where the file "
+                                   "has LE and ME, else functional (noted)"),
     "model_building.align": (Bool(), "the aligned JCS on or off"),
     "models": (ListOf(Choice(*MODELS), 1, len(MODELS), unique=True), "the knee models"),
     "baseline": (Choice(*MODELS), "compared against when there is no reference"),
