@@ -593,3 +593,16 @@ def test_trc_single_frame_with_upper_case_units(tmp_path):
     path.write_text(path.read_text().replace("\tmm\n", "\tMM\n"))
     trial = read_trc(path)
     assert np.allclose(trial.markers, [[[0.001, 0.002, 0.003]]])
+
+
+def test_a_missing_marker_set_file_is_not_found_not_an_unknown_preset(tmp_path):
+    from solver.resources import resource_path
+    from solver.trials.load import load_trial
+
+    trial = str(resource_path("demo", "dynamic.c3d"))
+    missing = str(tmp_path / "missing.json")
+    with pytest.raises(TrialError, match="file not found") as err:
+        load_trial(trial, marker_set=missing)
+    assert err.value.file == missing
+    with pytest.raises(TrialError, match="no marker-set preset named 'nonsense'"):
+        load_trial(trial, marker_set="nonsense")

@@ -84,12 +84,16 @@ def load_trial(path, marker_set=None, side=None, rate=None):
     if trial.segment_of:
         return trial
     if isinstance(marker_set, (str, os.PathLike)):
-        if os.path.exists(marker_set):
+        name = os.fspath(marker_set)
+        # A preset is a bare name; anything that looks like a path is a file (a missing
+        # one is "file not found", not "no preset named /abs/path.json").
+        if os.path.exists(name) or name.lower().endswith(".json") or os.sep in name \
+                or (os.altsep and os.altsep in name):
             # A FIFO or a device given as the marker set would block or never end.
-            check_input_file(marker_set, "text", "a marker-set .json file")
-            marker_set = MarkerSet.load(marker_set)
+            check_input_file(name, "text", "a marker-set .json file")
+            marker_set = MarkerSet.load(name)
         else:
-            marker_set = MarkerSet.preset(os.fspath(marker_set))
+            marker_set = MarkerSet.preset(name)
     if marker_set is None:
         for s in ([side] if side else ["right", "left"]):
             marker_set = find_preset(trial.labels, s)
