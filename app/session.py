@@ -21,7 +21,7 @@ import time
 
 from PySide6.QtCore import QObject, QStandardPaths, QTimer, Signal
 
-from solver.files import atomic_write_text
+from solver.files import atomic_write_text, pid_alive, read_json
 from solver.study.study_file import Study
 
 FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set")
@@ -35,16 +35,6 @@ def default_folder():
     base = QStandardPaths.writableLocation(QStandardPaths.AppDataLocation) or os.path.expanduser(
         "~/.kneemko")
     return os.path.join(base, "session")
-
-
-def _pid_alive(pid):
-    try:
-        os.kill(int(pid), 0)
-    except (ProcessLookupError, ValueError, OverflowError):
-        return False
-    except OSError:
-        return True  # it exists but belongs to another user
-    return True
 
 
 def absolute_settings(study: Study):
@@ -84,10 +74,12 @@ _OWN: set[str] = set()
 
 
 def _read_json(path):
+    """The document, or None when it cannot be used (damaged, not a regular file...)."""
+    from solver.trials.trial import TrialError
+
     try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
-    except (OSError, ValueError):
+        return read_json(path, "autosave")
+    except TrialError:
         return None
 
 
@@ -131,7 +123,7 @@ def pending_recoveries(folder):
         path = os.path.join(folder, name)
         if os.path.abspath(path) in _OWN:
             continue  # one of this process's windows
-        if pid is not None and pid != os.getpid() and _pid_alive(pid):
+        if pid is not None and pid != os.getpid() and pid_alive(pid):
             continue  # a running window owns it
         doc = _read_json(path)
         if not isinstance(doc, dict) or not isinstance(doc.get("settings"), dict):
@@ -234,11 +226,6 @@ class Autosave(QObject):
     def pending_recoveries(self):
         """Autosaves of dead sessions in this window's folder (:func:`pending_recoveries`)."""
         return pending_recoveries(self.folder)
-
-    def pending_recovery(self):
-        """The newest autosaved document left by a crashed session, or None."""
-        found = self.pending_recoveries()
-        return found[0]["doc"] if found else None
 
     def recovered_study(self, doc):
         """A Study from an autosave document (paths are absolute)."""

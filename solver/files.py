@@ -92,16 +92,46 @@ def _make_temporary_file(folder, suffix):
     raise FileExistsError(f"no free temporary name in {folder}")
 
 
-def _process_gone(pid):
+def pid_alive(pid):
+    """Whether process ``pid`` exists on this machine (True when it cannot be told).
+
+    Used to tell a crashed KneeMKO's leftovers (temporaries, autosaves, synthetic
+    folders) from a running one's. On Windows ``os.kill(pid, 0)`` would terminate the
+    process, so the process is queried instead.
+    """
+    try:
+        pid = int(pid)
+    except (TypeError, ValueError, OverflowError):
+        return False
+    if pid <= 0:
+        return False
     if os.name == "nt":
-        return False  # os.kill would terminate the process there: never clean
+        return _windows_pid_alive(pid)
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
+        return False
+    except (OverflowError, ValueError):
+        return False  # not a pid this system can have
+    except OSError:
+        return True  # exists, but belongs to another user
+    return True
+
+
+def _windows_pid_alive(pid):
+    try:
+        import ctypes
+
+        kernel32 = ctypes.WinDLL("kernel32", use_last_error=True)
+        handle = kernel32.OpenProcess(0x1000, False, pid)  # QUERY_LIMITED_INFORMATION
+        if not handle:
+            return ctypes.get_last_error() != 87  # ERROR_INVALID_PARAMETER: no such pid
+        code = ctypes.c_ulong()
+        ok = kernel32.GetExitCodeProcess(handle, ctypes.byref(code))
+        kernel32.CloseHandle(handle)
+        return not ok or code.value == 259  # STILL_ACTIVE
+    except Exception:  # noqa: BLE001 - cannot tell: keep what may be in use
         return True
-    except (PermissionError, OSError):
-        return False  # exists (another user's) or cannot tell: keep
-    return False
 
 
 def remove_stale_temporaries(folder, min_age_s=STALE_AFTER_S):
@@ -126,7 +156,7 @@ def remove_stale_temporaries(folder, min_age_s=STALE_AFTER_S):
     now = time.time()
     for name in names:
         m = _TEMPORARY.match(name)
-        if not m or m.group(3) != _HOST or not _process_gone(int(m.group(2))):
+        if not m or m.group(3) != _HOST or pid_alive(m.group(2)):
             continue
         path = os.path.join(folder, name)
         try:

@@ -38,6 +38,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from solver.files import pid_alive
 from solver.joint_models import MODELS
 from solver.synthetic.demo import DEMO_SETTINGS
 from solver.synthetic.generator import KNEE_MODELS
@@ -94,16 +95,6 @@ def is_session_path(path):
     return not rel.startswith("..") and first.startswith(PREFIX)
 
 
-def _pid_alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True  # exists, but belongs to someone else
-    return True
-
-
 def clean_stale_session_dirs(keep=()):
     """Remove the temporary folders of KneeMKO processes that were killed.
 
@@ -129,7 +120,7 @@ def clean_stale_session_dirs(keep=()):
         d = os.path.join(tmp, name)
         pid = int(m.group(1)) if m else None
         # Our own pid but not our folder: left by an earlier process with the same pid.
-        if m is None or d in _SESSION_DIRS or (pid != os.getpid() and _pid_alive(pid)):
+        if m is None or d in _SESSION_DIRS or (pid != os.getpid() and pid_alive(pid)):
             continue
         try:
             st = os.lstat(d)
