@@ -178,9 +178,8 @@ def remove_stale_temporaries(folder, min_age_s=STALE_AFTER_S):
 def _put_back(folder, path):
     """Rename a replaced results folder back to its name if nothing took its place."""
     try:
-        with open(os.path.join(path, ".kneemko-results"), encoding="utf-8") as fh:
-            name = json.load(fh).get("name")
-    except (OSError, ValueError, AttributeError):
+        name = read_json(os.path.join(path, ".kneemko-results"), "results marker").get("name")
+    except (ValueError, AttributeError):  # TrialError included
         return False
     if not isinstance(name, str) or name != safe_file_name(name, "") or not name:
         return False

@@ -573,3 +573,41 @@ def test_read_json_refuses_devices_pipes_and_deep_nesting_with_one_message(tmp_p
     bom = tmp_path / "bom.json"
     bom.write_text('{"a": 1}', encoding="utf-8-sig")  # as Windows Notepad saves it
     assert files.read_json(bom, "study file") == {"a": 1}
+
+
+def test_fifos_where_kneemko_looks_for_its_own_files_never_block(tmp_path, capsys):
+    """A FIFO as a results marker, a demo marker or the report named by -o blocked the
+    command forever (each was opened without the checks read_json makes)."""
+    import threading
+
+    from solver.study.results import check_results_folder
+    from solver.synthetic.demo import check_demo_folder
+
+    out = tmp_path / "out"
+    out.mkdir()
+    os.mkfifo(out / ".kneemko-results")
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    os.mkfifo(demo / ".kneemko-demo")
+    (demo / "study.json").write_text("{}")
+    report = tmp_path / "r.html"
+    os.mkfifo(report)
+    study = _study_copy(tmp_path / "study")
+    outcome = {}
+
+    def attempt():
+        for key, call in (("results", lambda: check_results_folder(out, "--out")),
+                          ("demo", lambda: check_demo_folder(demo)),
+                          ("report", lambda: main(["report", str(study), "-o", str(report)]))):
+            try:
+                outcome[key] = call()
+            except TrialError as err:
+                outcome[key] = err
+
+    t = threading.Thread(target=attempt, daemon=True)
+    t.start()
+    t.join(60)
+    assert not t.is_alive(), f"blocked after {sorted(outcome)}"
+    assert isinstance(outcome["results"], TrialError)  # not KneeMKO's folder: refused
+    assert isinstance(outcome["demo"], TrialError)  # study.json not written by demo
+    assert outcome["report"] == 1 and "never" in capsys.readouterr().err

@@ -66,6 +66,7 @@ from ..files import (
     make_temporary_folder,
     may_write,
     nearest_existing_folder,
+    read_json,
     remove_stale_temporaries,
     safe_file_name,
     temporary_prefix,
@@ -141,9 +142,8 @@ def read_marker(folder):
         ``folder`` holds a valid one.
     """
     try:
-        with open(os.path.join(os.fspath(folder), MARKER), encoding="utf-8") as fh:
-            d = json.load(fh)
-    except (OSError, ValueError):
+        d = read_json(os.path.join(os.fspath(folder), MARKER), "results marker")
+    except TrialError:  # missing, damaged, or not a regular file (a FIFO would block)
         return None
     if not isinstance(d, dict) or d.get("format") != MARKER_FORMAT or \
             not isinstance(d.get("files"), list):

@@ -148,8 +148,10 @@ def _sha256(path):
 
 def _written_before(out):
     """{file name: [sha256 of each version KneeMKO wrote]} from the folder's marker."""
+    from ..files import read_json
+
     try:
-        d = json.loads((out / DEMO_MARKER).read_text(encoding="utf-8"))
+        d = read_json(out / DEMO_MARKER, "demo marker")  # bounded, regular files only
         files = d["files"] if d.get("format") == "kneemko-demo" else {}
         return {k: list(v) for k, v in files.items() if isinstance(v, list)}
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
