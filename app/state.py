@@ -17,7 +17,6 @@ from solver.joint_models import MODELS
 from solver.kinematics import DOF_NAMES
 from solver.stiffness import StiffnessMatrix, StiffnessMatrixError
 from solver.study.bland_altman import agreement_table, r2016_summary
-from solver.study.plausibility import implausibility_notes
 from solver.study.run import ModelRun, check_batch, joint_for, prepare
 from solver.study.study_file import Study
 
@@ -304,13 +303,7 @@ class StudyState(QObject):
         return True
 
     def _agree(self, run):
-        U_cmp, what = self.comparison()
-        if U_cmp is None or what == f"model:{run.code}":
-            run.agreement = run.summary = None
-        else:
-            run.agreement = agreement_table(run.U, U_cmp)
-            run.summary = r2016_summary(run.agreement)
-        run.warnings = implausibility_notes(run.code, run.result, run.U, run.agreement, what)
+        run.compare(*self.comparison())
 
     # ------------------------------------------------------------- analyses
     def run_sensitivity(self, runs=None, seed=None):

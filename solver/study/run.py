@@ -52,6 +52,18 @@ class ModelRun:
     elapsed_s: float = 0.0
     warnings: list = field(default_factory=list)  # implausible results (plausibility.py)
 
+    def compare(self, U_cmp, compared_with):
+        """Set the agreement with ``U_cmp`` (None, or the model itself: no agreement),
+        its R2016 summary and the implausibility warnings; ``kneemko run`` and the GUI
+        both score a model here."""
+        if U_cmp is None or compared_with == f"model:{self.code}":
+            self.agreement = self.summary = None
+        else:
+            self.agreement = agreement_table(self.U, U_cmp)
+            self.summary = r2016_summary(self.agreement)
+        self.warnings = implausibility_notes(self.code, self.result, self.U, self.agreement,
+                                             compared_with)
+
 
 @dataclass
 class Prepared:
@@ -331,11 +343,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
             U_base = runs[base].U
         compared_with, U_cmp = f"model:{base}", U_base
     for run in runs.values():
-        if compared_with != f"model:{run.code}":
-            run.agreement = agreement_table(run.U, U_cmp)
-            run.summary = r2016_summary(run.agreement)
-        run.warnings = implausibility_notes(run.code, run.result, run.U, run.agreement,
-                                            compared_with)
+        run.compare(U_cmp, compared_with)
     sens = sweep = None
     step = len(codes)
     if s["sensitivity"]["enabled"]:

@@ -120,9 +120,9 @@ def test_settings_made_invalid_after_loading_are_refused_before_any_work(state):
 
 def test_implausible_results_reach_the_user(qtbot, state, monkeypatch):
     """A model's implausibility note (plausibility.py) is shown as a warning."""
-    import app.state as st
+    import solver.study.run as run_mod
 
-    monkeypatch.setattr(st, "implausibility_notes",
+    monkeypatch.setattr(run_mod, "implausibility_notes",
                         lambda code, *a, **k: [f"warning: {code}: implausible results (test)"])
     messages = []
     state.sig_message.connect(lambda level, text: messages.append((level, text)))
