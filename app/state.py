@@ -255,16 +255,23 @@ class StudyState(QObject):
         opts = SolverOptions(**study.settings["solver"])
         self.sig_busy.emit(True)
         for code in codes:
-            try:
-                joint = joint_for(study, code, p.model.kinematics, p.x_calibration,
-                                  p.x_motion)
-            except (ValueError, StiffnessMatrixError) as err:
-                self.sig_message.emit("error", f"{MODEL_SHORT[code]}: {err}")
-                continue
+            joint = None
+            if code == "elastic":
+                # Cheap, and a stiffness matrix it cannot use is refused at once, in the
+                # stiffness editor's words; the others calibrate in the worker (the
+                # parallel mechanism's range calibration takes a second or two).
+                try:
+                    joint = joint_for(study, code, p.model.kinematics, p.x_calibration)
+                except (ValueError, StiffnessMatrixError) as err:
+                    self.sig_message.emit("error", f"{MODEL_SHORT[code]}: {err}")
+                    continue
             warm = self.runs[code].result.x if (code == "elastic" and code in self.runs) \
                 else None
 
-            def task(progress, cancel, joint=joint, warm=warm):
+            def task(progress, cancel, code=code, joint=joint, warm=warm):
+                if joint is None:
+                    joint = joint_for(study, code, p.model.kinematics, p.x_calibration,
+                                      p.x_motion)
                 res = solve(p.model, joint, p.markers, x0=warm, options=opts,
                             progress=progress, cancel=cancel)
                 return joint, res
