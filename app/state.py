@@ -214,10 +214,14 @@ class StudyState(QObject):
                 raise ValueError("the parallel mechanism's scale must be a positive number")
             p["scale"] = float(scale)
         if calibration is not None:
-            if calibration not in ("range", "mean", "study", "extension"):
-                raise ValueError('the calibration pose must be "range", "mean" or '
-                                 '"extension"')
-            p["calibration"] = calibration
+            from solver.schema import Invalid
+            from solver.study.study_file import SCHEMA
+
+            rule = SCHEMA["parallel.calibration"][0]  # the study file's choices
+            try:
+                p["calibration"] = rule(calibration)
+            except Invalid:
+                raise ValueError(f"the calibration pose must be {rule.expected}") from None
         self.sig_settings_changed.emit("parallel")
 
     def set_flexion_positive(self, on):

@@ -32,6 +32,7 @@ import numpy as np
 
 from .kinematics import rigid_fit
 from .natural_coordinates import Q_from_frame
+from .schema import Int, Real
 
 # Frame status codes.
 CONVERGED = 0
@@ -52,6 +53,15 @@ STATUS_TEXT = {
 
 class SolveCancelled(Exception):
     """Raised when the cancel check returns True; nothing partial is returned."""
+
+
+#: Bounds of every solver option (the study file's "solver" section uses the same).
+OPTION_RULES = {"max_iterations": Int(1, 10_000),
+                "step_tolerance": Real(1e-15, 0.01, unit="m"),
+                "constraint_tolerance": Real(1e-15, 0.01),
+                "chunk_size": Int(1, 1_000_000),
+                "max_step": Real(0.0, 1e3, lo_open=True),
+                "curvature_below": Real(0.0, 1e3)}
 
 
 @dataclass
@@ -84,22 +94,16 @@ class SolverOptions:
     curvature_below: float = 1e-2
 
     def check(self):
-        """Raise ValueError naming the first option out of its bounds.
+        """Raise ValueError naming the first option out of its bounds (:data:`OPTION_RULES`).
 
         The iteration limit is what ends a frame that never converges, so it must be a
         positive integer, and bounded (10,000: the default 60 suffices); a tolerance
         below 1e-15 (float64 resolution of positions near 1 m) can never be met, one
         above 1 cm solves nothing. The study file documents the same bounds.
         """
-        from .schema import Int, Invalid, Real, short
+        from .schema import Invalid, short
 
-        rules = {"max_iterations": Int(1, 10_000),
-                 "step_tolerance": Real(1e-15, 0.01),
-                 "constraint_tolerance": Real(1e-15, 0.01),
-                 "chunk_size": Int(1, 1_000_000),
-                 "max_step": Real(0.0, 1e3, lo_open=True),
-                 "curvature_below": Real(0.0, 1e3)}
-        for name, rule in rules.items():
+        for name, rule in OPTION_RULES.items():
             v = getattr(self, name)
             try:
                 setattr(self, name, rule(v))

@@ -77,6 +77,7 @@ from ..schema import (
     short,
     validate,
 )
+from ..solve import OPTION_RULES
 from ..stiffness import StiffnessMatrix, r2016_neutral_pose, r2016_weight
 from ..trials.reference_model import KNEE_CENTRE_METHODS
 from ..trials.trial import MAX_RATE_HZ, TrialError
@@ -206,12 +207,12 @@ SCHEMA = {
     "w_sweep.hi": (Real(1e-15, 1.0), "as elastic.w; above lo"),
     "w_sweep.n": (Int(2, 1000), "1000 values of w over 10 decades is 100 per decade; each is "
                   "a solve of every frame"),
-    "solver.max_iterations": (Int(1, 10_000), "the default 60 suffices; 10,000 keeps a "
-                              "non-converging frame from running for hours"),
-    "solver.step_tolerance": (Real(1e-15, 0.01, unit="m"),
+    "solver.max_iterations": (OPTION_RULES["max_iterations"], "the default 60 suffices; "
+                              "10,000 keeps a non-converging frame from running for hours"),
+    "solver.step_tolerance": (OPTION_RULES["step_tolerance"],
                               "below 1e-15 m (float64 resolution of positions near 1 m) it "
                               "can never be met; above 1 cm a frame is not solved"),
-    "solver.constraint_tolerance": (Real(1e-15, 0.01),
+    "solver.constraint_tolerance": (OPTION_RULES["constraint_tolerance"],
                                     "m or rad; the same reasons"),
 }
 _SECTIONS = ("conditioning", "model_building", "elastic", "parallel", "coupling", "sensitivity",
