@@ -8,6 +8,17 @@ either side is missing are left out and counted. Bias, sd, limits and RMSE are a
 computed, also for DoFs a model imposes; only r2 can be undefined (a constant
 estimate, e.g. a spherical knee's zero displacements): it is then ``None``, shown as
 "not available", never 0 or NaN.
+
+Rotation differences (EF, AA, IER) are wrapped to (-180, 180] deg before bias, sd,
+limits and RMSE, so that 359 deg against -1 deg is a difference of 0, not 360 (the labs'
+bone frames can put an angle near +-180); r2 correlates the unwrapped values, which is
+fine for angles that do not cross +-180 within a trial.
+
+Scoring on common frames (``statistics.frames: "common"``): :func:`common_frames` gives
+the frames every model solved and the reference has, and ``frames=`` restricts a
+statistic to them, so that every model is scored on the same frames (a parallel
+mechanism that does not assemble near extension would otherwise be scored on flexed
+frames only).
 """
 
 from __future__ import annotations
@@ -19,6 +30,78 @@ import numpy as np
 from ..kinematics import DOF_NAMES, DOF_UNITS
 
 ROTATIONS, DISPLACEMENTS = DOF_NAMES[:3], DOF_NAMES[3:]
+
+
+def wrap_degrees(d):
+    """Angles (deg) wrapped to (-180, 180].
+
+    Parameters
+    ----------
+    d : array_like
+        Angle differences in degrees (NaN stays NaN).
+
+    Returns
+    -------
+    ndarray
+        ``d`` minus the multiple of 360 that brings it into (-180, 180]; 180 stays
+        180 and -180 becomes 180.
+    """
+    d = np.asarray(d, float)
+    return d - 360.0 * np.ceil((d - 180.0) / 360.0)
+
+
+def _frames_mask(frames, n):
+    """A boolean mask (n,) from ``frames`` (None: every frame)."""
+    if frames is None:
+        return np.ones(n, bool)
+    m = np.asarray(frames)
+    if m.dtype != bool or m.shape != (n,):
+        raise ValueError(f"frames must be a boolean mask of {n} frames, got "
+                         f"{m.dtype} {m.shape}")
+    return m
+
+
+def common_frames(U_by_model, U_reference):
+    """The frames every model solved and the reference has, and what each model loses.
+
+    Parameters
+    ----------
+    U_by_model : dict
+        Model code -> kinematics (F, 6) at the comparison times (NaN where not solved).
+    U_reference : array (F, 6) or None
+        What the models are compared with (the reference, or a baseline model's
+        kinematics); None counts every frame as present.
+
+    Returns
+    -------
+    mask : ndarray of bool (F,)
+        Frames where every model's and the reference's six DoFs are all finite.
+    left_out : dict
+        Model code -> int: frames that model solved (finite U and finite reference)
+        but that are left out because another model did not solve them.
+
+    Raises
+    ------
+    ValueError
+        When the arrays do not share one shape (F, 6).
+    """
+    if U_reference is None and not U_by_model:
+        raise ValueError("common_frames needs a reference or at least one model")
+    shape = None if U_reference is None else np.shape(U_reference)
+    ok = {}
+    for code, U in U_by_model.items():
+        U = np.asarray(U, float)
+        shape = shape or U.shape
+        if U.shape != shape or U.ndim != 2:
+            raise ValueError(f"{code}: kinematics of shape {U.shape}, expected {shape}")
+        ok[code] = np.all(np.isfinite(U), axis=1)
+    ref_ok = (np.ones(shape[0], bool) if U_reference is None
+              else np.all(np.isfinite(np.asarray(U_reference, float)), axis=1))
+    mask = ref_ok.copy()
+    for m in ok.values():
+        mask &= m
+    left_out = {code: int(np.sum(m & ref_ok & ~mask)) for code, m in ok.items()}
+    return mask, left_out
 
 
 @dataclass
@@ -40,7 +123,7 @@ class Agreement:
         return asdict(self)
 
 
-def agreement(estimate, reference, dof="", unit=""):
+def agreement(estimate, reference, dof="", unit="", frames=None, wrap=False):
     """Statistics of ``estimate - reference`` over the frames where both exist.
 
     Parameters
@@ -48,22 +131,28 @@ def agreement(estimate, reference, dof="", unit=""):
     estimate, reference : array (F,)
     dof, unit : str
         Labels carried into the result.
+    frames : array of bool (F,), optional
+        Only these frames are scored (e.g. :func:`common_frames`); default all.
+    wrap : bool
+        Wrap the differences to (-180, 180] (angles in degrees); r2 still correlates
+        the unwrapped values.
 
     Returns
     -------
     Agreement
-        With NaN statistics (and r2 None) when fewer than two frames remain.
+        ``n`` frames scored and ``left_out`` = F - n (missing on either side, or not
+        in ``frames``); NaN statistics (and r2 None) when fewer than two remain.
     """
     e, r = np.asarray(estimate, float), np.asarray(reference, float)
     if e.shape != r.shape:
         raise ValueError(f"estimate and reference differ in shape: {e.shape} vs {r.shape}")
-    ok = np.isfinite(e) & np.isfinite(r)
+    ok = np.isfinite(e) & np.isfinite(r) & _frames_mask(frames, e.size)
     n = int(ok.sum())
     nan = float("nan")
     if n < 2:
         return Agreement(dof, unit, n, int(e.size - n), nan, nan, nan, nan, nan, None)
     e, r = e[ok], r[ok]
-    d = e - r
+    d = wrap_degrees(e - r) if wrap else e - r
     bias = float(np.mean(d))
     sd = float(np.std(d, ddof=1))
     rmse = float(np.sqrt(np.mean(d**2)))
@@ -76,15 +165,24 @@ def agreement(estimate, reference, dof="", unit=""):
                      bias + 1.96 * sd, rmse, r2)
 
 
-def agreement_table(U_estimate, U_reference):
+def agreement_table(U_estimate, U_reference, frames=None):
     """Agreement of the six DoFs: dict DoF name -> Agreement.
 
     Parameters
     ----------
     U_estimate, U_reference : array (F, 6), degrees and millimetres
+    frames : array of bool (F,), optional
+        Score only these frames (the common frames of :func:`common_frames`).
+
+    Returns
+    -------
+    dict
+        DoF name -> :class:`Agreement`; the rotations' differences wrapped to
+        (-180, 180] deg.
     """
     Ue, Ur = np.asarray(U_estimate, float), np.asarray(U_reference, float)
-    return {name: agreement(Ue[:, k], Ur[:, k], name, DOF_UNITS[k])
+    return {name: agreement(Ue[:, k], Ur[:, k], name, DOF_UNITS[k], frames=frames,
+                            wrap=name in ROTATIONS)
             for k, name in enumerate(DOF_NAMES)}
 
 
