@@ -36,3 +36,23 @@ def test_each_w_equals_a_separate_solve():
         assert res.rms_mm[k] == pytest.approx(np.mean(single.rms_mm))
     with pytest.raises(ValueError):
         log_range(1e-5, 1e-11)
+
+
+def test_sweep_sums_the_two_objective_terms_and_takes_a_single_w():
+    tr = make_trial("none", 25, seed=5, noise_mm=2.0)
+    markers = tr.markers.copy()
+    markers[3, 2] = np.nan  # a missing sample weighs nothing
+    for w in ([1e-9, 1e-7], [3e-8]):  # one value of w used to fail (1-D status arrays)
+        res = sweep_w(tr.model, Elastic(), markers, w)
+        assert res.marker_term.shape == res.energy_term.shape == (len(w),)
+        for k, wk in enumerate(w):
+            joint = Elastic(w=wk)
+            single = solve(tr.model, joint, markers)
+            ok = single.converged
+            pred = np.einsum("ma,fad->fmd", tr.model.marker_vectors(),
+                             single.x[ok].reshape(-1, 8, 3))
+            d2 = np.nansum((markers[ok] - pred) ** 2, axis=-1)
+            assert res.marker_term[k] == pytest.approx(0.5 * d2.sum(), rel=1e-6)
+            assert res.energy_term[k] == pytest.approx(joint.energy(single.U[ok]).sum(),
+                                                       rel=1e-6)
+            assert res.energy[k] == pytest.approx(res.energy_term[k] / ok.sum(), rel=1e-9)

@@ -1,7 +1,9 @@
 """The weight w of the elastic knee over a logarithmic range (R2016 calls its choice critical).
 
-For each w: the marker RMS residual, the deformation energy and, when a reference is
-given, the agreement with it. All values of w are solved in one batched call.
+For each w: the marker RMS residual, the deformation energy, the two terms of the
+objective summed over the converged frames (:func:`objective_terms`, what the automatic
+choice of w in :mod:`.auto_w` balances) and, when a reference is given, the agreement
+with it. All values of w are solved in one batched call.
 """
 
 from __future__ import annotations
@@ -26,12 +28,50 @@ class SweepResult:
     converged_share: np.ndarray  # (n,)
     agreement: list | None = None  # per w: dict DoF -> Agreement
     summary: list | None = None  # per w: R2016 summary
+    marker_term: np.ndarray | None = None  # (n,) sum over converged frames, metres^2
+    energy_term: np.ndarray | None = None  # (n,) sum over the same frames
 
     def rmse(self, dof):
         """RMSE against the reference of one DoF for each w (NaN without a reference)."""
         if self.agreement is None:
             return np.full(len(self.w), np.nan)
         return np.array([a[dof].rmse for a in self.agreement])
+
+
+def objective_terms(mb, markers, x, U, converged, S, U0, w):
+    """The two terms of the elastic model's objective, each summed over converged frames.
+
+    The marker term is the solver's (:mod:`solver.solve`):
+    ``1/2 sum_m w_m |r_m - a_m . X|^2`` over the visible markers, with the marker
+    weights of ``mb`` and the model markers of :meth:`MultibodyModel.markers_from_x`
+    (the interpolation vectors the solver fits), in metres^2. The energy term is
+    :meth:`Elastic.energy`, ``1/2 w (U - U0)^T S (U - U0)`` with EF excluded.
+
+    Parameters
+    ----------
+    mb : MultibodyModel
+    markers : array (F, m, 3)
+        Metres, NaN for missing samples.
+    x, U : arrays (n, F, 24), (n, F, 6)
+        Solutions for each of the n values of w.
+    converged : array (n, F) of bool
+    S : array (6, 6)
+    U0 : array (6,)
+    w : array (n,)
+
+    Returns
+    -------
+    marker_term, energy_term : arrays (n,)
+        0 where no frame converged.
+    """
+    vis = np.all(np.isfinite(markers), axis=-1)
+    r = np.where(vis[..., None], markers, 0.0)
+    weight = vis * mb.marker_weights  # (F, m): missing samples weigh nothing, as in solve
+    d = r - mb.markers_from_x(np.where(converged[..., None], x, 0.0))
+    marker = 0.5 * np.sum(weight * np.sum(d * d, axis=-1), axis=-1)
+    e = np.where(converged[..., None], U[..., 1:] - U0[1:], 0.0)
+    energy = 0.5 * np.asarray(w, float)[:, None] * np.einsum("nfi,ij,nfj->nf", e, S[1:, 1:], e)
+    return np.where(converged, marker, 0.0).sum(axis=1), energy.sum(axis=1)
 
 
 #: Most values of w in one sweep (each is a solve of every frame; 1000 over the default
@@ -88,16 +128,19 @@ def sweep_w(mb, nominal: Elastic, markers, w_values=None, U_reference=None, x0=N
         raise ValueError(f"w sweep: expected 1..{MAX_VALUES} values of w, got {w.size}")
     batch = Elastic(stiffness=nominal.S[0], w=w, U0=nominal.U0[0])
     res = solve(mb, batch, markers, x0=x0, options=options, progress=progress, cancel=cancel)
-    ok = res.status == CONVERGED
-    U = np.where(ok[..., None], res.U, np.nan)
+    ok = (res.status == CONVERGED).reshape(len(w), -1)
+    U = np.where(ok[..., None], res.U.reshape(len(w), -1, 6), np.nan)
     e = U[..., 1:] - nominal.U0[0, 1:]
     S5 = nominal.S[0, 1:, 1:]
     energy = 0.5 * w[:, None] * np.einsum("rfi,ij,rfj->rf", e, S5, e)
     with np.errstate(invalid="ignore"):
         rms = np.nanmean(np.where(ok, res.rms_mm, np.nan), axis=1)
         mean_energy = np.nanmean(energy, axis=1)
+    marker_term, energy_term = objective_terms(mb, markers, res.x.reshape(len(w), -1, 24), U,
+                                               ok, nominal.S[0], nominal.U0[0], w)
     agreement = summary = None
     if U_reference is not None:
         agreement = [agreement_table(U[k], U_reference) for k in range(len(w))]
         summary = [r2016_summary(a) for a in agreement]
-    return SweepResult(w, rms, mean_energy, U, ok.mean(axis=1), agreement, summary)
+    return SweepResult(w, rms, mean_energy, U, ok.mean(axis=1), agreement, summary,
+                       marker_term, energy_term)
