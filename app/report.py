@@ -232,15 +232,150 @@ def _g(v):
         return str(v)
 
 
+class _Outside(str):
+    """A table cell outside R2017's envelope: shown marked (escaped like any cell)."""
+
+
+def _cell(x):
+    if isinstance(x, _Outside):
+        return f"<td style='background:#f6c6c6'><b>{_e(x)} *</b></td>"
+    return f"<td>{_e(x)}</td>"
+
+
 def _table(header, rows):
     """An HTML table; every header and cell is escaped here, so callers pass raw values."""
     h = "".join(f"<th>{_e(x)}</th>" for x in header)
-    body = "".join("<tr>" + "".join(f"<td>{_e(x)}</td>" for x in row) + "</tr>" for row in rows)
+    body = "".join("<tr>" + "".join(_cell(x) for x in row) + "</tr>" for row in rows)
     return f"<table border='1' cellspacing='0' cellpadding='3'><tr>{h}</tr>{body}</table>"
 
 
 def _label(code):
     return MODEL_LABELS.get(code, code)
+
+
+_KNEE_CENTRE = {
+    "anatomical": "anatomical: the mid-point of the epicondyles (the segments' distal "
+                  "point in natural coordinates)",
+    "functional": "functional: fitted to the reference bone poses (METHOD Section 10)",
+    "static": "from the static trial's landmarks",
+}
+_COUPLING = {
+    "calibrated": "calibrated: Walker's (1988) curves shifted to pass through the calibration "
+                  "pose, each coupled DoF = its Walker value at the flexion angle, minus its "
+                  "Walker value at the calibration pose's flexion, plus its value in the "
+                  "calibration pose",
+    "absolute": "absolute: Walker's (1988) values as published (zero at full extension), "
+                "whatever the calibration pose",
+}
+_PARALLEL = {
+    "range": "range: lengths and radii measured on the motion pose whose assembly path "
+             "spans the trial's flexion range",
+    "mean": "mean: lengths and radii measured at the trial-mean pose (R2016)",
+    "extension": "extension: lengths and radii of the generic geometry's own pose "
+                 "(femur and tibia frames coinciding, U = 0)",
+}
+
+
+def _words(table, key):
+    """``table``'s words for a recorded choice, else the choice itself (any JSON value)."""
+    return table.get(key, key) if isinstance(key, str) else key
+
+
+def _flexion(theta):
+    """A knee angle stored extension + (deg) as degrees of flexion, or None."""
+    f = _finite(theta)
+    return None if f is None else -f
+
+
+def _method_html(method):
+    """The "Method" section's items: how the model was built, as it was actually run."""
+    from solver.study.results import pose_flexion
+
+    if not method:
+        return ["<p>Method: not recorded in this results folder (written by an older "
+                "KneeMKO).</p>"]
+    items = []
+    route = method.get("route")
+    if route:
+        items.append("Model built from: " + _e(_words(
+            {"reference": "the reference bone poses (reference route, METHOD Section 10)",
+             "static": "a static trial (static route)"}, route)))
+    kc = method.get("knee_centre")
+    if isinstance(kc, dict) and kc.get("used"):
+        text = f"Knee centre: {_e(_words(_KNEE_CENTRE, kc['used']))}"
+        res = _finite(kc.get("residual_mm"))
+        if kc["used"] == "functional":
+            text += (f", fit residual {_e(_fmt(res))} mm" if res is not None
+                     else ", fit residual not recorded")
+        if kc.get("source"):
+            text += f" ({_e(kc['source'])})"
+        if kc.get("asked") not in (None, kc["used"]):
+            text += f"; the study asked for {_e(kc['asked'])}"
+        items.append(text)
+    cp = method.get("coupling")
+    if isinstance(cp, dict) and cp.get("curves"):
+        items.append(f"Coupling curves: {_e(_words(_COUPLING, cp['curves']))}")
+    pa = method.get("parallel")
+    if isinstance(pa, dict) and pa.get("calibration"):
+        text = f"Parallel mechanism calibration: " \
+               f"{_e(_words(_PARALLEL, pa['calibration']))}"
+        flex = pose_flexion(pa.get("pose_U"))
+        if flex is not None:
+            pose = ", ".join(f"{n} {_fmt(v, 1)}" for n, v in zip(DOF_NAMES, pa["pose_U"]))
+            text += (f"; calibration pose at {_e(_fmt(flex, 1))} deg of flexion "
+                     f"(U = {_e(pose)} deg, mm)")
+        rng = pa.get("flexion_range")
+        if isinstance(rng, (list, tuple)) and len(rng) == 2:
+            a, b = _flexion(rng[1]), _flexion(rng[0])
+            if a is not None and b is not None:
+                text += (f"; it assembles from {_e(_fmt(a, 1))} to {_e(_fmt(b, 1))} deg of "
+                         "flexion")
+        items.append(text)
+    el = method.get("elastic")
+    if isinstance(el, dict):
+        used, setting = el.get("w_used"), el.get("w_setting")
+        text = "Elastic weight: w used = " + _e(_g(used) if used is not None else "-")
+        text += f" (study setting: {_e(_g(setting))})"
+        auto = el.get("auto")
+        if isinstance(auto, dict) and auto.get("w") is not None:
+            met = "met" if auto.get("met") else "not met"
+            text += (f"; automatic w (R2016's rule: the marker term and the energy term, "
+                     f"each summed over the solved frames, equal at the solution) = "
+                     f"{_e(_g(auto['w']))}, marker term {_e(_g(auto.get('marker_term')))}, "
+                     f"energy term {_e(_g(auto.get('energy_term')))}, rule {met}")
+            if auto.get("note"):
+                text += f" ({_e(auto['note'])})"
+        items.append(text)
+    return ["<ul>" + "".join(f"<li>{x}</li>" for x in items) + "</ul>"] if items else []
+
+
+def _basis_html(basis, models):
+    """Which frames the statistics cover, and the frames each model lost to the basis."""
+    if not isinstance(basis, dict) or not basis.get("frames"):
+        return ("<p>Statistics basis: not recorded (an older KneeMKO): each model on the "
+                "frames it solved.</p>")
+    left = basis.get("left_out") if isinstance(basis.get("left_out"), dict) else {}
+    n_all = basis.get("n_frames")
+    if basis["frames"] == "common" and basis.get("n_common") is not None:
+        order = [c for c in models if c in left] + [c for c in left if c not in models]
+        lost = ", ".join(f"{_label(c)} {left[c]}" for c in order) or "none"
+        return (f"<p><b>Statistics basis:</b> scored on the {_e(basis['n_common'])} frames "
+                f"all models solved (of {_e(n_all)} comparison frames); left out: "
+                f"{_e(lost)} (frames a model solved but another did not).</p>")
+    return (f"<p><b>Statistics basis:</b> each model on the frames it solved (of "
+            f"{_e(n_all)} comparison frames; column n), so models may be scored on "
+            f"different frames.</p>")
+
+
+def _envelope_html():
+    from solver.study.bland_altman import R2017_ENVELOPE
+
+    r, d = R2017_ENVELOPE["rotations"], R2017_ENVELOPE["displacements"]
+    return (f"<p><b>R2017's envelope</b> (Richard et al. 2017, over walking, hopping, "
+            f"cutting, running, sit-to-stand, step-up and all six of its models): bias "
+            f"{r['bias'][0]:g} to {r['bias'][1]:g} deg for rotations and {d['bias'][0]:g} "
+            f"to {d['bias'][1]:g} mm for displacements; confidence interval 1.96 sd up to "
+            f"+-{r['ci']:g} deg and +-{d['ci']:g} mm. Cells outside it are marked *.</p>")
 
 
 def report_html(res, image_src, image_width=640):
@@ -317,21 +452,41 @@ def report_html(res, image_src, image_width=640):
     out.append(f"<p>w = {_e(_g(el['w']))}; U0 = {_e(U0_text)} (deg, mm; the EF value is "
                f"never used). Parallel mechanism scale {_e(st['parallel']['scale'])}, "
                f"calibration: {_e(st['parallel']['calibration'])}.</p>")
+    out.append("<h2>Method</h2>")
+    out += _method_html(res.get("method") or {})
     # Statistics.
     out.append("<h2>Agreement statistics</h2>")
     out.append("<p>Difference = estimate - compared value; bias, sd, limits of agreement "
                "(bias +- 1.96 sd), RMSE; r2 = squared Pearson correlation (n.a. when the "
                "estimate is constant).</p>")
+    from solver.study.bland_altman import outside_envelope
+
     stats = res["statistics"]["statistics"]
+    basis = res.get("basis") or res["statistics"].get("basis")
+    out.append(_basis_html(basis, list(stats)))
+    # R2017 measured against bone poses: its envelope says nothing of a baseline model.
+    against_reference = s.get("compared_with") == "reference"
+    if against_reference:
+        out.append(_envelope_html())
+    lost = basis.get("left_out", {}) if isinstance(basis, dict) and \
+        basis.get("frames") == "common" and isinstance(basis.get("left_out"), dict) else {}
     for code, per in stats.items():
-        rows = [[dof, per[dof]["unit"], per[dof]["n"], per[dof]["left_out"],
-                 _fmt(per[dof]["bias"]), _fmt(per[dof]["sd"]),
-                 f"[{_fmt(per[dof]['loa_low'])}, {_fmt(per[dof]['loa_high'])}]",
-                 _fmt(per[dof]["rmse"]), _fmt(per[dof]["r2"]), per[dof]["dof_status"]]
-                for dof in DOF_NAMES]
-        out.append(f"<p><b>{_e(_label(code))}</b></p>")
-        out.append(_table(["DoF", "unit", "n", "left out", "bias", "sd", "LoA", "RMSE", "r2",
-                           "status"], rows))
+        rows = []
+        for dof in DOF_NAMES:
+            c = per[dof]
+            mark = outside_envelope(dof, c["bias"], c["sd"]) if against_reference else {}
+            sd = _finite(c["sd"])
+            ci = _fmt(None if sd is None else 1.96 * sd)
+            rows.append([dof, c["unit"], c["n"], c["left_out"],
+                         _Outside(_fmt(c["bias"])) if mark.get("bias") else _fmt(c["bias"]),
+                         _fmt(c["sd"]), _Outside(ci) if mark.get("ci") else ci,
+                         f"[{_fmt(c['loa_low'])}, {_fmt(c['loa_high'])}]",
+                         _fmt(c["rmse"]), _fmt(c["r2"]), c["dof_status"]])
+        extra = (f" (scored on the common frames; {lost[code]} frames it solved left out)"
+                 if code in lost else "")
+        out.append(f"<p><b>{_e(_label(code))}</b>{_e(extra)}</p>")
+        out.append(_table(["DoF", "unit", "n", "left out", "bias", "sd", "1.96 sd", "LoA",
+                           "RMSE", "r2", "status"], rows))
     summ = res["summary"]["summary"]
     if summ:
         rows = [[_label(c), _fmt(v["rotations"]["mean_abs_bias"]),

@@ -10,6 +10,11 @@ column with ``setData`` / ``setPos`` (the elastic model is re-solved live while 
 dragged). Linked views: a click on a point selects that frame, a drag draws a
 rectangle that selects the frames inside (Ctrl/Shift adds to the selection); the
 selection and the current frame are highlighted in every cell.
+
+When the statistics are scored on common frames (``state.basis``, study field
+``statistics.frames: "common"``), each column only plots the frames every model solved,
+and its header shows how many frames that model solved but lost to the others
+("−14 fr.", with a tool tip); states without ``basis`` plot each model's own frames.
 """
 
 from __future__ import annotations
@@ -182,6 +187,7 @@ class BlandAltmanGrid(QWidget):
         super().__init__(parent)
         self.state = state
         self.cells: dict[tuple[str, str], _Cell] = {}
+        self.heads: dict[str, pg.LabelItem] = {}
         self.codes: list[str] = []
         self.last_update_ms = float("nan")
         """Duration of the last incremental update (ms), for the redraw budget."""
@@ -231,6 +237,26 @@ class BlandAltmanGrid(QWidget):
             return "base", what.split(":", 1)[1]
         return "ref", None
 
+    def _basis(self):
+        """The state's scoring basis when it is on common frames, else None.
+
+        ``state.basis`` (``{"frames", "n_frames", "n_common", "left_out", "mask"}``) may
+        be missing (a state that scores each model on its own frames).
+        """
+        b = getattr(self.state, "basis", None)
+        if not isinstance(b, dict) or b.get("frames") != "common" or b.get("n_common") is None:
+            return None
+        return b
+
+    def _basis_mask(self):
+        """The common frames (bool (F,)) the statistics were scored on, or None."""
+        b = self._basis()
+        m = None if b is None else b.get("mask")
+        if m is None:
+            return None
+        m = np.asarray(m)
+        return m if m.dtype == bool and m.shape == (self.state.n_frames(),) else None
+
     def _set_title(self):
         s = self.state
         if s.prepared is None:
@@ -239,18 +265,47 @@ class BlandAltmanGrid(QWidget):
         _, base = self._comparison_name()
         flex = "flexion +" if s.flexion_positive else "extension +"
         n = s.n_frames()
+        b = self._basis()
+        frames = (f"{n} frames" if b is None else
+                  f"scored on the {b['n_common']} of {n} frames every model solved")
         if base is None:
-            self.title.setText(f"Agreement with the reference: estimate − reference against the "
-                               f"reference ({n} frames; EF {flex})")
+            text = (f"Agreement with the reference: estimate − reference against the "
+                    f"reference ({frames}; EF {flex})")
         else:
-            self.title.setText(f"Agreement with the {MODEL_SHORT.get(base, base)} model "
-                               f"(no reference): estimate − baseline against the baseline "
-                               f"({n} frames; EF {flex})")
+            text = (f"Agreement with the {MODEL_SHORT.get(base, base)} model "
+                    f"(no reference): estimate − baseline against the baseline "
+                    f"({frames}; EF {flex})")
+        if text != self.title.text():
+            self.title.setText(text)
+
+    def _head_text(self, code):
+        """Column header (HTML) and tool tip: the frames this model lost to the basis."""
+        short = MODEL_SHORT.get(code, code)
+        b = self._basis()
+        lost = b.get("left_out", {}).get(code) if b is not None else None
+        if lost is None:
+            return f"<b>{short}</b>", ""
+        tip = (f"Statistics on the {b['n_common']} frames every model solved: {lost} frame"
+               f"{'' if lost == 1 else 's'} that {short} solved "
+               f"{'is' if lost == 1 else 'are'} left out because another model did not "
+               "solve them (statistics.frames: common)")
+        if not lost:
+            return f"<b>{short}</b>", tip
+        return f"<b>{short}</b> <span style='color:#b00000'>−{lost} fr.</span>", tip
+
+    def _set_heads(self):
+        for code, head in self.heads.items():
+            text, tip = self._head_text(code)
+            if text != head.text:  # setText re-lays out the grid: only on a change
+                head.setText(text)
+            if tip != head.toolTip():
+                head.setToolTip(tip)
 
     def rebuild(self):
         """Build the grid for the chosen models (study loaded, models changed)."""
         self.view.clear()
         self.cells.clear()
+        self.heads.clear()
         self._manual = [False] * 6
         self._fitted = [False] * 6
         s = self.state
@@ -262,8 +317,10 @@ class BlandAltmanGrid(QWidget):
         names, units = s.dof_names(), DOF_UNITS
         tag, _ = self._comparison_name()
         for j, code in enumerate(self.codes):
-            head = pg.LabelItem(f"<b>{MODEL_SHORT.get(code, code)}</b>", size="9pt",
-                                color=MODEL_COLOURS.get(code, "k"))
+            text, tip = self._head_text(code)
+            head = pg.LabelItem(text, size="9pt", color=MODEL_COLOURS.get(code, "k"))
+            head.setToolTip(tip)
+            self.heads[code] = head
             self.view.addItem(head, row=0, col=j)
         for k, (dof, unit) in enumerate(zip(names, units)):
             master = None
@@ -344,9 +401,13 @@ class BlandAltmanGrid(QWidget):
             return
         sign = s.display_U(np.ones(6))
         ref, est = s.display_U(U_cmp), s.display_U(run.U)
+        # On common frames, plot only the frames the statistics were scored on.
+        mask = self._basis_mask()
         for k, dof in enumerate(names):
             cell = self.cells[(code, dof)]
             ok = np.isfinite(ref[:, k]) & np.isfinite(est[:, k])
+            if mask is not None:
+                ok &= mask
             frames = np.flatnonzero(ok)
             x = ref[ok, k]
             y = est[ok, k] - x
@@ -365,6 +426,8 @@ class BlandAltmanGrid(QWidget):
             return
         timer = QElapsedTimer()
         timer.start()
+        self._set_title()
+        self._set_heads()
         self._fill(code)
         for dof in self.state.dof_names():
             self.cells[(code, dof)].highlight(self.state.selection, self.state.time_index)
@@ -373,11 +436,14 @@ class BlandAltmanGrid(QWidget):
 
     def clear_results(self):
         self._fitted = [False] * 6
+        self._set_title()
+        self._set_heads()
         for code in self.codes:
             self._fill(code)
 
     def _refresh_all(self):
         self._set_title()
+        self._set_heads()
         if self.state.prepared is None:
             return
         for code in self.codes:
@@ -513,3 +579,8 @@ class BlandAltmanGrid(QWidget):
     def cell_title(self, code, dof):
         """The statistics text (HTML) of cell (code, dof)."""
         return self.cells[(code, dof)].title
+
+    def header(self, code):
+        """(text (HTML), tool tip) of model ``code``'s column header."""
+        head = self.heads[code]
+        return head.text, head.toolTip()

@@ -205,3 +205,44 @@ def r2016_summary(table):
             "unit": "deg" if group == "rotations" else "mm",
         }
     return out
+
+
+#: R2017's envelope (abstract; METHOD Section 8): over walking, hopping, cutting, running,
+#: sit-to-stand and step-up and all six of its models, the biases lay within these ranges
+#: and the confidence intervals (1.96 sd) within these half-widths.
+R2017_ENVELOPE = {
+    "rotations": {"bias": (-10.2, 13.2), "ci": 14.8, "unit": "deg"},
+    "displacements": {"bias": (-10.2, 7.2), "ci": 11.1, "unit": "mm"},
+}
+
+
+def outside_envelope(dof, bias, sd):
+    """Which of a DoF's statistics lie outside R2017's envelope.
+
+    Parameters
+    ----------
+    dof : str
+        One of :data:`~solver.kinematics.DOF_NAMES` (rotations in deg, displacements
+        in mm).
+    bias, sd : float or None
+        Non-finite or missing values are never outside.
+
+    Returns
+    -------
+    dict
+        ``{"bias": bool, "ci": bool}``: the bias outside R2017's bias range, the
+        confidence interval 1.96 sd wider than R2017's largest.
+    """
+    env = R2017_ENVELOPE["rotations" if dof in ROTATIONS else "displacements"]
+
+    def finite(v):
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            return None
+        return v if np.isfinite(v) else None
+
+    b, s = finite(bias), finite(sd)
+    lo, hi = env["bias"]
+    return {"bias": b is not None and not lo <= b <= hi,
+            "ci": s is not None and 1.96 * s > env["ci"]}

@@ -13,8 +13,13 @@ adduction +, internal rotation +, lateral +, anterior +, proximal +)::
     kinematics_reference.csv at the comparison times (when there is a reference)
     comparison_<model>.csv   the model's kinematics at the comparison times
     statistics.csv/.json     per model and DoF: n, left out, bias, sd, limits of
-                             agreement, RMSE, r2 ("not available" when undefined)
-    summary.json             R2016-style summary per model, compared with what
+                             agreement, RMSE, r2 ("not available" when undefined);
+                             statistics.json also holds the "basis": which frames
+                             were scored (common or own) and how many each model lost
+    summary.json             R2016-style summary per model, compared with what, and
+                             the method in one line
+    method.json              how the model was built and the joints calibrated: knee
+                             centre, coupling curves, parallel calibration, elastic w
     diagnostics.json         per model: converged share, frames not solved and why
     sensitivity_*.csv        corridors over time and the sampled coefficients
     w_sweep.csv              residual, energy and agreement per w
@@ -86,7 +91,7 @@ MARKER_VERSION = 1
 RESULTS_FOLDER = "kneemko_results"
 
 # File names of a results folder (to recognise one written before the marker existed).
-_RESULT_FILE = re.compile(r"^(settings|trial|diagnostics|statistics|summary|sensitivity)"
+_RESULT_FILE = re.compile(r"^(settings|trial|diagnostics|statistics|summary|sensitivity|method)"
                           r"\.json$|^(kinematics_\w+|comparison_\w+|statistics|"
                           r"sensitivity_\w+|w_sweep)\.csv$")
 
@@ -103,6 +108,88 @@ def _num(v):
     if v is None:
         return "not available"
     return repr(float(v)) if np.isfinite(v) else "nan"
+
+
+def _json_default(v):
+    """numpy scalars and arrays in the method and basis records, as JSON values."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return str(v)
+
+
+def _dumps(obj):
+    return json.dumps(obj, indent=1, default=_json_default) + "\n"
+
+
+def _g(v):
+    try:
+        return f"{float(v):g}"
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def describe_method(method):
+    """The method record (``method.json``) in one readable line.
+
+    Parameters
+    ----------
+    method : dict
+        ``StudyResults.method``: route, knee_centre, coupling, parallel, elastic (any
+        may be missing, e.g. in the results of an older KneeMKO).
+
+    Returns
+    -------
+    str
+        E.g. ``"reference route; knee centre anatomical (asked auto); coupling curves
+        calibrated; parallel calibration range on the pose at 23.1 deg of flexion;
+        elastic w 1e-08 (auto 2.3e-07, rule met)"``; "" when nothing is recorded.
+    """
+    if not isinstance(method, dict):
+        return ""
+    parts = []
+    if method.get("route"):
+        parts.append(f"{method['route']} route")
+    kc = method.get("knee_centre")
+    if isinstance(kc, dict) and kc.get("used"):
+        text = f"knee centre {kc['used']}"
+        if kc.get("residual_mm") is not None:
+            text += f" (residual {_g(kc['residual_mm'])} mm)"
+        if kc.get("asked") not in (None, kc["used"]):
+            text += f" (asked {kc['asked']})"
+        parts.append(text)
+    cp = method.get("coupling")
+    if isinstance(cp, dict) and cp.get("curves"):
+        parts.append(f"coupling curves {cp['curves']}")
+    pa = method.get("parallel")
+    if isinstance(pa, dict) and pa.get("calibration"):
+        text = f"parallel calibration {pa['calibration']}"
+        flexion = pose_flexion(pa.get("pose_U"))
+        if flexion is not None:
+            text += f" on the pose at {round(flexion, 1) + 0.0:.1f} deg of flexion"  # no -0.0
+        parts.append(text)
+    el = method.get("elastic")
+    if isinstance(el, dict):
+        auto = el.get("auto") if isinstance(el.get("auto"), dict) else {}
+        used = el.get("w_used")
+        text = (f"elastic w {_g(used)}" if used is not None
+                else f"elastic w setting {_g(el.get('w_setting'))}")
+        if auto.get("w") is not None:
+            met = "rule met" if auto.get("met") else "rule not met"
+            text += (f" (automatic, {met})" if el.get("w_setting") == "auto"
+                     else f" (auto {_g(auto['w'])}, {met})")
+        parts.append(text)
+    return "; ".join(parts)
+
+
+def pose_flexion(pose_U):
+    """Flexion (deg, flexion +) of a pose U = [EF, ...] stored extension +, or None."""
+    try:
+        ef = float(pose_U[0])
+    except (TypeError, ValueError, IndexError, KeyError):
+        return None
+    return -ef if np.isfinite(ef) else None
 
 
 def _write(folder, name, text):
@@ -451,11 +538,17 @@ def _write_all(r, d):
     _write(d, "statistics.csv", _csv(stats_rows, [
         "model", "dof", "unit", "n", "left_out", "bias", "sd", "loa_low", "loa_high", "rmse",
         "r2", "dof_status", "compared_with"]))
-    _write(d, "statistics.json", json.dumps({"compared_with": r.compared_with,
-                                             "convention": CONVENTION,
-                                             "statistics": stats_json}, indent=1) + "\n")
-    _write(d, "summary.json", json.dumps({"compared_with": r.compared_with,
-                                          "summary": summary}, indent=1) + "\n")
+    # StudyResults made by an older KneeMKO (or by hand) may lack basis and method.
+    basis, method = getattr(r, "basis", None) or {}, getattr(r, "method", None) or {}
+    _write(d, "statistics.json", _dumps({"compared_with": r.compared_with, "basis": basis,
+                                         "convention": CONVENTION,
+                                         "statistics": stats_json}))
+    summary_doc = {"compared_with": r.compared_with, "summary": summary}
+    line = describe_method(method)
+    if line:
+        summary_doc["method"] = line
+    _write(d, "summary.json", _dumps(summary_doc))
+    _write(d, "method.json", _dumps(method))
     if r.sensitivity is not None:
         sens = r.sensitivity
         lo1, hi1 = sens.corridor(1.0)
@@ -500,7 +593,9 @@ def read_results(folder):
     -------
     dict with keys settings, trial, diagnostics, statistics, summary, kinematics
     ({model: array (F, 6)}), comparison ({model: (time, array)}), reference
-    ((time, array) or None), and sensitivity / w_sweep tables when present.
+    ((time, array) or None), basis (statistics.json's, {} when the folder has none),
+    method (method.json, {} when the folder has none: older KneeMKO), and
+    sensitivity / w_sweep tables when present.
     """
     folder = os.fspath(folder)
 
@@ -524,6 +619,12 @@ def read_results(folder):
     out = {"settings": load_json("settings.json"), "trial": load_json("trial.json"),
            "diagnostics": load_json("diagnostics.json"),
            "statistics": load_json("statistics.json"), "summary": load_json("summary.json")}
+    basis = out["statistics"].get("basis") if isinstance(out["statistics"], dict) else None
+    out["basis"] = basis if isinstance(basis, dict) else {}
+    out["method"] = {}
+    if os.path.lexists(os.path.join(folder, "method.json")):
+        method = read_json(os.path.join(folder, "method.json"), "method record")
+        out["method"] = method if isinstance(method, dict) else {}
     out["kinematics"], out["comparison"] = {}, {}
     for code in out["settings"]["models"]:
         _, rows = load_table(f"kinematics_{code}.csv")
