@@ -281,6 +281,12 @@ def _words(table, key):
     return table.get(key, key) if isinstance(key, str) else key
 
 
+def _fmt1(v):
+    """One decimal, without a "-0.0"."""
+    f = _finite(v)
+    return _fmt(v) if f is None else f"{round(f, 1) + 0.0:.1f}"
+
+
 def _flexion(theta):
     """A knee angle stored extension + (deg) as degrees of flexion, or None."""
     f = _finite(theta)
@@ -308,27 +314,30 @@ def _method_html(method):
             text += (f", fit residual {_e(_fmt(res))} mm" if res is not None
                      else ", fit residual not recorded")
         if kc.get("source"):
-            text += f" ({_e(kc['source'])})"
+            text += f"; {_e(kc['source'])}"
         if kc.get("asked") not in (None, kc["used"]):
             text += f"; the study asked for {_e(kc['asked'])}"
         items.append(text)
     cp = method.get("coupling")
     if isinstance(cp, dict) and cp.get("curves"):
-        items.append(f"Coupling curves: {_e(_words(_COUPLING, cp['curves']))}")
+        text = f"Coupling curves: {_e(_words(_COUPLING, cp['curves']))}"
+        if cp.get("formula"):
+            text += f" ({_e(cp['formula'])})"
+        items.append(text)
     pa = method.get("parallel")
     if isinstance(pa, dict) and pa.get("calibration"):
         text = f"Parallel mechanism calibration: " \
                f"{_e(_words(_PARALLEL, pa['calibration']))}"
         flex = pose_flexion(pa.get("pose_U"))
         if flex is not None:
-            pose = ", ".join(f"{n} {_fmt(v, 1)}" for n, v in zip(DOF_NAMES, pa["pose_U"]))
-            text += (f"; calibration pose at {_e(_fmt(flex, 1))} deg of flexion "
+            pose = ", ".join(f"{n} {_fmt1(v)}" for n, v in zip(DOF_NAMES, pa["pose_U"]))
+            text += (f"; calibration pose at {_e(_fmt1(flex))} deg of flexion "
                      f"(U = {_e(pose)} deg, mm)")
         rng = pa.get("flexion_range")
         if isinstance(rng, (list, tuple)) and len(rng) == 2:
             a, b = _flexion(rng[1]), _flexion(rng[0])
             if a is not None and b is not None:
-                text += (f"; it assembles from {_e(_fmt(a, 1))} to {_e(_fmt(b, 1))} deg of "
+                text += (f"; it assembles from {_e(_fmt1(a))} to {_e(_fmt1(b))} deg of "
                          "flexion")
         items.append(text)
     el = method.get("elastic")
@@ -482,8 +491,8 @@ def report_html(res, image_src, image_width=640):
                          _fmt(c["sd"]), _Outside(ci) if mark.get("ci") else ci,
                          f"[{_fmt(c['loa_low'])}, {_fmt(c['loa_high'])}]",
                          _fmt(c["rmse"]), _fmt(c["r2"]), c["dof_status"]])
-        extra = (f" (scored on the common frames; {lost[code]} frames it solved left out)"
-                 if code in lost else "")
+        extra = (f" (on the common frames: {lost[code]} frames it solved left out)"
+                 if lost.get(code) else "")
         out.append(f"<p><b>{_e(_label(code))}</b>{_e(extra)}</p>")
         out.append(_table(["DoF", "unit", "n", "left out", "bias", "sd", "1.96 sd", "LoA",
                            "RMSE", "r2", "status"], rows))
