@@ -228,3 +228,37 @@ def test_describe_method_one_line():
     assert describe_method({"knee_centre": {"used": "anatomical", "asked": "anatomical"},
                             "parallel": {"calibration": "range", "pose_U": "??"}}) == (
         "knee centre anatomical; parallel calibration range")
+
+
+def test_a_real_trial_scores_every_model_on_the_frames_all_solved(shared_data, tmp_path):
+    from solver.study.run import run_study
+    from solver.study.study_file import Study
+
+    # The trial-mean parallel calibration does not assemble near extension here, so the
+    # hinge loses the frames only it solved.
+    study = Study.for_trial(shared_data / "isb_sta" / "dataSample_NTU_stepUp.mat")
+    study.settings["models"] = ["hinge", "parallel"]
+    study.settings["parallel"]["calibration"] = "mean"
+    r = run_study(study)
+    ref = r.U_reference
+    solved = {c: np.all(np.isfinite(run.U), axis=1) & np.all(np.isfinite(ref), axis=1)
+              for c, run in r.runs.items()}
+    common = solved["hinge"] & solved["parallel"]
+    assert solved["hinge"].sum() > common.sum() > 0
+    assert r.basis["n_common"] == common.sum()
+    assert r.basis["left_out"] == {"hinge": int((solved["hinge"] & ~common).sum()),
+                                   "parallel": 0}
+    for code, run in r.runs.items():
+        for k, dof in enumerate(("EF", "AA", "IER", "LM", "AP", "PD")):
+            d = run.U[common, k] - ref[common, k]
+            a = run.agreement[dof]
+            assert a.n == common.sum() and a.left_out == len(ref) - common.sum()
+            assert a.bias == pytest.approx(d.mean(), abs=1e-12), (code, dof)
+            assert a.rmse == pytest.approx(np.sqrt(np.mean(d**2)), abs=1e-12)
+    write_results(r, tmp_path / "res")
+    saved = read_results(tmp_path / "res")
+    assert saved["basis"] == r.basis
+    assert saved["diagnostics"]["hinge"]["converged"] == int(r.runs["hinge"].result
+                                                             .converged.sum())
+    assert saved["diagnostics"]["parallel"]["converged"] < saved["diagnostics"]["hinge"][
+        "converged"]
