@@ -60,18 +60,25 @@ def _raw_point(path, frame, point):
 
 
 # ------------------------------------------------------------------ real files
+#: Files whose points are not all markers: name -> skin markers among the points.
+MARKERS_ONLY = {"walk.c3d": 18}
+
+
 def test_every_real_file_loads_or_gives_the_expected_error(real):
     assert set(real) == set(EXPECTED) | {"Eb015si.c3d"}
-    for name, (frames, markers, rate) in EXPECTED.items():
+    for name, (frames, points, rate) in EXPECTED.items():
         c = real[name]
         assert isinstance(c, C3DContent), f"{name}: {c}"
-        assert c.points.shape == (frames, markers, 3), name
+        assert c.points.shape == (frames, points, 3), name
         assert c.rate == rate and len(c.time) == frames, name
-        assert len(set(c.labels)) == len(c.labels) == len(c.plain_labels) == markers, name
+        assert len(set(c.labels)) == len(c.labels) == len(c.plain_labels) == points, name
         np.testing.assert_allclose(np.diff(c.time), 1 / rate, rtol=1e-9)
-        # Metres: no real file has typical coordinates outside 1 mm .. 10 m.
+        markers = MARKERS_ONLY.get(name, points)
+        assert c.markers.shape == (frames, markers, 3), name
+        assert (len(c.outputs) > 0) == (markers < points), name
+        # Metres: no real file has typical marker coordinates outside 1 mm .. 10 m.
         if markers:
-            assert 1e-3 < np.nanmedian(np.abs(c.points)) < 10, name
+            assert 1e-3 < np.nanmedian(np.abs(c.markers)) < 10, name
     mips = real["Eb015si.c3d"]
     assert isinstance(mips, TrialError) and mips.kind == "unsupported"
 
@@ -320,7 +327,11 @@ def test_c3d_to_trial(real):
 def test_describe_c3d_is_json_ready(real):
     d = describe_c3d(real["walk.c3d"])
     json.dumps(d)
-    assert (d["frames"], d["markers"], d["rate"], d["first_frame"]) == (221, 96, 100.0, 153)
+    assert (d["frames"], d["points"], d["markers"], d["rate"], d["first_frame"]) \
+        == (221, 96, 18, 100.0, 153)
+    assert {k: len(v) for k, v in d["outputs"].items()} == {
+        "angles": 14, "forces": 10, "moments": 8, "powers": 6, "virtual": 40}
+    assert d["parameters"]["RKneeWidth"] == 109.0
     assert d["units"]["found"] == "mm" and d["units"]["factor"] == 1e-3
     assert len(d["events"]) == 8 and set(d["gaps"]) == set(d["labels"])
     assert d["start_s"] == pytest.approx(1.52) and d["end_s"] == pytest.approx(3.72)

@@ -24,7 +24,16 @@ from pathlib import Path
 import numpy as np
 
 from . import c3d_worker
+from .c3d_outputs import (
+    KINDS,
+    MARKER,
+    angle_factor,
+    classify_points,
+    output_units,
+    subject_parameters,
+)
 from .trial import (
+    MAX_ABS_POSITION_M,
     MAX_RATE_HZ,
     Provenance,
     ReferencePoses,
@@ -86,6 +95,11 @@ class C3DRotations:
 class C3DContent:
     """What :func:`read_c3d` found in a file, in SI units.
 
+    Every point of the file is in :attr:`points` (markers and model outputs alike, as
+    :attr:`kinds` says); :attr:`markers` and :attr:`marker_labels` are the skin markers
+    only, and :attr:`outputs` the model outputs in their own units
+    (:mod:`solver.trials.c3d_outputs` says how they are told apart).
+
     Attributes
     ----------
     file : str
@@ -100,7 +114,11 @@ class C3DContent:
     subjects : tuple of str
         Subject prefixes found (``"Matt"``).
     points : array (F, m, 3)
-        Metres; NaN for invalid samples (negative residual) and non-finite values.
+        Every point, multiplied by the POINT:UNITS factor (metres for markers); NaN
+        for invalid samples (negative residual) and non-finite values.
+    kinds : tuple of str
+        Per point: ``"marker"`` or a kind of model output (``"angles"``, ``"forces"``,
+        ``"moments"``, ``"powers"``, ``"scalars"``, ``"virtual"``).
     rate : float
         Hz.
     first_frame : int
@@ -124,6 +142,22 @@ class C3DContent:
         POINT:SCALE (negative: float storage; ezc3d applies it to integer data).
     manufacturer : str
     warnings : list of str
+    outputs : dict kind -> {label: array (F, 3)}
+        Model outputs by kind, labels as in :attr:`plain_labels`: angles in degrees,
+        forces, moments, powers and scalars as stored (units in
+        :attr:`output_units`), virtual points in metres; NaN where invalid.
+    output_units : dict kind -> str
+        Unit of each kind as the file states it ("" when it does not); angles are
+        always "deg" and virtual points "m" once read.
+    output_rules : dict kind -> str
+        Which groups or naming conventions claimed the outputs of each kind.
+    parameters : dict name -> float
+        Numeric subject parameters (PROCESSING by name, SUBJECT as ``SUBJECT:name``)
+        in the file's units (Plug-in Gait: mm, kg); see
+        :func:`solver.trials.c3d_outputs.subject_parameters`.
+    marker_sets : tuple of str
+        SUBJECTS:MARKER_SETS (the lab's model or marker set, e.g.
+        ``"PlugInGait"`` or ``"pyCGM2-LowerLimb_CGM21_PATELLA"``).
     """
 
     file: str
@@ -145,10 +179,35 @@ class C3DContent:
     point_scale: float = float("nan")
     manufacturer: str = ""
     warnings: list = field(default_factory=list)
+    kinds: tuple = ()
+    outputs: dict = field(default_factory=dict)
+    output_units: dict = field(default_factory=dict)
+    output_rules: dict = field(default_factory=dict)
+    parameters: dict = field(default_factory=dict)
+    marker_sets: tuple = ()
+
+    def __post_init__(self):
+        if len(self.kinds) != self.points.shape[1]:  # built by hand: all markers
+            self.kinds = (MARKER,) * self.points.shape[1]
 
     @property
     def n_frames(self):
         return self.points.shape[0]
+
+    @property
+    def marker_mask(self):
+        """Boolean (m,): which points are skin markers."""
+        return np.array([k == MARKER for k in self.kinds], dtype=bool)
+
+    @property
+    def markers(self):
+        """Skin markers only, (F, n, 3) metres."""
+        return self.points[:, self.marker_mask]
+
+    @property
+    def marker_labels(self):
+        """Labels (subject prefixes kept) of :attr:`markers`."""
+        return tuple(lab for lab, k in zip(self.labels, self.kinds) if k == MARKER)
 
 
 def _error(file, field_, problem, kind):
@@ -435,25 +494,34 @@ def _build_content(path, header_check, arrays, meta):
     if assumed:
         warnings.append(assumed)
 
-    pts = np.asarray(arrays["points"], dtype=float)
-    n_frames, n_points = pts.shape[:2]
+    raw = np.asarray(arrays["points"], dtype=float)
+    n_frames, n_points = raw.shape[:2]
     # A sample is valid only with its three coordinates finite.
-    pts = np.where(np.isfinite(pts).all(axis=2, keepdims=True), pts * factor, np.nan)
+    valid = np.isfinite(raw).all(axis=2, keepdims=True)
+    raw = np.where(valid, raw, np.nan)
+    pts = raw * factor
+    raw_labels = _labels(point, "POINT", n_points, [], "points")
+    try:
+        kinds, rules = classify_points(point, raw_labels)
+    except (ValueError, TypeError, AttributeError, IndexError) as exc:
+        # A damaged POINT group costs the split, not the markers.
+        kinds, rules = (MARKER,) * n_points, {}
+        warnings.append(f"the POINT groups naming model outputs are unreadable ({exc}); "
+                        "every point is taken as a marker")
+    kind_arr = np.array(kinds, dtype=object)
+    is_marker = kind_arr == MARKER
+    # Positions: markers and virtual points; angles, forces... are numbers to read as is.
+    positional = is_marker | (kind_arr == "virtual")
     # Some systems (Qualisys exports among them) write marker gaps as (0, 0, 0) with a
     # valid residual; a real marker exactly at the origin to float precision does not
-    # happen. Modelled outputs stored as points (Vicon's angles, forces, moments, powers;
-    # KneeMKO's exported kinematics) can be exactly zero and are left alone.
-    modelled = set()
-    for group in ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS"):
-        modelled |= {str(v).strip() for v in _flat(point.get(group, []))}
-    raw_labels = _labels(point, "POINT", n_points, [], "points")
-    keep = np.array([lab in modelled or lab.endswith((":KneeAngles", ":KneeDisplacements"))
-                     for lab in raw_labels], dtype=bool)
-    zero = np.all(pts == 0.0, axis=2) & ~keep[None, :]
-    if zero.any():
-        pts[zero] = np.nan
-        warnings.append(f"{int(zero.sum())} samples at exactly (0, 0, 0) treated as gaps "
-                        f"(in {int(zero.any(axis=0).sum())} markers)")
+    # happen. Model outputs other than positions can be exactly zero and are left alone.
+    zero = np.all(raw == 0.0, axis=2) & positional[None, :]
+    if (zero & is_marker[None, :]).any():
+        z = zero & is_marker[None, :]
+        warnings.append(f"{int(z.sum())} samples at exactly (0, 0, 0) treated as gaps "
+                        f"(in {int(z.any(axis=0).sum())} markers)")
+    pts[zero] = np.nan
+    raw[zero] = np.nan
 
     rate = _number(params, "POINT", "RATE")
     if not (np.isfinite(rate) and rate > 0):
@@ -492,11 +560,13 @@ def _build_content(path, header_check, arrays, meta):
     file_labels = _labels(point, "POINT", n_points, warnings, "points")
     labels = unique_labels(file_labels, pts, warnings)
     plain, subjects = _plain_labels(labels, warnings)
-    # Markers beyond any lab are corrupted samples (modelled outputs are not positions).
-    check_positions(path, "POINT:DATA", pts[:, ~keep], [lab for lab, k in zip(labels, keep)
-                                                        if not k])
+    # Markers beyond any lab are corrupted samples (angles, forces... are not positions).
+    check_positions(path, "POINT:DATA", pts[:, is_marker],
+                    [lab for lab, m in zip(labels, is_marker) if m])
+    outputs, out_units = _outputs(path, point, raw, kinds, plain, factor, warnings)
 
-    finite = np.abs(pts[np.isfinite(pts)])
+    marker_pts = pts[:, is_marker]
+    finite = np.abs(marker_pts[np.isfinite(marker_pts)])
     if finite.size:
         typical = float(np.median(finite))
         if typical > 100.0 or 0 < typical < 1e-4:
@@ -523,7 +593,44 @@ def _build_content(path, header_check, arrays, meta):
         units=units, unit_factor=factor, units_note=note, events=events, events_source=source,
         rotations=rotations, processor=header_check["processor"],
         point_scale=_number(params, "POINT", "SCALE"),
-        manufacturer=" ".join(c for c in company if c), warnings=warnings)
+        manufacturer=" ".join(c for c in company if c), warnings=warnings, kinds=kinds,
+        outputs=outputs, output_units=out_units, output_rules=rules,
+        parameters=subject_parameters(params),
+        marker_sets=tuple(str(v).strip() for v in _flat(params.get("SUBJECTS", {}).get(
+            "MARKER_SETS", [])) if str(v).strip()))
+
+
+def _outputs(path, point, raw, kinds, plain, factor, warnings):
+    """{kind: {label: (F, 3)}} of the model outputs, and {kind: unit}."""
+    units = output_units(point)
+    a_factor, note = angle_factor(units["angles"])
+    if note and "angles" in kinds:
+        warnings.append(note)
+    units["angles"] = "deg" if a_factor != 1.0 or not units["angles"] else units["angles"]
+    v_factor = factor
+    found = [str(v).strip() for v in _flat(point.get("MODELED_MARKER_UNITS", []))
+             if str(v).strip()]
+    if found and _unit_key(found[0]) in UNIT_FACTORS:
+        v_factor = UNIT_FACTORS[_unit_key(found[0])]
+    units["virtual"] = "m"
+    outputs = {}
+    for j, kind in enumerate(kinds):
+        if kind == MARKER:
+            continue
+        scale = a_factor if kind == "angles" else v_factor if kind == "virtual" else 1.0
+        outputs.setdefault(kind, {})[plain[j]] = np.ascontiguousarray(raw[:, j] * scale)
+    bad = 0
+    for v in outputs.get("virtual", {}).values():
+        # A corrupted virtual point costs its own samples, not the trial.
+        with np.errstate(invalid="ignore"):
+            far = ~(np.abs(v) <= MAX_ABS_POSITION_M).all(axis=1) & ~np.isnan(v).any(axis=1)
+        if far.any():
+            v[far] = np.nan
+            bad += int(far.sum())
+    if bad:
+        warnings.append(f"{bad} samples of virtual points lie beyond {MAX_ABS_POSITION_M:g} m "
+                        "of the lab origin and were dropped")
+    return {k: outputs[k] for k in KINDS if k in outputs}, units
 
 
 # -------------------------------------------------------------------------- writing
@@ -532,9 +639,18 @@ def _unit_key(units):
     return _UNIT_NAMES.get(key, key)
 
 
+#: Units written with each kind of model output (Vicon Nexus's own).
+WRITE_UNITS = {"angles": "deg", "forces": "N", "moments": "Nmm", "powers": "W", "scalars": ""}
+_WRITE_GROUPS = {"angles": ("ANGLES", "ANGLE"), "forces": ("FORCES", "FORCE"),
+                 "moments": ("MOMENTS", "MOMENT"), "powers": ("POWERS", "POWER"),
+                 "scalars": ("SCALARS", "SCALAR"), "virtual": ("MODELED_MARKERS",
+                                                                 "MODELED_MARKER")}
+
+
 def write_c3d(path, labels, points_m, rate, first_frame=1, events=None, units="mm",
-              description=None):
-    """Write markers to a C3D file (float storage, Intel format), atomically.
+              description=None, outputs=None, processing=None, output_units=None):
+    """Write markers (and model outputs) to a C3D file (float storage, Intel format),
+    atomically.
 
     Parameters
     ----------
@@ -555,6 +671,15 @@ def write_c3d(path, labels, points_m, rate, first_frame=1, events=None, units="m
         POINT:UNITS to write (one of :data:`UNIT_FACTORS`).
     description : str, optional
         Stored as TRIAL:DESCRIPTION.
+    outputs : dict kind -> {label: array (F, 3)}, optional
+        Model outputs written after the markers as Vicon Nexus stores them: points
+        listed in POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS or MODELED_MARKERS
+        (virtual points) with POINT:TYPE_GROUPS and the *_UNITS parameters. Values
+        are stored as given (angles in degrees...), virtual points are metres.
+    processing : dict name -> float, optional
+        Subject parameters stored in the PROCESSING group (Plug-in Gait: mm).
+    output_units : dict kind -> str, optional
+        Units written for the kinds (default :data:`WRITE_UNITS`).
 
     Raises
     ------
@@ -567,6 +692,26 @@ def write_c3d(path, labels, points_m, rate, first_frame=1, events=None, units="m
     labels = [str(s).strip() for s in labels]
     pts = np.asarray(points_m, dtype=float)
     key = _unit_key(units)
+    groups = {}
+    if outputs:
+        if pts.ndim != 3 or pts.shape[2] != 3:
+            raise _error(path, "points", f"expected an array (frames >= 1, markers, 3), got "
+                                         f"{pts.shape}", "write")
+        extra = []
+        for kind, per_label in outputs.items():
+            if kind not in _WRITE_GROUPS:
+                raise _error(path, "outputs", f"unknown kind {kind!r}; expected one of "
+                                              f"{', '.join(KINDS)}", "write")
+            for lab, v in per_label.items():
+                v = np.asarray(v, dtype=float)
+                if v.shape != (pts.shape[0], 3):
+                    raise _error(path, f"outputs.{kind}.{lab}", f"expected an array "
+                                 f"({pts.shape[0]}, 3), got {v.shape}", "write")
+                # Positions go through the unit like markers; other values are stored as is.
+                extra.append(v if kind == "virtual" else v * UNIT_FACTORS.get(key, 1.0))
+                groups.setdefault(kind, []).append(str(lab).strip())
+        labels = labels + [lab for kind in groups for lab in groups[kind]]
+        pts = np.concatenate([pts, np.stack(extra, axis=1)], axis=1)
     if pts.ndim != 3 or pts.shape[2] != 3 or pts.shape[0] < 1:
         raise _error(path, "points", f"expected an array (frames >= 1, markers, 3), got "
                                      f"{pts.shape}", "write")
@@ -613,6 +758,18 @@ def write_c3d(path, labels, points_m, rate, first_frame=1, events=None, units="m
             context, rest = "", str(label)
         minutes = float(np.floor(t / 60.0))  # seconds stay small: float32 keeps precision
         c.add_event([minutes, float(t) - 60.0 * minutes], context=context, label=rest)
+    if groups:
+        type_groups = []
+        for kind, labs in groups.items():
+            name, type_name = _WRITE_GROUPS[kind]
+            c.add_parameter("POINT", name, labs)
+            type_groups += [name, type_name]
+            if kind in WRITE_UNITS:
+                unit = (output_units or {}).get(kind, WRITE_UNITS[kind])
+                c.add_parameter("POINT", f"{type_name}_UNITS", [unit or " "])
+        c.add_parameter("POINT", "TYPE_GROUPS", type_groups)
+    for name, value in (processing or {}).items():
+        c.add_parameter("PROCESSING", str(name), np.array([float(value)]))
     c.add_parameter("MANUFACTURER", "SOFTWARE", ["KneeMKO"])
     if description:
         c.add_parameter("TRIAL", "DESCRIPTION", [str(description)])
@@ -662,8 +819,11 @@ def c3d_to_trial(content, path=None, segment_of=None, side="right"):
     Returns
     -------
     Trial
-        Labels are :attr:`C3DContent.plain_labels`; ROTATION poses named like
-        ``r_thigh``/``r_shank`` (for the side) become the reference poses.
+        Markers are the skin markers only (:attr:`C3DContent.markers`), labelled as in
+        :attr:`C3DContent.plain_labels`; model outputs go to :attr:`Trial.outputs`
+        (with their time stamps and units), subject parameters to
+        :attr:`Trial.subject`; ROTATION poses named like ``r_thigh``/``r_shank`` (for
+        the side) become the reference poses.
     """
     prov = Provenance(file=str(path or content.file), format="C3D", units=content.units_note,
                       warnings=list(content.warnings))
@@ -675,9 +835,19 @@ def c3d_to_trial(content, path=None, segment_of=None, side="right"):
         reference = _reference_from_rotations(content.rotations, side)
         if reference is not None:
             prov.reference_source = reference.source
-    return Trial(markers=content.points, labels=content.plain_labels, time=content.time,
-                 segment_of=dict(segment_of or {}), side=side, reference=reference,
-                 events=list(content.events), provenance=prov)
+    if content.marker_sets:
+        prov.settings["c3d_marker_sets"] = list(content.marker_sets)
+    if content.manufacturer:
+        prov.settings["c3d_manufacturer"] = content.manufacturer
+    mask = content.marker_mask
+    return Trial(markers=content.points[:, mask],
+                 labels=tuple(lab for lab, m in zip(content.plain_labels, mask) if m),
+                 time=content.time, segment_of=dict(segment_of or {}), side=side,
+                 reference=reference, events=list(content.events), provenance=prov,
+                 outputs={k: dict(v) for k, v in content.outputs.items()},
+                 outputs_time=np.array(content.time) if content.outputs else None,
+                 outputs_units=dict(content.output_units) if content.outputs else {},
+                 subject=dict(content.parameters))
 
 
 def describe_c3d(content):
@@ -686,22 +856,32 @@ def describe_c3d(content):
     Returns
     -------
     dict
-        file, frames, markers, rate, first_frame, start_s, end_s, units
-        {found, factor, note}, labels, plain_labels, subjects, events [{label, time}],
-        events_source, gaps {label: {missing, gaps, longest_gap}}, rotations
-        (labels, frames, rate) or None, processor, manufacturer, warnings.
+        file, frames, points (all), markers (skin markers), rate, first_frame,
+        start_s, end_s, units {found, factor, note}, labels and plain_labels (of the
+        markers), subjects, events [{label, time}], events_source, gaps {marker:
+        {missing, gaps, longest_gap}}, outputs {kind: [labels]}, output_units,
+        output_rules, parameters, marker_sets, rotations (labels, frames, rate) or
+        None, processor, manufacturer, warnings.
     """
     c = content
-    gaps = Trial(markers=c.points, labels=c.labels, time=c.time).gap_report()
+    mask = c.marker_mask
+    labels = c.marker_labels
+    gaps = Trial(markers=c.markers, labels=labels, time=c.time).gap_report()
     rot = c.rotations
     return {
         "file": c.file, "format": "C3D", "frames": int(c.n_frames),
-        "markers": len(c.labels), "rate": c.rate, "first_frame": c.first_frame,
+        "points": len(c.labels), "markers": len(labels), "rate": c.rate,
+        "first_frame": c.first_frame,
         "start_s": float(c.time[0]) if c.n_frames else None,
         "end_s": float(c.time[-1]) if c.n_frames else None,
         "units": {"found": c.units, "factor": c.unit_factor, "note": c.units_note},
-        "labels": list(c.labels), "plain_labels": list(c.plain_labels),
+        "labels": list(labels),
+        "plain_labels": [lab for lab, m in zip(c.plain_labels, mask) if m],
         "subjects": list(c.subjects),
+        "outputs": {k: list(v) for k, v in c.outputs.items()},
+        "output_units": {k: u for k, u in c.output_units.items() if k in c.outputs},
+        "output_rules": dict(c.output_rules), "parameters": dict(c.parameters),
+        "marker_sets": list(c.marker_sets),
         "events": [{"label": lab, "time": t} for lab, t in c.events],
         "events_source": c.events_source, "gaps": gaps,
         "rotations": None if rot is None else {"labels": list(rot.labels),

@@ -29,7 +29,9 @@ TAG = "KNEEMKO-C3D"
 WORKER_SCRIPT = os.path.abspath(__file__)
 
 #: Parameter groups handed back to the parent (the rest is listed by name only).
-GROUPS = ("POINT", "EVENT", "ROTATION", "SUBJECTS", "MANUFACTURER", "TRIAL")
+#: PROCESSING and SUBJECT hold the subject parameters (c3d_outputs.subject_parameters).
+GROUPS = ("POINT", "EVENT", "ROTATION", "SUBJECTS", "MANUFACTURER", "TRIAL", "PROCESSING",
+          "SUBJECT")
 
 
 def _drop_script_dir():

@@ -112,8 +112,21 @@ def load_trial(path, marker_set=None, side=None, rate=None):
     return trial
 
 
+#: Plug-in Gait subject measurements listed first by :func:`format_description`.
+_KEY_PARAMETERS = ("Bodymass", "Height", "LLegLength", "RLegLength", "LKneeWidth",
+                   "RKneeWidth", "LAnkleWidth", "RAnkleWidth", "InterAsisDistance",
+                   "MarkerDiameter", "LegLength", "KneeWidth", "AnkleWidth")
+_SHOWN = 12
+
+
 def describe(trial: Trial):
-    """What was loaded, as a JSON-friendly dict (``kneemko inspect``)."""
+    """What was loaded, as a JSON-friendly dict (``kneemko inspect``).
+
+    Markers and their gaps are the skin markers only; the model outputs a C3D file
+    holds (joint angles, forces, moments, powers, scalars, virtual points) are listed
+    apart in ``model_outputs`` {kind: [labels]} with ``output_units``, and the subject
+    parameters in ``subject`` {name: value in the file's units}.
+    """
     p = trial.provenance
     ref = trial.reference
     per_seg = {s: trial.segment_markers(s) for s in SEGMENTS}
@@ -146,10 +159,27 @@ def describe(trial: Trial):
         },
         "events": [{"label": lab, "time_s": float(t)} for lab, t in trial.events],
         "gaps": trial.gap_report(),
+        "model_outputs": {k: list(v) for k, v in trial.outputs.items() if v},
+        "output_units": {k: trial.outputs_units.get(k, "") for k, v in trial.outputs.items()
+                         if v},
+        "subject": {k: float(v) for k, v in trial.subject.items()},
+        "lab_knee_angles": _lab_angles(trial),
         "conditioning": list(p.conditioning),
         "warnings": list(p.warnings),
         "acknowledgement": p.acknowledgement,
     }
+    return out
+
+
+def _lab_angles(trial):
+    """{side: output label} of the lab's own knee angles the trial holds."""
+    from .lab_angles import lab_knee_angles
+
+    out = {}
+    for side in ("right", "left"):
+        lab = lab_knee_angles(trial, side) if trial.outputs else None
+        if lab is not None:
+            out[side] = lab.source
     return out
 
 
@@ -175,6 +205,25 @@ def format_description(d):
     if d["events"]:
         lines.append("  events: " + ", ".join(f"{e['label']} {e['time_s']:.3f} s"
                                               for e in d["events"]))
+    outputs = d.get("model_outputs") or {}
+    if outputs:
+        lines.append("  model outputs (not markers): " + "; ".join(
+            f"{len(labs)} {kind}" + (f" [{d['output_units'][kind]}]"
+                                     if d.get("output_units", {}).get(kind) else "")
+            + f" ({', '.join(labs[:4])}{', …' if len(labs) > 4 else ''})"
+            for kind, labs in outputs.items()))
+    lab = d.get("lab_knee_angles") or {}
+    if lab:
+        lines.append("  lab knee angles: " + ", ".join(f"{v} ({k})" for k, v in lab.items())
+                     + " (the lab model's, a comparison when there is no bone reference)")
+    subject = d.get("subject") or {}
+    if subject:
+        names = [k for k in _KEY_PARAMETERS if k in subject]
+        names += [k for k in subject if k not in names]
+        more = len(names) - _SHOWN
+        lines.append("  subject parameters (file units): " + ", ".join(
+            f"{k} {subject[k]:g}" for k in names[:_SHOWN])
+            + (f" and {more} more (--json lists them)" if more > 0 else ""))
     gaps = {k: v for k, v in d["gaps"].items() if v["missing"]}
     lines.append(f"  gaps: {'none' if not gaps else ''}")
     for k, v in gaps.items():

@@ -133,6 +133,22 @@ class Trial:
         ``{name: (None, (F, 3))}``.
     events : list of (label, time in s)
     provenance : Provenance
+    outputs : dict kind -> {label: array (Fo, 3)}
+        Model outputs the file holds besides the markers (never markers, never in
+        :meth:`gap_report`): kind is ``"angles"`` (degrees as the lab's model wrote
+        them, e.g. Plug-in Gait ``RKneeAngles``), ``"forces"``, ``"moments"``,
+        ``"powers"``, ``"scalars"`` (as stored, units in :attr:`outputs_units`) or
+        ``"virtual"`` (virtual points such as joint centres or bone axes, metres).
+    outputs_time : array (Fo,) or None
+        Seconds of the output samples (they keep the file's frames when the markers
+        are cropped); None when there are no outputs.
+    outputs_units : dict kind -> str
+        Unit of each kind as the file states it ("deg" for angles, "m" for virtual
+        points, "" when the file does not say).
+    subject : dict name -> float
+        Numeric subject parameters from the file, in its units (Plug-in Gait: mm,
+        kg), e.g. ``RKneeWidth``, ``LLegLength``, ``InterAsisDistance``
+        (:func:`solver.trials.c3d_outputs.subject_parameters`).
     """
 
     markers: np.ndarray
@@ -145,6 +161,10 @@ class Trial:
     landmarks: dict = field(default_factory=dict)
     events: list = field(default_factory=list)
     provenance: Provenance = field(default_factory=Provenance)
+    outputs: dict = field(default_factory=dict)
+    outputs_time: np.ndarray | None = None
+    outputs_units: dict = field(default_factory=dict)
+    subject: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.markers = np.asarray(self.markers, dtype=float)
@@ -162,6 +182,16 @@ class Trial:
         if self.side not in ("right", "left"):
             raise TrialError(self.provenance.file, "side",
                              f"knee side must be 'right' or 'left', got {self.side!r}")
+        if self.outputs:
+            if self.outputs_time is None:  # given with the markers: same frames
+                self.outputs_time = np.array(self.time)
+            self.outputs_time = np.asarray(self.outputs_time, dtype=float)
+            for kind, per_label in self.outputs.items():
+                for lab, v in per_label.items():
+                    if np.shape(v) != (len(self.outputs_time), 3):
+                        raise TrialError(self.provenance.file, f"outputs.{kind}.{lab}",
+                                         f"expected an array ({len(self.outputs_time)}, 3), "
+                                         f"got {np.shape(v)}")
 
     @property
     def n_frames(self):
