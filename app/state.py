@@ -25,6 +25,11 @@ from .workers import TaskRunner
 #: Order in which models are listed everywhere.
 MODEL_ORDER = ["none", "spherical", "hinge", "parallel", "parallel_soft", "coupling", "elastic"]
 #: Short labels for panel titles.
+#: Task name of the automatic w (:mod:`solver.study.auto_w`) in the runner.
+AUTO_W = "auto_w"
+#: Pause after an edit of S or U0 before the automatic w is computed again (ms): a drag
+#: of a coefficient restarts it once, not at every step.
+AUTO_W_DELAY_MS = 300
 MODEL_SHORT = {"none": "None", "spherical": "Spherical", "hinge": "Hinge",
                "parallel": "Parallel (R2016)", "parallel_soft": "Parallel (R2017)",
                "coupling": "Coupling", "elastic": "Elastic"}
@@ -53,6 +58,8 @@ class StudyState(QObject):
     """(level "info" | "warning" | "error", text) for the status area or a dialog."""
     sig_analysis = Signal(str)
     """"sensitivity" or "sweep" results are available."""
+    sig_auto_w = Signal()
+    """The automatic w (``auto_w``) was computed, is being computed or is unavailable."""
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -60,8 +67,7 @@ class StudyState(QObject):
         self.runner.sig_progress.connect(self.sig_progress)
         self.runner.sig_done.connect(self._on_done)
         self.runner.sig_failed.connect(self._on_failed)
-        self.runner.sig_cancelled.connect(
-            lambda name: self.sig_message.emit("info", f"{name}: cancelled"))
+        self.runner.sig_cancelled.connect(self._on_cancelled)
         self.runner.sig_idle.connect(lambda: self.sig_busy.emit(False))
         self.study: Study | None = None
         self.prepared = None
@@ -79,6 +85,17 @@ class StudyState(QObject):
         self._elastic_timer.setSingleShot(True)
         self._elastic_timer.setInterval(15)
         self._elastic_timer.timeout.connect(lambda: self.run_models(["elastic"]))
+        #: The automatic w of the current S and U0 (an AutoWeight), None until computed;
+        #: ``auto_w_pending`` while its worker runs, ``auto_w_error`` why there is none.
+        self.auto_w = None
+        self.auto_w_pending = False
+        self.auto_w_error = ""
+        self._auto_key = None  # (S, U0) of the value shown or being computed
+        self._auto_known = {}  # (S, U0) -> AutoWeight of this study: undo is instant
+        self._auto_timer = QTimer(self)
+        self._auto_timer.setSingleShot(True)
+        self._auto_timer.setInterval(AUTO_W_DELAY_MS)
+        self._auto_timer.timeout.connect(self.compute_auto_w)
 
     # ----------------------------------------------------------------- loading
     def load(self, study: Study):
@@ -106,11 +123,15 @@ class StudyState(QObject):
         self.time_index = 0
         self._undo.clear()
         self._redo.clear()
+        self.auto_w, self.auto_w_pending, self.auto_w_error = None, False, ""
+        self._auto_key = None
+        self._auto_known.clear()
         self.sig_results_cleared.emit()
         self.sig_study_loaded.emit()
         for note in prepared.notes:
             if note.startswith("warning"):
                 self.sig_message.emit("warning", note)
+        self.compute_auto_w()
 
     # --------------------------------------------------------------- settings
     @property
@@ -146,6 +167,7 @@ class StudyState(QObject):
         self.settings["elastic"]["stiffness"] = S.to_dict()
         self.sig_settings_changed.emit("stiffness")
         self._elastic_changed()
+        self._auto_inputs_changed()
 
     def set_stiffness_value(self, i, j, value):
         """Edit one coefficient (and its mirror); provenance becomes "user"."""
@@ -172,6 +194,7 @@ class StudyState(QObject):
         self.settings["elastic"]["U0"] = [float(v) for v in U0]
         self.sig_settings_changed.emit("elastic.U0")
         self._elastic_changed()
+        self._auto_inputs_changed()
 
     def U0(self):
         """The neutral pose in use (deg, mm), resolving "calibration"."""
@@ -192,6 +215,7 @@ class StudyState(QObject):
         for key in ("stiffness", "elastic.w", "elastic.U0"):
             self.sig_settings_changed.emit(key)
         self._elastic_changed()
+        self._auto_inputs_changed()  # computed again only if S or U0 differ
 
     def undo(self):
         if self._undo:
@@ -243,6 +267,82 @@ class StudyState(QObject):
                 self.sig_message.emit("warning", str(err))
                 return
             self._elastic_timer.start()
+
+    # ---------------------------------------------------------------- auto w
+    def _auto_inputs(self):
+        """(elastic joint, key of its S and U0) of the current settings; ValueError or
+        StiffnessMatrixError when they cannot be used."""
+        p = self.prepared
+        joint = joint_for(self.study, "elastic", p.model.kinematics, p.x_calibration)
+        return joint, (joint.S[0].tobytes(), joint.U0[0, 1:].tobytes())
+
+    def _auto_inputs_changed(self):
+        """S or U0 may have changed: the value shown is out of date at once (stopped if
+        it was being computed), and computed again after :data:`AUTO_W_DELAY_MS`."""
+        if self.prepared is None:
+            return
+        try:
+            _, key = self._auto_inputs()
+        except (ValueError, StiffnessMatrixError):
+            self.compute_auto_w()  # says why there is no value
+            return
+        if key == self._auto_key:
+            return
+        if key in self._auto_known:
+            self.compute_auto_w()  # shown at once
+            return
+        self.runner.cancel(AUTO_W)
+        self.auto_w, self.auto_w_pending, self.auto_w_error = None, True, ""
+        self._auto_key = None
+        self.sig_auto_w.emit()
+        self._auto_timer.start()
+
+    def compute_auto_w(self):
+        """Compute the automatic w of the current S and U0 in a worker (R2016's rule,
+        :func:`solver.study.auto_w.auto_weight`); ``sig_auto_w`` when it changes.
+
+        Nothing is started when the value for the same S and U0 is shown, under way or
+        known from before (an undo); a result computed for other S or U0 is dropped (the
+        runner keeps only the latest task's).
+        """
+        from solver.solve import SolverOptions
+        from solver.study.auto_w import auto_weight
+
+        self._auto_timer.stop()
+        if self.prepared is None:
+            return
+        try:
+            joint, key = self._auto_inputs()
+            opts = SolverOptions(**self.settings["solver"]).check()
+        except (ValueError, StiffnessMatrixError) as err:
+            self.runner.cancel(AUTO_W)
+            self.auto_w, self.auto_w_pending, self._auto_key = None, False, None
+            self.auto_w_error = str(err)
+            self.sig_auto_w.emit()
+            return
+        if key == self._auto_key and (self.auto_w is not None or
+                                      self.runner.is_running(AUTO_W)):
+            return
+        if key in self._auto_known:
+            self.runner.cancel(AUTO_W)
+            self.auto_w, self.auto_w_pending, self.auto_w_error = self._auto_known[key], \
+                False, ""
+            self._auto_key = key
+            self.sig_auto_w.emit()
+            return
+        p = self.prepared
+        self.runner.start(AUTO_W, lambda progress, cancel: (key, auto_weight(
+            p.model, joint, p.markers, options=opts, cancel=cancel, progress=progress)))
+        self.auto_w, self.auto_w_pending, self.auto_w_error = None, True, ""
+        self._auto_key = key
+        self.sig_auto_w.emit()
+
+    def use_auto_w(self):
+        """Set w to the automatic value (undoable like any change of w); False if none."""
+        if self.auto_w is None:
+            return False
+        self.set_w(self.auto_w.w)
+        return True
 
     # ------------------------------------------------------------------ solving
     def run_models(self, codes=None):
@@ -391,6 +491,12 @@ class StudyState(QObject):
 
     # ---------------------------------------------------------- task results
     def _on_done(self, name, result):
+        if name == AUTO_W:
+            key, self.auto_w = result
+            self.auto_w_pending, self._auto_key = False, key
+            self._auto_known[key] = self.auto_w
+            self.sig_auto_w.emit()
+            return
         if name == "load":
             study, prepared = result
             self._set_loaded(study, prepared)
@@ -420,7 +526,22 @@ class StudyState(QObject):
             self.sig_analysis.emit("sweep")
 
     def _on_failed(self, name, message):
+        if name == AUTO_W:  # a side value: the study itself is still usable
+            self.auto_w, self.auto_w_pending, self._auto_key = None, False, None
+            self.auto_w_error = message
+            self.sig_auto_w.emit()
+            self.sig_message.emit("warning", f"automatic w: {message}")
+            return
         self.sig_message.emit("error", f"{name}: {message}")
+
+    def _on_cancelled(self, name):
+        if name == AUTO_W:
+            # Restarted (a newer S or U0) or stopped with everything else: no message.
+            if self.auto_w_pending and not self.runner.is_running(AUTO_W):
+                self.auto_w_pending, self._auto_key = False, None
+                self.sig_auto_w.emit()
+            return
+        self.sig_message.emit("info", f"{name}: cancelled")
 
     # -------------------------------------------------------------- helpers
     @staticmethod

@@ -3,8 +3,10 @@
 One checkbox per knee model (METHOD Section 5) with what it leaves free, imposes
 or penalises; the parallel mechanism's scale and calibration pose; the knee side
 and the "flexion +" display switch; the elastic model's weight w (logarithmic
-slider and text field) and neutral pose U0 (METHOD Section 6). Every change goes
-through the :class:`~app.state.StudyState`; the state re-solves the elastic model.
+slider and text field), its automatic value (R2016's rule, computed by the state in a
+worker, :mod:`solver.study.auto_w`) with a button that applies it, and the neutral pose
+U0 (METHOD Section 6). Every change goes through the :class:`~app.state.StudyState`; the
+state re-solves the elastic model.
 """
 
 from __future__ import annotations
@@ -158,6 +160,7 @@ class ModelsPanel(QWidget):
         state.sig_result.connect(self._show_status)
         state.sig_results_cleared.connect(self._show_status)
         state.sig_progress.connect(self._on_progress)
+        state.sig_auto_w.connect(self._show_auto)
         self.refresh()
 
     def sizeHint(self):  # noqa: N802 - Qt naming
@@ -265,6 +268,18 @@ class ModelsPanel(QWidget):
         ticks.addWidget(self.w_ticks, 1)
         ticks.addSpacing(row.spacing() + self.w_field.maximumWidth())
         lay.addLayout(ticks)
+        auto = QHBoxLayout()
+        self.auto_label = QLabel("auto: –")
+        self.auto_label.setObjectName("auto_w_label")
+        self.auto_label.setStyleSheet("color: #555;")
+        self.auto_button = QPushButton("Use auto")
+        self.auto_button.setObjectName("use_auto_w")
+        self.auto_button.setToolTip("Set w to the automatic value (undoable)")
+        self.auto_button.clicked.connect(self.state.use_auto_w)
+        auto.addStretch(1)
+        auto.addWidget(self.auto_label)
+        auto.addWidget(self.auto_button)
+        lay.addLayout(auto)
 
         grid = QGridLayout()
         grid.addWidget(QLabel("U0"), 0, 0)
@@ -335,6 +350,7 @@ class ModelsPanel(QWidget):
             check.setChecked(code in chosen)
             check.blockSignals(False)
         self._show_side()
+        self._show_auto()
         self.flexion_check.blockSignals(True)
         self.flexion_check.setChecked(s.flexion_positive)
         self.flexion_check.blockSignals(False)
@@ -382,6 +398,26 @@ class ModelsPanel(QWidget):
         self.w_field.setText(f"{w:.3g}" if w == 0 else f"{w:.2e}")
         self.w_field.setProperty("shown", self.w_field.text())
         mark_invalid(self.w_field, None)
+
+    def _show_auto(self):
+        """"auto: 3.2e-07" (a star when no w meets the rule), "auto: …" while computing."""
+        s, a = self.state, self.state.auto_w
+        rule = ("Automatic w (R2016): the marker term and the deformation energy, each "
+                "summed over the converged frames, are equal at the solution.")
+        if a is not None:
+            self.auto_label.setText(f"auto: {a.w:.1e}" + ("" if a.met else "*"))
+            self.auto_label.setToolTip(
+                f"{rule}\n{'' if a.met else '*: '}{a.note}.\nAt w = {a.w:.3g}: marker term "
+                f"{a.marker_term:.4g}, energy {a.energy_term:.4g} (E/M {a.ratio:.3g}), "
+                f"{a.frames} frames, {a.solves} values of w solved.")
+        elif s.auto_w_pending:
+            self.auto_label.setText("auto: …")
+            self.auto_label.setToolTip(f"{rule}\nBeing computed.")
+        else:
+            self.auto_label.setText("auto: –")
+            self.auto_label.setToolTip(rule + (f"\nUnavailable: {s.auto_w_error}"
+                                               if s.auto_w_error else ""))
+        self.auto_button.setEnabled(a is not None and s.study is not None)
 
     def _show_u0(self):
         if self.state.study is None:

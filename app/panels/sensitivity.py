@@ -4,9 +4,11 @@
 the state and shows, per DoF against time, the nominal-matrix curve, the mean over
 the runs and the +-1 sd and +-1.96 sd corridors (METHOD Section 7), with a histogram
 of each sampled coefficient and the largest sd per DoF. :class:`SweepPanel` runs
-:func:`solver.study.w_sweep.sweep_w` and shows the marker residual, the deformation
-energy and the agreement with the reference against w (log axis); clicking the plot
-sets the study's w. Both only present what the solver computed.
+:func:`solver.study.w_sweep.sweep_w` and shows the marker residual, the two terms of the
+objective (marker term and deformation energy, summed over the frames) and the agreement
+with the reference against w (log axis), with the automatic w (R2016's rule,
+:mod:`solver.study.auto_w`) marked on every curve; clicking the plot sets the study's w.
+Both only present what the solver computed.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ SENSITIVITY, SWEEP = "sensitivity", "sweep"
 MEAN_COLOUR = (31, 119, 180)
 NOMINAL_COLOUR = (20, 20, 20)
 CURSOR_COLOUR = (214, 39, 40)
+AUTO_COLOUR = (0, 150, 70)
+MARKER_TERM_COLOUR = (110, 110, 110)
 DOF_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44)] * 2
 
 #: R2016's largest corridor widths, shown next to ours.
@@ -479,7 +483,7 @@ class SweepPanel(_AnalysisPanel):
         self.plots_widget = pg.GraphicsLayoutWidget()
         self.plots_widget.setBackground("w")
         specs = [("Marker RMS residual", "mm", False),
-                 ("Mean deformation energy", "½ w (U−U0)ᵀ S (U−U0)", True),
+                 ("Objective terms, summed over the frames", "m²", True),
                  ("RMSE, angles", "deg", False), ("RMSE, displacements", "mm", False)]
         self.plots, self.lines = [], []
         for k, (title, unit, logy) in enumerate(specs):
@@ -502,8 +506,14 @@ class SweepPanel(_AnalysisPanel):
         sym = dict(symbol="o", symbolSize=5)
         self.curve_rms = self.plots[0].plot(pen=pg.mkPen(MEAN_COLOUR, width=2),
                                             symbolBrush=MEAN_COLOUR, **sym)
+        self.plots[1].addLegend(offset=(-10, -10), labelTextColor="#202020")
         self.curve_energy = self.plots[1].plot(pen=pg.mkPen(MEAN_COLOUR, width=2),
-                                               symbolBrush=MEAN_COLOUR, **sym)
+                                               symbolBrush=MEAN_COLOUR,
+                                               name="energy ½ w (U−U0)ᵀ S (U−U0)", **sym)
+        self.curve_marker = self.plots[1].plot(pen=pg.mkPen(MARKER_TERM_COLOUR, width=2),
+                                               symbolBrush=MARKER_TERM_COLOUR,
+                                               symbolPen=MARKER_TERM_COLOUR,
+                                               name="marker term ½ Σ |r − a·X|²", **sym)
         self.curve_rmse = {}
         for k, name in enumerate(DOF_NAMES):
             c = DOF_COLOURS[k]
@@ -521,6 +531,7 @@ class SweepPanel(_AnalysisPanel):
         self.plots[2].addItem(self.no_reference, ignoreBounds=True)
         self.no_reference.setVisible(False)
         self.plots_widget.scene().sigMouseClicked.connect(self._on_click)
+        self._build_auto_marks()
 
         lay = QVBoxLayout(self)
         lay.addLayout(controls)
@@ -528,9 +539,39 @@ class SweepPanel(_AnalysisPanel):
         lay.addWidget(self.status)
         lay.addWidget(self.plots_widget, 1)
         state.sig_settings_changed.connect(self._on_setting)
+        state.sig_auto_w.connect(self._show_auto)
         if state.prepared is not None:
             self.on_loaded()
             self._sync_buttons()
+
+    def _build_auto_marks(self):
+        """The automatic w: a dashed vertical line with its value in every plot, a star on
+        every curve at that w, and a legend entry in the residual plot."""
+        pen = pg.mkPen(AUTO_COLOUR, width=1.5, style=Qt.DashLine)
+        self.auto_lines = []
+        for p in self.plots:
+            line = pg.InfiniteLine(angle=90, movable=False, pen=pen, label="auto",
+                                   labelOpts={"position": 0.92, "color": AUTO_COLOUR,
+                                              "anchors": [(0, 0.5), (0, 0.5)]})
+            line.setVisible(False)
+            p.addItem(line, ignoreBounds=True)
+            self.auto_lines.append(line)
+        star = dict(pen=None, symbol="star", symbolSize=16, symbolBrush=AUTO_COLOUR,
+                    symbolPen=pg.mkPen(255, 255, 255))
+        curves = {"rms": (0, self.curve_rms), "energy": (1, self.curve_energy),
+                  "marker": (1, self.curve_marker)}
+        curves.update({name: (2 + k // 3, c) for k, (name, c) in
+                       enumerate(self.curve_rmse.items())})
+        self._auto_curves = {}
+        self.auto_points = {}
+        legend = self.plots[0].addLegend(offset=(-10, 10), labelTextColor="#202020")
+        self.auto_legend = legend
+        for name, (k, curve) in curves.items():
+            point = pg.PlotDataItem(**star)
+            self.plots[k].addItem(point)
+            self._auto_curves[name] = curve
+            self.auto_points[name] = point
+        legend.addItem(self.auto_points["rms"], "auto w (marker term = energy)")
 
     # ------------------------------------------------------------- control
     def values(self):
@@ -566,10 +607,12 @@ class SweepPanel(_AnalysisPanel):
         self.hi.setText(f"{float(cfg['hi']):g}")
         self.n.setValue(int(cfg["n"]))
         self.status.setText("Press Run to solve the elastic model over the range of w.")
-        for c in [self.curve_rms, self.curve_energy, *self.curve_rmse.values()]:
+        for c in [self.curve_rms, self.curve_energy, self.curve_marker,
+                  *self.curve_rmse.values()]:
             c.setData([], [])
         self.no_reference.setVisible(False)
         self._show_w()
+        self._show_auto()
 
     def _on_setting(self, what):
         if what in ("elastic.w", "stiffness"):
@@ -612,7 +655,13 @@ class SweepPanel(_AnalysisPanel):
             return
         w = np.asarray(res.w, float)
         self.curve_rms.setData(w, res.rms_mm)
-        energy = np.where(res.energy > 0, res.energy, np.nan)
+        if res.marker_term is not None:
+            energy = np.where(res.energy_term > 0, res.energy_term, np.nan)
+            marker = np.where(res.marker_term > 0, res.marker_term, np.nan)
+            self.curve_marker.setData(w, marker, connect="finite")
+        else:  # a sweep without the sums: the mean energy alone
+            energy = np.where(res.energy > 0, res.energy, np.nan)
+            self.curve_marker.setData([], [])
         self.curve_energy.setData(w, energy, connect="finite")
         has_ref = res.agreement is not None
         for name, curve in self.curve_rmse.items():
@@ -622,6 +671,35 @@ class SweepPanel(_AnalysisPanel):
             self.no_reference.setPos(np.log10(np.sqrt(w[0] * w[-1])), 0.5)
         for p in self.plots:
             p.enableAutoRange()
+        self._show_auto()
+        self._describe_w()
+
+    def _show_auto(self):
+        """Place the automatic w's marks (hidden until it is known)."""
+        a = self.state.auto_w if self.state.study is not None else None
+        known = a is not None and a.w > 0
+        text = f"auto {a.w:.1e}" + ("" if a.met else "*") if known else "auto"
+        for line in self.auto_lines:
+            line.setVisible(known)
+            if known:
+                line.setPos(np.log10(a.w))
+                line.label.setFormat(text)
+        res = self.state.sweep
+        inside = known and res is not None and len(res.w) > 1 and \
+            res.w[0] <= a.w <= res.w[-1]
+        for name, point in self.auto_points.items():
+            x, y = self._auto_curves[name].getData()
+            if not inside or x is None or len(x) < 2:
+                point.setData([], [])
+                continue
+            # The curves hold log10 of w (x) and, on the log plot, log10 of y as drawn.
+            yw = np.interp(np.log10(a.w), np.asarray(x), np.asarray(y))
+            if not np.isfinite(yw):
+                point.setData([], [])
+                continue
+            logy = self._auto_curves[name].opts.get("logMode", [False, False])[1]
+            point.setData([a.w], [10.0 ** yw if logy else yw])
+        self.auto_legend.setVisible(known)
         self._describe_w()
 
     def _describe_w(self):
@@ -637,4 +715,8 @@ class SweepPanel(_AnalysisPanel):
         if res.agreement is not None:
             text += ", RMSE " + ", ".join(
                 f"{n} {res.rmse(n)[k]:.2f}" for n in DOF_NAMES)
+        a = s.auto_w
+        if a is not None:
+            text += (f". Automatic w = {a.w:.3g}" + (" (marker term = energy)" if a.met else
+                     f" (no w meets the rule: the largest E/M, {a.ratio:.3g})"))
         self.status.setText(text + ".")
