@@ -1,5 +1,9 @@
 """A rotatable 3D preview of one frame's markers, coloured by assignment.
 
+Only skin markers are drawn: a trial's model outputs (a C3D file's angles, forces,
+moments, powers, virtual points) are kept apart in ``Trial.outputs`` and never given
+to the preview; its scale comes from the markers alone.
+
 VTK renders offscreen and the widget paints the image (as the main 3D scene does), so
 it works with or without a display; drag rotates, the wheel zooms.
 """
@@ -33,6 +37,7 @@ class MarkerPreview3D(QWidget):
         self.setMinimumSize(300, 240)
         self.points = np.zeros((0, 3))
         self.labels = []
+        self._drawn = []
         self._image = None
         self._drag = None
         self._rw = vtkRenderWindow()
@@ -65,6 +70,7 @@ class MarkerPreview3D(QWidget):
         self._w2i.ReadFrontBufferOff()
 
     def set_points(self, points, labels):
+        """Markers of one frame (m, 3) and their labels (the trial's markers only)."""
         self.points = np.asarray(points, float).reshape(-1, 3)
         self.labels = list(labels)
         ok = self.points[np.all(np.isfinite(self.points), axis=1)]
@@ -78,6 +84,7 @@ class MarkerPreview3D(QWidget):
         self._pts.SetNumberOfPoints(int(ok.sum()))
         self._colours.SetNumberOfTuples(int(ok.sum()))
         marked = set(selected) | {lab for lab in landmarks.values() if lab}
+        self._drawn = [self.labels[j] for j in np.flatnonzero(ok)]
         for k, j in enumerate(np.flatnonzero(ok)):
             self._pts.SetPoint(k, *self.points[j])
             lab = self.labels[j]
@@ -88,6 +95,10 @@ class MarkerPreview3D(QWidget):
         self._poly.Modified()
         self.renderer.ResetCamera()
         self.render_now()
+
+    def drawn_labels(self):
+        """Labels of the points drawn (visible in the frame), in order."""
+        return list(self._drawn)
 
     def render_now(self):
         w, h = max(self.width(), 2), max(self.height(), 2)

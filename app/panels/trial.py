@@ -65,7 +65,9 @@ INFO_ROWS = (("study", "Study"), ("file", "File"), ("format", "Format"),
              ("lab_task", "Lab / task"), ("side", "Knee"), ("frames", "Frames"),
              ("rate", "Rate"), ("duration", "Duration"), ("units", "Units"),
              ("thigh", "Thigh markers"), ("shank", "Shank markers"),
-             ("other", "Other markers"), ("marker_set", "Marker set"),
+             ("other", "Other markers"), ("outputs", "Model outputs"),
+             ("lab_angles", "Lab knee angles"), ("subject", "Subject"),
+             ("marker_set", "Marker set"),
              ("landmarks", "Landmarks"), ("static", "Static trial"),
              ("reference", "Reference"), ("events", "Events"),
              ("conditioning", "Conditioning"))
@@ -169,6 +171,7 @@ class TrialPanel(QWidget):
         lay.addWidget(self._build_info())
         lay.addWidget(self._build_window())
         lay.addWidget(self._build_gaps())
+        lay.addWidget(self._build_outputs())
         lay.addWidget(self._build_warnings())
         lay.addWidget(self._build_recent())
         lay.addStretch(1)
@@ -327,6 +330,73 @@ class TrialPanel(QWidget):
         lay.addWidget(self.gap_table)
         return box
 
+    def _build_outputs(self):
+        """Model outputs of the file (angles, forces... virtual points): never markers,
+        so listed here and not in the gap table; the table starts collapsed."""
+        box = _group("Model outputs (not markers)")
+        lay = QVBoxLayout(box)
+        row = QHBoxLayout()
+        self.outputs_summary = QLabel("–")
+        self.outputs_summary.setObjectName("outputs_summary")
+        self.outputs_summary.setWordWrap(True)
+        self.outputs_summary.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.outputs_toggle = QToolButton()
+        self.outputs_toggle.setObjectName("outputs_toggle")
+        self.outputs_toggle.setCheckable(True)
+        self.outputs_toggle.setArrowType(Qt.RightArrow)
+        self.outputs_toggle.setToolTip("Show or hide the list of model outputs")
+        self.outputs_toggle.toggled.connect(self._toggle_outputs)
+        row.addWidget(self.outputs_toggle, 0, Qt.AlignTop)
+        row.addWidget(self.outputs_summary, 1)
+        lay.addLayout(row)
+        self.outputs_table = QTableWidget(0, 4)
+        self.outputs_table.setObjectName("outputs_table")
+        self.outputs_table.setHorizontalHeaderLabels(["Output", "Kind", "Unit", "Frames"])
+        self.outputs_table.horizontalHeaderItem(3).setToolTip("Frames with a value")
+        self.outputs_table.verticalHeader().setVisible(False)
+        self.outputs_table.setEditTriggers(QAbstractItemView.NoEditTriggers)
+        self.outputs_table.setSelectionBehavior(QAbstractItemView.SelectRows)
+        self.outputs_table.setAlternatingRowColors(True)
+        hh = self.outputs_table.horizontalHeader()
+        hh.setSectionResizeMode(0, QHeaderView.ResizeToContents)
+        for c in (1, 2, 3):
+            hh.setSectionResizeMode(c, QHeaderView.Stretch)
+        self.outputs_table.setMinimumHeight(120)
+        self.outputs_table.setMaximumHeight(240)
+        self.outputs_table.setVisible(False)
+        lay.addWidget(self.outputs_table)
+        self.outputs_box = box
+        return box
+
+    def _toggle_outputs(self, shown):
+        self.outputs_toggle.setArrowType(Qt.DownArrow if shown else Qt.RightArrow)
+        self.outputs_table.setVisible(shown)
+
+    def _fill_outputs(self, d, trial):
+        outputs = d.get("model_outputs") or {}
+        units = d.get("output_units") or {}
+        t = self.outputs_table
+        t.setSortingEnabled(False)
+        rows = [(lab, kind) for kind, labs in outputs.items() for lab in labs]
+        t.setRowCount(len(rows))
+        for r, (lab, kind) in enumerate(rows):
+            v = np.asarray(trial.outputs[kind][lab], float)
+            cells = (lab, kind, units.get(kind, ""), int(np.all(np.isfinite(v), axis=1).sum()))
+            for c, value in enumerate(cells):
+                item = QTableWidgetItem()
+                item.setData(Qt.DisplayRole, value)
+                if c == 3:
+                    item.setTextAlignment(Qt.AlignRight | Qt.AlignVCenter)
+                t.setItem(r, c, item)
+        t.setSortingEnabled(True)
+        self.outputs_summary.setText(
+            "None: every point of the file is a marker." if not rows else
+            ", ".join(f"{len(labs)} {kind}" for kind, labs in outputs.items())
+            + ": kept apart from the markers (not tracked, not in the gap table).")
+        self.outputs_toggle.setEnabled(bool(rows))
+        if not rows:
+            self.outputs_toggle.setChecked(False)
+
     def _build_warnings(self):
         box = _group("Warnings and notes")
         lay = QVBoxLayout(box)
@@ -361,6 +431,9 @@ class TrialPanel(QWidget):
         for lab in self.info.values():
             lab.setText("–")
         self.gaps_summary.setText("No trial loaded.")
+        self.outputs_summary.setText("–")
+        self.outputs_table.setRowCount(0)
+        self.outputs_toggle.setEnabled(False)
         for w in (self.window_box, self.apply_button):
             w.setEnabled(False)
 
@@ -382,6 +455,7 @@ class TrialPanel(QWidget):
             self._load_full(study)
         self._fill_info(d, study, p)
         self._fill_gaps(d["gaps"])
+        self._fill_outputs(d, trial)
         self._fill_warnings(d, p)
         self.window_box.setEnabled(True)
         self.apply_button.setEnabled(True)
@@ -423,6 +497,22 @@ class TrialPanel(QWidget):
         i["other"].setText(f"{len(other)}" + (f": {', '.join(other[:12])}"
                                              + (" …" if len(other) > 12 else "") if other else ""))
         i["other"].setToolTip(", ".join(other))
+        outputs = d.get("model_outputs") or {}
+        i["outputs"].setText(", ".join(f"{len(v)} {k}" for k, v in outputs.items()) or "none")
+        i["outputs"].setToolTip("\n".join(f"{k}: {', '.join(v)}" for k, v in outputs.items()))
+        lab = d.get("lab_knee_angles") or {}
+        i["lab_angles"].setText(", ".join(f"{v} ({k})" for k, v in lab.items())
+                                + ("  (the lab model's, not a bone reference)" if lab else "")
+                                or "none")
+        subject = d.get("subject") or {}
+        key = ("Bodymass", "Height", "LLegLength", "RLegLength", "LKneeWidth", "RKneeWidth",
+               "LAnkleWidth", "RAnkleWidth", "InterAsisDistance", "MarkerDiameter")
+        shown = [k for k in key if k in subject] or list(subject)[:8]
+        i["subject"].setText(", ".join(f"{k} {subject[k]:g}" for k in shown)
+                             + (f" (+{len(subject) - len(shown)} more)"
+                                if len(subject) > len(shown) else "") or "none in the file")
+        i["subject"].setToolTip("As in the file (Plug-in Gait: mm, kg)\n" + "\n".join(
+            f"{k} = {v:g}" for k, v in subject.items()) if subject else "")
         i["marker_set"].setText(self._marker_set_text(study, d))
         i["landmarks"].setText(", ".join(d["landmarks"]) or "none in the trial file")
         i["static"].setText(os.path.basename(d["static_trial"]) if d["static_trial"] else "none")

@@ -9,6 +9,7 @@ whose markers are all in the file (right side tried before left).
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,13 @@ from .trial import SEGMENTS, Trial, TrialError, check_input_file, check_rate
 
 EXTENSIONS = {".c3d": "C3D", ".mat": "ISB STA (MATLAB)", ".xml": "ISB STA (XML)",
               ".trc": "OpenSim TRC", ".csv": "reference poses CSV"}
+#: Label fragments of thigh, knee, shank and ankle markers in the marker sets in use
+#: (Plug-in Gait, CGM, clusters, ISB, OpenSim, Qualisys, Helen Hayes): a file with none
+#: of them is most likely not a lower-limb trial (e.g. an upper-limb recording).
+_LOWER_LIMB = re.compile(r"thi|kne|tib|ank|thigh|shank|shin|femur|tibia|fib|mall|troch|"
+                         r"patel|fle|fme|fal|tam|(^|[^a-z])[lr]?(th|sk|sh|fe|ti)[_ ]?\d|"
+                         r"^[lr][_ ]?([ts]\d|k[lm]$)",
+                         re.IGNORECASE)
 #: Size class of each extension (solver.trials.trial.MAX_FILE_BYTES).
 _KINDS = {".c3d": "C3D", ".mat": "MATLAB", ".xml": "XML", ".trc": "text", ".csv": "text"}
 
@@ -104,8 +112,13 @@ def load_trial(path, marker_set=None, side=None, rate=None):
                     trial = replace(trial, side=s)
                 break
     if marker_set is None:
+        hint = ""
+        if trial.labels and not any(_LOWER_LIMB.search(lab) for lab in trial.labels):
+            hint = (f"; none of the {len(trial.labels)} markers is named like a thigh or "
+                    "shank marker (e.g. THI, KNE, TIB, ANK, thigh, shank, femur, tibia, "
+                    "knee): is this a lower-limb trial?")
         trial.provenance.warn("no marker-set preset matches these labels: segments are not "
-                              "assigned (choose or make a marker set)")
+                              "assigned (choose or make a marker set)" + hint)
         return trial
     trial = assign_segments(trial, marker_set)
     trial.provenance.warn(f"segments assigned with marker set '{marker_set.name}'")
