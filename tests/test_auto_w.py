@@ -123,3 +123,13 @@ def test_bad_arguments_and_cancel():
     seen = []
     auto_weight(tr.model, Elastic(), tr.markers, progress=lambda f, m: seen.append(f))
     assert seen and all(0.0 <= f <= 1.0 for f in seen)
+
+
+def test_a_range_where_the_energy_always_dominates_says_so():
+    """Noise-free truth away from U0: E/M is 58 .. 580 over 1e-12 .. 1e-11."""
+    tr = make_trial("none", 20, seed=2)
+    aw = auto_weight(tr.model, Elastic(), tr.markers, lo=1e-12, hi=1e-11)
+    assert not aw.met and aw.solves == 2 and aw.w == pytest.approx(1e-11)
+    assert aw.ratio > 1 and "exceeds the marker term at every w" in aw.note
+    full = auto_weight(tr.model, Elastic(), tr.markers)
+    assert full.met and full.w > 1e-11

@@ -16,18 +16,20 @@ falls again (E -> 0 at both ends), so there are zero, one or two roots. Which on
 
 - ``root="last"`` (default): the largest root, the strongest penalty whose energy still
   equals the marker term (where E/M falls through 1). Measured on synthetic trials, it
-  stays put as the marker noise and artefact shrink (2e-9 .. 5e-9 on the stair ascent
-  from 10% artefact down to none), whereas
+  stays put as the marker noise and artefact shrink (1e-9 .. 4e-9 on a stair ascent
+  from 10% of the realistic artefact down to none), whereas
 - ``root="first"``, the smallest root (the weakest such penalty, where E/M rises through
-  1), follows the noise floor: E then only equals the residual that no knee model can
-  remove, the kinematics are model None's, and as the noise vanishes the root leaves
-  the range towards w = 0 and the choice jumps to the other root.
+  1), follows the noise floor (7.6e-11, 1.5e-11, 1.1e-12 on the same trials): E then
+  only equals the residual that no knee model can remove, the kinematics are model
+  None's, and as the noise vanishes the root leaves the range towards w = 0 and the
+  choice jumps to the other root (4e-9 noise-free).
 
 When no w in [lo, hi] meets the rule, the w maximising E/M is returned with
 ``met=False`` and a note giving that ratio. With skin-marker artefact of real size the
 marker term keeps the residual of model None (the artefact no kinematics explain),
 which the energy never reaches: on the demo study and on every shared ISB trial the
-largest E/M is 0.2-0.3, near w = 1e-9 .. 3e-8.
+largest E/M is 0.18-0.32, at w = 6e-10 (demo) and 6e-9 .. 2.3e-8 (ISB), about R2016's
+1e-8.
 
 Few solves: one batched solve of a log grid (one value per decade, every (w, frame) at
 once, as :func:`.w_sweep.sweep_w` does), then :func:`scipy.optimize.brentq` on log10 w
@@ -245,6 +247,10 @@ def auto_weight(model, joint, markers, options=None, lo=1e-12, hi=1e-2, cancel=N
             t = brentq(f, t_a, t_b, xtol=1e-6, maxiter=40)
         except _Found as found:
             t = found.args[0]
+        except (ValueError, RuntimeError):  # no sign change after all: the closest value
+            with np.errstate(divide="ignore", invalid="ignore"):
+                q = np.abs(np.log(np.array(ev.E) / np.maximum(ev.M, 1e-300)))
+            return int(np.nanargmin(np.where(np.array(ev.M) > 0, q, np.nan)))
         return ev.index(t)
 
     candidates = sorted(set(int(k) for k in k_hit) | {k + 0.5 for k in brackets})
@@ -256,6 +262,11 @@ def auto_weight(model, joint, markers, options=None, lo=1e-12, hi=1e-2, cancel=N
                                f"({tol_note})") if met else
                       f"the root finder stopped at E/M = {ev.E[k] / ev.M[k]:.4g} (the "
                       "converged frames change with w there)")
+    if np.all(r[np.isfinite(r)] > 1.0):  # only with a narrow range: E/M -> 0 as w grows
+        k = int(np.nanargmin(r))
+        return result(k, False, f"the energy term exceeds the marker term at every w in "
+                                f"[{lo:.3g}, {hi:.3g}] (E/M >= {r[k]:.3g}): the w closest to "
+                                "the rule is returned; a wider range would meet it")
     # No sign change on the grid: the largest E/M, refined between its grid neighbours.
     kg = int(np.nanargmax(r))
     a, c = grid[max(kg - 1, 0)], grid[min(kg + 1, n - 1)]
