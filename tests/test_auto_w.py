@@ -133,3 +133,17 @@ def test_a_range_where_the_energy_always_dominates_says_so():
     assert aw.ratio > 1 and "exceeds the marker term at every w" in aw.note
     full = auto_weight(tr.model, Elastic(), tr.markers)
     assert full.met and full.w > 1e-11
+
+
+def test_a_pair_of_roots_between_grid_values_is_found(small_sta, monkeypatch):
+    """A grid too coarse to see E/M above 1 (one value every 4 decades): the search for the
+    largest E/M finds it, then each root is refined on its side of the peak."""
+    import solver.study.auto_w as auto_w
+
+    model, joint, markers = small_sta
+    fine = {root: auto_weight(model, joint, markers, root=root) for root in ("last", "first")}
+    monkeypatch.setattr(auto_w, "GRID_PER_DECADE", 0.25)
+    for root in ("last", "first"):
+        aw = auto_weight(model, joint, markers, root=root)
+        assert aw.met and "near the largest E/M" in aw.note and aw.solves <= 30
+        assert aw.w == pytest.approx(fine[root].w, rel=0.01)

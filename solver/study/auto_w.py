@@ -120,6 +120,7 @@ class _Evaluator:
         self.progress = progress
         self.S, self.U0 = joint.S[0], joint.U0[0]
         self.t, self.M, self.E, self.n_ok, self.x = [], [], [], [], []
+        self.refined = 0
 
     @property
     def solves(self):
@@ -155,8 +156,15 @@ class _Evaluator:
 
     def ratio_at(self, t):
         """E/M at w = 10**t (one solve; NaN without converged frames or marker term)."""
-        M, E = self.solve(10.0 ** t)
-        return float(E[0] / M[0]) if M[0] > 0 else math.nan
+        self.refined += 1
+        if self.progress is not None:  # 0.6 after the grid, towards 1 (about 8 steps)
+            self.progress(1.0 - 0.4 * 0.85 ** self.refined, "auto w: refining")
+        self.solve(10.0 ** t)
+        return self.ratio(-1)
+
+    def ratio(self, k):
+        """E/M of the k-th value solved (NaN without a marker term)."""
+        return self.E[k] / self.M[k] if self.M[k] > 0 else math.nan
 
     def index(self, t):
         return int(np.argmin(np.abs(np.asarray(self.t) - t)))
@@ -237,11 +245,11 @@ def auto_weight(model, joint, markers, options=None, lo=1e-12, hi=1e-2, cancel=N
         """brentq on log10 w in [t_a, t_b] (a sign change of E - M); index of the answer."""
         def f(t):
             q = ev.ratio_at(t)
-            if progress is not None:
-                progress(min(0.6 + 0.4 * ev.solves / 30.0, 0.99), "auto w: refining")
             if abs(q - 1.0) <= RTOL:
                 raise _Found(t)
-            return _balance(q) if np.isfinite(q) else 0.0
+            if not np.isfinite(q):  # no frame converged there: stop at the closest value
+                raise ValueError("no marker term")
+            return _balance(q)
 
         try:
             t = brentq(f, t_a, t_b, xtol=1e-6, maxiter=40)
@@ -249,18 +257,18 @@ def auto_weight(model, joint, markers, options=None, lo=1e-12, hi=1e-2, cancel=N
             t = found.args[0]
         except (ValueError, RuntimeError):  # no sign change after all: the closest value
             with np.errstate(divide="ignore", invalid="ignore"):
-                q = np.abs(np.log(np.array(ev.E) / np.maximum(ev.M, 1e-300)))
-            return int(np.nanargmin(np.where(np.array(ev.M) > 0, q, np.nan)))
+                q = np.abs(np.log([ev.ratio(i) for i in range(ev.solves)]))
+            return int(np.nanargmin(q))
         return ev.index(t)
 
     candidates = sorted(set(int(k) for k in k_hit) | {k + 0.5 for k in brackets})
     if candidates:
         c = candidates[-1] if root == "last" else candidates[0]
         k = int(c) if c == int(c) else refine(grid[int(c)], grid[int(c) + 1])
-        met = abs(ev.E[k] / ev.M[k] - 1.0) <= RTOL
+        met = abs(ev.ratio(k) - 1.0) <= RTOL
         return result(k, met, (f"the {root} root of M(w) = E(w) in [{lo:.3g}, {hi:.3g}] "
                                f"({tol_note})") if met else
-                      f"the root finder stopped at E/M = {ev.E[k] / ev.M[k]:.4g} (the "
+                      f"the root finder stopped at E/M = {ev.ratio(k):.4g} (the "
                       "converged frames change with w there)")
     if np.all(r[np.isfinite(r)] > 1.0):  # only with a narrow range: E/M -> 0 as w grows
         k = int(np.nanargmin(r))
@@ -270,9 +278,9 @@ def auto_weight(model, joint, markers, options=None, lo=1e-12, hi=1e-2, cancel=N
     # No sign change on the grid: the largest E/M, refined between its grid neighbours.
     kg = int(np.nanargmax(r))
     a, c = grid[max(kg - 1, 0)], grid[min(kg + 1, n - 1)]
-    minimize_scalar(lambda t: -np.nan_to_num(ev.ratio_at(t), nan=-np.inf),
-                           bounds=(a, c), method="bounded", options={"xatol": 0.01})
-    q = np.array([ev.E[i] / ev.M[i] if ev.M[i] > 0 else -np.inf for i in range(ev.solves)])
+    minimize_scalar(lambda t: -np.nan_to_num(ev.ratio_at(t), nan=-np.inf), bounds=(a, c),
+                    method="bounded", options={"xatol": 0.01})  # its values are in ev
+    q = np.nan_to_num([ev.ratio(i) for i in range(ev.solves)], nan=-np.inf)
     k = int(np.argmax(q))
     if abs(q[k] - 1.0) <= RTOL:
         return result(k, True, f"the two roots of M(w) = E(w) meet at the largest E/M "
@@ -280,10 +288,10 @@ def auto_weight(model, joint, markers, options=None, lo=1e-12, hi=1e-2, cancel=N
     if q[k] > 1.0:  # the grid stepped over a narrow pair of roots
         t_peak = ev.t[k]
         k = refine(t_peak, c) if root == "last" else refine(a, t_peak)
-        met = abs(ev.E[k] / ev.M[k] - 1.0) <= RTOL
+        met = abs(ev.ratio(k) - 1.0) <= RTOL
         return result(k, met, f"the {root} root of M(w) = E(w), near the largest E/M "
                               f"({tol_note})" if met else
-                      f"the root finder stopped at E/M = {ev.E[k] / ev.M[k]:.4g}")
+                      f"the root finder stopped at E/M = {ev.ratio(k):.4g}")
     return result(k, False, f"no w in [{lo:.3g}, {hi:.3g}] makes the energy term equal the "
                             f"marker term: the largest E/M is {q[k]:.3g}, at w = "
                             f"{10.0 ** ev.t[k]:.3g}, which is returned")
