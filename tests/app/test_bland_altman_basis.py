@@ -64,3 +64,50 @@ def test_own_frames_or_no_basis_keeps_plain_headers(grid, solved):
     U_cmp, _ = s.comparison()
     ok = np.all(np.isfinite(s.runs["hinge"].U), axis=1) & np.all(np.isfinite(U_cmp), axis=1)
     assert grid.n_points("hinge", "EF") == ok.sum()
+
+
+@pytest.mark.skipif(
+    not hasattr(__import__("app.state", fromlist=["StudyState"]).StudyState, "_update_basis"),
+    reason="needs app/state.py to score the GUI's runs on common frames (issue 10)")
+def test_the_gui_scores_every_run_on_the_frames_all_solved(qtbot, shared_data):
+    from app.panels.bland_altman import BlandAltmanGrid
+    from app.state import StudyState
+    from solver.study.run import run_study
+    from solver.study.study_file import Study
+
+    path = shared_data / "isb_sta" / "dataSample_NTU_stepUp.mat"
+    s = StudyState()
+    with qtbot.waitSignal(s.sig_study_loaded, timeout=60000):
+        s.load_path(str(path))
+    try:
+        s.set_models(["hinge", "parallel"])
+        s.set_parallel(calibration="mean")  # does not assemble near extension here
+        g = BlandAltmanGrid(s)
+        qtbot.addWidget(g)
+        pending = {"hinge", "parallel"}
+        s.sig_result.connect(pending.discard)
+        s.run_models()
+        qtbot.waitUntil(lambda: not pending, timeout=120000)
+        # The same basis and statistics as kneemko run's.
+        study = Study.for_trial(path)
+        study.settings["models"] = ["hinge", "parallel"]
+        study.settings["parallel"]["calibration"] = "mean"
+        r = run_study(study)
+        lost = r.basis["left_out"]["hinge"]
+        assert lost > 0
+        assert {k: v for k, v in s.basis.items() if k != "mask"} == r.basis
+        for code in ("hinge", "parallel"):
+            for dof in ("EF", "IER", "AP"):
+                assert s.runs[code].agreement[dof].n == r.runs[code].agreement[dof].n
+                assert s.runs[code].agreement[dof].bias == pytest.approx(
+                    r.runs[code].agreement[dof].bias, abs=1e-9)
+            assert g.n_points(code, "EF") == r.basis["n_common"]
+        assert f"−{lost} fr." in g.header("hinge")[0]
+        # Without the parallel mechanism the hinge is scored on all its frames again.
+        s.set_models(["hinge"])
+        assert s.basis["left_out"] == {"hinge": 0}
+        assert s.runs["hinge"].agreement["EF"].n > r.basis["n_common"]
+        assert "fr." not in g.header("hinge")[0]
+    finally:
+        s.cancel()
+        s.runner.wait(5000)
