@@ -710,7 +710,7 @@ class SweepPanel(_AnalysisPanel):
         k = int(np.argmin(np.abs(np.log10(res.w) - np.log10(max(w, 1e-300)))))
         text = (f"{len(res.w)} values of w; converged frames {100 * res.converged_share.min():.0f}"
                 f"–{100 * res.converged_share.max():.0f}%. Study's w = {w:.3g}; nearest swept "
-                f"w = {res.w[k]:.3g}: RMS residual {res.rms_mm[k]:.2f} mm, energy "
+                f"w = {res.w[k]:.3g}: RMS residual {res.rms_mm[k]:.2f} mm, mean energy "
                 f"{res.energy[k]:.3g}")
         if res.agreement is not None:
             text += ", RMSE " + ", ".join(
