@@ -86,6 +86,25 @@ def _colour(code):
 
 
 # ------------------------------------------------------------------- figures
+def _scored_frames(res, models, ref):
+    """The frames the statistics were scored on (bool (F,)): on common frames, those
+    every compared model and the comparison have (as ``run_study`` found them); all
+    frames otherwise, or when the folder's counts do not match (an edited folder)."""
+    from solver.study.bland_altman import common_frames
+
+    everything = np.ones(len(ref), bool)
+    basis = res.get("basis")
+    if not isinstance(basis, dict) or basis.get("frames") != "common":
+        return everything
+    cols = np.any(np.isfinite(ref), axis=0)  # DoFs the comparison never has do not count
+    try:
+        mask, _ = common_frames({c: res["comparison"][c][1][:, cols] for c in models},
+                                ref[:, cols])
+    except ValueError:
+        return everything
+    return mask if basis.get("n_common") == int(mask.sum()) else everything
+
+
 def figure_bland_altman(res):
     """Grid of DoFs x models: difference against the compared value, bias and limits."""
     import pyqtgraph as pg
@@ -97,12 +116,13 @@ def figure_bland_altman(res):
     if ref is None:
         base = res["settings"]["compared_with"].split(":", 1)[-1]
         ref = res["comparison"][base][1]
+    scored = _scored_frames(res, models, ref)
     with _layout(260 * len(models) + 60, 190 * 6 + 40) as w:
         for r, dof in enumerate(DOF_NAMES):
             for c, code in enumerate(models):
                 p = w.addPlot(row=r, col=c)
                 est = res["comparison"][code][1][:, r]
-                ok = np.isfinite(est) & np.isfinite(ref[:, r])
+                ok = np.isfinite(est) & np.isfinite(ref[:, r]) & scored
                 p.plot(ref[ok, r], est[ok] - ref[ok, r], pen=None, symbol="o", symbolSize=4,
                        symbolBrush=pg.mkBrush(*_colour(code), 160), symbolPen=None)
                 st = res["statistics"]["statistics"][code][dof]
@@ -313,7 +333,7 @@ def _method_html(method):
         if kc["used"] == "functional":
             text += (f", fit residual {_e(_fmt(res))} mm" if res is not None
                      else ", fit residual not recorded")
-        if kc.get("source"):
+        if kc.get("source") and str(kc["source"]) not in str(_words(_KNEE_CENTRE, kc["used"])):
             text += f"; {_e(kc['source'])}"
         if kc.get("asked") not in (None, kc["used"]):
             text += f"; the study asked for {_e(kc['asked'])}"
@@ -467,7 +487,8 @@ def report_html(res, image_src, image_width=640):
     out.append("<h2>Agreement statistics</h2>")
     out.append("<p>Difference = estimate - compared value; bias, sd, limits of agreement "
                "(bias +- 1.96 sd), RMSE; r2 = squared Pearson correlation (n.a. when the "
-               "estimate is constant).</p>")
+               "estimate is constant). Rotation differences are wrapped to (-180, 180] deg "
+               "(359 against -1 is 0); r2 correlates the unwrapped angles.</p>")
     from solver.study.bland_altman import outside_envelope
 
     stats = res["statistics"]["statistics"]

@@ -158,6 +158,12 @@ def test_a_real_trial_with_frames_left_out_and_a_functional_knee_centre(shared_d
     assert "Model built from: the reference bone poses" in text
     assert "Parallel mechanism calibration: mean: lengths and radii measured at the " \
            "trial-mean pose" in text
+    # The Bland-Altman figure plots the frames the statistics were scored on.
+    from app.report import _scored_frames
+
+    res = read_results(tmp_path / "res")
+    scored = _scored_frames(res, ["hinge", "parallel"], res["reference"][1])
+    assert scored.sum() == r.basis["n_common"] < len(r.time)
 
 
 def test_an_older_folder_without_method_or_basis_still_reports(demo_folder):
