@@ -95,53 +95,120 @@ def assembly_path(kin, rows, U_cal, lo=-160.0, hi=40.0, step=1.0):
     table : array (n, 6)
         Rows [theta1, AA, IER, LM, AP, PD]; rows where the closure failed are dropped.
     """
-    def residual(U):
-        X = kin.pose_at(U).reshape(U.shape[:-1] + (8, 3))
-        return (np.sum((rows.alpha @ X) * (rows.delta @ X), -1) - rows.target) / rows.scale
-
-    def close(theta, U_start):
-        U = np.repeat(U_start[None], len(theta), axis=0)
-        U[:, 0] = theta
-        h = 1e-6
-        for _ in range(40):
-            f = residual(U)
-            J = np.stack([(residual(U + h * np.eye(6)[k + 1]) - f) / h for k in range(5)], -1)
-            with np.errstate(all="ignore"):
-                try:
-                    d = np.linalg.solve(J, -f[..., None])[..., 0]
-                except np.linalg.LinAlgError:
-                    d = np.linalg.lstsq(J[0], -f[0], rcond=None)[0][None] * 0
-            U[:, 1:] += np.clip(d, -2.0, 2.0)
-            if np.max(np.abs(d)) < 1e-10:
-                break
-        ok = np.all(np.abs(residual(U)) < 1e-9, axis=1)
-        return U, ok
-
-    c = float(np.clip(U_cal[0], lo, hi))
-    out = []
-    for direction in (+1, -1):
-        U_start = np.array(U_cal, float)
-        a = c
-        while (direction > 0 and a < hi) or (direction < 0 and a > lo):
-            b = np.clip(a + direction * 10.0, lo, hi)
-            theta = np.arange(a, b + direction * step / 2, direction * step)
-            # March inside the block from its start for a reliable branch.
-            U, ok = close(theta, U_start)
-            if not ok.all():
-                out.append(U[:np.argmin(ok)])  # the part closed before the first failure
-                break
-            out.append(U)
-            U_start = U[-1].copy()
-            a = float(b)
-    table = np.concatenate(out, axis=0)
-    table = table[np.argsort(table[:, 0])]
-    _, keep = np.unique(table[:, 0], return_index=True)
-    return table[keep]
+    return assembly_paths(kin, rows.alpha, rows.delta, rows.target[None], rows.scale[None],
+                          np.asarray(U_cal, float)[None], lo, hi, step)[0]
 
 
-def _measure(alpha, delta, x_cal):
-    X = np.atleast_2d(x_cal).reshape(-1, 8, 3)
-    return float(np.mean(np.sum((alpha @ X) * (delta @ X), -1)))
+def assembly_paths(kin, alpha, delta, target, scale, U_start, lo=-160.0, hi=40.0, step=1.0,
+                   block=10):
+    """Assembly paths of several mechanisms sharing their points, solved together.
+
+    The batched form of :func:`assembly_path`: mechanism ``c`` has the rows ``alpha``,
+    ``delta`` (r, 8) with its own ``target[c]`` and ``scale[c]`` and is assembled at
+    ``U_start[c]``. Both directions of every mechanism march in lockstep, one block of
+    ``block`` steps at a time; inside a block each angle starts from the block's first
+    pose (reliable on the branch) and is closed by Newton's method with a per-angle stop;
+    a direction ends at the first angle that does not close.
+
+    Parameters
+    ----------
+    kin : KneeKinematics
+    alpha, delta : array (r, 8)
+    target, scale : array (C, r)
+    U_start : array (C, 6)
+        Poses (deg, mm) on each mechanism.
+    lo, hi : float
+        Extension angles (deg) the paths may reach.
+
+    Returns
+    -------
+    list of C arrays (n_c, 6)
+        Rows [theta1, AA, IER, LM, AP, PD] sorted by theta1, one row per angle.
+    """
+    target, scale = np.atleast_2d(target), np.atleast_2d(scale)
+    U_start = np.atleast_2d(np.asarray(U_start, float))
+    C = len(target)
+    lane_c = np.concatenate([np.arange(C), np.arange(C)])  # lane -> mechanism
+    sign = np.repeat([1.0, -1.0], C)
+    a = np.clip(U_start[:, 0], lo, hi)[lane_c]
+    Us = U_start[lane_c].copy()
+    alive = np.ones(2 * C, bool)
+    out = [[] for _ in range(C)]
+    k = np.arange(block + 1) * step
+    fd = np.zeros((6, 6))
+    fd[1:, 1:] = 1e-6 * np.eye(5)  # forward differences in the five secondary DoFs
+    while alive.any():
+        L = np.flatnonzero(alive)
+        theta = np.clip(a[L, None] + sign[L, None] * k, lo, hi)
+        U = np.repeat(Us[L, None], block + 1, axis=1)
+        U[..., 0] = theta
+        U, ok = _close(kin, alpha, delta, target[lane_c[L]][:, None],
+                       scale[lane_c[L]][:, None], U, fd)
+        for i, lane in enumerate(L):
+            c = lane_c[lane]
+            if not ok[i].all():
+                out[c].append(U[i, :np.argmin(ok[i])])  # the part closed before the failure
+                alive[lane] = False
+                continue
+            out[c].append(U[i])
+            Us[lane], a[lane] = U[i, -1], theta[i, -1]
+            alive[lane] = lo < a[lane] < hi
+    tables = []
+    for parts in out:
+        t = np.concatenate(parts, axis=0) if parts else np.zeros((0, 6))
+        t = t[np.argsort(t[:, 0], kind="stable")]
+        _, keep = np.unique(t[:, 0], return_index=True)
+        tables.append(t[keep])
+    return tables
+
+
+def _close(kin, alpha, delta, target, scale, U, fd, iterations=40):
+    """Newton closure of the secondary DoFs of U (..., 6) at fixed theta1 (vectorised).
+
+    Returns the closed poses and whether each closed (scaled residuals below 1e-9)."""
+    def residual(V):
+        X = kin.pose_at(V).reshape(V.shape[:-1] + (8, 3))
+        return (np.sum((alpha @ X) * (delta @ X), -1) - target) / scale
+
+    U = U.copy()
+    shape = U.shape[:-1]
+    active = np.ones(shape, bool)
+    for _ in range(iterations):
+        idx = np.nonzero(active)
+        V = U[idx]
+        tg, sc = np.broadcast_to(target, shape + target.shape[-1:])[idx], \
+            np.broadcast_to(scale, shape + scale.shape[-1:])[idx]
+        X = kin.pose_at(V[None] + fd[:, None]).reshape(6, len(V), 8, 3)  # one call
+        f = (np.sum((alpha @ X) * (delta @ X), -1) - tg) / sc  # (6, n, r)
+        J = np.moveaxis((f[1:] - f[0]) / 1e-6, 0, -1)  # (n, r, 5)
+        with np.errstate(all="ignore"):
+            try:
+                d = np.linalg.solve(J, -f[0][..., None])[..., 0]
+            except np.linalg.LinAlgError:  # a singular angle: least squares for all
+                d = (np.linalg.pinv(J) @ -f[0][..., None])[..., 0]
+        d = np.where(np.isfinite(d), d, 0.0)
+        V[:, 1:] += np.clip(d, -2.0, 2.0)
+        U[idx] = V
+        active[idx] = np.max(np.abs(d), axis=-1) >= 1e-10
+        if not active.any():
+            break
+    return U, np.all(np.abs(residual(U)) < 1e-9, axis=-1)
+
+
+def _constants(kin, g, U):
+    """Radii (C, 2: medial, lateral) and ligament lengths (C, 4: LIGAMENTS order), in m,
+    measured at the rigid poses of kinematics U (C, 6)."""
+    X = kin.pose_at(np.atleast_2d(U)).reshape(-1, 8, 3)
+    radii = np.stack([np.sum((a @ X) * (d @ X), -1) for a, d in _contact_vectors(kin, g)], -1)
+    A = np.array(_ligament_vectors(kin, g, LIGAMENTS))
+    return radii, np.linalg.norm(np.einsum("ka,cad->ckd", A, X), axis=-1)
+
+
+def _five_targets(radii, lengths):
+    """Targets and scales (C, 5) of the R2016 rows (contacts, ACL, PCL, MCL)."""
+    lig = lengths[:, :3]
+    return (np.concatenate([radii, lig**2], axis=1),
+            np.concatenate([np.ones_like(radii), 2.0 * lig], axis=1))
 
 
 @dataclass
@@ -235,12 +302,10 @@ class ParallelMechanism(KneeModel):
 
     def _measured(self, kin, g, U):
         """A copy with radii and lengths measured at the rigid pose of kinematics U."""
-        x = kin.pose_at(np.asarray(U, float)[None])
-        radii = {s: _measure(a, d, x)
-                 for s, (a, d) in zip(("medial", "lateral"), _contact_vectors(kin, g))}
-        lengths = {k: np.sqrt(_measure(a, a, x))
-                   for k, a in zip(LIGAMENTS, _ligament_vectors(kin, g, LIGAMENTS))}
-        return type(self)(**{**self.__dict__, "radii": radii, "lengths": lengths,
+        radii, lengths = _constants(kin, g, np.asarray(U, float)[None])
+        return type(self)(**{**self.__dict__,
+                             "radii": dict(zip(("medial", "lateral"), map(float, radii[0]))),
+                             "lengths": dict(zip(LIGAMENTS, map(float, lengths[0]))),
                              "geometry": g, "path_table": None,
                              "calibration_U": np.array(U, float)})
 
@@ -252,7 +317,8 @@ class ParallelMechanism(KneeModel):
         ``MAX_CANDIDATES`` in flexion to ``U_cal``; among those whose path spans the
         range, the one whose path passes closest to ``U_cal`` (secondary DoFs at its
         flexion, deg and mm) is taken: the spanning mechanism most like the one ``U_cal``
-        gives. If none spans it, the one covering most of it.
+        gives. If none spans it, the one covering most of it. The candidates' paths are
+        solved together (:func:`assembly_paths`).
         """
         x = np.atleast_2d(np.asarray(self.poses, float))
         U = kin.U(x[np.all(np.isfinite(x), axis=1)])
@@ -260,22 +326,19 @@ class ParallelMechanism(KneeModel):
         if len(U) == 0:
             return U_cal
         lo, hi = U[:, 0].min() - RANGE_MARGIN, U[:, 0].max() + RANGE_MARGIN
+        rows = self._measured(kin, g, U_cal)._five_rows(kin)
+        if self._spans(assembly_path(kin, rows, U_cal, lo=lo, hi=hi), lo, hi):
+            return U_cal
         order = np.argsort(np.abs(U[:, 0] - U_cal[0]), kind="stable")
         _, first = np.unique(np.floor(U[order, 0] / 2.0), return_index=True)
-        picks = order[np.sort(first)][:MAX_CANDIDATES]  # one per bin, nearest bins first
+        cands = U[order[np.sort(first)][:MAX_CANDIDATES]]  # one per bin, nearest bins first
+        target, scale = _five_targets(*_constants(kin, g, cands))
         best, best_key = U_cal, (np.inf, np.inf)
-        for i, U_c in enumerate(np.vstack([U_cal[None], U[picks]])):
-            try:
-                trial = self._measured(kin, g, U_c)
-                t = assembly_path(kin, trial._five_rows(kin), U_c, lo=lo, hi=hi)
-            except (ValueError, np.linalg.LinAlgError):
-                continue
+        for U_c, t in zip(cands, assembly_paths(kin, rows.alpha, rows.delta, target, scale,
+                                                cands, lo, hi)):
             if len(t) < 2:
                 continue
-            spans = t[0, 0] <= lo + 0.5 and t[-1, 0] >= hi - 0.5  # the path's grid is 1 deg
-            if spans and i == 0:
-                return U_cal
-            if spans:
+            if self._spans(t, lo, hi):
                 at = np.array([np.interp(U_cal[0], t[:, 0], t[:, k]) for k in range(1, 6)])
                 key = (0.0, float(np.linalg.norm(at - U_cal[1:])))
             else:
@@ -283,6 +346,11 @@ class ParallelMechanism(KneeModel):
             if key < best_key:
                 best, best_key = U_c, key
         return best
+
+    @staticmethod
+    def _spans(t, lo, hi):
+        """Whether a path table reaches both ends of [lo, hi] (its grid is 1 deg)."""
+        return len(t) >= 2 and t[0, 0] <= lo + 0.5 and t[-1, 0] >= hi - 0.5
 
     @property
     def flexion_range(self):
