@@ -109,11 +109,16 @@ _PELVIS_KEYS = ("left_asis", "right_asis", "sacrum", "left_psis", "right_psis")
 
 #: Subject measurements: study field (``subject_overrides`` key), names in the trial's
 #: ``subject`` (Plug-in Gait PROCESSING; ``{S}`` = side letter), bounds in mm.
+#: ``{Side}`` = Right or Left (BTS's SUBJECT group: "Right Knee" is the knee width).
 SUBJECT_FIELDS = {
-    "knee_width": ("knee_width_mm", ("{S}KneeWidth", "KneeWidth"), (40.0, 250.0)),
-    "ankle_width": ("ankle_width_mm", ("{S}AnkleWidth", "AnkleWidth"), (25.0, 200.0)),
-    "leg_length": ("leg_length_mm", ("MeanLegLength", "LegLength"), (300.0, 1500.0)),
-    "inter_asis": ("inter_asis_distance_mm", ("InterAsisDistance",), (100.0, 500.0)),
+    "knee_width": ("knee_width_mm", ("{S}KneeWidth", "KneeWidth", "SUBJECT:{Side} Knee"),
+                   (40.0, 250.0)),
+    "ankle_width": ("ankle_width_mm", ("{S}AnkleWidth", "AnkleWidth", "SUBJECT:{Side} Ankle"),
+                    (25.0, 200.0)),
+    "leg_length": ("leg_length_mm", ("LLegLength", "RLegLength", "MeanLegLength", "LegLength"),
+                   (300.0, 1500.0)),
+    "inter_asis": ("inter_asis_distance_mm", ("InterAsisDistance", "SUBJECT:Pelvis Width"),
+                   (100.0, 500.0)),
     "asis_trochanter": ("asis_trochanter_distance_mm", ("{S}AsisTrocanterDistance",),
                         (10.0, 250.0)),
     "marker_diameter": ("marker_diameter_mm", ("MarkerDiameter",), (3.0, 40.0)),
@@ -572,34 +577,33 @@ def _subject_value(trial, key, side, overrides, fallback=None):
                 return None, k
             return (v if np.isfinite(v) and v > 0 else None), k
 
+        def src(k):
+            return str(k) if ":" in str(k) else f"PROCESSING:{k}"
+
+        v, where, at = None, None, None
         if key == "leg_length":
             (lv, lk), (rv, rk) = get("LLegLength"), get("RLegLength")
+            if lv is None and rv is None:  # BTS
+                (lv, lk), (rv, rk) = get("SUBJECT:Left Leg"), get("SUBJECT:Right Leg")
             if lv is not None and rv is not None:
-                v, where = 0.5 * (lv + rv), f"mean of PROCESSING:{lk} and {rk}"
+                v, where, at = 0.5 * (lv + rv), f"mean of {src(lk)} and {src(rk)}", src(rk)
             elif lv is not None or rv is not None:
-                v, where = (lv, f"PROCESSING:{lk}") if lv is not None else \
-                    (rv, f"PROCESSING:{rk}")
-            else:
-                v, where = None, None
-                for n in names:
-                    v, k = get(n)
-                    if v is not None:
-                        where = f"PROCESSING:{k}"
-                        break
-        else:
-            v, where = None, None
+                v, at = (lv, src(lk)) if lv is not None else (rv, src(rk))
+                where = at
+        if v is None:
             for n in names:
-                v, k = get(n.replace("{S}", _letter(side)))
+                v, k = get(n.replace("{S}", _letter(side)).replace("{Side}", side.title()))
                 if v is not None:
-                    where = f"PROCESSING:{k}"
+                    where = at = src(k)
                     break
         if v is not None:
             if not lo <= v <= hi:
-                raise TrialError(f, where.split(" ")[-1], f"{key.replace('_', ' ')} "
-                                 f"{v:g} mm is not plausible (expected {lo:g}..{hi:g} mm); "
-                                 f"give subject.{study_key} in the study")
+                raise TrialError(f, at, f"{key.replace('_', ' ')} {v:g} mm is not plausible "
+                                 f"(expected {lo:g}..{hi:g} mm); give subject.{study_key} in "
+                                 "the study")
             return v, where
-    looked = ", ".join(n.replace("{S}", _letter(side)) for n in names)
+    looked = ", ".join(n.replace("{S}", _letter(side)).replace("{Side}", side.title())
+                       for n in names)
     return None, f"the study field subject.{study_key} or the C3D PROCESSING parameter {looked}"
 
 
@@ -1005,13 +1009,15 @@ def build_model_from_static(trial: Trial, marker_set: MarkerSet, align=True,
                      f"no static trial: calibrated on the trial's own {len(frames)} frames "
                      f"nearest a standing pose (knee most extended), {t[0]:.3f}-{t[-1]:.3f} s")
     seg_index = [0 if trial.segment_of[lab] == "thigh" else 1 for lab in labels]
-    notes += _rigidity_check(trial, labels, m_static[ok], seg_index)
+    notes += _rigidity_check(trial, labels, m_static[ok], seg_index,
+                             "calibration frames" if own else "static one")
     model, x_cal = calibrate_from_static(x[ok], m_static[ok], labels, seg_index,
                                          side=trial.side, align=align)
     return model, x_cal, notes
 
 
-def _rigidity_check(trial, labels, m_static, seg_index, tolerance_mm=10.0):
+def _rigidity_check(trial, labels, m_static, seg_index, against="static one",
+                    tolerance_mm=10.0):
     """Notes where a segment's markers are not the same rigid arrangement in the dynamic
     trial as in the static one (median inter-marker distances; swapped labels or a moved
     cluster show up here before they spoil the fit). The tolerance is above what soft
@@ -1031,6 +1037,8 @@ def _rigidity_check(trial, labels, m_static, seg_index, tolerance_mm=10.0):
                     worst, pair = abs(dd - ds) * 1e3, (labels[i], labels[j])
         if worst > tolerance_mm:
             notes.append(f"warning: {name} markers {pair[0]}-{pair[1]} are {worst:.1f} mm "
-                         f"further apart or closer in the dynamic trial than in the static "
-                         "one: check the labels, or whether the cluster moved between trials")
+                         f"further apart or closer in the dynamic trial than in the {against}"
+                         ": check the labels, or whether the cluster moved between trials"
+                         + (" (or soft tissue artefact of a marker far from the bone)"
+                            if against != "static one" else ""))
     return notes
