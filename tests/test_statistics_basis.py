@@ -218,7 +218,7 @@ def test_describe_method_one_line():
                           "auto": {"w": 2.5e-7, "marker_term": 1.0, "energy_term": 1.0,
                                    "met": True, "note": "", "solves": 9}}}
     assert describe_method(method) == (
-        "reference route; knee centre functional (residual 1.25 mm) (asked auto); coupling "
+        "reference route; knee centre functional (residual 1.25 mm; asked auto); coupling "
         "curves absolute; parallel calibration mean on the pose at 23.1 deg of flexion; "
         "elastic w 1e-08 (auto 2.5e-07, rule met)")
     method["elastic"] = {"w_setting": "auto", "w_used": 2.5e-7,

@@ -153,12 +153,12 @@ def describe_method(method):
         parts.append(f"{method['route']} route")
     kc = method.get("knee_centre")
     if isinstance(kc, dict) and kc.get("used"):
-        text = f"knee centre {kc['used']}"
+        extra = []
         if kc.get("residual_mm") is not None:
-            text += f" (residual {_g(kc['residual_mm'])} mm)"
+            extra.append(f"residual {_g(kc['residual_mm'])} mm")
         if kc.get("asked") not in (None, kc["used"]):
-            text += f" (asked {kc['asked']})"
-        parts.append(text)
+            extra.append(f"asked {kc['asked']}")
+        parts.append(f"knee centre {kc['used']}" + (f" ({'; '.join(extra)})" if extra else ""))
     cp = method.get("coupling")
     if isinstance(cp, dict) and cp.get("curves"):
         parts.append(f"coupling curves {cp['curves']}")
