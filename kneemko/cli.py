@@ -63,8 +63,10 @@ def _parser():
                        help="Latin hypercube candidates (default 1e5; R2016 drew 1.6e6)")
         r.add_argument("--w-range", nargs=3, type=float, metavar=("LO", "HI", "N"),
                        help="w sweep: log range and number of values")
+        _trial_options(r)
     rp = sub.add_parser("report", help="write a PDF or HTML report of a study")
     rp.add_argument("study", help="study file (.json) or a trial file (ISB .mat/.xml)")
+    _trial_options(rp)
     rp.add_argument("-o", "--output", required=True, help="FILE.pdf or FILE.html")
     rp.add_argument("--results", default=None,
                     help="results folder of kneemko run (default: beside the study, "
@@ -74,6 +76,66 @@ def _parser():
                    help="output folder (its files are never overwritten unless kneemko demo "
                         "wrote them)")
     return p
+
+
+def _trial_options(r):
+    """Options shared by run, sensitivity, sweep-w and report (they override the study)."""
+    r.add_argument("--static", default=None, metavar="FILE",
+                   help="static (calibration) trial: the model is built from its landmarks")
+    r.add_argument("--marker-set", default=None, metavar="FILE|PRESET",
+                   help="marker-set file or preset name (default: detected from the labels)")
+    r.add_argument("--side", default=None, help="right or left (default: from the file; a "
+                   "file with both legs models the right knee)")
+    r.add_argument("--w", default=None, metavar="auto|VALUE",
+                   help="elastic weight: a number, or auto (R2016's rule: marker and energy "
+                        "terms equal at the solution)")
+    r.add_argument("--frames", default=None, metavar="common|own",
+                   help="statistics on the frames every model solved (common, the "
+                        "default) or each model's own")
+
+
+def _apply_trial_options(study, args):
+    """The command line's --static, --marker-set, --side, --w and --frames, checked and
+    set in the study's settings (the study's own checks then run as for a file)."""
+    import os
+
+    from solver.trials import TrialError
+    from solver.trials.marker_sets import preset_names
+
+    s = study.settings
+    if getattr(args, "static", None):
+        path = os.path.abspath(args.static)
+        if not os.path.isfile(path):
+            raise TrialError(args.static, "--static", "no such file (expected the static "
+                             "trial's C3D or TRC file)")
+        s["static"] = path
+    if getattr(args, "marker_set", None):
+        name = args.marker_set
+        if os.path.isfile(name):
+            s["marker_set"] = os.path.abspath(name)
+        elif name.removeprefix("preset:") in preset_names():
+            s["marker_set"] = "preset:" + name.removeprefix("preset:")
+        else:
+            raise TrialError(name, "--marker-set", "neither a marker-set file nor a preset; "
+                             f"presets: {', '.join(preset_names())}")
+    if getattr(args, "side", None) is not None:
+        if args.side not in ("right", "left"):
+            raise TrialError("", "--side", f"expected right or left, got {args.side!r}")
+        s["side"] = args.side
+    if getattr(args, "w", None) is not None:
+        if args.w.strip().lower() == "auto":
+            s["elastic"]["w"] = "auto"
+        else:
+            try:
+                s["elastic"]["w"] = float(args.w)
+            except ValueError:
+                raise TrialError("", "--w", f"expected auto or a number, got {args.w!r}") \
+                    from None
+    if getattr(args, "frames", None) is not None:
+        if args.frames not in ("common", "own"):
+            raise TrialError("", "--frames", f"expected common or own, got {args.frames!r}")
+        s["statistics"]["frames"] = args.frames
+    study.check()
 
 
 def _inspect(args):
@@ -196,6 +258,7 @@ def _run(args):
             s["models"] = list(MODELS)
         if args.rate is not None:
             s["rate"] = args.rate
+        _apply_trial_options(study, args)
         if args.command == "sensitivity":
             s["sensitivity"]["enabled"] = True
         if args.command == "sweep-w":
@@ -227,6 +290,7 @@ def _run(args):
         return 130
     if args.json:
         print(json.dumps({"compared_with": results.compared_with,
+                          "basis": results.basis, "method": results.method,
                           "statistics": results.statistics(),
                           "converged_share": {c: float(r.result.converged.mean())
                                               for c, r in results.runs.items()},
@@ -307,6 +371,7 @@ def _report(args):
     try:
         _check_report_path(args.output)
         study = _load_study(args.study)
+        _apply_trial_options(study, args)
         if args.results:
             folder = os.path.abspath(args.results)
         else:

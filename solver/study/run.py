@@ -28,7 +28,7 @@ from ..trials.marker_sets import MarkerSet, build_model_from_static, find_preset
 from ..trials.poses_csv import read_poses_csv
 from ..trials.trial import TrialError, interpolate_to
 from ..trials.validate import solvable_models, validate_for_mko
-from .bland_altman import agreement_table, r2016_summary
+from .bland_altman import agreement_table, common_frames, r2016_summary
 from .plausibility import implausibility_notes
 from .study_file import SCHEMA, Study
 
@@ -51,15 +51,22 @@ class ModelRun:
     summary: dict | None = None
     elapsed_s: float = 0.0
     warnings: list = field(default_factory=list)  # implausible results (plausibility.py)
+    #: What the joint model was calibrated with (:func:`calibration_record`).
+    calibration: dict = field(default_factory=dict)
 
-    def compare(self, U_cmp, compared_with):
+    def compare(self, U_cmp, compared_with, frames=None):
         """Set the agreement with ``U_cmp`` (None, or the model itself: no agreement),
         its R2016 summary and the implausibility warnings; ``kneemko run`` and the GUI
-        both score a model here."""
+        both score a model here.
+
+        ``frames`` (bool (Fc,), optional) scores only those comparison frames (the
+        frames every compared model solved: :func:`scoring_basis`); the others count as
+        left out in each cell.
+        """
         if U_cmp is None or compared_with == f"model:{self.code}":
             self.agreement = self.summary = None
         else:
-            self.agreement = agreement_table(self.U, U_cmp)
+            self.agreement = agreement_table(self.U, U_cmp, frames=frames)
             self.summary = r2016_summary(self.agreement)
         self.warnings = implausibility_notes(self.code, self.result, self.U, self.agreement,
                                              compared_with)
@@ -81,6 +88,8 @@ class Prepared:
     #: Rigid poses of the motion (reference route: the reference kinematics), for the
     #: parallel mechanism's "range" calibration; None on the static route.
     x_motion: np.ndarray | None = None
+    #: How the knee centre was placed: {"asked", "used", "residual_mm", "source"}.
+    knee_centre: dict = field(default_factory=dict)
 
     def to_compare(self, U):
         """Kinematics at the solve times -> at the comparison times."""
@@ -108,6 +117,10 @@ class StudyResults:
     notes: list = field(default_factory=list)
     version: str = __version__
     date: str = ""
+    #: Which frames the statistics cover (:func:`scoring_basis`).
+    basis: dict = field(default_factory=dict)
+    #: How the model and the joint models were built (:func:`method_record`).
+    method: dict = field(default_factory=dict)
 
     def statistics(self):
         """{model: {dof: Agreement-as-dict}} (JSON-friendly)."""
@@ -210,12 +223,19 @@ def prepare(study: Study) -> Prepared:
         if trial.reference is None:
             raise TrialError(trial.provenance.file, "reference", "the reference route needs "
                              "reference bone poses (or give a static trial)")
-        rm = build_from_reference(trial, knee_centre=s["model_building"]["knee_centre"])
+        asked = s["model_building"]["knee_centre"]
+        rm = build_from_reference(trial, knee_centre=asked)
         notes += list(rm.notes)
         U_ref = rm.U_reference
         x_motion = rm.model.kinematics.pose_at(U_ref[np.all(np.isfinite(U_ref), axis=1)])
+        centre = {"asked": asked, "used": rm.knee_centre_method,
+                  "residual_mm": (float(rm.knee_centre_residual_mm)
+                                  if rm.knee_centre_method == "functional" else None),
+                  "source": ("mid-epicondyles (LE, ME landmarks of the file)"
+                             if rm.knee_centre_method == "anatomical" else
+                             "fitted to the reference bone poses (METHOD Section 10)")}
         return Prepared(trial, rm.model, rm.x_calibration, rm.markers, rm.time, rm.time,
-                        U_ref, route, notes, x_motion)
+                        U_ref, route, notes, x_motion, centre)
     ms = _marker_set(study, trial)
     if ms is None:
         raise TrialError(trial.provenance.file, "marker_set", "no marker set matches the "
@@ -228,7 +248,13 @@ def prepare(study: Study) -> Prepared:
         U_ref, t_cmp = _static_route_reference(study, trial, model, x_cal)
         notes.append("reference kinematics: reference bone frames carrying the model's "
                      "segments as calibrated in the static trial")
-    return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes)
+    # The static route's knee centre is the marker set's (mid-epicondyles or its own
+    # knee-centre landmark): anatomical, whatever model_building.knee_centre says.
+    centre = {"asked": s["model_building"]["knee_centre"], "used": "anatomical",
+              "residual_mm": None,
+              "source": f"landmarks of the static trial (marker set {ms.name!r})"}
+    return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes,
+                    knee_centre=centre)
 
 
 def _static_route_reference(study, trial, model, x_cal):
@@ -259,11 +285,13 @@ def neutral_pose(U0, kinematics, x_calibration):
     return np.asarray(U0, float)
 
 
-def joint_for(study: Study, code, kinematics, x_calibration, x_motion=None):
+def joint_for(study: Study, code, kinematics, x_calibration, x_motion=None, w=None):
     """The calibrated joint model ``code`` with the study's parameters.
 
     ``x_motion`` (the motion's poses, :attr:`Prepared.x_motion`) lets the parallel
-    mechanisms' "range" calibration span the trial's flexion range.
+    mechanisms' "range" calibration span the trial's flexion range. ``w`` overrides the
+    elastic weight; it must be given when the study's w is "auto" (resolved by
+    :func:`elastic_weight`, which needs a solve).
     """
     s = study.settings
     params = {}
@@ -279,9 +307,108 @@ def joint_for(study: Study, code, kinematics, x_calibration, x_motion=None):
     if code == "coupling":
         params["mode"] = s["coupling"]["curves"]
     if code == "elastic":
-        params = {"stiffness": study.stiffness(), "w": float(s["elastic"]["w"]),
+        if w is None and s["elastic"]["w"] == "auto":
+            raise ValueError('elastic.w is "auto": resolve it first (elastic_weight)')
+        params = {"stiffness": study.stiffness(),
+                  "w": float(s["elastic"]["w"] if w is None else w),
                   "U0": neutral_pose(s["elastic"]["U0"], kinematics, x_calibration)}
     return make_model(code, **params).calibrate(kinematics, x_calibration)
+
+
+def elastic_weight(study: Study, p: Prepared, options=None, cancel=None, progress=None):
+    """The elastic weight to use and R2016's automatic one.
+
+    Returns
+    -------
+    w : float
+        The study's w, or the automatic one when the study says "auto".
+    auto : AutoWeight
+        :func:`solver.study.auto_w.auto_weight` on this trial (always computed, so that
+        results and reports can show it beside the study's value).
+    """
+    from .auto_w import auto_weight
+
+    setting = study.settings["elastic"]["w"]
+    probe = joint_for(study, "elastic", p.model.kinematics, p.x_calibration,
+                      w=1e-8 if setting == "auto" else None)
+    aw = auto_weight(p.model, probe, p.markers, options=options, cancel=cancel,
+                     progress=progress)
+    return (float(aw.w) if setting == "auto" else float(setting)), aw
+
+
+def scoring_basis(U_by_model, U_cmp, how="common"):
+    """Which comparison frames each model is scored on (study ``statistics.frames``).
+
+    Parameters
+    ----------
+    U_by_model : dict code -> array (Fc, 6)
+    U_cmp : array (Fc, 6) or None
+        What the models are compared with.
+    how : {"common", "own"}
+        "common": the frames every model solved (all six DoFs finite) and the
+        comparison has; "own": each model on the frames it solved.
+
+    Returns
+    -------
+    frames : bool array (Fc,) or None
+        The common frames (None for "own" or without a comparison).
+    basis : dict
+        {"frames", "n_frames", "n_common", "left_out": {code: frames that model solved
+        but that are not scored because another model did not solve them}}.
+    """
+    n = 0 if U_cmp is None else len(U_cmp)
+    basis = {"frames": how, "n_frames": n, "n_common": None,
+             "left_out": {c: 0 for c in U_by_model}}
+    if U_cmp is None or how == "own":
+        return None, basis
+    # DoFs the comparison never has (a lab model's angles carry no displacements) do
+    # not decide which frames are common.
+    cols = np.any(np.isfinite(U_cmp), axis=0)
+    frames, left_out = common_frames({c: np.asarray(U)[:, cols] for c, U in U_by_model.items()},
+                                     np.asarray(U_cmp)[:, cols])
+    basis["n_common"] = int(frames.sum())
+    basis["left_out"] = left_out
+    return frames, basis
+
+
+def calibration_record(code, joint):
+    """What one joint model was calibrated with, for results and reports."""
+    rec = {}
+    if code in ("parallel", "parallel_soft"):
+        rec["calibration"] = getattr(joint, "calibration", "")
+        if getattr(joint, "calibration_U", None) is not None:
+            rec["pose_U"] = [float(v) for v in joint.calibration_U]
+        if getattr(joint, "path_table", None) is not None:
+            rec["flexion_range"] = [float(v) for v in joint.flexion_range]
+    elif code == "coupling":
+        rec["curves"] = joint.mode
+    elif code == "elastic":
+        rec["w"] = float(joint.w[0])
+    return rec
+
+
+def method_record(study: Study, p: Prepared, runs, w_auto=None):
+    """How the model and each joint model were built (``method.json``, the report)."""
+    s = study.settings
+    out = {"route": p.route, "knee_centre": dict(p.knee_centre)}
+    if "coupling" in runs:
+        out["coupling"] = {"curves": s["coupling"]["curves"],
+                           "formula": ("secondary_k(theta1) = f_k(theta1) - f_k(theta1_cal) "
+                                       "+ U_cal,k" if s["coupling"]["curves"] == "calibrated"
+                                       else "Walker's absolute values")}
+    par = {c: runs[c].calibration for c in ("parallel", "parallel_soft") if c in runs}
+    if par:
+        first = next(iter(par.values()))
+        out["parallel"] = {"calibration": s["parallel"]["calibration"],
+                           "scale": float(s["parallel"]["scale"]),
+                           "pose_U": first.get("pose_U"),
+                           "flexion_range": first.get("flexion_range"), "models": par}
+    if "elastic" in runs or w_auto is not None:
+        out["elastic"] = {"w_setting": s["elastic"]["w"],
+                          "w_used": (runs["elastic"].calibration.get("w")
+                                     if "elastic" in runs else None),
+                          "auto": None if w_auto is None else w_auto.to_dict()}
+    return out
 
 
 def run_study(study: Study, models=None, progress=None, cancel=None, prepared=None):
@@ -311,17 +438,30 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
                              f"{c} {why}" for c, why in skipped.items()))
     check_batch(study, len(p.time_solve))
     file = study.path or "(study settings)"
+    opts = SolverOptions(**{k: v for k, v in s["solver"].items()})
+    needs_elastic = ("elastic" in codes or s["sensitivity"]["enabled"]
+                     or s["w_sweep"]["enabled"])
+    n_steps = (len(codes) + int(s["sensitivity"]["enabled"]) + int(s["w_sweep"]["enabled"])
+               + int(needs_elastic))
+    w_used, w_auto = None, None
+    if needs_elastic:
+        try:
+            w_used, w_auto = elastic_weight(
+                study, p, opts, cancel=cancel,
+                progress=lambda f, m: progress and progress(f / n_steps, f"auto w: {m}"))
+        except StiffnessMatrixError as err:
+            raise TrialError(file, "elastic.stiffness", str(err)) from None
 
     def calibrated(code):
         # A stiffness matrix the elastic model cannot use is a fault of the study file.
         try:
-            return joint_for(study, code, p.model.kinematics, p.x_calibration, p.x_motion)
+            return joint_for(study, code, p.model.kinematics, p.x_calibration, p.x_motion,
+                             w=w_used)
         except StiffnessMatrixError as err:
             raise TrialError(file, "elastic.stiffness", str(err)) from None
-    opts = SolverOptions(**{k: v for k, v in s["solver"].items()})
     runs = {}
-    n_steps = len(codes) + int(s["sensitivity"]["enabled"]) + int(s["w_sweep"]["enabled"])
     for k, code in enumerate(codes):
+        k = k + int(needs_elastic)
         def prog(f, msg, k=k, code=code):
             if progress:
                 progress((k + f) / n_steps, f"{code}: {msg}")
@@ -330,7 +470,8 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
         t0 = _time.perf_counter()
         res = solve(p.model, joint, p.markers, options=opts, progress=prog, cancel=cancel)
         runs[code] = ModelRun(code, joint.label, joint.dof_status, res, p.to_compare(res.U),
-                              elapsed_s=_time.perf_counter() - t0)
+                              elapsed_s=_time.perf_counter() - t0,
+                              calibration=calibration_record(code, joint))
     if p.U_reference is not None:
         compared_with, U_cmp = "reference", p.U_reference
     else:
@@ -342,10 +483,12 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
         else:
             U_base = runs[base].U
         compared_with, U_cmp = f"model:{base}", U_base
+    scored = {c: r.U for c, r in runs.items() if compared_with != f"model:{c}"}
+    frames, basis = scoring_basis(scored, U_cmp, s["statistics"]["frames"])
     for run in runs.values():
-        run.compare(U_cmp, compared_with)
+        run.compare(U_cmp, compared_with, frames)
     sens = sweep = None
-    step = len(codes)
+    step = len(codes) + int(needs_elastic)
     if s["sensitivity"]["enabled"]:
         from .sensitivity import SensitivitySettings, run_sensitivity
 
@@ -382,14 +525,22 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
         notes.append(f"no reference is available: each model is compared with the "
                      f"{s['baseline']} model instead")
     notes += [w for run in runs.values() for w in run.warnings]
+    if w_auto is not None and not w_auto.met:
+        notes.append(f"automatic w: {w_auto.note}")
+    if basis["n_common"] is not None and any(basis["left_out"].values()):
+        notes.append(f"statistics on the {basis['n_common']} frames every model solved; "
+                     "left out: " + ", ".join(f"{c} {n}" for c, n in basis["left_out"].items()
+                                              if n))
     if progress:
         progress(1.0, "done")
     return StudyResults(
         name=s["name"] or study.path, settings=study.to_dict(), trial_info=describe(p.trial),
         time=p.time_compare, U_reference=p.U_reference, compared_with=compared_with,
         runs=runs, sensitivity=sens, sweep=sweep, notes=notes, time_solve=p.time_solve,
-        date=_time.strftime("%Y-%m-%d %H:%M:%S"))
+        date=_time.strftime("%Y-%m-%d %H:%M:%S"), basis=basis,
+        method=method_record(study, p, runs, w_auto))
 
 
 __all__ = ["ModelRun", "Prepared", "StudyResults", "prepare", "run_study", "joint_for",
+           "elastic_weight", "scoring_basis", "calibration_record", "method_record",
            "check_batch", "DOF_NAMES"]

@@ -20,7 +20,9 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "baseline": "none",                     # compared against when there is no reference
       "elastic": {"stiffness": {...preset layout...}, "w": 1e-8, "U0": [...]},
                                               # U0 may be "calibration": U of the
-                                              # calibration pose (default for ISB trials)
+                                              # calibration pose (default for ISB trials);
+                                              # w may be "auto": R2016's rule, marker
+                                              # and energy terms equal (study/auto_w.py)
       "parallel": {"scale": 1.0, "calibration": "range"},  # "range": lengths measured
                                               # on a pose whose assembly path spans the
                                               # trial's flexion; "mean" (alias "study"):
@@ -31,6 +33,8 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "sensitivity": {"enabled": false, "runs": 511, "candidates": 100000,
                       "spread": 50.0, "zero_spread": 0.1, "seed": 0},
       "w_sweep": {"enabled": false, "lo": 1e-11, "hi": 1e-5, "n": 13},
+      "statistics": {"frames": "common"},     # every model scored on the frames all of
+                                              # them solved; "own": each on its own
       "solver": {"max_iterations": 60, "step_tolerance": 1e-10,
                  "constraint_tolerance": 1e-9}
     }
@@ -106,6 +110,7 @@ def default_settings():
         "sensitivity": {"enabled": False, "runs": 511, "candidates": 100_000,
                         "spread": 50.0, "zero_spread": 0.1, "seed": 0},
         "w_sweep": {"enabled": False, "lo": 1e-11, "hi": 1e-5, "n": 13},
+        "statistics": {"frames": "common"},
         "solver": {"max_iterations": 60, "step_tolerance": 1e-10,
                    "constraint_tolerance": 1e-9},
     }
@@ -178,9 +183,11 @@ SCHEMA = {
     "baseline": (Choice(*MODELS), "compared against when there is no reference"),
     "elastic.stiffness": (Custom(_stiffness, "a stiffness matrix in the preset layout"),
                           "6x6 upper triangle with provenance"),
-    "elastic.w": (Real(1e-15, 1.0),
-                  "0 is the model \"none\" (so is 1e-15 to 1e-10 deg); 1 is five decades "
-                  "above the stiffest useful w (R2016: 1e-8; the sweep default ends at 1e-5)"),
+    "elastic.w": (AnyOf(Choice("auto"), Real(1e-15, 1.0),
+                        expected="\"auto\" or a number 1e-15..1"),
+                  "auto: R2016's rule (marker and energy terms equal at the solution); 0 is "
+                  "the model \"none\" (so is 1e-15 to 1e-10 deg); 1 is five decades above "
+                  "the stiffest useful w (R2016: 1e-8; the sweep default ends at 1e-5)"),
     "elastic.U0": (AnyOf(Choice("calibration"), Tuple(*[_ANGLE] * 3, *[_SHIFT] * 3),
                          expected="\"calibration\" or 6 numbers [EF, AA, IER in [-180, 180] "
                          "deg, LM, AP, PD in [-200, 200] mm]"),
@@ -207,6 +214,9 @@ SCHEMA = {
     "w_sweep.hi": (Real(1e-15, 1.0), "as elastic.w; above lo"),
     "w_sweep.n": (Int(2, 1000), "1000 values of w over 10 decades is 100 per decade; each is "
                   "a solve of every frame"),
+    "statistics.frames": (Choice("common", "own"),
+                          "common: every model scored on the frames all the models compared "
+                          "solved (counts left out are reported); own: each on its own"),
     "solver.max_iterations": (OPTION_RULES["max_iterations"], "the default 60 suffices; "
                               "10,000 keeps a non-converging frame from running for hours"),
     "solver.step_tolerance": (OPTION_RULES["step_tolerance"],
@@ -216,8 +226,7 @@ SCHEMA = {
                                     "m or rad; the same reasons"),
 }
 _SECTIONS = ("conditioning", "model_building", "elastic", "parallel", "coupling", "sensitivity",
-             "w_sweep",
-             "solver")
+             "w_sweep", "statistics", "solver")
 
 
 def check_settings(s, path=""):
@@ -255,6 +264,8 @@ def check_settings(s, path=""):
     ev = StiffnessMatrix.from_dict(s["elastic"]["stiffness"]).reduced_eigenvalues()[0]
     if ev > 0:  # a matrix that is not SPD is refused when the elastic model is built
         for key, w in (("elastic.w", s["elastic"]["w"]), ("w_sweep.lo", sw["lo"])):
+            if w == "auto":
+                continue  # checked on the value found (auto_w searches a bounded range)
             if w * ev < MIN_W_STIFFNESS:
                 raise TrialError(path, key, f"expected w x the smallest eigenvalue of the "
                                  f"reduced stiffness matrix >= {MIN_W_STIFFNESS:g} (else the "
@@ -328,9 +339,11 @@ class Study:
              "name": os.path.splitext(os.path.basename(os.fspath(trial_path)))[0]}
         if os.fspath(trial_path).lower().endswith((".mat", ".xml")):
             d["reference"] = "trial"
-            # R2016's U0 lives in R2016's frames; ISB labs' bone frames and the functional
-            # knee centre have their own neutral pose: use the calibration (trial-mean) one.
-            d["elastic"] = {"U0": "calibration"}
+        # R2016's U0 was measured on R2016's subjects in R2016's frames; every other
+        # trial (an ISB lab's bone frames, a C3D's marker-set frames) has its own neutral
+        # pose: the calibration pose's (a C3D with R2016's values showed a constant
+        # -12 mm LM offset). R2016's values stay a preset (elastic.U0 as numbers).
+        d["elastic"] = {"U0": "calibration"}
         d.update(overrides)
         return cls.from_dict(d, os.path.dirname(os.path.abspath(os.fspath(trial_path))))
 
