@@ -142,9 +142,11 @@ def test_type_groups_claim_further_groups(tmp_path):
 
 
 def test_descriptions_say_virtual(tmp_path):
-    c = read_c3d(_vicon_file(tmp_path / "d.c3d", ["RKNE", "MidASIS", "X1"], _values(3),
-                             descriptions=["knee marker", "Virtual marker", "Angles"]))
-    assert c.kinds == ("marker", "virtual", "angles")
+    c = read_c3d(_vicon_file(
+        tmp_path / "d.c3d", ["RKNE", "MidASIS", "X1", "LKNE", "X2"], _values(5),
+        descriptions=["knee marker", "Virtual marker", "Angles",
+                      "Plug-in Gait model marker", "model output"]))
+    assert c.kinds == ("marker", "virtual", "angles", "marker", "virtual")
 
 
 def test_radian_angles_are_converted_to_degrees(tmp_path):
@@ -163,7 +165,8 @@ def test_radian_angles_are_converted_to_degrees(tmp_path):
 MARKER_NAMES = ["LASI", "RASI", "LPSI", "RPSI", "SACR", "RTHI", "RKNE", "RTIB", "RANK",
                 "RHEE", "RTOE", "RTHAP", "RTHAD", "RTIAP", "RTIAD", "RKNM", "RMED", "RPAT",
                 "R_FLE", "R_FME", "R_FAL", "R_TAM", "TH1", "TH2", "LE", "ME", "LM", "MM",
-                "RTHLD", "LFEO", "L_IAS", "CV7", "r knee 1", "R_THIGH_1", "RSHO", "RWRA"]
+                "RTHLD", "LFEO", "L_IAS", "CV7", "r knee 1", "R_THIGH_1", "RSHO", "RWRA",
+                "V1", "VMH", "RVMH", "JCK", "L_SACR"]
 #: name -> kind of the points Vicon Nexus / pyCGM2 write, recognised by name alone.
 OUTPUT_NAMES = {
     "RKneeAngles": "angles", "LAbsAnkleAngle": "angles", "RPelvisAnglesROT": "angles",
@@ -176,7 +179,8 @@ OUTPUT_NAMES = {
     "RTIO_cgm2": "virtual", "RTIA_cgm2": "virtual", "RTIL_cgm2": "virtual",
     "RTIP_cgm2": "virtual", "LHJC_CGM": "virtual", "CentreOfMass": "virtual",
     "CentreOfMassFloor": "virtual", "RKJC": "virtual", "LAJC": "virtual",
-    "RHJC_cgm2_4": "virtual", "V_virtual_knee": "virtual",
+    "RHJC_cgm2_4": "virtual", "V_virtual_knee": "virtual", "V_Sacral": "virtual",
+    "V_Mid_ASIS": "virtual", "R_Knee_JC": "virtual", "RightHipJointCentre": "virtual",
 }
 
 
@@ -263,3 +267,18 @@ def test_upper_limb_vicon_file_is_refused_by_validation(shared_data):
                for w in trial.provenance.warnings)
     with pytest.raises(TrialError, match=r"Vicon\.c3d.*no marker is assigned to the thigh"):
         validate_for_mko(trial)
+
+
+def test_damaged_groups_never_raise():
+    """Corrupted group values (numbers, nesting, None, odd TYPE_GROUPS) cost the split
+    at most, never the reading."""
+    labels = ["RKNE", "RTHI", "RKneeAngles"]
+    junk = [{"ANGLES": [1, 2.5, None]}, {"TYPE_GROUPS": [3, [4, "ANGLES"]], "ANGLES": 7},
+            {"DESCRIPTIONS": [[1, 2], None]}, {"TYPE_GROUPS": ["LABELS", "UNITS", "X"]},
+            {"ANGLES": [[["RKneeAngles"]]], "ANGLES2": ["RTHI"], "ANGLES3": 5},
+            {"MODELED_MARKERS": "", "DESCRIPTIONS": ""}]
+    expected = [("marker", "marker", "angles"), ("marker", "marker", "angles"),
+                ("marker", "marker", "angles"), ("marker", "marker", "angles"),
+                ("marker", "angles", "angles"), ("marker", "marker", "angles")]
+    for point, kinds in zip(junk, expected):
+        assert classify_points(point, labels)[0] == kinds, point

@@ -12,8 +12,9 @@ first rule that applies deciding:
    POINT:TYPE_GROUPS names (pairs of parameter name and type name, e.g. ``ANGLES
    ANGLE``). Names continue in ``ANGLES2``... as LABELS does in LABELS2; names the
    file has no point for are ignored; a listed name claims every column so labelled.
-2. POINT:DESCRIPTIONS: "virtual", "model", "modelled"/"modeled" as a word -> virtual;
-   a description that is just a kind ("Angles", "Force"...) -> that kind.
+2. POINT:DESCRIPTIONS: "virtual", "modelled"/"modeled", "model output"/"model point"
+   or just "model" -> virtual ("Plug-in Gait model marker" stays a marker); a
+   description that is just a kind ("Angles", "Force"...) -> that kind.
 3. KneeMKO's own exports (:mod:`solver.study.export_c3d`): ``<model>:KneeAngles``
    (angles) and ``<model>:KneeDisplacements`` (scalars).
 4. Vendor naming conventions, for files whose groups were lost (exported by tools
@@ -25,8 +26,10 @@ first rule that applies deciding:
      ``LFEO_<suffix>``) -> virtual. All four letters are required: a single
      marker ending in O, A, L or P is never claimed.
    - names with ``_CGM`` (pyCGM2 virtual points), ``CentreOfMass`` /
-     ``CenterOfMass`` (PiG), ``virtual`` (any case), and PiG/pyCGM2 joint centres
-     ``[LR](HJC|KJC|AJC|SJC|EJC|WJC)`` -> virtual;
+     ``CenterOfMass`` (PiG), ``virtual`` (any case), PiG/pyCGM2 joint centres
+     ``[LR](HJC|KJC|AJC|SJC|EJC|WJC)``, other joint centres (``..._JC``,
+     ``...JointCentre``) and Motion Analysis Cortex virtual markers (``V_Sacral``)
+     -> virtual;
    - PiG output names ``...Angles`` / ``...Angle`` (``...AnglesROT``) -> angles,
      ``...Force`` / ``...GRF`` -> forces, ``...Moment`` -> moments, ``...Power`` ->
      powers; a pyCGM2 point suffix (``RKneeAngles_cgm2_4``) is allowed after them.
@@ -75,7 +78,12 @@ _DESCRIPTION_WORDS = {"angle": "angles", "angles": "angles", "force": "forces",
                       "forces": "forces", "moment": "moments", "moments": "moments",
                       "power": "powers", "powers": "powers", "scalar": "scalars",
                       "scalars": "scalars"}
-_VIRTUAL_WORD = re.compile(r"\b(virtual|model|modell?ed)\b", re.IGNORECASE)
+# "Plug-in Gait model marker" describes a skin marker: only an output-like "model" counts.
+_VIRTUAL_WORD = re.compile(r"\b(virtual|modell?ed)\b|\bmodel[ _-]?(output|point)s?\b|^model$",
+                           re.IGNORECASE)
+# Motion Analysis Cortex names its virtual markers "V_Sacral", "V_Mid_ASIS"...; joint
+# centres end in "_JC" or say "JointCentre" in other pipelines.
+_OTHER_VIRTUAL = re.compile(r"^V[_.][A-Za-z]|[_. ]JC$|JointCent(er|re)", re.IGNORECASE)
 _QUARTET = re.compile(r"^(?P<stem>.+?)(?P<letter>[OALP])(?P<tail>_.*)?$")
 _JOINT_CENTRE = re.compile(r"^[LR](HJC|KJC|AJC|SJC|EJC|WJC)(_.*)?$")
 # PiG output endings; a pyCGM2 suffix ("_cgm2_4", "_CGM1") may follow.
@@ -137,7 +145,8 @@ def _name_kind(name):
             if pattern.search(name.split("_CGM")[0]):
                 return kind
         return "virtual"
-    if "CentreOfMass" in name or "CenterOfMass" in name or _JOINT_CENTRE.match(name):
+    if "CentreOfMass" in name or "CenterOfMass" in name or _JOINT_CENTRE.match(name) \
+            or _OTHER_VIRTUAL.search(name):
         return "virtual"
     for pattern, kind in _OUTPUT_NAME:
         m = pattern.search(name)
