@@ -440,3 +440,20 @@ def test_a_preset_name_is_never_read_as_a_path(tmp_path, monkeypatch):
         prepare(Study.load(demo / "study.json"))
     with pytest.raises(TrialError, match="no marker-set preset"):
         MarkerSet.preset("../marker_sets/r2016_10_markers")
+
+
+def test_hyperextension_a_clinician_would_question_is_warned_apart():
+    from types import SimpleNamespace
+
+    from solver.study.plausibility import implausibility_notes
+
+    U = np.zeros((100, 6))
+    res = SimpleNamespace(U=U, rms_mm=np.full(100, 5.0))
+    assert implausibility_notes("hinge", res) == []
+    U[:10, 0] = 25.0  # 10% of the frames at 25 deg of hyperextension (extension +)
+    notes = implausibility_notes("hinge", res)
+    assert len(notes) == 1 and notes[0].startswith("warning: hinge: questionable results")
+    assert "more than 20 deg in 10%" in notes[0] and "up to 25 deg" in notes[0]
+    U[:10, 0] = 35.0  # beyond the implausible bound: one warning, the implausible one
+    notes = implausibility_notes("hinge", res)
+    assert len(notes) == 1 and "implausible" in notes[0]

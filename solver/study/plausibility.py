@@ -19,6 +19,12 @@ within about 20 mm and marker residuals of 5-15 mm):
 - a knee translation (LM, AP or PD) above :data:`MAX_TRANSLATION_MM` in more than
   :data:`FRAME_SHARE` of the solved frames;
 - a median marker RMS residual above :data:`MAX_RESIDUAL_MM`.
+
+A second, clinical level: results a clinician would question although they may be a
+real knee's (a separate "questionable" warning): hyperextension above
+:data:`QUESTIONABLE_HYPEREXTENSION_DEG` in more than :data:`FRAME_SHARE` of the solved
+frames (a normal knee hyperextends 5-10 deg; genu recurvatum beyond 15-20 deg is rare),
+often a calibration pose that was not at extension or a misplaced knee centre.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import numpy as np
 
 MAX_FLEXION_RMSE_DEG = 30.0
 MAX_HYPEREXTENSION_DEG = 30.0
+QUESTIONABLE_HYPEREXTENSION_DEG = 20.0
 MAX_TRANSLATION_MM = 50.0
 MAX_RESIDUAL_MM = 50.0
 #: Share of frames beyond the translation bound before it is reported (a few outlier
@@ -82,6 +89,13 @@ def implausibility_notes(code, result, U=None, agreement=None, compared_with="re
         if med > MAX_RESIDUAL_MM:
             found.append(f"median marker RMS residual {med:.0f} mm, above "
                          f"{MAX_RESIDUAL_MM:g} mm: the model cannot follow the markers")
-    if not found:
-        return []
-    return [f"warning: {code}: implausible results ({'; '.join(found)}): {_CAUSES}"]
+    out = [f"warning: {code}: implausible results ({'; '.join(found)}): {_CAUSES}"] \
+        if found else []
+    q = float(np.mean(ef > QUESTIONABLE_HYPEREXTENSION_DEG)) if ef.size else 0.0
+    if q > FRAME_SHARE and not any("hyperextends" in f for f in found):
+        out.append(f"warning: {code}: questionable results: the knee hyperextends by more "
+                   f"than {QUESTIONABLE_HYPEREXTENSION_DEG:g} deg in {100 * q:.0f}% of the "
+                   f"solved frames, up to {ef.max():.0f} deg (a knee rarely exceeds 10-15): "
+                   "check that the calibration pose is at extension and where the knee "
+                   "centre was placed")
+    return out

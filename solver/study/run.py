@@ -90,6 +90,9 @@ class Prepared:
     x_motion: np.ndarray | None = None
     #: How the knee centre was placed: {"asked", "used", "residual_mm", "source"}.
     knee_centre: dict = field(default_factory=dict)
+    #: What U_reference is: {"kind": "reference" | "lab" | None, "label", "mapping"}.
+    comparison: dict = field(default_factory=lambda: {"kind": None, "label": "",
+                                                      "mapping": ""})
 
     def to_compare(self, U):
         """Kinematics at the solve times -> at the comparison times."""
@@ -109,7 +112,7 @@ class StudyResults:
     trial_info: dict
     time: np.ndarray  # comparison times (s)
     U_reference: np.ndarray | None
-    compared_with: str  # "reference" or "model:<code>"
+    compared_with: str  # "reference", "lab" (the file's own knee angles) or "model:<code>"
     runs: dict
     time_solve: np.ndarray = None  # times of the solved frames (s)
     sensitivity: object | None = None
@@ -121,6 +124,9 @@ class StudyResults:
     basis: dict = field(default_factory=dict)
     #: How the model and the joint models were built (:func:`method_record`).
     method: dict = field(default_factory=dict)
+    #: What the models are compared with, in words (e.g. "reference bone poses", "lab
+    #: model (Vicon Plug-in Gait RKneeAngles), not a bone reference", "model none").
+    comparison_label: str = ""
 
     def statistics(self):
         """{model: {dof: Agreement-as-dict}} (JSON-friendly)."""
@@ -235,7 +241,9 @@ def prepare(study: Study) -> Prepared:
                              if rm.knee_centre_method == "anatomical" else
                              "fitted to the reference bone poses (METHOD Section 10)")}
         return Prepared(trial, rm.model, rm.x_calibration, rm.markers, rm.time, rm.time,
-                        U_ref, route, notes, x_motion, centre)
+                        U_ref, route, notes, x_motion, centre,
+                        {"kind": "reference", "label": "reference bone poses",
+                         "mapping": ""})
     ms = _marker_set(study, trial)
     if ms is None:
         raise TrialError(trial.provenance.file, "marker_set", "no marker set matches the "
@@ -244,17 +252,31 @@ def prepare(study: Study) -> Prepared:
     notes += n2
     markers = np.stack([trial.marker(lab) for lab in model.marker_names], axis=1)
     U_ref, t_cmp = None, trial.time
-    if trial.reference is not None:
+    comparison = {"kind": None, "label": "", "mapping": ""}
+    if trial.reference is not None and s["comparison"] != "lab":
         U_ref, t_cmp = _static_route_reference(study, trial, model, x_cal)
         notes.append("reference kinematics: reference bone frames carrying the model's "
                      "segments as calibrated in the static trial")
+        comparison = {"kind": "reference", "label": "reference bone poses", "mapping": ""}
+    elif s["comparison"] in ("auto", "lab"):
+        from ..trials.lab_angles import lab_knee_angles
+
+        lab = lab_knee_angles(trial, trial.side)
+        if lab is None and s["comparison"] == "lab":
+            raise TrialError(study.path or trial.provenance.file, "comparison",
+                             "\"lab\" needs the lab's own knee angles in the trial file "
+                             "(e.g. RKneeAngles/LKneeAngles of Plug-in Gait); none found")
+        if lab is not None:
+            U_ref = lab.U
+            comparison = {"kind": "lab", "label": lab.label, "mapping": lab.mapping}
+            notes.append(f"compared with the {lab.label}: angles only ({lab.mapping})")
     # The static route's knee centre is the marker set's (mid-epicondyles or its own
     # knee-centre landmark): anatomical, whatever model_building.knee_centre says.
     centre = {"asked": s["model_building"]["knee_centre"], "used": "anatomical",
               "residual_mm": None,
               "source": f"landmarks of the static trial (marker set {ms.name!r})"}
     return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes,
-                    knee_centre=centre)
+                    knee_centre=centre, comparison=comparison)
 
 
 def _static_route_reference(study, trial, model, x_cal):
@@ -390,7 +412,8 @@ def calibration_record(code, joint):
 def method_record(study: Study, p: Prepared, runs, w_auto=None):
     """How the model and each joint model were built (``method.json``, the report)."""
     s = study.settings
-    out = {"route": p.route, "knee_centre": dict(p.knee_centre)}
+    out = {"route": p.route, "knee_centre": dict(p.knee_centre),
+           "comparison": dict(p.comparison)}
     if "coupling" in runs:
         out["coupling"] = {"curves": s["coupling"]["curves"],
                            "formula": ("secondary_k(theta1) = f_k(theta1) - f_k(theta1_cal) "
@@ -472,8 +495,10 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
         runs[code] = ModelRun(code, joint.label, joint.dof_status, res, p.to_compare(res.U),
                               elapsed_s=_time.perf_counter() - t0,
                               calibration=calibration_record(code, joint))
-    if p.U_reference is not None:
-        compared_with, U_cmp = "reference", p.U_reference
+    if p.U_reference is not None and s["comparison"] != "baseline":
+        compared_with = "lab" if p.comparison.get("kind") == "lab" else "reference"
+        U_cmp = p.U_reference
+        label = p.comparison.get("label") or "reference bone poses"
     else:
         base = s["baseline"]
         if base not in runs:
@@ -483,6 +508,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
         else:
             U_base = runs[base].U
         compared_with, U_cmp = f"model:{base}", U_base
+        label = f"model {base} (no reference)"
     scored = {c: r.U for c, r in runs.items() if compared_with != f"model:{c}"}
     frames, basis = scoring_basis(scored, U_cmp, s["statistics"]["frames"])
     for run in runs.values():
@@ -538,7 +564,7 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
         time=p.time_compare, U_reference=p.U_reference, compared_with=compared_with,
         runs=runs, sensitivity=sens, sweep=sweep, notes=notes, time_solve=p.time_solve,
         date=_time.strftime("%Y-%m-%d %H:%M:%S"), basis=basis,
-        method=method_record(study, p, runs, w_auto))
+        method=method_record(study, p, runs, w_auto), comparison_label=label)
 
 
 __all__ = ["ModelRun", "Prepared", "StudyResults", "prepare", "run_study", "joint_for",

@@ -18,6 +18,10 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "models": ["none", "spherical", "hinge", "parallel", "parallel_soft", "coupling",
                  "elastic"],
       "baseline": "none",                     # compared against when there is no reference
+      "comparison": "auto",                   # reference poses; else the lab's own knee
+                                              # angles in the file (e.g. RKneeAngles);
+                                              # else the baseline model ("lab",
+                                              # "baseline" force one)
       "elastic": {"stiffness": {...preset layout...}, "w": 1e-8, "U0": [...]},
                                               # U0 may be "calibration": U of the
                                               # calibration pose (default for ISB trials);
@@ -103,6 +107,7 @@ def default_settings():
         "model_building": {"route": "auto", "knee_centre": "auto", "align": True},
         "models": list(ALL_MODELS),
         "baseline": "none",
+        "comparison": "auto",
         "elastic": {"stiffness": StiffnessMatrix.r2016().to_dict(), "w": r2016_weight(),
                     "U0": [float(v) for v in r2016_neutral_pose()]},
         "parallel": {"scale": 1.0, "calibration": "range"},
@@ -181,6 +186,9 @@ SCHEMA = {
     "model_building.align": (Bool(), "the aligned JCS on or off"),
     "models": (ListOf(Choice(*MODELS), 1, len(MODELS), unique=True), "the knee models"),
     "baseline": (Choice(*MODELS), "compared against when there is no reference"),
+    "comparison": (Choice("auto", "lab", "baseline"),
+                   "auto: the reference poses, else the lab's own knee angles stored in the "
+                   "file (Plug-in Gait, pyCGM2), else the baseline model"),
     "elastic.stiffness": (Custom(_stiffness, "a stiffness matrix in the preset layout"),
                           "6x6 upper triangle with provenance"),
     "elastic.w": (AnyOf(Choice("auto"), Real(1e-15, 1.0),
