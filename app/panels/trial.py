@@ -388,6 +388,8 @@ class TrialPanel(QWidget):
                 if c == 3:
                     item.setTextAlignment(Qt.AlignRight | Qt.AlignVCenter)
                 t.setItem(r, c, item)
+        # File order by kind; a header click sorts by that column.
+        t.horizontalHeader().setSortIndicator(-1, Qt.AscendingOrder)
         t.setSortingEnabled(True)
         self.outputs_summary.setText(
             "None: every point of the file is a marker." if not rows else

@@ -75,6 +75,8 @@ def test_panel_lists_outputs_apart_and_never_in_the_gap_table(qtbot, tmp_path,
                           | {("RKneeForce", "forces", "N")}
                           | {(lab, "virtual", "m") for lab in OUTPUT_LABELS["virtual"]})
         assert {int(t.item(r, 3).text()) for r in range(t.rowCount())} == {demo.n_frames}
+        assert [t.item(r, 0).text() for r in range(3)] == ["RKneeAngles", "LKneeAngles",
+                                                           "RKneeForce"]  # file order
         assert t.isHidden() and panel.outputs_toggle.isEnabled()
         panel.outputs_toggle.setChecked(True)
         assert not t.isHidden()
