@@ -18,6 +18,7 @@ closest to the calibration pose. Without motion poses it is the "mean" calibrati
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,23 @@ CALIBRATIONS = ("range", "mean")
 RANGE_MARGIN = 5.0
 #: At most this many motion poses are tried (one per 2 deg of flexion, nearest first).
 MAX_CANDIDATES = 20
+#: The last calibrations (pose used, path table) by their inputs: "parallel" and
+#: "parallel_soft" share one (same geometry, same five rows), so a study makes it once.
+_SHARED: dict = {}
+_SHARED_MAX = 8
+
+
+#: A pose whose natural coordinates fingerprint the kinematics (segments, side, alignment).
+_PROBE_U = np.array([[-31.0, 3.0, 7.0, 1.0, -2.0, 3.0]])
+
+
+def _digest(*parts):
+    """A key for numbers and arrays (shape and bytes of each)."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in parts:
+        a = np.ascontiguousarray(a, dtype=float)
+        h.update(repr(a.shape).encode() + a.tobytes())
+    return h.digest()
 
 
 @dataclass
@@ -291,10 +309,21 @@ class ParallelMechanism(KneeModel):
         # landmarks are not exactly rigid for the calibrated segment parameters, and a
         # mechanism measured on a sheared femur frame does not assemble on rigid ones.
         U_cal = kinematics.U(x_cal).mean(axis=0)
-        if self.calibration == "range" and self.poses is not None:
-            U_cal = self._spanning_pose(kinematics, g, U_cal)
+        span = self.calibration == "range" and self.poses is not None
+        key = _digest(U_cal, self.poses if span else np.zeros(0), kinematics.linear_map,
+                      kinematics.pose_at(_PROBE_U), RANGE_MARGIN, MAX_CANDIDATES,
+                      *(v for part in (g.femur, g.tibia, g.normals)
+                        for _, v in sorted(part.items())))
+        if key not in _SHARED:
+            U_use = self._spanning_pose(kinematics, g, U_cal) if span else U_cal
+            table = assembly_path(kinematics, self._measured(kinematics, g, U_use)
+                                  ._five_rows(kinematics), U_use)
+            while len(_SHARED) >= _SHARED_MAX:
+                _SHARED.pop(next(iter(_SHARED)))
+            _SHARED[key] = (U_use, table)
+        U_cal, table = _SHARED[key]
         out = self._measured(kinematics, g, U_cal)
-        out.path_table = assembly_path(kinematics, out._five_rows(kinematics), U_cal)
+        out.path_table = table.copy()
         if len(out.path_table) < 2:
             raise ValueError(f"{self.label}: the mechanism cannot be assembled around the "
                              f"calibration pose (flexion {-U_cal[0]:.1f} deg)")
