@@ -13,7 +13,36 @@ pose the mechanism may then not extend to the trial's extended frames. "range" (
 default) keeps that pose if its assembly path spans the motion's whole flexion range
 (checked by continuation); otherwise, given the motion's poses, it measures them on the
 motion pose near the calibration pose in flexion whose path spans the range and passes
-closest to the calibration pose. Without motion poses it is the "mean" calibration.
+closest to the calibration pose (if none spans it, the one covering most of it). Without
+motion poses it is the "mean" calibration. A noise-free mechanism is recovered exactly:
+its motion poses all lie on it, so any of them gives its constants.
+
+The candidates' paths are solved together (:func:`assembly_paths`), and "parallel" and
+"parallel_soft" share one calibration (same geometry, same five rows; kept by a digest
+of its inputs): the model records the pose used (``calibration_U``, deg and mm) and the
+path's range (``flexion_range``, extension angles), the same for both. For the soft
+model the range is that of its constants' rigid-ligament path (the solver's start); the
+soft model itself solves any flexion at which its two contacts close.
+
+Chosen by measurement on the five shared ISB trials (benchmarks/isb_models.py; issue
+10). Where "mean" already spans (CSUOHIO_running, NTU_walking, OTTAWA_walking) both
+give the same results. On NTU_kneeFlex and NTU_stepUp "range" assembles every frame
+(hard model: 111/120 and 66/136 with "mean") but, on the frames "mean" assembled, it
+trades accuracy between DoFs. Hard model: RMSE EF 4.5 -> 4.7, IER 4.6 -> 5.9 deg on
+kneeFlex; EF 4.4 -> 6.0 deg but IER 10.6 -> 3.0 deg, AP 11.2 -> 7.9 mm on stepUp. Soft
+model (every frame with "mean" too): kneeFlex AA 2.1 -> 2.3 deg, LM 1.9 -> 2.6 mm;
+stepUp EF 5.8 -> 6.0, IER 3.4 -> 4.0 deg, the other DoFs better. Nothing tried is no
+worse in every DoF of the hard model there (worst DoF's increase, deg or mm, kneeFlex /
+stepUp): the best motion pose scored against the reference (an oracle: +0.5 / +1.5),
+one or two trial-mean constants changed by up to 3 mm (+1.4 / +1.1 at best), 600
+random changes of all five by up to 1.5 mm (+1.2 / +1.7), constants fitted to the
+motion (+0.8 / +8.7), other choices among the candidates (path closest to the motion
+over the whole trial or to the trial-mean path, lowest marker residual: about the
+same), an isotropic scale (within 0.8-1.3 none spans stepUp). Keeping the trial-mean
+pose for the soft model would leave its results unchanged but it is not exact on a
+noise-free mechanism whose trial-mean pose is off the mechanism. Candidates from a
+marker-only solve (model None) instead of the reference are not as good (stepUp hard
+model EF 11.9 deg, AP 18.0 mm), so the reference poses are used where there are some.
 """
 
 from __future__ import annotations
@@ -282,7 +311,8 @@ class ParallelMechanism(KneeModel):
         several calibration poses, the (rigid) pose with their mean kinematics U is used.
         In the "range" calibration with motion poses (``poses``), that pose is kept if its
         assembly path spans the motion's flexion range, else a motion pose whose path
-        does is used (:meth:`_spanning_pose`).
+        does is used (:meth:`_spanning_pose`). The pose and its path are kept for the
+        next calibration with the same inputs (the other parallel model of a study).
 
         Parameters
         ----------

@@ -12,6 +12,15 @@ Markers are rigidly attached (no soft tissue artefact) unless ``noise_mm`` is se
 so the true poses are the exact optimum of that model (the elastic one has zero
 penalty at U0, the soft parallel one zero penalty when the lengths it penalises
 stay constant).
+
+The soft parallel trial closes the hard R2016 mechanism (ACL, PCL and MCL constant),
+along which the LCL shortens by up to 1.6 mm. With R2017's weights (the default) the
+LCL is penalised, so the truth is not that model's optimum: the solution lies up to
+0.02 deg off it (only the frames at extension, where the LCL has its calibrated
+length, are exact), and an independent SLSQP solution agrees with it. It is a known
+answer with the LCL's weight set to 0 (``joint_params={"weights": {..., "LCL": 0}}``).
+With all four weights it cannot be made one by keeping the penalised lengths constant:
+four constant lengths and two contacts leave the knee no degree of freedom.
 """
 
 from __future__ import annotations
