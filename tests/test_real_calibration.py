@@ -153,8 +153,9 @@ def test_isb_range_calibration_assembles_every_frame(shared_data, name):
     new = make_model("parallel", poses=poses).calibrate(kin, p.x_calibration)
     old = make_model("parallel", calibration="mean").calibrate(kin, p.x_calibration)
     lo, hi = new.flexion_range
-    # With the anatomical knee centre (default where LE/ME exist) NTU_kneeFlex's best
-    # path ends 3.4 deg short of its most extended frame, which still assembles.
+    # With the anatomical knee centre (default where LE/ME exist) no candidate's path
+    # spans NTU_kneeFlex: the one covering most ends 3.3 deg short of its most extended
+    # frame, which still assembles.
     assert lo <= np.nanmin(p.U_reference[:, 0]) + 5.0
     assert hi >= np.nanmax(p.U_reference[:, 0]) - 5.0
     res = solve(p.model, new, p.markers)

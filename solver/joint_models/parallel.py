@@ -48,6 +48,7 @@ model EF 11.9 deg, AP 18.0 mm), so the reference poses are used where there are 
 from __future__ import annotations
 
 import hashlib
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +67,7 @@ MAX_CANDIDATES = 20
 #: "parallel_soft" share one (same geometry, same five rows), so a study makes it once.
 _SHARED: dict = {}
 _SHARED_MAX = 8
+_SHARED_LOCK = threading.Lock()  # the GUI calibrates models in worker threads
 
 
 #: A pose whose natural coordinates fingerprint the kinematics (segments, side, alignment).
@@ -344,14 +346,17 @@ class ParallelMechanism(KneeModel):
                       kinematics.pose_at(_PROBE_U), RANGE_MARGIN, MAX_CANDIDATES,
                       *(v for part in (g.femur, g.tibia, g.normals)
                         for _, v in sorted(part.items())))
-        if key not in _SHARED:
+        with _SHARED_LOCK:
+            shared = _SHARED.get(key)
+        if shared is None:
             U_use = self._spanning_pose(kinematics, g, U_cal) if span else U_cal
-            table = assembly_path(kinematics, self._measured(kinematics, g, U_use)
-                                  ._five_rows(kinematics), U_use)
-            while len(_SHARED) >= _SHARED_MAX:
-                _SHARED.pop(next(iter(_SHARED)))
-            _SHARED[key] = (U_use, table)
-        U_cal, table = _SHARED[key]
+            shared = (U_use, assembly_path(kinematics, self._measured(kinematics, g, U_use)
+                                           ._five_rows(kinematics), U_use))
+            with _SHARED_LOCK:
+                while len(_SHARED) >= _SHARED_MAX:
+                    _SHARED.pop(next(iter(_SHARED)))  # the oldest
+                _SHARED[key] = shared
+        U_cal, table = shared
         out = self._measured(kinematics, g, U_cal)
         out.path_table = table.copy()
         if len(out.path_table) < 2:
