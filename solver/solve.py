@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .kinematics import rigid_fit
 from .natural_coordinates import Q_from_frame
@@ -362,12 +363,9 @@ class _Structure:
         return out
 
 
-def _dense_step(G, g, At, Winv, r):
-    """Solve the full KKT system [[G (x) I3, A^T], [A, -C]] [dx; nu] = [-g; -r] by SVD.
-
-    ``C`` is zero for hard rows and ``W^-1`` for the trailing soft rows. Returns dx, nu
-    and a mask of problems whose KKT matrix is numerically singular.
-    """
+def _scaled_kkt(G, At, Winv):
+    """The KKT matrix [[G (x) I3, A^T], [A, -C]] scaled by rows and columns (so that a
+    rank test does not depend on units), and the scale d."""
     P, nr = At.shape[0], At.shape[2]
     n = 24 + nr
     K = np.zeros((P, n, n))
@@ -377,10 +375,26 @@ def _dense_step(G, g, At, Winv, r):
     if Winv is not None:
         ns = Winv.shape[1]
         K[:, n - ns:, n - ns:] = -np.minimum(Winv, 1e12)
-    rhs = np.concatenate([-g, -r], axis=1)
-    # Scale rows and columns so the rank test does not depend on units.
     d = 1.0 / np.sqrt(np.maximum(np.max(np.abs(K), axis=2), 1e-300))
-    Ks = d[:, :, None] * K * d[:, None, :]
+    return d[:, :, None] * K * d[:, None, :], d
+
+
+def _kkt_singular(G, At, Winv):
+    """Problems whose KKT matrix is numerically singular (the rank test of
+    :func:`_dense_step`), from singular values alone: 3-4x cheaper than the full SVD,
+    and this runs on every converged frame of a segment with three markers."""
+    s = np.linalg.svd(_scaled_kkt(G, At, Winv)[0], compute_uv=False)
+    return s[:, -1] <= 1e-11 * s[:, 0]
+
+
+def _dense_step(G, g, At, Winv, r):
+    """Solve the full KKT system [[G (x) I3, A^T], [A, -C]] [dx; nu] = [-g; -r] by SVD.
+
+    ``C`` is zero for hard rows and ``W^-1`` for the trailing soft rows. Returns dx, nu
+    and a mask of problems whose KKT matrix is numerically singular.
+    """
+    Ks, d = _scaled_kkt(G, At, Winv)
+    rhs = np.concatenate([-g, -r], axis=1)
     Uu, s, Vt = np.linalg.svd(Ks)
     singular = s[:, -1] <= 1e-11 * s[:, 0]
     inv_s = np.where(s > 1e-11 * s[:, :1], 1.0 / np.where(s > 0, s, 1.0), 0.0)
@@ -467,6 +481,10 @@ def _kkt_step(G, g, At, Winv, r, state):
 def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None):
     """Fit the multi-body model with a knee joint model to every frame at once.
 
+    BLAS runs on one thread here: the batched problems are tiny (8x8 to 41x41), so
+    threads only add overhead, and on a busy machine two BLAS threads made a batched
+    SVD 20x slower (16.6 s against 0.78 s for 1328 41x41 matrices, measured).
+
     Parameters
     ----------
     mb : MultibodyModel
@@ -488,6 +506,11 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
     -------
     SolveResult
     """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solve(mb, joint, markers, x0, options, progress, cancel)
+
+
+def _solve(mb, joint, markers, x0, options, progress, cancel):
     opts = (options or SolverOptions()).check()  # bounded iterations: never an endless loop
     markers = np.asarray(markers, dtype=float)
     if markers.ndim != 3 or markers.shape[1:] != (len(mb.marker_names), 3):
@@ -620,10 +643,9 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
         if weak.any():
             b = np.flatnonzero(weak)
             with np.errstate(all="ignore"):
-                r, At, Winv, _, _ = st.rows(x[b], ri[b])
-                g = (M[b] @ x[b].reshape(-1, 8, 3)).reshape(-1, 24) - b0[b]
+                _, At, Winv, _, _ = st.rows(x[b], ri[b])
                 G = M[b] + (lam[b] @ st.csym_flat).reshape(-1, 8, 8)
-                _, _, sing = _dense_step(G, g, At, Winv, r)
+                sing = _kkt_singular(G, At, Winv)
             done_status[b[sing]] = SINGULAR
         ok = done_status == CONVERGED
         xs = np.where(ok[:, None], x, np.nan)
