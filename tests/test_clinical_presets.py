@@ -12,6 +12,7 @@ from solver.trials import Trial, TrialError
 from solver.trials import joint_centres as jc
 from solver.trials.marker_sets import (
     MarkerSet,
+    apply_marker_set,
     assign_segments,
     build_model_from_static,
     find_preset,
@@ -162,6 +163,13 @@ def test_missing_measurement_is_one_clear_error_asking_for_it():
     for bad in ("wide", 5000.0, True):
         with pytest.raises(TrialError, match=r"\[subject.knee_width_mm\].*expected a number"):
             build_model_from_static(t, ms, subject_overrides={"knee_width_mm": bad})
+    # A study run: computed now, the warning of the file reading replaced by how.
+    with pytest.raises(TrialError, match=r"\[subject.knee_width_mm\]"):
+        apply_marker_set(t, ms)
+    done = apply_marker_set(t, ms, {"knee_width_mm": 100.0, "ankle_width_mm": 63.0})
+    assert done.segment_markers("shank") == ["RTIB", "RANK", "RKJC (chord)"]
+    assert not any("not computed" in w for w in done.provenance.warnings)
+    assert any("knee width 100 mm, subject.knee_width_mm" in w for w in done.provenance.warnings)
     no_leg, _, _ = _pig_trial(subject={})
     with pytest.raises(TrialError, match=r"\[subject.leg_length_mm\].*Davis 1991 hip centre "
                        r"needs the subject's leg length"):

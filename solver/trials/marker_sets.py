@@ -809,8 +809,11 @@ def add_virtual_points(trial: Trial, marker_set: MarkerSet, subject_overrides=No
         return trial
     from .trial import check_positions
 
-    prov = replace(trial.provenance, warnings=list(trial.provenance.warnings) + notes
-                   + warnings)
+    # A centre skipped when the file was read (a measurement missing then) and computed
+    # now: its earlier warning no longer holds.
+    done = tuple(f"{lab[:4]} not computed:" for lab, _ in added)
+    kept = [w for w in trial.provenance.warnings if not str(w).startswith(done)]
+    prov = replace(trial.provenance, warnings=kept + notes + warnings)
     if not added:
         return replace(trial, provenance=prov)
     pts = np.stack([xyz for _, xyz in added], axis=1)
@@ -819,6 +822,37 @@ def add_virtual_points(trial: Trial, marker_set: MarkerSet, subject_overrides=No
     return replace(trial, markers=np.concatenate([trial.markers, pts], axis=1),
                    labels=tuple(trial.labels) + tuple(lab for lab, _ in added),
                    provenance=prov)
+
+
+def apply_marker_set(trial: Trial, marker_set: MarkerSet, subject_overrides=None) -> Trial:
+    """The trial (and its static trial) with every joint centre the marker set computes,
+    and segments assigned: what a study run does before validating the trial.
+
+    Unlike reading a file (:func:`assign_segments`, which skips a centre whose
+    measurement is missing), a missing measurement or marker is an error here.
+
+    Parameters
+    ----------
+    trial : Trial
+    marker_set : MarkerSet
+    subject_overrides : dict, optional
+        The study's ``subject`` field (:func:`add_virtual_points`).
+
+    Returns
+    -------
+    Trial
+
+    Raises
+    ------
+    TrialError
+        Naming the measurement (study field and C3D parameter) or the markers missing.
+    """
+    trial = add_virtual_points(trial, marker_set, subject_overrides, strict=True)
+    if trial.static is not None:
+        trial = replace(trial, static=add_virtual_points(
+            trial.static, marker_set, subject_overrides, strict=True,
+            fallback_subject=getattr(trial, "subject", None)))
+    return assign_segments(trial, marker_set, subject_overrides)
 
 
 # ------------------------------------------------------------- segment building
