@@ -1,0 +1,58 @@
+"""Issue 11 acceptance on a Plug-in Gait walking trial with no static
+(kineticstoolkit walk.c3d): no mapping step, every model runs, the lab's knee angles are
+the comparison and the estimated flexion follows them."""
+
+import json
+
+import numpy as np
+import pytest
+
+from kneemko.cli import main
+from solver.study.run import run_study
+from solver.study.study_file import ALL_MODELS, Study
+
+
+@pytest.fixture(scope="module")
+def walk(request):
+    from pathlib import Path
+
+    f = Path(__file__).resolve().parents[2] / "shared" / "data" / "c3d" / "kineticstoolkit" / \
+        "walk.c3d"
+    if not f.exists():
+        pytest.skip("shared data absent")
+    study = Study.for_trial(str(f))
+    return f, run_study(study)
+
+
+def test_every_model_runs_on_a_plug_in_gait_trial_without_a_static(walk):
+    _, r = walk
+    assert set(r.runs) == set(ALL_MODELS)
+    for code, run in r.runs.items():
+        assert run.result.converged.mean() > 0.95, code
+    assert any("no static trial" in n and "own" in n for n in r.notes)
+    assert r.compared_with == "lab" and "not a bone reference" in r.comparison_label
+    assert r.method["comparison"]["kind"] == "lab"
+
+
+@pytest.mark.parametrize("code", ["none", "hinge"])
+def test_flexion_follows_the_labs_knee_angles(walk, code):
+    _, r = walk
+    est, lab = r.runs[code].U[:, 0], r.U_reference[:, 0]
+    ok = np.isfinite(est) & np.isfinite(lab)
+    assert ok.sum() > 200
+    rho = np.corrcoef(est[ok], lab[ok])[0, 1]
+    assert rho >= 0.97, rho
+    # the offset is the calibration pose's (the aligned JCS reads zero at the trial's most
+    # extended frames, Plug-in Gait reads some flexion there): removed, the curves agree
+    d = est[ok] - lab[ok]
+    assert np.sqrt(np.mean((d - d.mean()) ** 2)) < 5.0
+
+
+def test_cli_run_labels_the_comparison(walk, tmp_path, capsys):
+    f, _ = walk
+    out = tmp_path / "res"
+    assert main(["run", str(f), "--models", "none,hinge", "--out", str(out), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["compared_with"] == "lab"
+    assert d["statistics"]["hinge"]["EF"]["n"] > 200
+    assert d["statistics"]["hinge"]["AP"]["n"] == 0  # the lab model gives no displacements
