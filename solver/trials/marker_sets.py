@@ -638,7 +638,6 @@ def _compute_centre(trial, ms, role, overrides, fallback, memo):
                f"marker diameter {jc.DEFAULT_MARKER_DIAMETER_MM:g} mm (Plug-in Gait's "
                "default; none given)")
     md = jc.DEFAULT_MARKER_DIAMETER_MM if md is None else md
-    title = f"{_ABBR[role]} {_TITLE[method['method']]}"
     if method["method"] in ("davis1991", "harrington2007"):
         post = jc.posterior_pelvis(mk(inputs["sacrum"]) if "sacrum" in inputs else None,
                                    mk(inputs["left_psis"]) if "left_psis" in inputs else None,
@@ -675,7 +674,7 @@ def _compute_centre(trial, ms, role, overrides, fallback, memo):
     prox = mk(plab) if pxyz is None else pxyz
     width_key = method["width"]
     w, w_where = _need_subject(trial, width_key, side, overrides, fallback,
-                               f"the {title} ({label})")
+                               f"the {role.split('_')[0]} centre {label}")
     off = (w + md) / 2000.0
     lat = mk(inputs["lateral"])
     candidates = inputs["plane"]
