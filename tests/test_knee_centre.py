@@ -134,3 +134,21 @@ def test_spherical_ap_on_ntu_step_up_functional_vs_anatomical(shared_data):
         assert abs(np.nanmean(d[:, 4])) < 0.5
     assert rmse["functional"] == pytest.approx(0.9, abs=0.3)
     assert rmse["anatomical"] == pytest.approx(11.0, abs=1.0)
+
+
+def test_a_functional_centre_outside_the_condyles_is_warned():
+    from dataclasses import replace
+
+    from solver.trials.reference_model import MAX_CENTRE_OFFSET_MM
+
+    trial = _trial()  # epicondyles 12 mm from the true centre: no warning
+    rm = build_from_reference(trial, knee_centre="functional")
+    assert not any(n.startswith("warning: the functional knee centre") for n in rm.notes)
+    far = 0.5 * (LE + ME) + np.array([0.0, 0.001 * (MAX_CENTRE_OFFSET_MM + 30.0), 0.0])
+    moved = replace(trial, landmarks={"LE": ("thigh", LE + far - 0.5 * (LE + ME)),
+                                      "ME": ("thigh", ME + far - 0.5 * (LE + ME))})
+    rm = build_from_reference(moved, knee_centre="functional")
+    w = [n for n in rm.notes if n.startswith("warning: the functional knee centre")]
+    assert len(w) == 1 and "outside the condyles" in w[0]
+    off = np.linalg.norm(CENTRE_T - far) * 1e3
+    assert f"{off:.0f} mm" in w[0]

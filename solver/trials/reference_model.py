@@ -32,6 +32,11 @@ from ..model import MultibodyModel
 from ..natural_coordinates import Q_from_bone_frame, frame, proximal_frame
 from .trial import Trial, TrialError, interpolate_to
 
+#: A functional knee centre farther than this from the mid-epicondyles is warned: half
+#: an adult knee's epicondylar width is 40-50 mm, so beyond it the centre lies outside
+#: the condyles. Functional and anatomical centres differ by 17-30 mm on the NTU
+#: samples (measured), within the spread the literature reports.
+MAX_CENTRE_OFFSET_MM = 40.0
 #: Study values of ``model_building.knee_centre``: "auto" resolves to one of the next two.
 KNEE_CENTRE_METHODS = ("auto", "anatomical", "functional", "epicondyles")
 #: Older names kept working.
@@ -349,6 +354,15 @@ def build_from_reference(trial: Trial, knee_centre=DEFAULT_KNEE_CENTRE, hip_offs
         if fit.rank_deficient:
             notes.append("the reference motion has too little rotation to fix the knee "
                          "centre (single-axis motion): minimum-norm solution used")
+        le = _landmark(trial, "thigh", "lateral_epicondyle")
+        me = _landmark(trial, "thigh", "medial_epicondyle")
+        if le is not None and me is not None:
+            off = float(np.linalg.norm(c_t - 0.5 * (le[1] + me[1])) * 1e3)
+            if off > MAX_CENTRE_OFFSET_MM:
+                notes.append(f"warning: the functional knee centre is {off:.0f} mm from the "
+                             f"mid-epicondyles ({le[0]}, {me[0]}), more than half a knee's "
+                             "width (outside the condyles): check the landmarks "
+                             "and the reference poses, or use knee_centre \"anatomical\"")
     else:
         le = _landmark(trial, "thigh", "lateral_epicondyle")
         me = _landmark(trial, "thigh", "medial_epicondyle")
