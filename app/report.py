@@ -326,6 +326,13 @@ def _method_html(method):
         items.append("Model built from: " + _e(_words(
             {"reference": "the reference bone poses (reference route, METHOD Section 10)",
              "static": "a static trial (static route)"}, route)))
+    cmp_ = method.get("comparison")
+    if isinstance(cmp_, dict) and cmp_.get("kind"):
+        text = f"Compared with: {_e(cmp_.get('label') or cmp_['kind'])}"
+        if cmp_["kind"] == "lab":
+            text += " (the lab's own knee angles in the file: rotations only"
+            text += f"; {_e(cmp_['mapping'])})" if cmp_.get("mapping") else ")"
+        items.append(text)
     kc = method.get("knee_centre")
     if isinstance(kc, dict) and kc.get("used"):
         text = f"Knee centre: {_e(_words(_KNEE_CENTRE, kc['used']))}"
@@ -498,6 +505,9 @@ def report_html(res, image_src, image_width=640):
     against_reference = s.get("compared_with") == "reference"
     if against_reference:
         out.append(_envelope_html())
+    else:
+        out.append(f"<p>R2017's envelope is not shown: it was measured against bone poses, "
+                   f"and these statistics compare with {_e(s.get('compared_with', ''))}.</p>")
     lost = basis.get("left_out", {}) if isinstance(basis, dict) and \
         basis.get("frames") == "common" and isinstance(basis.get("left_out"), dict) else {}
     for code, per in stats.items():

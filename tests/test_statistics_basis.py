@@ -209,7 +209,8 @@ def test_a_damaged_method_json_is_one_clear_message(demo_results, tmp_path):
 
 
 def test_describe_method_one_line():
-    method = {"route": "reference",
+    method = {"route": "reference", "comparison": {"kind": "reference",
+                                                   "label": "reference bone poses"},
               "knee_centre": {"asked": "auto", "used": "functional", "residual_mm": 1.25},
               "coupling": {"curves": "absolute"},
               "parallel": {"calibration": "mean", "pose_U": [-23.14, 0, 0, 0, 0, 0],
@@ -218,8 +219,9 @@ def test_describe_method_one_line():
                           "auto": {"w": 2.5e-7, "marker_term": 1.0, "energy_term": 1.0,
                                    "met": True, "note": "", "solves": 9}}}
     assert describe_method(method) == (
-        "reference route; knee centre functional (residual 1.25 mm; asked auto); coupling "
-        "curves absolute; parallel calibration mean on the pose at 23.1 deg of flexion; "
+        "reference route; compared with reference bone poses; knee centre functional "
+        "(residual 1.25 mm; asked auto); coupling curves absolute; parallel calibration "
+        "mean on the pose at 23.1 deg of flexion; "
         "elastic w 1e-08 (auto 2.5e-07, rule met)")
     method["elastic"] = {"w_setting": "auto", "w_used": 2.5e-7,
                          "auto": {"w": 2.5e-7, "met": False, "note": "bracket"}}

@@ -136,21 +136,25 @@ def describe_method(method):
     Parameters
     ----------
     method : dict
-        ``StudyResults.method``: route, knee_centre, coupling, parallel, elastic (any
-        may be missing, e.g. in the results of an older KneeMKO).
+        ``StudyResults.method``: route, comparison, knee_centre, coupling, parallel,
+        elastic (any may be missing, e.g. in the results of an older KneeMKO).
 
     Returns
     -------
     str
-        E.g. ``"reference route; knee centre anatomical (asked auto); coupling curves
-        calibrated; parallel calibration range on the pose at 23.1 deg of flexion;
-        elastic w 1e-08 (auto 2.3e-07, rule met)"``; "" when nothing is recorded.
+        E.g. ``"reference route; compared with reference bone poses; knee centre
+        anatomical (asked auto); coupling curves calibrated; parallel calibration range
+        on the pose at 23.1 deg of flexion; elastic w 1e-08 (auto 2.3e-07, rule met)"``;
+        "" when nothing is recorded.
     """
     if not isinstance(method, dict):
         return ""
     parts = []
     if method.get("route"):
         parts.append(f"{method['route']} route")
+    cmp_ = method.get("comparison")
+    if isinstance(cmp_, dict) and cmp_.get("kind"):
+        parts.append(f"compared with {cmp_.get('label') or cmp_['kind']}")
     kc = method.get("knee_centre")
     if isinstance(kc, dict) and kc.get("used"):
         extra = []

@@ -56,6 +56,7 @@ def test_method_section_states_what_was_used(demo_folder):
     text = _text(_html(demo_folder))
     section = text[text.index("Method"):text.index("Agreement statistics")]
     assert "Model built from: a static trial" in section
+    assert "Compared with: reference bone poses" in section
     assert "Knee centre: anatomical: the mid-point of the epicondyles" in section
     assert "Coupling curves: calibrated: Walker's (1988) curves shifted to pass through " \
            "the calibration pose" in section
@@ -103,12 +104,20 @@ def test_envelope_beside_the_statistics_and_cells_outside_it_marked(demo_folder)
     assert "*" not in aa and "<td>13.20</td>" in aa
 
 
-def test_no_envelope_marks_against_a_baseline_model(demo_folder):
+def test_no_envelope_marks_against_a_baseline_model_or_lab_angles(demo_folder):
     folder = demo_folder.parent / "baseline"
     shutil.copytree(demo_folder, folder)
     _edit(folder, "settings.json", lambda d: d.update(compared_with="model:none"))
     html = _html(folder)
-    assert "R2017's envelope" not in html and " *</b>" not in html
+    assert "R2017's envelope is not shown" in _text(html) and " *</b>" not in html
+    assert "bias -10.2 to 13.2 deg" not in html
+    _edit(folder, "settings.json", lambda d: d.update(compared_with="lab"))
+    _edit(folder, "method.json", lambda d: d.update(comparison={
+        "kind": "lab", "label": "Plug-in Gait knee angles", "mapping": "EF = -RKneeAngles[0]"}))
+    text = _text(_html(folder))
+    assert ("Compared with: Plug-in Gait knee angles (the lab's own knee angles in the "
+            "file: rotations only; EF = -RKneeAngles[0])") in text
+    assert "these statistics compare with lab" in text
 
 
 def test_basis_line_names_the_frames_left_out_per_model(demo_folder):
@@ -185,6 +194,7 @@ def test_method_and_basis_values_are_escaped(demo_folder, tmp_path):
 
     def method(d):
         d["route"] = EVIL
+        d["comparison"] = {"kind": "lab", "label": EVIL, "mapping": EVIL}
         d["knee_centre"] = {"asked": EVIL, "used": EVIL, "residual_mm": EVIL, "source": EVIL}
         d["coupling"] = {"curves": EVIL, "formula": EVIL}
         d["parallel"] = {"calibration": EVIL, "pose_U": [EVIL] * 6, "flexion_range": [EVIL] * 2}
