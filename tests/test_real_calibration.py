@@ -161,6 +161,12 @@ def test_isb_range_calibration_assembles_every_frame(shared_data, name):
     res = solve(p.model, new, p.markers)
     data = _with_data(p)
     assert res.converged[data].all()
+    # ... on the calibrated branch: inside the path's range and on it (the trial-mean
+    # mechanism of NTU_kneeFlex / NTU_stepUp converges 9 / 7 frames on the other branch,
+    # up to 6 / 12 deg off its path).
+    U = res.U[res.converged]
+    assert np.all((U[:, 0] >= lo - 1e-9) & (U[:, 0] <= hi + 1e-9))
+    assert np.max(np.abs(U[:, 1:] - new.path(U[:, 0]))) < 0.05
     old_spans = (old.flexion_range[0] <= np.nanmin(p.U_reference[:, 0]) - 5.0
                  and old.flexion_range[1] >= np.nanmax(p.U_reference[:, 0]) + 5.0)
     if old_spans:
