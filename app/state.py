@@ -99,10 +99,21 @@ class StudyState(QObject):
 
     # ----------------------------------------------------------------- loading
     def load(self, study: Study):
-        """Prepare a study in a worker; ``sig_study_loaded`` when done."""
+        """Prepare a study in a worker; ``sig_study_loaded`` when done.
+
+        A study that cannot be prepared leaves the one loaded as it was (its message
+        comes as ``sig_message("error", "load: ...")``).
+        """
         self.runner.cancel_all()
         self.sig_busy.emit(True)
-        self.runner.start("load", lambda progress, cancel: (study, prepare(study)))
+
+        def task(progress, cancel):
+            progress(0.0, "preparing the study")
+            out = (study, prepare(study))
+            progress(1.0, "prepared")
+            return out
+
+        self.runner.start("load", task)
 
     def load_path(self, path):
         """Open a study file (.json) or a trial file with default settings."""
@@ -195,6 +206,34 @@ class StudyState(QObject):
         self.sig_settings_changed.emit("elastic.U0")
         self._elastic_changed()
         self._auto_inputs_changed()
+
+    def set_neutral_pose(self, U0, record=True):
+        """Set the whole neutral pose (undoable like any U0 edit): ``"calibration"`` (the
+        prepared trial's calibration pose, :func:`solver.study.run.neutral_pose`) or six
+        numbers (deg, mm), e.g. R2016's :func:`solver.stiffness.r2016_neutral_pose`.
+        The elastic model is solved again; nothing changes when U0 is already that."""
+        from solver.schema import Invalid
+        from solver.study.study_file import SCHEMA
+
+        rule = SCHEMA["elastic.U0"][0]  # the study file's own check
+        try:
+            value = rule(U0 if isinstance(U0, str) else [float(v) for v in U0])
+        except (Invalid, TypeError, ValueError):
+            raise ValueError(f"U0 must be {rule.expected}") from None
+        if not isinstance(value, str):
+            value = [float(v) for v in value]
+        if value == self.settings["elastic"]["U0"]:
+            return
+        if record:
+            self._push_undo()
+        self.settings["elastic"]["U0"] = value
+        self.sig_settings_changed.emit("elastic.U0")
+        self._elastic_changed()
+        self._auto_inputs_changed()
+
+    def U0_from_calibration(self):
+        """Whether U0 is the calibration pose's (the study's ``elastic.U0`` "calibration")."""
+        return self.study is not None and self.settings["elastic"]["U0"] == "calibration"
 
     def U0(self):
         """The neutral pose in use (deg, mm), resolving "calibration"."""
@@ -387,16 +426,41 @@ class StudyState(QObject):
         self.runner.cancel_all()
 
     def comparison(self):
-        """(U to compare with at the comparison times, what it is) or (None, "")."""
+        """(U to compare with at the comparison times, what it is) or (None, "").
+
+        What it is, as ``kneemko run`` says it (``StudyResults.compared_with``):
+        "reference" (reference bone poses), "lab" (the lab's own knee angles in the trial
+        file, :mod:`solver.trials.lab_angles`) or "model:<baseline>" (no reference, or
+        the study's ``comparison`` is "baseline").
+        """
         p = self.prepared
         if p is None:
             return None, ""
-        if p.U_reference is not None:
-            return p.U_reference, "reference"
+        if p.U_reference is not None and self.settings["comparison"] != "baseline":
+            return p.U_reference, ("lab" if p.comparison.get("kind") == "lab"
+                                   else "reference")
         base = self.settings["baseline"]
         if base in self.runs:
             return self.runs[base].U, f"model:{base}"
         return None, f"model:{base}"
+
+    def comparison_label(self):
+        """What the models are compared with, in words (``kneemko run``'s
+        ``comparison_label``): the lab model's label ("lab model (...), not a bone
+        reference"), "reference bone poses" or "model none (no reference)"; "" when
+        nothing is loaded."""
+        if self.prepared is None:
+            return ""
+        what = self.comparison()[1]
+        if what.startswith("model:"):
+            base = what.split(":", 1)[1]
+            why = ("no reference" if self.prepared.U_reference is None
+                   else "the study's comparison is \"baseline\"")
+            return f"model {base} ({why})"
+        label = self.prepared.comparison.get("label") or ""
+        if what == "lab":
+            return label or "lab model, not a bone reference"
+        return label or "reference bone poses"
 
     def _settings_valid(self, **batch):
         """Check the settings as ``run_study`` does (edits may have made them invalid),
@@ -460,10 +524,12 @@ class StudyState(QObject):
             self.sig_message.emit("error", f"{MODEL_SHORT['elastic']}: {err}")
             return
 
+        U_cmp, what = self.comparison()
+
         def task(progress, cancel):
             res = sweep_w(p.model, nominal, p.markers, w, progress=progress, cancel=cancel)
-            if p.U_reference is not None:
-                res.agreement = [agreement_table(p.to_compare(res.U[k]), p.U_reference)
+            if U_cmp is not None and not what.startswith("model:"):
+                res.agreement = [agreement_table(p.to_compare(res.U[k]), U_cmp)
                                  for k in range(len(res.w))]
                 res.summary = [r2016_summary(a) for a in res.agreement]
             return res
@@ -511,7 +577,7 @@ class StudyState(QObject):
             self._agree(run)
             for note in run.warnings:
                 self.sig_message.emit("warning", note)
-            if self.prepared.U_reference is None and code == self.settings["baseline"]:
+            if self.comparison()[1] == f"model:{code}":
                 for other in self.runs.values():
                     if other.code != code:
                         self._agree(other)

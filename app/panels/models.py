@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from PySide6.QtCore import QSize, Qt
 from PySide6.QtGui import QColor, QPainter
 from PySide6.QtWidgets import (
@@ -48,6 +49,8 @@ U_UNITS = ("deg", "deg", "deg", "mm", "mm", "mm")
 #: What the positive sign of each component of U means (METHOD Section 1).
 U_MEANING = ("extension +", "adduction +", "internal rotation +", "lateral +", "anterior +",
              "proximal +")
+#: Style of a U0 field whose value is computed (from the calibration pose), not typed in.
+COMPUTED_STYLE = "QLineEdit { background: #e8f0fb; font-style: italic; }"
 #: Style of a field whose text is refused.
 INVALID_STYLE = "QLineEdit { background: #ffd6d6; border: 1px solid #d03030; }"
 
@@ -311,6 +314,27 @@ class ModelsPanel(QWidget):
         for c in (2, 5, 8):
             grid.setColumnStretch(c, 1)
         lay.addLayout(grid)
+        presets = QHBoxLayout()
+        self.u0_calibration_button = QPushButton("From calibration pose")
+        self.u0_calibration_button.setObjectName("u0_from_calibration")
+        self.u0_calibration_button.setToolTip(
+            "U0 = the knee kinematics of this trial's calibration pose (the static trial, "
+            "or the trial's frames nearest a standing pose); follows the calibration when "
+            "the trial or the static changes (undoable)")
+        self.u0_calibration_button.clicked.connect(
+            lambda: self._set_neutral_pose("calibration"))
+        self.u0_r2016_button = QPushButton("R2016 values")
+        self.u0_r2016_button.setObjectName("u0_r2016")
+        self.u0_r2016_button.setToolTip(
+            "U0 = Richard et al. 2016's neutral pose (measured on R2016's subjects in "
+            "R2016's frames; undoable)")
+        self.u0_r2016_button.clicked.connect(self._set_r2016_pose)
+        for b in (self.u0_calibration_button, self.u0_r2016_button):
+            b.setCheckable(True)  # checked: the U0 in use
+        presets.addStretch(1)
+        presets.addWidget(self.u0_calibration_button)
+        presets.addWidget(self.u0_r2016_button)
+        lay.addLayout(presets)
         self.u0_note = QLabel("")
         self.u0_note.setWordWrap(True)
         self.u0_note.setStyleSheet("color: #555;")
@@ -342,6 +366,8 @@ class ModelsPanel(QWidget):
             w.setEnabled(loaded)
         for k, f in enumerate(self.u0_fields):
             f.setEnabled(loaded and k > 0)
+        for b in (self.u0_calibration_button, self.u0_r2016_button):
+            b.setEnabled(loaded)
         for check in self.checks.values():
             check.setEnabled(loaded)
         chosen = set(s.models())
@@ -422,16 +448,29 @@ class ModelsPanel(QWidget):
     def _show_u0(self):
         if self.state.study is None:
             return
+        from solver.stiffness import r2016_neutral_pose
+
         U0 = self.state.display_U(self.state.U0())
+        from_calibration = self.state.U0_from_calibration()
         for k, f in enumerate(self.u0_fields):
             f.setText(f"{U0[k]:.2f}")
             f.setProperty("shown", f.text())
             mark_invalid(f, None)
-        from_calibration = self.state.settings["elastic"]["U0"] == "calibration"
+            # Computed values are marked: they are the calibration pose's, not typed in.
+            f.setProperty("computed", from_calibration)
+            if from_calibration and k > 0:
+                f.setStyleSheet(COMPUTED_STYLE)
+                f.setToolTip(f"{f.property('help')}\nFrom the calibration pose; typing a "
+                             "value fixes all six as numbers")
+        value = self.state.settings["elastic"]["U0"]
+        r2016 = (not from_calibration and np.allclose(value, r2016_neutral_pose()))
+        self.u0_calibration_button.setChecked(from_calibration)
+        self.u0_r2016_button.setChecked(r2016)
         flex = " (shown flexion +)" if self.state.flexion_positive else ""
         self.u0_note.setText(
-            ("U0 is the calibration pose's kinematics; editing a value fixes all six. "
-             if from_calibration else "")
+            ("U0 is the calibration pose's kinematics (marked fields); editing a value "
+             "fixes all six. " if from_calibration else
+             "U0: R2016's values. " if r2016 else "U0: values set by hand. ")
             + f"EF is not used by the model{flex}: it is replaced by the current flexion.")
 
     def _show_status(self, *_):
@@ -491,6 +530,17 @@ class ModelsPanel(QWidget):
         mark_invalid(self.w_field, None)
         if text.strip() != self.w_field.property("shown"):
             self.state.set_w(w)
+
+    def _set_neutral_pose(self, U0):
+        if self.state.study is None:
+            return
+        self.state.set_neutral_pose(U0)
+        self._show_u0()  # a click on the button already showing it: checked again
+
+    def _set_r2016_pose(self):
+        from solver.stiffness import r2016_neutral_pose
+
+        self._set_neutral_pose([float(v) for v in r2016_neutral_pose()])
 
     def _on_u0_text(self, k):
         field = self.u0_fields[k]

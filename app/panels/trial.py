@@ -33,6 +33,7 @@ from PySide6.QtWidgets import (
     QLabel,
     QListWidget,
     QListWidgetItem,
+    QProgressBar,
     QPushButton,
     QRadioButton,
     QScrollArea,
@@ -54,6 +55,14 @@ from ..state import MODEL_SHORT
 #: Task names this panel runs on the state's task runner.
 TASK_FULL = "trial:full"
 TASK_MAP = "trial:map"
+#: Reads a refused study's trial (never fails: its labels fill the static/marker-set
+#: controls and decide whether Map markers… can help).
+TASK_PROBE = "trial:probe"
+#: File filter of the static trial dialog.
+STATIC_FILTER = ("Trials (*.c3d *.C3D *.mat *.xml *.trc);;C3D (*.c3d *.C3D);;"
+                 "ISB STA (*.mat *.xml);;TRC (*.trc);;All (*)")
+#: Marker-set combo entries that are actions, not settings.
+_FROM_FILE = "\x00from file"
 #: Error messages from other work (not about opening a file) are not shown here.
 _NOT_LOADING = ("solve:", "sensitivity:", "sweep:") + tuple(f"{v}:" for v in MODEL_SHORT.values())
 #: A refusal that a marker set would cure (validate_for_mko, prepare, load_trial).
@@ -71,6 +80,18 @@ INFO_ROWS = (("study", "Study"), ("file", "File"), ("format", "Format"),
              ("landmarks", "Landmarks"), ("static", "Static trial"),
              ("reference", "Reference"), ("events", "Events"),
              ("conditioning", "Conditioning"))
+
+
+def _preset(name):
+    """A shipped marker-set preset, read once."""
+    from solver.trials.marker_sets import MarkerSet
+
+    if name not in _PRESETS:
+        _PRESETS[name] = MarkerSet.preset(name)
+    return _PRESETS[name]
+
+
+_PRESETS = {}
 
 
 def _fmt_rate(rate):
@@ -104,11 +125,23 @@ class TrialPanel(QWidget):
         self._map_trial = None  # its trial, when already loaded
         self.last_error = ""
         self._apply_note = ""  # shown under Apply once the new study is loaded
+        #: A study that was refused while another trial (or none) is loaded: the static,
+        #: marker-set and side controls act on it (attach the static it asked for).
+        self._refused = None
+        self._refused_trial = None  # its trial as read by TASK_PROBE (None: unreadable)
+        self._run_warnings = {}  # model -> its runs' "warning: ..." notes
+        self._described = None  # describe() of the loaded trial
+        self._detected_set = None  # the preset the target trial's labels select
+        self._derived = False  # the pending study is the target's with one change
+        self._build_note = ""  # shown under the static controls once loaded
         self._build()
         s = state
         s.sig_study_loaded.connect(self._on_loaded)
         s.sig_message.connect(self._on_message)
         s.runner.sig_done.connect(self._on_task_done)
+        s.runner.sig_cancelled.connect(self._on_task_cancelled)
+        s.sig_result.connect(self._on_result)
+        s.sig_results_cleared.connect(self._on_results_cleared)
         self._refresh_recent()
         self._set_empty()
         if s.prepared is not None:
@@ -168,15 +201,98 @@ class TrialPanel(QWidget):
         body = QWidget()
         lay = QVBoxLayout(body)
         lay.setContentsMargins(0, 0, 4, 0)
+        # What a clinical trial needs first (its static, its marker set) and what to
+        # question in its results come before the details.
+        lay.addWidget(self._build_model_building())
+        lay.addWidget(self._build_warnings())
         lay.addWidget(self._build_info())
         lay.addWidget(self._build_window())
         lay.addWidget(self._build_gaps())
         lay.addWidget(self._build_outputs())
-        lay.addWidget(self._build_warnings())
         lay.addWidget(self._build_recent())
         lay.addStretch(1)
         scroll.setWidget(body)
         outer.addWidget(scroll, 1)
+
+    def _build_model_building(self):
+        """Static trial (attach, change, clear), marker set, side, and what the models
+        are compared with."""
+        box = _group("Static trial, marker set, comparison")
+        form = QFormLayout(box)
+        form.setRowWrapPolicy(QFormLayout.DontWrapRows)
+        form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
+        form.setLabelAlignment(Qt.AlignRight | Qt.AlignVCenter)
+        self.target_label = QLabel()
+        self.target_label.setObjectName("build_target")
+        self.target_label.setWordWrap(True)
+        self.target_label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.target_label.setStyleSheet("color: #8a4b00;")
+        self.target_label.setVisible(False)
+        form.addRow(self.target_label)
+        row = QHBoxLayout()
+        self.static_label = QLabel("none")
+        self.static_label.setObjectName("static_file")
+        self.static_label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.static_button = QPushButton("Attach…")
+        self.static_button.setObjectName("static_attach")
+        self.static_button.setToolTip("Choose the static (calibration) trial: the model is "
+                                      "built from its anatomical landmarks")
+        self.static_button.clicked.connect(self.static_dialog)
+        self.static_clear_button = QPushButton("Clear")
+        self.static_clear_button.setObjectName("static_clear")
+        self.static_clear_button.setToolTip("Build the model without a static trial")
+        self.static_clear_button.clicked.connect(self.clear_static)
+        row.addWidget(self.static_label, 1)
+        row.addWidget(self.static_button)
+        row.addWidget(self.static_clear_button)
+        form.addRow(self._dim("Static trial"), row)
+        self.marker_set_combo = QComboBox()
+        self.marker_set_combo.setObjectName("marker_set_combo")
+        self.marker_set_combo.setSizeAdjustPolicy(QComboBox.AdjustToMinimumContentsLengthWithIcon)
+        self.marker_set_combo.setMinimumContentsLength(12)
+        self.marker_set_combo.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
+        self.marker_set_combo.setToolTip("Which markers track thigh and shank and which "
+                                         "landmarks build them: detected from the labels, "
+                                         "a preset, or a marker-set file")
+        self.marker_set_combo.activated.connect(self._marker_set_chosen)
+        form.addRow(self._dim("Marker set"), self.marker_set_combo)
+        self.side_combo = QComboBox()
+        self.side_combo.setObjectName("side_combo")
+        self.side_combo.setToolTip("The file has markers for both legs: the knee modelled")
+        self.side_combo.addItem("from the file (right)", None)
+        self.side_combo.addItem("right", "right")
+        self.side_combo.addItem("left", "left")
+        self.side_combo.activated.connect(self._side_chosen)
+        self.side_name = self._dim("Knee (both legs)")
+        form.addRow(self.side_name, self.side_combo)
+        self.comparison_label = QLabel("–")
+        self.comparison_label.setObjectName("comparison_label")
+        self.comparison_label.setWordWrap(True)
+        self.comparison_label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.comparison_label.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        form.addRow(self._dim("Compared with"), self.comparison_label)
+        self.build_busy = QProgressBar()
+        self.build_busy.setObjectName("build_busy")
+        self.build_busy.setRange(0, 0)  # preparing has no steps to count: busy
+        self.build_busy.setTextVisible(False)
+        self.build_busy.setMaximumHeight(8)
+        self.build_busy.setVisible(False)
+        form.addRow(self.build_busy)
+        self.build_message = QLabel()
+        self.build_message.setObjectName("build_message")
+        self.build_message.setWordWrap(True)
+        self.build_message.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.build_message.setStyleSheet("color: #1a5a1a;")
+        self.build_message.setVisible(False)
+        form.addRow(self.build_message)
+        self.build_box = box
+        return box
+
+    @staticmethod
+    def _dim(text):
+        lab = QLabel(text)
+        lab.setStyleSheet("color: #555;")
+        return lab
 
     def _build_info(self):
         box = _group("Trial")
@@ -402,6 +518,11 @@ class TrialPanel(QWidget):
     def _build_warnings(self):
         box = _group("Warnings and notes")
         lay = QVBoxLayout(box)
+        self.warnings_summary = QLabel("–")
+        self.warnings_summary.setObjectName("warnings_summary")
+        self.warnings_summary.setWordWrap(True)
+        self.warnings_summary.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        lay.addWidget(self.warnings_summary)
         self.warnings_list = QListWidget()
         self.warnings_list.setObjectName("warnings_list")
         self.warnings_list.setWordWrap(True)
@@ -438,14 +559,21 @@ class TrialPanel(QWidget):
         self.outputs_toggle.setEnabled(False)
         for w in (self.window_box, self.apply_button):
             w.setEnabled(False)
+        self._fill_build()
+        self._fill_warnings()
 
     def _on_loaded(self):
         s = self.state
         p = s.prepared
         self._pending = None
+        self._derived = False
+        self._refused = self._refused_trial = None
+        self._run_warnings = {}
         self.clear_error()
+        self.build_busy.setVisible(False)
         trial = p.trial
         d = describe(trial)
+        self._described = d
         study = s.study
         c = study.settings["conditioning"]
         path = study.resolve("trial")
@@ -458,18 +586,22 @@ class TrialPanel(QWidget):
         self._fill_info(d, study, p)
         self._fill_gaps(d["gaps"])
         self._fill_outputs(d, trial)
-        self._fill_warnings(d, p)
+        self._fill_warnings()
         self.window_box.setEnabled(True)
         self.apply_button.setEnabled(True)
         self._show_conditioning()
         if self._apply_note:
             self._set_window_message(self._apply_note, "info")
         self._apply_note = ""
+        # Any trial with markers can be mapped by hand: a preset may assign them, yet
+        # not as the user wants (a Plug-in Gait thigh guessed from one marker).
         self._map_study = self._map_trial = None
-        unassigned = [seg for seg in SEGMENTS if not trial.segment_markers(seg)]
-        if unassigned and trial.markers.shape[1]:
+        if trial.markers.shape[1]:
             self._map_study, self._map_trial = study, trial
         self._update_map_button()
+        self._fill_build()
+        self._show_build_message(self._build_note, "info")
+        self._build_note = ""
         self.recent.add(study.path or path)
         self._refresh_recent()
 
@@ -521,9 +653,7 @@ class TrialPanel(QWidget):
         i["static"].setToolTip(d["static_trial"] or "")
         r = d["reference"]
         if r is None:
-            i["reference"].setText("none" + ("" if p.U_reference is not None else
-                                             f" (compared with the {study.settings['baseline']}"
-                                             " model)"))
+            i["reference"].setText(f"none (compared with the {self.state.comparison_label()})")
         else:
             i["reference"].setText(f"{', '.join(r['segments'])}: {r['frames']} frames at "
                                    f"{_fmt_rate(r['rate_hz'])}, {r['source'] or 'source n/a'}; "
@@ -586,22 +716,58 @@ class TrialPanel(QWidget):
             f"{len(with_gaps)} of {len(gaps)} markers have gaps "
             f"({sum(gaps[k]['missing'] for k in with_gaps)} missing samples).")
 
-    def _fill_warnings(self, d, p):
+    def _fill_warnings(self):
+        """Warnings first (the trial's, the prepared study's, then each run's), then
+        the notes of preparing the study."""
         self.warnings_list.clear()
-        items = [(w, "warning") for w in d["warnings"]]
+        p = self.state.prepared
+        if p is None:
+            self.warnings_summary.setText("No trial loaded.")
+            self.warnings_summary.setStyleSheet("")
+            return
+        warnings = list((self._described or {}).get("warnings", ()))
+        notes = []
         for note in p.notes:
             if note.startswith("warning"):
-                items.append((note.split(":", 1)[1].strip(), "warning"))
+                warnings.append(note.split(":", 1)[1].strip())
             else:
-                items.append((note, "note"))
-        for text, kind in items:
+                notes.append(note)
+        for code in self.state.models():
+            for note in self._run_warnings.get(code, ()) if code in self.state.runs else ():
+                text = note.split(":", 1)[1].strip() if note.startswith("warning") else note
+                if text.startswith(f"{code}:"):
+                    text = text.split(":", 1)[1].strip()
+                warnings.append(f"{MODEL_SHORT.get(code, code)}: {text}")
+        for text, kind in [(w, "warning") for w in warnings] + [(n, "note") for n in notes]:
             it = QListWidgetItem(("⚠ " if kind == "warning" else "• ") + text)
             it.setToolTip(text)
+            it.setData(Qt.UserRole, kind)
             if kind == "warning":
                 it.setForeground(QColor(140, 80, 0))
             self.warnings_list.addItem(it)
-        if not items:
+        if not warnings and not notes:
             self.warnings_list.addItem("No warnings.")
+        n = len(warnings)
+        self.warnings_summary.setText(f"{n} warning{'s' if n != 1 else ''} to check"
+                                      if n else "No warnings.")
+        self.warnings_summary.setStyleSheet("color: #8a4b00; font-weight: bold;" if n else
+                                            "color: #1a5a1a;")
+
+    def warnings(self):
+        """The warnings listed (without their mark), in order."""
+        return [self.warnings_list.item(k).toolTip() for k in range(self.warnings_list.count())
+                if self.warnings_list.item(k).data(Qt.UserRole) == "warning"]
+
+    def _on_result(self, code):
+        run = self.state.runs.get(code)
+        if run is None:
+            return
+        self._run_warnings[code] = [w for w in run.warnings if w.startswith("warning")]
+        self._fill_warnings()
+        self.comparison_label.setText(self.state.comparison_label() or "–")
+
+    def _on_results_cleared(self):
+        self._run_warnings = {}
 
     # ====================================================== time window controls
     def _events(self):
@@ -830,11 +996,11 @@ class TrialPanel(QWidget):
 
     def open_path(self, path):
         """Open a study or trial file through the state."""
-        self._pending = None
+        self._pending, self._derived, self._build_note = None, False, ""
         self.state.load_path(path)
 
     def _start_load(self, study):
-        self._pending = study
+        self._pending, self._derived, self._build_note = study, False, ""
         self.state.load(study)
 
     def _refresh_recent(self):
@@ -889,6 +1055,15 @@ class TrialPanel(QWidget):
         self.last_error = ""
         self.error_label.setText("")
         self.error_frame.setVisible(False)
+        if self._refused is not None:
+            # Dismissed: the controls speak of the loaded study again.
+            self._refused = self._refused_trial = None
+            p = self.state.prepared
+            self._map_study, self._map_trial = ((self.state.study, p.trial)
+                                                if p is not None and p.trial.markers.shape[1]
+                                                else (None, None))
+            self._update_map_button()
+            self._fill_build()
 
     def _on_message(self, level, text):
         if level != "error" or text.startswith(_NOT_LOADING):
@@ -898,12 +1073,38 @@ class TrialPanel(QWidget):
             self._update_map_button()
             return
         # A file or study was refused: the previous trial stays, and a marker set may help.
+        self.build_busy.setVisible(False)
+        self._show_build_message("Nothing was changed: the study loaded stays as it was "
+                                 "(see the message above)." if self._derived else "", "error")
+        self._build_note = ""
         self._set_window_message("")
         self._apply_note = ""
-        self._map_study = (self._study_of_error(text) if _MARKER_SET_PROBLEM.search(text)
-                           else None)
-        self._map_trial = None
+        derived, self._derived = self._derived, False
+        refused = self._study_of_error(text)
+        self._pending = None
+        if derived and refused is not None and self._refused is not None:
+            # Choices made for a refused trial add up (a marker set, then its static).
+            self._refused = refused
+        elif refused is not None and not derived and not self._same_trial(
+                refused, self.state.study):
+            # Another trial than the one loaded: the static, marker-set and side controls
+            # now act on it (e.g. the static trial its marker set asked for), and its
+            # labels are read to say what they can do.
+            self._refused, self._refused_trial = refused, None
+            self._probe(refused)
+        if _MARKER_SET_PROBLEM.search(text) and refused is not None:
+            self._map_study, self._map_trial = refused, None
+        elif self._refused is not None and not derived:
+            self._map_study = self._map_trial = None  # until its trial has been read
         self._update_map_button()
+        self._fill_build()
+
+    @staticmethod
+    def _same_trial(a, b):
+        if a is None or b is None:
+            return False
+        return os.path.normpath(str(a.resolve("trial"))) == os.path.normpath(
+            str(b.resolve("trial")))
 
     def _study_of_error(self, text):
         """The study whose loading failed: the one this panel asked for, or a default study
@@ -914,8 +1115,11 @@ class TrialPanel(QWidget):
         m = _FILE_OF_ERROR.match(text)
         path = m.group(1) if m else None
         p = self._pending
-        if p is not None and (path is None or os.path.normpath(path) == os.path.normpath(
-                str(p.resolve("trial")))):
+        # The message may name the study's static trial or marker-set file instead.
+        files = () if p is None else {os.path.normpath(str(p.resolve(k))) for k in (
+            "trial", "static", "marker_set", "reference", "static_reference") if p.resolve(k)}
+        if p is not None and (path is None or os.path.normpath(path) in files
+                              or path == p.path):
             return p
         if path and os.path.exists(path):
             try:
@@ -926,6 +1130,236 @@ class TrialPanel(QWidget):
 
     def _update_map_button(self):
         self.map_button.setEnabled(self._map_study is not None)
+
+    # ================================================ static, marker set, side
+    def _target(self):
+        """The study the static, marker-set and side controls change: a refused one
+        (another trial than the loaded one), else the loaded one (None: nothing)."""
+        return self._refused if self._refused is not None else self.state.study
+
+    def _target_trial(self):
+        if self._refused is not None:
+            return self._refused_trial
+        p = self.state.prepared
+        return None if p is None else p.trial
+
+    def _fill_build(self):
+        """Show the target study's static, marker set and side, and the comparison."""
+        study, trial = self._target(), self._target_trial()
+        refused = self._refused is not None
+        self.target_label.setVisible(refused)
+        if refused:
+            name = os.path.basename(str(study.resolve("trial")))
+            loaded = self.state.study is not None
+            self.target_label.setText(
+                f"For {name} (refused above): attach its static trial or choose its "
+                "marker set here" + ("; the trial shown below is still the one loaded."
+                                     if loaded else "."))
+        static = study.resolve("static") if study is not None else None
+        self.static_label.setText(os.path.basename(static) if static else "none")
+        self.static_label.setToolTip(static or "No static trial: the model is built from "
+                                     "the trial's own frames (or its reference poses)")
+        self.static_button.setText("Change…" if static else "Attach…")
+        self.static_button.setEnabled(study is not None)
+        self.static_clear_button.setEnabled(bool(static))
+        self._fill_marker_sets(study, trial)
+        self._fill_side(study, trial)
+        text = self.state.comparison_label()
+        self.comparison_label.setText(text or "–")
+        self.comparison_label.setStyleSheet("color: #8a4b00;" if "not a bone reference" in text
+                                            else "")
+
+    def _detected(self, study, trial):
+        """The preset the trial's labels select (as loading does: the study's side, else
+        right then left), or None."""
+        from solver.trials.marker_sets import find_preset
+
+        if trial is None or not trial.labels:
+            return None
+        side = study.settings["side"] if study is not None else None
+        for s in ([side] if side else ["right", "left"]):
+            ms = find_preset(trial.labels, s)
+            if ms is not None:
+                return ms
+        return None
+
+    def _fill_marker_sets(self, study, trial):
+        from solver.trials.marker_sets import preset_names
+
+        c = self.marker_set_combo
+        c.blockSignals(True)
+        try:
+            c.clear()
+            detected = self._detected(study, trial)
+            self._detected_set = detected
+            c.addItem("auto (detected: " + (detected.name if detected else
+                                            "no preset matches the labels"
+                                            if trial is not None else "…") + ")", None)
+            c.setItemData(0, "Detected from the labels each time the study is prepared",
+                          Qt.ToolTipRole)
+            for name in preset_names():
+                ms = _preset(name)
+                c.addItem(ms.name, f"preset:{name}")
+                c.setItemData(c.count() - 1, f"preset {name}: {ms.description}\nSource: "
+                              f"{ms.reference}", Qt.ToolTipRole)
+            spec = study.settings["marker_set"] if study is not None else None
+            if spec is not None and not str(spec).startswith("preset:"):
+                path = study.resolve("marker_set")
+                c.addItem(f"file: {os.path.basename(path)}", path)
+                c.setItemData(c.count() - 1, path, Qt.ToolTipRole)
+            c.addItem("from file…", _FROM_FILE)
+            c.setItemData(c.count() - 1, "A marker-set .json file (e.g. saved by Map "
+                          "markers…)", Qt.ToolTipRole)
+            if spec is None:
+                c.setCurrentIndex(0)
+            else:
+                want = spec if str(spec).startswith("preset:") else study.resolve("marker_set")
+                c.setCurrentIndex(max(c.findData(want), 0))
+            c.setEnabled(study is not None)
+        finally:
+            c.blockSignals(False)
+
+    def _marker_set_in_use(self, study):
+        from solver.trials.marker_sets import MarkerSet
+        from solver.trials.trial import TrialError
+
+        spec = study.settings["marker_set"]
+        if spec is None:
+            return self._detected_set
+        try:
+            return (_preset(spec[len("preset:"):]) if str(spec).startswith("preset:")
+                    else MarkerSet.load(study.resolve("marker_set")))
+        except TrialError:
+            return None
+
+    def _fill_side(self, study, trial):
+        """The side chooser: shown when the marker set finds both legs in the file."""
+        both = False
+        if study is not None and trial is not None and trial.labels:
+            ms = self._marker_set_in_use(study)
+            both = ms is not None and all(ms.matches(trial.labels, side)
+                                          for side in ("right", "left"))
+        self.side_combo.setVisible(both)
+        self.side_name.setVisible(both)
+        if both:
+            self.side_combo.blockSignals(True)
+            self.side_combo.setCurrentIndex(max(self.side_combo.findData(
+                study.settings["side"]), 0))
+            self.side_combo.blockSignals(False)
+
+    def _show_build_message(self, text, level="info"):
+        self.build_message.setVisible(bool(text))
+        self.build_message.setText(text)
+        self.build_message.setStyleSheet("color: #1a5a1a;" if level == "info"
+                                         else "color: #b00000;")
+
+    def _rebuild(self, study, note, done):
+        """Prepare a changed copy of the target study (``note`` meanwhile, ``done`` once
+        loaded); the loaded one stays until it is ready, and for good if it is refused."""
+        self._show_build_message(note)
+        self._start_load(study)
+        self._build_note, self._derived = done, True
+        self.build_busy.setVisible(True)
+
+    def static_dialog(self):
+        study = self._target()
+        if study is None:
+            return
+        where = study.resolve("static") or study.resolve("trial")
+        path, _ = QFileDialog.getOpenFileName(
+            self, "Choose the static (calibration) trial",
+            os.path.dirname(str(where)) if where and where != "trial" else "", STATIC_FILTER)
+        if path:
+            self.attach_static(path)
+
+    def attach_static(self, path):
+        """Prepare the study again with ``path`` as its static trial: the model is built
+        from the static's landmarks (the route becomes "static").
+
+        Returns False when there is no study to attach it to.
+        """
+        study = self._target()
+        if study is None:
+            return False
+        new = copy.deepcopy(study)
+        s = new.settings
+        s["static"] = os.path.abspath(os.fspath(path))
+        note = f"Preparing the study with the static trial {os.path.basename(path)}…"
+        if s["model_building"]["route"] == "reference":
+            s["model_building"]["route"] = "static"
+            note += " (the model is built from its landmarks, no longer from the reference)"
+        self._rebuild(new, note, f"Static trial {os.path.basename(path)} attached: the model "
+                      "is built from its landmarks.")
+        return True
+
+    def clear_static(self):
+        """Prepare the study again without its static trial."""
+        study = self._target()
+        if study is None or not study.settings["static"]:
+            return False
+        new = copy.deepcopy(study)
+        new.settings["static"] = None
+        self._rebuild(new, "Preparing the study without a static trial…",
+                      "Static trial cleared.")
+        return True
+
+    def set_marker_set(self, spec):
+        """Prepare the study again with a marker set: None (detected from the labels),
+        ``"preset:NAME"`` or a marker-set file (checked first: a bad file is one message
+        and nothing is prepared)."""
+        from solver.trials.marker_sets import MarkerSet
+        from solver.trials.trial import TrialError
+
+        study = self._target()
+        if study is None:
+            return False
+        if spec is not None and not str(spec).startswith("preset:"):
+            try:
+                name = MarkerSet.load(spec).name
+            except TrialError as err:
+                self.show_error(str(err))
+                self._fill_build()
+                return False
+            spec = os.path.abspath(os.fspath(spec))
+        else:
+            name = "detected from the labels" if spec is None else \
+                _preset(spec[len("preset:"):]).name
+        if spec == study.settings["marker_set"]:
+            return False
+        new = copy.deepcopy(study)
+        new.settings["marker_set"] = spec
+        self._rebuild(new, f"Preparing the study with the marker set {name}…",
+                      f"Marker set: {name}.")
+        return True
+
+    def set_side(self, side):
+        """Prepare the study again for the ``side`` knee (None: the file's default)."""
+        study = self._target()
+        if study is None or side == study.settings["side"]:
+            return False
+        new = copy.deepcopy(study)
+        new.settings["side"] = side
+        self._rebuild(new, f"Preparing the study for the {side or 'default'} knee…",
+                      f"Knee: {side or 'the file default'}.")
+        return True
+
+    def _marker_set_chosen(self, index):
+        data = self.marker_set_combo.itemData(index)
+        if data == _FROM_FILE:
+            study = self._target()
+            where = study.resolve("trial") if study is not None else ""
+            path, _ = QFileDialog.getOpenFileName(
+                self, "Choose a marker-set file", os.path.dirname(str(where or "")),
+                "Marker set (*.json);;All (*)")
+            if not path:
+                self._fill_build()
+                return
+            data = path
+        if not self.set_marker_set(data):
+            self._fill_build()
+
+    def _side_chosen(self, index):
+        self.set_side(self.side_combo.itemData(index))
 
     # =========================================================== marker sets
     def map_markers(self):
@@ -981,6 +1415,44 @@ class TrialPanel(QWidget):
         elif name == TASK_MAP:
             study, trial = result
             self._ask_and_reload(study, trial)
+        elif name == TASK_PROBE:
+            study, trial = result
+            if study is not self._refused:
+                return  # superseded
+            if trial is None:
+                # Unreadable: nothing here can mend it; the controls speak of the loaded
+                # study again (the refusal stays shown).
+                self._refused = None
+                p = self.state.prepared
+                self._map_study, self._map_trial = (
+                    (self.state.study, p.trial) if p is not None and p.trial.markers.shape[1]
+                    else (None, None))
+            else:
+                self._refused_trial = trial
+                self._map_study, self._map_trial = ((study, trial) if trial.markers.shape[1]
+                                                    else (None, None))
+            self._update_map_button()
+            self._fill_build()
+
+    def _on_task_cancelled(self, name):
+        if name == "load" and not self.state.runner.is_running("load"):
+            self.build_busy.setVisible(False)
+
+    def _probe(self, study):
+        """Read a refused study's trial in the background (TASK_PROBE); an unreadable
+        one gives None, never a second message."""
+        from solver.trials.load import load_trial
+        from solver.trials.trial import TrialError
+
+        path, side = study.resolve("trial"), study.settings["side"]
+
+        def task(progress, cancel):
+            try:
+                return study, load_trial(path, side=side)
+            except (TrialError, ValueError, OSError):
+                return study, None
+
+        self.state.runner.start(TASK_PROBE, task)
 
     def _load_full(self, study):
         """Read the uncropped trial in the background (frame range and events of the
