@@ -120,3 +120,15 @@ def test_cli_static_and_marker_set_options_build_the_static_route(shared_data, t
     assert d["converged_share"]["hinge"] > d["converged_share"]["none"] > 0.6
     trial = json.loads((out / "trial.json").read_text())
     assert trial["side"] == "right"
+
+
+def test_static_route_gives_the_parallel_calibration_marker_only_motion():
+    study = Study.load(DEMO)
+    study.settings["models"] = ["none", "hinge"]
+    assert prepare(study).x_motion is None  # no parallel model: no extra solve
+    study.settings["models"] = ["parallel"]
+    p = prepare(study)
+    U = p.model.kinematics.U(p.x_motion)
+    assert len(p.x_motion) > 0.9 * len(p.time_solve)
+    # the motion's flexion range, not the static pose's
+    assert U[:, 0].min() < -60.0 and U[:, 0].max() > -10.0

@@ -85,8 +85,9 @@ class Prepared:
     U_reference: np.ndarray | None  # (Fc, 6)
     route: str
     notes: list = field(default_factory=list)
-    #: Rigid poses of the motion (reference route: the reference kinematics), for the
-    #: parallel mechanism's "range" calibration; None on the static route.
+    #: Rigid poses of the motion, for the parallel mechanism's "range" calibration: the
+    #: reference kinematics' (reference route), or a marker-only solve's converged poses
+    #: (static route, when a parallel model is asked for; None if none converged).
     x_motion: np.ndarray | None = None
     #: How the knee centre was placed: {"asked", "used", "residual_mm", "source"}.
     knee_centre: dict = field(default_factory=dict)
@@ -275,8 +276,20 @@ def prepare(study: Study) -> Prepared:
     centre = {"asked": s["model_building"]["knee_centre"], "used": "anatomical",
               "residual_mm": None,
               "source": f"landmarks of the static trial (marker set {ms.name!r})"}
+    x_motion = None
+    if s["parallel"]["calibration"] == "range" and {"parallel", "parallel_soft"} & set(
+            s["models"]):
+        x_motion = marker_only_poses(model, markers)
     return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes,
-                    knee_centre=centre, comparison=comparison)
+                    x_motion=x_motion, knee_centre=centre, comparison=comparison)
+
+
+def marker_only_poses(model, markers):
+    """Motion poses for the parallel "range" calibration where there is no reference:
+    model None's converged poses (markers alone; measured on the NTU trials, they choose
+    less well than the reference poses, so the reference route keeps those)."""
+    res = solve(model, make_model("none"), markers)
+    return res.x[res.converged] if res.converged.any() else None
 
 
 def _static_route_reference(study, trial, model, x_cal):
