@@ -422,7 +422,13 @@ class StudyState(QObject):
             self.runner.start(f"solve:{code}", task)
 
     def cancel(self):
-        """Stop every running task."""
+        """Stop every running task, and those about to start (a re-solve or an automatic
+        w waiting for edits to settle)."""
+        self._elastic_timer.stop()
+        if self._auto_timer.isActive():
+            self._auto_timer.stop()
+            self.auto_w_pending, self._auto_key = False, None
+            self.sig_auto_w.emit()
         self.runner.cancel_all()
 
     def comparison(self):

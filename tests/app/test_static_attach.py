@@ -65,7 +65,8 @@ def test_static_attached_in_the_panel_then_bad_statics_and_clearing(qtbot, empty
                                                                     shared_data):
     s, panel = empty
     folder = shared_data / "c3d" / "c3d_org"
-    walking, standing = str(folder / "Walking_Hybrid_1_1.c3d"), str(folder / "Standing_Hybrid_1.c3d")
+    walking = str(folder / "Walking_Hybrid_1_1.c3d")
+    standing = str(folder / "Standing_Hybrid_1.c3d")
     # Alone, the cluster walk cannot be built: its marker set needs a static trial.
     text = _refused(qtbot, s, lambda: panel.open_path(walking))
     assert "Walking_Hybrid_1_1.c3d" in text and "static" in text and "\n" not in text

@@ -54,7 +54,9 @@ def test_demo_information(panel):
     assert panel.gaps_summary.text() == "No gaps in any marker."
     texts = [panel.warnings_list.item(k).text() for k in range(panel.warnings_list.count())]
     assert any("virtual point" in t for t in texts)  # the notes of preparing the study
-    assert not panel.map_button.isEnabled()  # the demo's markers are all assigned
+    # Every trial with markers can be mapped by hand, even one a preset assigned.
+    assert panel.map_button.isEnabled() and panel._map_study is panel.state.study
+    assert panel.comparison_label.text() == "reference bone poses"
     assert panel.error_frame.isHidden()
 
 
@@ -178,7 +180,13 @@ def test_corrupted_file_shows_its_message_and_keeps_the_trial(qtbot, panel, tmp_
     assert panel.last_error == panel.error_label.text()
     assert s.prepared.trial.n_frames == 169
     assert panel.info["frames"].text() == "169"
-    assert not panel.map_button.isEnabled()
+    # Unreadable: nothing to map or attach a static to; the controls keep to the demo.
+    from app.panels.trial import TASK_PROBE
+
+    qtbot.waitUntil(lambda: not s.runner.is_running(TASK_PROBE), timeout=30000)
+    qtbot.wait(50)
+    assert panel._map_study is s.study and panel._target() is s.study
+    assert panel.target_label.isHidden()
     # A file that does not exist at all: refused by load_path straight away.
     with qtbot.waitSignal(s.sig_message, timeout=30000,
                           check_params_cb=lambda level, text: level == "error"):
@@ -294,7 +302,8 @@ def test_map_markers_after_a_refusal_reloads_with_the_saved_set(qtbot, panel, tm
     assert MarkerSet.load(saved).tracking["shank"] == [names[x] for x in ("FH", "TT", "LM", "MM")]
     assert s.prepared.trial.provenance.file == path
     assert panel.info["thigh"].text().startswith("6: ")
-    assert panel.error_frame.isHidden() and not panel.map_button.isEnabled()
+    assert panel.error_frame.isHidden()
+    assert panel.map_button.isEnabled() and panel._map_study is s.study  # maps it again
 
 
 def test_a_study_cropped_in_its_file_gets_the_whole_trial_range(qtbot, recent, demo_path):
