@@ -426,18 +426,22 @@ class MainWindow(QMainWindow):
         import os
 
         from solver.study.results import check_results_folder, write_results
-        from solver.study.run import StudyResults
+        from solver.study.run import StudyResults, method_record
         from solver.trials import TrialError
         from solver.trials.load import describe
 
         s = self.state
         p = s.prepared
         U_ref, what = s.comparison()
+        # The run warnings go with the results, as kneemko run writes them.
+        notes = list(p.notes) + [w for run in s.runs.values() for w in run.warnings]
         res = StudyResults(name=s.settings.get("name") or "", settings=s.study.to_dict(),
                            trial_info=describe(p.trial), time=p.time_compare,
                            U_reference=p.U_reference, compared_with=what,
                            runs=dict(s.runs), sensitivity=s.sensitivity, sweep=s.sweep,
-                           notes=list(p.notes), time_solve=p.time_solve)
+                           notes=notes, time_solve=p.time_solve,
+                           method=method_record(s.study, p, s.runs, s.auto_w),
+                           comparison_label=s.comparison_label())
         base = os.path.splitext(report_path)[0] + "_results"
         for n in range(1, 100):
             folder = base if n == 1 else f"{base}-{n}"

@@ -17,7 +17,7 @@ from solver.joint_models import MODELS
 from solver.kinematics import DOF_NAMES
 from solver.stiffness import StiffnessMatrix, StiffnessMatrixError
 from solver.study.bland_altman import agreement_table, r2016_summary
-from solver.study.run import ModelRun, check_batch, joint_for, prepare
+from solver.study.run import ModelRun, calibration_record, check_batch, joint_for, prepare
 from solver.study.study_file import Study
 
 from .workers import TaskRunner
@@ -577,7 +577,8 @@ class StudyState(QObject):
             code = name.split(":", 1)[1]
             joint, res = result
             run = ModelRun(code, joint.label, joint.dof_status, res,
-                           self.prepared.to_compare(res.U))
+                           self.prepared.to_compare(res.U),
+                           calibration=calibration_record(code, joint))
             run.joint = joint
             self.runs[code] = run
             self._agree(run)

@@ -653,7 +653,7 @@ class TrialPanel(QWidget):
         i["static"].setToolTip(d["static_trial"] or "")
         r = d["reference"]
         if r is None:
-            i["reference"].setText(f"none (compared with the {self.state.comparison_label()})")
+            i["reference"].setText(f"none; compared with: {self.state.comparison_label()}")
         else:
             i["reference"].setText(f"{', '.join(r['segments'])}: {r['frames']} frames at "
                                    f"{_fmt_rate(r['rate_hz'])}, {r['source'] or 'source n/a'}; "
@@ -725,11 +725,11 @@ class TrialPanel(QWidget):
             self.warnings_summary.setText("No trial loaded.")
             self.warnings_summary.setStyleSheet("")
             return
-        warnings = list((self._described or {}).get("warnings", ()))
-        notes = []
+        # The results' warnings first, then the prepared study's, then the reader's.
+        warnings, prepared, notes = [], [], []
         for note in p.notes:
             if note.startswith("warning"):
-                warnings.append(note.split(":", 1)[1].strip())
+                prepared.append(note.split(":", 1)[1].strip())
             else:
                 notes.append(note)
         for code in self.state.models():
@@ -738,6 +738,10 @@ class TrialPanel(QWidget):
                 if text.startswith(f"{code}:"):
                     text = text.split(":", 1)[1].strip()
                 warnings.append(f"{MODEL_SHORT.get(code, code)}: {text}")
+        for w in (self._described or {}).get("warnings", ()):
+            # Which preset assigned the segments is information (shown as the marker set).
+            (notes if w.startswith("segments assigned with marker set") else prepared).append(w)
+        warnings += prepared
         for text, kind in [(w, "warning") for w in warnings] + [(n, "note") for n in notes]:
             it = QListWidgetItem(("⚠ " if kind == "warning" else "• ") + text)
             it.setToolTip(text)

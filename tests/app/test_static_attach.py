@@ -186,8 +186,11 @@ def test_plug_in_gait_walk_opens_with_no_mapping_and_its_lab_angles(qtbot, empty
     assert s.comparison()[1] == "lab"
 
 
-def test_a_bad_marker_set_file_is_refused_before_preparing(qtbot, empty, tmp_path,
-                                                           shared_data):
+def test_marker_set_from_a_file_and_a_bad_file_refused_before_preparing(
+        qtbot, empty, tmp_path, shared_data, monkeypatch):
+    from app.panels import trial as trial_panel
+    from solver.trials.marker_sets import MarkerSet
+
     s, panel = empty
     walk = str(shared_data / "c3d" / "kineticstoolkit" / "walk.c3d")
     _loaded(qtbot, s, lambda: panel.open_path(walk))
@@ -199,3 +202,49 @@ def test_a_bad_marker_set_file_is_refused_before_preparing(qtbot, empty, tmp_pat
     assert not s.runner.is_running("load") and s.prepared is prepared
     assert s.settings["marker_set"] is None and panel.marker_set_combo.currentIndex() == 0
     assert os.path.exists(bad)  # the user's file is left as it was
+    # "from file…" with a good file: prepared with it, and listed by its name.
+    mine = tmp_path / "lab_pig.json"
+    MarkerSet.preset("plugin_gait_lower_body").save(mine)
+    monkeypatch.setattr(trial_panel.QFileDialog, "getOpenFileName",
+                        lambda *a, **k: (str(mine), ""))
+    combo = panel.marker_set_combo
+    k = combo.findText("from file…")
+    _loaded(qtbot, s, lambda: combo.activated.emit(k))
+    assert s.settings["marker_set"] == str(mine)
+    assert combo.currentText() == "file: lab_pig.json" and combo.currentData() == str(mine)
+    assert "Plug-in Gait" in panel.info["marker_set"].text()
+    # Back to the detected preset.
+    _loaded(qtbot, s, lambda: combo.activated.emit(0))
+    assert s.settings["marker_set"] is None
+
+
+def test_window_export_of_a_lab_compared_walk_says_lab(qtbot, tmp_path, shared_data):
+    """The GUI's Export writes what kneemko run would: compared with the lab's angles,
+    with the method record (route, comparison) and the runs' calibration."""
+    import json
+
+    from app.main_window import MainWindow
+
+    w = MainWindow(session_folder=str(tmp_path / "session"))
+    qtbot.addWidget(w)
+    w.show()
+    s = w.state
+    try:
+        _loaded(qtbot, s, lambda: w.open_path(str(shared_data / "c3d" / "kineticstoolkit"
+                                                  / "walk.c3d")))
+        s.set_models(["none", "hinge"])
+        _solve(qtbot, s, ["none", "hinge"])
+        report = w.export_report(str(tmp_path / "walk.html"))
+        assert report and os.path.exists(report)
+        folder = tmp_path / "walk_results"
+        stats = json.loads((folder / "statistics.json").read_text())
+        assert stats["compared_with"] == "lab"
+        method = json.loads((folder / "method.json").read_text())
+        assert method["route"] == "static" and method["comparison"]["kind"] == "lab"
+        assert method["comparison"]["label"] == s.comparison_label()
+        # Flexion follows Nexus's (the acceptance of issue 11: |r| >= 0.97).
+        for code in ("none", "hinge"):
+            assert stats["statistics"][code]["EF"]["r2"] >= 0.97 ** 2
+    finally:
+        s.cancel()
+        s.runner.wait(10000)
