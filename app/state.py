@@ -614,6 +614,8 @@ class StudyState(QObject):
                 self.auto_w_pending, self._auto_key = False, None
                 self.sig_auto_w.emit()
             return
+        if name.startswith("trial:"):
+            return  # the trial panel's background reads: superseded, nothing to tell
         self.sig_message.emit("info", f"{name}: cancelled")
 
     # -------------------------------------------------------------- helpers

@@ -1446,14 +1446,13 @@ class TrialPanel(QWidget):
         """Read a refused study's trial in the background (TASK_PROBE); an unreadable
         one gives None, never a second message."""
         from solver.trials.load import load_trial
-        from solver.trials.trial import TrialError
 
         path, side = study.resolve("trial"), study.settings["side"]
 
         def task(progress, cancel):
             try:
                 return study, load_trial(path, side=side)
-            except (TrialError, ValueError, OSError):
+            except Exception:  # noqa: BLE001 - the refusal is already shown, once
                 return study, None
 
         self.state.runner.start(TASK_PROBE, task)
