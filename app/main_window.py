@@ -441,6 +441,7 @@ class MainWindow(QMainWindow):
                            runs=dict(s.runs), sensitivity=s.sensitivity, sweep=s.sweep,
                            notes=notes, time_solve=p.time_solve,
                            method=method_record(s.study, p, s.runs, s.auto_w),
+                           basis={k: v for k, v in s.basis.items() if k != "mask"},
                            comparison_label=s.comparison_label())
         base = os.path.splitext(report_path)[0] + "_results"
         for n in range(1, 100):

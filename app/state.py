@@ -17,7 +17,14 @@ from solver.joint_models import MODELS
 from solver.kinematics import DOF_NAMES
 from solver.stiffness import StiffnessMatrix, StiffnessMatrixError
 from solver.study.bland_altman import agreement_table, r2016_summary
-from solver.study.run import ModelRun, calibration_record, check_batch, joint_for, prepare
+from solver.study.run import (
+    ModelRun,
+    calibration_record,
+    check_batch,
+    joint_for,
+    prepare,
+    scoring_basis,
+)
 from solver.study.study_file import Study
 
 from .workers import TaskRunner
@@ -72,6 +79,8 @@ class StudyState(QObject):
         self.study: Study | None = None
         self.prepared = None
         self.runs: dict[str, ModelRun] = {}
+        #: Which frames the runs' statistics cover (:meth:`_update_basis`): {} until a run.
+        self.basis: dict = {}
         self.sensitivity = None
         self.sweep = None
         self.selection = np.zeros(0, dtype=int)
@@ -130,6 +139,7 @@ class StudyState(QObject):
     def _set_loaded(self, study, prepared):
         self.study, self.prepared = study, prepared
         self.runs, self.sensitivity, self.sweep = {}, None, None
+        self.basis = {}
         self.selection = np.zeros(0, dtype=int)
         self.time_index = 0
         self._undo.clear()
@@ -159,10 +169,15 @@ class StudyState(QObject):
         if codes == self.models():
             return
         self.settings["models"] = codes
-        for code in list(self.runs):
-            if code not in codes:
-                del self.runs[code]
+        dropped = [code for code in self.runs if code not in codes]
+        for code in dropped:
+            del self.runs[code]
         self.sig_settings_changed.emit("models")
+        if dropped and self.prepared is not None:
+            # The frames every model solved may grow back: score the others again.
+            self._update_basis()
+            for code in self.runs:
+                self.sig_result.emit(code)
 
     def stiffness(self) -> StiffnessMatrix:
         return self.study.stiffness()
@@ -483,8 +498,18 @@ class StudyState(QObject):
             return False
         return True
 
-    def _agree(self, run):
-        run.compare(*self.comparison())
+    def _update_basis(self):
+        """Score every run as ``kneemko run`` does: on the study's statistics basis
+        (``statistics.frames``: "common", the frames every model solved, or "own"),
+        :func:`solver.study.run.scoring_basis`; ``basis`` is its record plus "mask" (the
+        common frames, bool (Fc,), or None)."""
+        U_cmp, what = self.comparison()
+        scored = {c: r.U for c, r in self.runs.items() if what != f"model:{c}"}
+        frames, basis = scoring_basis(scored, U_cmp, self.settings["statistics"]["frames"])
+        for run in self.runs.values():
+            run.compare(U_cmp, what, frames)
+        basis["mask"] = frames
+        self.basis = basis
 
     # ------------------------------------------------------------- analyses
     def run_sensitivity(self, runs=None, seed=None):
@@ -580,14 +605,18 @@ class StudyState(QObject):
                            self.prepared.to_compare(res.U),
                            calibration=calibration_record(code, joint))
             run.joint = joint
+            before = (self.comparison()[1], self.basis.get("mask"))
             self.runs[code] = run
-            self._agree(run)
+            self._update_basis()
             for note in run.warnings:
                 self.sig_message.emit("warning", note)
-            if self.comparison()[1] == f"model:{code}":
+            after = (self.comparison()[1], self.basis.get("mask"))
+            # The other runs' statistics changed when the baseline did or when the
+            # frames every model solved did.
+            if before[0] != after[0] or (before[1] is None) != (after[1] is None) or (
+                    before[1] is not None and not np.array_equal(before[1], after[1])):
                 for other in self.runs.values():
                     if other.code != code:
-                        self._agree(other)
                         self.sig_result.emit(other.code)
             self.sig_result.emit(code)
             return

@@ -239,6 +239,11 @@ def test_window_export_of_a_lab_compared_walk_says_lab(qtbot, tmp_path, shared_d
         folder = tmp_path / "walk_results"
         stats = json.loads((folder / "statistics.json").read_text())
         assert stats["compared_with"] == "lab"
+        # Scored like kneemko run: on the frames both models solved (angles only).
+        basis = stats["basis"]
+        assert basis["frames"] == "common" and set(basis["left_out"]) == {"none", "hinge"}
+        assert basis == {k: v for k, v in s.basis.items() if k != "mask"}
+        assert stats["statistics"]["hinge"]["EF"]["n"] == basis["n_common"] > 200
         method = json.loads((folder / "method.json").read_text())
         assert method["route"] == "static" and method["comparison"]["kind"] == "lab"
         assert method["comparison"]["label"] == s.comparison_label()
