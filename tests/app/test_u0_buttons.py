@@ -92,3 +92,16 @@ def test_a_bad_neutral_pose_is_refused_and_changes_nothing(state):
         with pytest.raises(ValueError, match="U0 must be"):
             state.set_neutral_pose(bad)
     assert state.settings["elastic"]["U0"] == before and not state.can_undo()
+
+
+def test_cancel_also_stops_the_automatic_w_waiting_for_edits_to_settle(qtbot, state):
+    from app.state import AUTO_W, AUTO_W_DELAY_MS
+
+    s = state
+    qtbot.waitUntil(lambda: not s.runner.is_running(AUTO_W), timeout=120000)
+    s.set_neutral_pose("calibration")  # new S/U0: the automatic w is due in a moment
+    assert s.auto_w_pending and s._auto_timer.isActive()
+    s.cancel()
+    qtbot.wait(AUTO_W_DELAY_MS + 200)
+    assert not s.runner.is_running(AUTO_W)  # nothing started after the cancel
+    assert not s.auto_w_pending  # and the panel is not left showing "auto: …"
