@@ -5,8 +5,9 @@ or penalises; the parallel mechanism's scale and calibration pose; the knee side
 and the "flexion +" display switch; the elastic model's weight w (logarithmic
 slider and text field), its automatic value (R2016's rule, computed by the state in a
 worker, :mod:`solver.study.auto_w`) with a button that applies it, and the neutral pose
-U0 (METHOD Section 6). Every change goes through the :class:`~app.state.StudyState`; the
-state re-solves the elastic model.
+U0 (METHOD Section 6): typed in, from the trial's calibration pose (``elastic.U0``
+"calibration", the fields then marked as computed) or R2016's values. Every change
+goes through the :class:`~app.state.StudyState`; the state re-solves the elastic model.
 """
 
 from __future__ import annotations

@@ -1,10 +1,14 @@
-"""The trial panel: what was loaded, its gaps and warnings, the time window and the
-conditioning, recent files, and the way out when a file's markers match no marker set.
+"""The trial panel: the static trial, marker set and side the model is built with and
+what it is compared with; the warnings of the trial, the prepared study and the runs;
+what was loaded, its gaps, the time window and the conditioning, recent files, and
+Map markers… for any trial with markers.
 
 Everything shown comes from the solver (:func:`solver.trials.load.describe` of the
-prepared trial); a change of time window or conditioning is a new study handed to
-:meth:`StudyState.load`, which prepares it off the GUI thread. A refused file leaves the
-previous trial in place and its message in red at the top of the panel.
+prepared trial); a change of static, marker set, side, time window or conditioning is a
+new study handed to :meth:`StudyState.load`, which prepares it off the GUI thread. A
+refused file leaves the previous trial in place and its message in red at the top of
+the panel; when it is another trial than the one loaded (a clinical walk whose marker
+set needs a static), the static, marker-set and side controls act on it.
 """
 
 from __future__ import annotations
