@@ -132,3 +132,27 @@ def test_static_route_gives_the_parallel_calibration_marker_only_motion():
     assert len(p.x_motion) > 0.9 * len(p.time_solve)
     # the motion's flexion range, not the static pose's
     assert U[:, 0].min() < -60.0 and U[:, 0].max() > -10.0
+
+
+def test_a_measurement_the_joint_centres_need_is_asked_for_then_used(shared_data, tmp_path,
+                                                                     capsys):
+    """A Plug-in Gait file without the subject's leg length (kineticstoolkit tennis serve):
+    one message naming the study field; with it in the study, the run completes."""
+    f = shared_data / "c3d" / "kineticstoolkit" / "kinematics_tennis_serve_nan.c3d"
+    out = tmp_path / "res"
+    assert main(["run", str(f), "--models", "none", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "subject.leg_length_mm" in err and "LegLength" in err and "Traceback" not in err
+    assert not out.exists()
+    study = tmp_path / "study.json"
+    study.write_text(json.dumps({"format": "kneemko-study", "trial": str(f),
+                                 "subject": {"leg_length_mm": 900, "knee_width_mm": 100,
+                                             "ankle_width_mm": 70},
+                                 "models": ["none", "hinge"]}))
+    assert main(["run", str(study), "--out", str(out), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["converged_share"]["hinge"] > 0.9
+    study.write_text(json.dumps({"format": "kneemko-study", "trial": str(f),
+                                 "subject": {"leg_length_mm": 9e6}}))
+    assert main(["run", str(study), "--out", str(tmp_path / "r2")]) == 1
+    assert "subject.leg_length_mm" in capsys.readouterr().err

@@ -24,7 +24,12 @@ from ..solve import SolverOptions, solve
 from ..stiffness import StiffnessMatrixError
 from ..trials import conditioning as cond
 from ..trials.load import describe, load_trial
-from ..trials.marker_sets import MarkerSet, build_model_from_static, find_preset
+from ..trials.marker_sets import (
+    MarkerSet,
+    apply_marker_set,
+    build_model_from_static,
+    find_preset,
+)
 from ..trials.poses_csv import read_poses_csv
 from ..trials.trial import TrialError, interpolate_to
 from ..trials.validate import solvable_models, validate_for_mko
@@ -212,6 +217,14 @@ def prepare(study: Study) -> Prepared:
     if s["static"]:
         trial = replace(trial, static=load_trial(study.resolve("static"), marker_set=ms_arg,
                                                  side=trial.side))
+    subject = {k: v for k, v in s["subject"].items() if v is not None}
+    if trial.static is not None or trial.reference is None:
+        # Joint centres the marker set computes (a Plug-in Gait hip centre, chord knee
+        # and ankle centres) with the study's measurements; a measurement missing from
+        # both the study and the file is one message naming the study field.
+        ms = ms_arg or find_preset(trial.labels, trial.side)
+        if ms is not None:
+            trial = apply_marker_set(trial, ms, subject)
     ref_spec = s["reference"]
     if ref_spec and ref_spec != "trial":
         trial = replace(trial, reference=read_poses_csv(study.resolve("reference")))
@@ -249,7 +262,8 @@ def prepare(study: Study) -> Prepared:
     if ms is None:
         raise TrialError(trial.provenance.file, "marker_set", "no marker set matches the "
                          "file's labels; name one in the study")
-    model, x_cal, n2 = build_model_from_static(trial, ms, align=s["model_building"]["align"])
+    model, x_cal, n2 = build_model_from_static(trial, ms, align=s["model_building"]["align"],
+                                               subject_overrides=subject)
     notes += n2
     markers = np.stack([trial.marker(lab) for lab in model.marker_names], axis=1)
     U_ref, t_cmp = None, trial.time

@@ -11,6 +11,12 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "static_reference": "static_poses.csv", # reference poses during the static trial
       "marker_set": "markerset.json",         # or "preset:r2016_10_markers"; null: auto
       "side": null,                           # "right" / "left"; null: from the file
+      "subject": {"knee_width_mm": null, "ankle_width_mm": null, "leg_length_mm": null,
+                  "marker_diameter_mm": null, "inter_asis_distance_mm": null,
+                  "asis_trochanter_distance_mm": null},
+                                              # measurements for joint centres (Plug-in
+                                              # Gait chord, Davis / Harrington hip); null:
+                                              # from the C3D (PROCESSING), or asked for
       "conditioning": {"crop": null, "between_events": null, "fill_gaps": null,
                        "lowpass_hz": null},
       "rate": null,                           # Hz: overrides an ISB file's free-text rate
@@ -87,8 +93,13 @@ from ..schema import (
 )
 from ..solve import OPTION_RULES
 from ..stiffness import StiffnessMatrix, r2016_neutral_pose, r2016_weight
+from ..trials.marker_sets import SUBJECT_FIELDS
 from ..trials.reference_model import KNEE_CENTRE_METHODS
 from ..trials.trial import MAX_RATE_HZ, TrialError
+
+#: The study's ``subject`` measurements (mm) and their bounds (marker_sets.SUBJECT_FIELDS).
+SUBJECT_BOUNDS = {key: bounds for key, _names, bounds in SUBJECT_FIELDS.values()}
+SUBJECT_KEYS = tuple(SUBJECT_BOUNDS)
 
 FORMAT = "kneemko-study"
 ALL_MODELS = ["none", "spherical", "hinge", "parallel", "parallel_soft", "coupling", "elastic"]
@@ -102,6 +113,7 @@ def default_settings():
         "format": FORMAT, "version": 1, "name": "",
         "trial": None, "static": None, "reference": None, "static_reference": None,
         "marker_set": None, "side": None, "rate": None,
+        "subject": {k: None for k in SUBJECT_KEYS},
         "conditioning": {"crop": None, "between_events": None, "fill_gaps": None,
                          "lowpass_hz": None},
         "model_building": {"route": "auto", "knee_centre": "auto", "align": True},
@@ -163,6 +175,9 @@ SCHEMA = {
     "static_reference": (Nullable(_PATH), "a pose CSV path, or none"),
     "marker_set": (Nullable(_PATH), "a marker-set path, \"preset:NAME\", or none (auto)"),
     "side": (Choice(None, "right", "left"), "null: from the file"),
+    **{f"subject.{k}": (Nullable(Real(lo, hi, unit="mm")),
+                        "null: from the C3D's subject parameters; bounds of an adult or "
+                        "child's body") for k, (lo, hi) in SUBJECT_BOUNDS.items()},
     "rate": (Nullable(Real(0.0, MAX_RATE_HZ, unit="Hz", lo_open=True)),
              "null: from the file; overrides an ISB file's free-text rate (other formats "
              "refuse a rate that differs from their time stamps)"),
@@ -233,8 +248,8 @@ SCHEMA = {
     "solver.constraint_tolerance": (OPTION_RULES["constraint_tolerance"],
                                     "m or rad; the same reasons"),
 }
-_SECTIONS = ("conditioning", "model_building", "elastic", "parallel", "coupling", "sensitivity",
-             "w_sweep", "statistics", "solver")
+_SECTIONS = ("subject", "conditioning", "model_building", "elastic", "parallel", "coupling",
+             "sensitivity", "w_sweep", "statistics", "solver")
 
 
 def check_settings(s, path=""):
