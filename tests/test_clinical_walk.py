@@ -56,3 +56,25 @@ def test_cli_run_labels_the_comparison(walk, tmp_path, capsys):
     assert d["compared_with"] == "lab"
     assert d["statistics"]["hinge"]["EF"]["n"] > 200
     assert d["statistics"]["hinge"]["AP"]["n"] == 0  # the lab model gives no displacements
+
+
+def test_a_plug_in_gait_trial_with_its_static(walk, tmp_path):
+    """The static route for Plug-in Gait: a static C3D (here the walk's own most extended
+    frames, written with the file's subject measurements) attached with --static."""
+    from solver.trials.c3d import read_c3d, write_c3d
+
+    f, r_own = walk
+    c = read_c3d(str(f))
+    frames = np.argsort(r_own.runs["none"].U[:, 0])[-5:]  # the most extended (EF +)
+    labels = [lab for lab, kind in zip(c.plain_labels, c.kinds) if kind == "marker"]
+    pts = c.points[:, [k for k, kind in enumerate(c.kinds) if kind == "marker"]]
+    static = tmp_path / "static.c3d"
+    write_c3d(static, labels, np.repeat(pts[frames].mean(axis=0)[None], 20, axis=0), c.rate,
+              processing=c.parameters)
+    study = Study.for_trial(str(f), static=str(static), models=["none", "hinge"])
+    r = run_study(study)
+    assert r.method["route"] == "static"
+    for code in ("none", "hinge"):
+        est, lab = r.runs[code].U[:, 0], r.U_reference[:, 0]
+        ok = np.isfinite(est) & np.isfinite(lab)
+        assert np.corrcoef(est[ok], lab[ok])[0, 1] >= 0.97
