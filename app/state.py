@@ -172,10 +172,13 @@ class StudyState(QObject):
         dropped = [code for code in self.runs if code not in codes]
         for code in dropped:
             del self.runs[code]
+        # A model left: the others may gain frames; score them again.
+        rescored = bool(dropped) and self.prepared is not None and self._update_basis()
+        if rescored:
+            for run in self.runs.values():
+                self._agree(run)
         self.sig_settings_changed.emit("models")
-        if dropped and self.prepared is not None:
-            # The frames every model solved may grow back: score the others again.
-            self._update_basis()
+        if rescored:
             for code in self.runs:
                 self.sig_result.emit(code)
 
@@ -498,18 +501,30 @@ class StudyState(QObject):
             return False
         return True
 
+    def _agree(self, run):
+        """Score ``run`` on the frames of the current basis (:meth:`_update_basis`)."""
+        run.compare(*self.comparison(), self.basis.get("mask"))
+
     def _update_basis(self):
-        """Score every run as ``kneemko run`` does: on the study's statistics basis
-        (``statistics.frames``: "common", the frames every model solved, or "own"),
-        :func:`solver.study.run.scoring_basis`; ``basis`` is its record plus "mask" (the
-        common frames, bool (Fc,), or None)."""
+        """Which frames the chosen models are scored on, as ``run_study`` decides
+        (:func:`solver.study.run.scoring_basis`; ``statistics.frames``: "common" = the
+        frames every model solved so far, or "own"); ``basis`` is its record plus
+        "mask" (the common frames, bool (Fc,), or None).
+
+        Returns
+        -------
+        bool
+            Whether the scored frames changed: every model must then be scored again.
+        """
         U_cmp, what = self.comparison()
-        scored = {c: r.U for c, r in self.runs.items() if what != f"model:{c}"}
+        scored = {c: self.runs[c].U for c in self.models()
+                  if c in self.runs and what != f"model:{c}"}
         frames, basis = scoring_basis(scored, U_cmp, self.settings["statistics"]["frames"])
-        for run in self.runs.values():
-            run.compare(U_cmp, what, frames)
-        basis["mask"] = frames
-        self.basis = basis
+        old = self.basis.get("mask")
+        self.basis = {**basis, "mask": frames}
+        if old is None or frames is None:
+            return (old is None) != (frames is None)
+        return not np.array_equal(old, frames)
 
     # ------------------------------------------------------------- analyses
     def run_sensitivity(self, runs=None, seed=None):
@@ -605,18 +620,18 @@ class StudyState(QObject):
                            self.prepared.to_compare(res.U),
                            calibration=calibration_record(code, joint))
             run.joint = joint
-            before = (self.comparison()[1], self.basis.get("mask"))
             self.runs[code] = run
-            self._update_basis()
+            # On common frames a model that solved fewer frames changes every model's
+            # (a re-solve of the elastic knee while w is dragged usually does not), and
+            # a new baseline result changes what every model is compared with.
+            changed = self._update_basis() or self.comparison()[1] == f"model:{code}"
+            self._agree(run)
             for note in run.warnings:
                 self.sig_message.emit("warning", note)
-            after = (self.comparison()[1], self.basis.get("mask"))
-            # The other runs' statistics changed when the baseline did or when the
-            # frames every model solved did.
-            if before[0] != after[0] or (before[1] is None) != (after[1] is None) or (
-                    before[1] is not None and not np.array_equal(before[1], after[1])):
+            if changed:
                 for other in self.runs.values():
                     if other.code != code:
+                        self._agree(other)
                         self.sig_result.emit(other.code)
             self.sig_result.emit(code)
             return
