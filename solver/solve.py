@@ -379,26 +379,114 @@ def _scaled_kkt(G, At, Winv):
     return d[:, :, None] * K * d[:, None, :], d
 
 
+#: Rank threshold of the dense path: a scaled KKT matrix is singular when its smallest
+#: singular value is at most this fraction of its largest.
+RANK_TOL = 1e-11
+
+
+def _svd_singular(s):
+    return s[:, -1] <= RANK_TOL * s[:, 0]
+
+
+def _cholesky_ok(B):
+    """Mask of the matrices of B (P, n, n) whose Cholesky factorisation completes.
+
+    numpy's batched Cholesky raises when any matrix fails and does not say which: the
+    batch is halved until the failures are isolated (O(P log k) work for k failures).
+    """
+    try:
+        np.linalg.cholesky(B)
+        return np.ones(B.shape[0], bool)
+    except np.linalg.LinAlgError:
+        if B.shape[0] == 1:
+            return np.zeros(1, bool)
+    h = B.shape[0] // 2
+    return np.concatenate([_cholesky_ok(B[:h]), _cholesky_ok(B[h:])])
+
+
+def _certified_nonsingular(Ks):
+    """Problems whose scaled KKT matrix provably passes the rank test (is not singular).
+
+    Certificate: the Cholesky factorisation of ``Ks Ks - t I`` completes, with
+    ``t = tau ||Ks||_F^2``. It costs one batched matmul and one Cholesky (about 12 us
+    for a 41x41 matrix, measured, against 70-110 us for its singular values).
+
+    Proof that a certified matrix is not flagged by the SVD test. Ks is symmetric, so
+    ``Ks Ks = Ks^T Ks`` and ``lambda_min(Ks Ks) = sigma_min(Ks)^2``; and
+    ``sigma_max(Ks) <= f = ||Ks||_F``. In floating point (unit roundoff u, n rows) the
+    computed product is ``Ks Ks + E1`` with ``||E1||_2 <= n u f^2``, and a Cholesky that
+    completes on the computed ``B = fl(Ks Ks - t I)`` factors ``B + E2`` exactly with
+    ``||E2||_2 <= n (n + 1) u ||B||_2`` (Higham, Accuracy and Stability, Thm 10.3);
+    ``R^T R = B + E2`` is positive semi-definite, so
+    ``sigma_min^2 >= t - ||E1|| - ||E2|| - u (f^2 + t) >= t - 2 (n + 1)^2 u f^2``.
+    With ``tau = max(1e-11, 20 (n + 1)^2 u)`` (1e-11 up to n = 47) this gives
+    ``sigma_min >= 0.9 sqrt(tau) f >= 2.8e-6 sigma_max``, five orders of magnitude
+    above :data:`RANK_TOL`; the SVD's own error (about n u sigma_max) cannot bridge
+    that. A frame the certificate does not decide (worse conditioned, about
+    ``sigma_min < 3e-6 f``, or not finite) goes to the SVD as before, so the decisions
+    are those of the SVD test on every frame.
+
+    Why not the block certificate (the 8x8 block G and the Schur complement
+    ``A G^-1 A^T + C`` positive definite): at converged frames of weak segments G is
+    indefinite or nearly singular (lambda_min / lambda_max from -0.36 to 1e-6 on real
+    C3D clusters and Plug-in Gait segments, measured), precisely because the markers
+    leave a direction to the constraints; it certified none of 4,400 such frames.
+    """
+    P, n = Ks.shape[:2]
+    tau = max(1e-11, 20.0 * (n + 1) ** 2 * np.finfo(float).eps)
+    f2 = np.einsum("pij,pij->p", Ks, Ks)
+    ok = np.isfinite(f2) & (f2 > 0)
+    out = np.zeros(P, bool)
+    if ok.any():
+        K = Ks[ok]
+        B = K @ K
+        B -= (tau * f2[ok])[:, None, None] * np.eye(n)
+        out[ok] = _cholesky_ok(B)
+    return out
+
+
 def _kkt_singular(G, At, Winv):
     """Problems whose KKT matrix is numerically singular (the rank test of
-    :func:`_dense_step`), from singular values alone: 3-4x cheaper than the full SVD,
-    and this runs on every converged frame of a segment with three markers."""
-    s = np.linalg.svd(_scaled_kkt(G, At, Winv)[0], compute_uv=False)
-    return s[:, -1] <= 1e-11 * s[:, 0]
+    :func:`_dense_step`), from singular values alone: 3-4x cheaper than the full SVD.
+    Only the frames :func:`_certified_nonsingular` could not decide come here."""
+    return _svd_singular(np.linalg.svd(_scaled_kkt(G, At, Winv)[0], compute_uv=False))
+
+
+def _rank_check(G, At, Winv):
+    """The rank test at the solution: the certificate first, the SVD on the rest."""
+    Ks, _ = _scaled_kkt(G, At, Winv)
+    sing = np.zeros(Ks.shape[0], bool)
+    rest = ~_certified_nonsingular(Ks)
+    if rest.any():
+        sing[rest] = _kkt_singular(G[rest], At[rest], None if Winv is None else Winv[rest])
+    return sing
 
 
 def _dense_step(G, g, At, Winv, r):
-    """Solve the full KKT system [[G (x) I3, A^T], [A, -C]] [dx; nu] = [-g; -r] by SVD.
+    """Solve the full KKT system [[G (x) I3, A^T], [A, -C]] [dx; nu] = [-g; -r].
 
     ``C`` is zero for hard rows and ``W^-1`` for the trailing soft rows. Returns dx, nu
-    and a mask of problems whose KKT matrix is numerically singular.
+    and a mask of problems whose KKT matrix is numerically singular. A matrix the
+    certificate proves well conditioned is solved by LU (its SVD solution truncates
+    nothing, so the two agree to rounding; about 20 us against 460 us for a 41x41
+    SVD); the others by SVD, with the rank test and a truncated pseudo-inverse.
     """
     Ks, d = _scaled_kkt(G, At, Winv)
-    rhs = np.concatenate([-g, -r], axis=1)
-    Uu, s, Vt = np.linalg.svd(Ks)
-    singular = s[:, -1] <= 1e-11 * s[:, 0]
-    inv_s = np.where(s > 1e-11 * s[:, :1], 1.0 / np.where(s > 0, s, 1.0), 0.0)
-    y = np.einsum("pji,pj->pi", Vt, inv_s * np.einsum("pji,pj->pi", Uu, d * rhs))
+    rhs = d * np.concatenate([-g, -r], axis=1)
+    y = np.empty_like(rhs)
+    singular = np.zeros(Ks.shape[0], bool)
+    cert = _certified_nonsingular(Ks)
+    if cert.any():
+        try:
+            y[cert] = np.linalg.solve(Ks[cert], rhs[cert][..., None])[..., 0]
+        except np.linalg.LinAlgError:  # cannot happen for a certified matrix; be safe
+            cert[:] = False
+    rest = ~cert
+    if rest.any():
+        Uu, s, Vt = np.linalg.svd(Ks[rest])
+        singular[rest] = _svd_singular(s)
+        inv_s = np.where(s > RANK_TOL * s[:, :1], 1.0 / np.where(s > 0, s, 1.0), 0.0)
+        y[rest] = np.einsum("pji,pj->pi", Vt, inv_s * np.einsum("pji,pj->pi", Uu, rhs[rest]))
     sol = d * y
     return sol[:, :24], sol[:, 24:], singular
 
@@ -645,7 +733,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
             with np.errstate(all="ignore"):
                 _, At, Winv, _, _ = st.rows(x[b], ri[b])
                 G = M[b] + (lam[b] @ st.csym_flat).reshape(-1, 8, 8)
-                sing = _kkt_singular(G, At, Winv)
+                sing = _rank_check(G, At, Winv)
             done_status[b[sing]] = SINGULAR
         ok = done_status == CONVERGED
         xs = np.where(ok[:, None], x, np.nan)
