@@ -408,32 +408,32 @@ def _certified_nonsingular(Ks):
     """Problems whose scaled KKT matrix provably passes the rank test (is not singular).
 
     Certificate: the Cholesky factorisation of ``Ks Ks - t I`` completes, with
-    ``t = tau ||Ks||_F^2``. It costs one batched matmul and one Cholesky (about 12 us
+    ``t = tau ||Ks||_F^2``. It costs one batched matmul and one Cholesky (12-17 us
     for a 41x41 matrix, measured, against 70-110 us for its singular values).
 
     Proof that a certified matrix is not flagged by the SVD test. Ks is symmetric, so
     ``Ks Ks = Ks^T Ks`` and ``lambda_min(Ks Ks) = sigma_min(Ks)^2``; and
     ``sigma_max(Ks) <= f = ||Ks||_F``. In floating point (unit roundoff u, n rows) the
-    computed product is ``Ks Ks + E1`` with ``||E1||_2 <= n u f^2``, and a Cholesky that
-    completes on the computed ``B = fl(Ks Ks - t I)`` factors ``B + E2`` exactly with
-    ``||E2||_2 <= n (n + 1) u ||B||_2`` (Higham, Accuracy and Stability, Thm 10.3);
-    ``R^T R = B + E2`` is positive semi-definite, so
-    ``sigma_min^2 >= t - ||E1|| - ||E2|| - u (f^2 + t) >= t - 2 (n + 1)^2 u f^2``.
-    With ``tau = max(1e-11, 20 (n + 1)^2 u)`` (1e-11 up to n = 47) this gives
-    ``sigma_min >= 0.9 sqrt(tau) f >= 2.8e-6 sigma_max``, five orders of magnitude
-    above :data:`RANK_TOL`; the SVD's own error (about n u sigma_max) cannot bridge
-    that. A frame the certificate does not decide (worse conditioned, about
-    ``sigma_min < 3e-6 f``, or not finite) goes to the SVD as before, so the decisions
-    are those of the SVD test on every frame.
+    computed product is ``Ks Ks + E1`` with ``||E1||_2 <= gamma_n f^2`` (gamma_n ~ n u),
+    the shift adds at most ``u (f^2 + t)``, and a Cholesky that completes on the computed
+    ``B`` factors ``B + E2`` exactly with ``||E2||_2 <= n gamma_(n+1) ||B||_2`` (Higham,
+    Accuracy and Stability of Numerical Algorithms, Thm 10.3 and the remark after it).
+    ``R^T R = B + E2`` is positive semi-definite, hence
+    ``sigma_min^2 >= t - (n + 1)^2 u f^2 (1 + o(1))``. With ``tau = 5 (n + 1)^2 u``
+    (9.7e-13 for the 41 rows of a hinge) that is ``sigma_min >= 0.88 sqrt(tau) f``, over
+    7e-7 sigma_max: five orders of magnitude above :data:`RANK_TOL`, which the SVD's
+    own error (a small multiple of n u sigma_max) cannot bridge. A frame the
+    certificate does not decide (worse conditioned, about ``sigma_min < 1e-6 f``, or not
+    finite) goes to the SVD as before, so every decision is the SVD test's.
 
     Why not the block certificate (the 8x8 block G and the Schur complement
     ``A G^-1 A^T + C`` positive definite): at converged frames of weak segments G is
     indefinite or nearly singular (lambda_min / lambda_max from -0.36 to 1e-6 on real
     C3D clusters and Plug-in Gait segments, measured), precisely because the markers
-    leave a direction to the constraints; it certified none of 4,400 such frames.
+    leave a direction to the constraints; it certified none of 4,792 such frames (7 models).
     """
     P, n = Ks.shape[:2]
-    tau = max(1e-11, 20.0 * (n + 1) ** 2 * np.finfo(float).eps)
+    tau = 5.0 * (n + 1) ** 2 * (np.finfo(float).eps / 2)
     f2 = np.einsum("pij,pij->p", Ks, Ks)
     ok = np.isfinite(f2) & (f2 > 0)
     out = np.zeros(P, bool)
@@ -483,12 +483,17 @@ def _dense_step(G, g, At, Winv, r):
             cert[:] = False
     rest = ~cert
     if rest.any():
-        Uu, s, Vt = np.linalg.svd(Ks[rest])
-        singular[rest] = _svd_singular(s)
-        inv_s = np.where(s > RANK_TOL * s[:, :1], 1.0 / np.where(s > 0, s, 1.0), 0.0)
-        y[rest] = np.einsum("pji,pj->pi", Vt, inv_s * np.einsum("pji,pj->pi", Uu, rhs[rest]))
+        y[rest], singular[rest] = _svd_solve(Ks[rest], rhs[rest])
     sol = d * y
     return sol[:, :24], sol[:, 24:], singular
+
+
+def _svd_solve(Ks, rhs):
+    """Truncated pseudo-inverse solution of Ks y = rhs by SVD, and the rank test."""
+    Uu, s, Vt = np.linalg.svd(Ks)
+    inv_s = np.where(s > RANK_TOL * s[:, :1], 1.0 / np.where(s > 0, s, 1.0), 0.0)
+    y = np.einsum("pji,pj->pi", Vt, inv_s * np.einsum("pji,pj->pi", Uu, rhs))
+    return y, _svd_singular(s)
 
 
 def _weak_segments(M, ratio=1e-8):
