@@ -23,7 +23,7 @@ DEMO = os.path.join(os.path.dirname(__file__), "..", "resources", "demo", "study
     ("--w", "5", ["elastic.w", "1e-15..1"]),
     ("--frames", "some", ["--frames", "common or own"]),
 ])
-@pytest.mark.parametrize("verb", ["run", "sweep-w", "report"])
+@pytest.mark.parametrize("verb", ["run", "sensitivity", "sweep-w", "report"])
 def test_bad_option_values_are_one_message_and_write_nothing(verb, option, value, words,
                                                              tmp_path, capsys):
     out = tmp_path / "out"
@@ -156,3 +156,19 @@ def test_a_measurement_the_joint_centres_need_is_asked_for_then_used(shared_data
                                  "subject": {"leg_length_mm": 9e6}}))
     assert main(["run", str(study), "--out", str(tmp_path / "r2")]) == 1
     assert "subject.leg_length_mm" in capsys.readouterr().err
+
+
+def test_inspect_takes_the_same_options_and_refuses_bad_values(shared_data, capsys):
+    f = str(shared_data / "c3d" / "kineticstoolkit" / "walk.c3d")
+    assert main(["inspect", f, "--marker-set", "banana"]) == 1
+    err = capsys.readouterr().err
+    assert "banana" in err and "plugin_gait_lower_body" in err and "Traceback" not in err
+    assert main(["inspect", f, "--static", "no_such_static.c3d"]) == 1
+    assert "no_such_static.c3d" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # argparse: one usage line, exit 2
+        main(["inspect", f, "--side", "up"])
+    assert exc.value.code == 2 and "invalid choice: 'up'" in capsys.readouterr().err
+    assert main(["inspect", f, "--marker-set", "plugin_gait_lower_body", "--side", "left",
+                 "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["side"] == "left" and len(d["markers_per_segment"]["thigh"]) == 3
