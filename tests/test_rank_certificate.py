@@ -1,0 +1,183 @@
+"""The Cholesky certificate in front of the KKT rank test (solver/solve.py).
+
+The rank test flags a frame SINGULAR when the scaled KKT matrix has
+sigma_min <= 1e-11 sigma_max (SVD). The certificate must never accept a matrix that
+test flags, must accept the well-conditioned ones (else it saves nothing), and a trial
+with a near-coplanar 4-marker cluster must not send every frame to the SVD.
+"""
+
+import numpy as np
+import pytest
+
+import solver.solve as S
+from solver.joint_models import make_model
+from solver.model import MultibodyModel
+from solver.synthetic.poses import make_trial
+
+MODELS = ("none", "spherical", "hinge", "parallel", "parallel_soft", "coupling", "elastic")
+
+
+def kkt_at(mb, joint, x, markers):
+    """G, At, Winv of the KKT matrix at poses x (the matrices the final rank check
+    sees), with zero multipliers."""
+    st = S._Structure(mb, joint)
+    vis = np.all(np.isfinite(markers), axis=-1)
+    M = ((vis * mb.marker_weights) @ st.amark_outer).reshape(-1, 8, 8)
+    _, At, Winv, _, _ = st.rows(x, np.zeros(x.shape[0], int))
+    return M, At, Winv
+
+
+def with_shank_markers(tr, local):
+    """The trial's model with the shank's local marker coordinates replaced."""
+    n = tr.model.marker_local.copy()
+    n[6:] = local
+    return MultibodyModel(tr.model.kinematics, tr.model.marker_names,
+                          tr.model.marker_segment, n)
+
+
+def near_coplanar(tr, offset=5e-4):
+    """The shank's four markers in the plane n_x = 0.08 but one, ``offset`` out of it."""
+    n = tr.model.marker_local[6:].copy()
+    n[:, 0] = 0.08
+    n[3, 0] += offset
+    return with_shank_markers(tr, n)
+
+
+def block_ratio(mb):
+    """det / (trace / 4)^4 of the shank's marker block (all markers visible)."""
+    st = S._Structure(mb, make_model("none"))
+    M = (np.ones((1, len(mb.marker_names))) @ st.amark_outer).reshape(8, 8)[4:, 4:]
+    return np.linalg.det(M) / (np.trace(M) / 4) ** 4
+
+
+def singular_cases():
+    """KKT matrices that are singular: the pose is not fixed by markers and joint."""
+    cases = {}
+    tr = make_trial("none", 12, seed=2)
+    # Three collinear shank markers (the fourth missing), no joint: a turn about the line.
+    mb = with_shank_markers(tr, [[0.0, -0.2, 0.05], [0.0, -0.5, 0.05], [0.0, -0.8, 0.05],
+                                 [0.1, -0.3, 0.1]])
+    m = mb.markers_from_x(tr.x_true)
+    m[:, 9] = np.nan
+    cases["collinear"] = kkt_at(mb, tr.joint, tr.x_true, m)
+    # Two shank markers, no joint.
+    m = tr.markers.copy()
+    m[:, 8:] = np.nan
+    cases["two markers, model None"] = kkt_at(tr.model, tr.joint, tr.x_true, m)
+    # A hinge whose shank keeps one marker, on the hinge axis (the knee point P).
+    th = make_trial("hinge", 12, seed=2)
+    mb = with_shank_markers(th, [[0.0, 0.0, 0.0], [0.1, -0.3, 0.1], [0.0, -0.6, 0.1],
+                                 [0.05, -0.9, -0.1]])
+    m = mb.markers_from_x(th.x_true)
+    m[:, 7:] = np.nan
+    cases["hinge, one marker on the axis"] = kkt_at(mb, th.joint, th.x_true, m)
+    return cases
+
+
+@pytest.mark.parametrize("case", ["collinear", "two markers, model None",
+                                  "hinge, one marker on the axis"])
+def test_singular_kkt_is_never_certified(case):
+    G, At, Winv = singular_cases()[case]
+    assert np.all(S._kkt_singular(G, At, Winv))  # the SVD test flags every frame
+    Ks, _ = S._scaled_kkt(G, At, Winv)
+    assert not np.any(S._certified_nonsingular(Ks))
+    assert np.all(S._rank_check(G, At, Winv))
+
+
+@pytest.mark.parametrize("code", MODELS)
+def test_well_posed_kkt_is_certified_and_agrees_with_the_svd(code):
+    tr = make_trial(code, 40, seed=5, noise_mm=1.0)
+    G, At, Winv = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers)
+    Ks, _ = S._scaled_kkt(G, At, Winv)
+    cert = S._certified_nonsingular(Ks)
+    assert not np.any(S._kkt_singular(G, At, Winv))
+    assert not np.any(S._rank_check(G, At, Winv))
+    # The mechanism's five rows are nearly dependent (sigma_min / sigma_max about 1e-6):
+    # part of its frames stay with the SVD; every other model is certified throughout.
+    assert np.mean(cert) >= (0.3 if code == "parallel" else 1.0)
+
+
+def test_certificate_matches_the_svd_on_matrices_of_every_conditioning():
+    """Symmetric indefinite matrices with sigma_min / sigma_max from 1e-16 to 1e-2: a
+    certified one is never flagged by the SVD test, and every one with a ratio over
+    1e-5 is certified (the reach the proof gives is about 1e-6 ||Ks||_F)."""
+    rng = np.random.default_rng(7)
+    n, P = 41, 400
+    Q = np.linalg.qr(rng.standard_normal((P, n, n)))[0]
+    ratio = 10.0 ** rng.uniform(-16, -2, P)
+    s = np.exp(np.linspace(0, 1, n))[None, :] * np.ones((P, 1))
+    s[:, 0] = ratio * s[:, -1]  # the smallest singular value
+    sign = rng.choice([-1.0, 1.0], (P, n))
+    Ks = np.einsum("pij,pj,pkj->pik", Q, sign * s, Q)
+    Ks = 0.5 * (Ks + np.swapaxes(Ks, 1, 2))
+    sv = np.linalg.svd(Ks, compute_uv=False)
+    flagged = S._svd_singular(sv)
+    cert = S._certified_nonsingular(Ks)
+    assert flagged.any() and cert.any()
+    assert not np.any(cert & flagged)
+    assert np.all(cert[sv[:, -1] / sv[:, 0] > 1e-5])
+
+
+@pytest.mark.parametrize("code", ["hinge", "elastic", "none"])
+def test_singular_frames_are_still_flagged_in_a_solve(code):
+    tr = make_trial(code, 30, seed=2)
+    # Three collinear shank markers in frames 5-14 (the fourth missing there).
+    mb = with_shank_markers(tr, [[0.0, -0.2, 0.05], [0.0, -0.5, 0.05], [0.0, -0.8, 0.05],
+                                 [0.1, -0.3, 0.1]])
+    m = mb.markers_from_x(tr.x_true)
+    m[5:15, 9] = np.nan
+    res = S.solve(mb, tr.joint, m)
+    if code == "none":  # nothing else fixes the turn about the markers' line
+        assert np.all(res.status[5:15] == S.SINGULAR)
+    else:  # the knee fixes it: the frames are well posed
+        assert np.all(res.status[5:15] == S.CONVERGED)
+    assert np.all(res.status[15:] == S.CONVERGED)
+
+
+def counting(monkeypatch):
+    """Count the frames that reach the SVD (rank test at the solution, dense steps)."""
+    seen = {"rank_svd": 0, "step_svd": 0, "dense_steps": 0}
+    kkt, svd, dense = S._kkt_singular, S._svd_solve, S._dense_step
+
+    def k(G, *a):
+        seen["rank_svd"] += G.shape[0]
+        return kkt(G, *a)
+
+    def s(Ks, *a):
+        seen["step_svd"] += Ks.shape[0]
+        return svd(Ks, *a)
+
+    def d(G, *a):
+        seen["dense_steps"] += G.shape[0]
+        return dense(G, *a)
+
+    monkeypatch.setattr(S, "_kkt_singular", k)
+    monkeypatch.setattr(S, "_svd_solve", s)
+    monkeypatch.setattr(S, "_dense_step", d)
+    return seen
+
+
+@pytest.mark.parametrize("code", MODELS)
+def test_near_coplanar_cluster_does_not_take_the_svd_per_frame(code, monkeypatch):
+    F = 200
+    tr = make_trial(code, F, seed=4)
+    mb = near_coplanar(tr)
+    assert block_ratio(mb) < 1e-8  # the shank is weak in every frame
+    markers = mb.markers_from_x(tr.x_true) + np.random.default_rng(1).normal(
+        0.0, 1e-3, (F, len(mb.marker_names), 3))
+    seen = counting(monkeypatch)
+    new = S.solve(mb, tr.joint, markers)
+    svd_frames = seen["rank_svd"] + seen["step_svd"]
+    # The parallel mechanism's KKT matrices are near the certificate's reach (see
+    # test_well_posed_kkt_is_certified_and_agrees_with_the_svd): some frames stay.
+    assert svd_frames <= (0.4 * F if code == "parallel" else 0)
+    # The old path: every frame through the SVD; the same statuses, iterations and U.
+    monkeypatch.setattr(S, "_certified_nonsingular", lambda Ks: np.zeros(Ks.shape[0], bool))
+    for key in seen:
+        seen[key] = 0
+    old = S.solve(mb, tr.joint, markers)
+    assert seen["rank_svd"] == F  # what this test guards against: the SVD per frame
+    np.testing.assert_array_equal(new.status, old.status)
+    np.testing.assert_array_equal(new.iterations, old.iterations)
+    assert np.all(new.converged)
+    np.testing.assert_allclose(new.U, old.U, rtol=0, atol=1e-8)
