@@ -26,6 +26,8 @@ def _parser():
     b.add_argument("--no-study", action="store_true",
                    help="skip the study and sensitivity lines (real trial)")
     b.add_argument("--no-gui", action="store_true", help="skip the GUI timings")
+    b.add_argument("--no-real", action="store_true",
+                   help="skip the models on the shared ISB trials (../shared/data/isb_sta)")
     i = sub.add_parser("inspect", help="print what a trial file contains")
     i.add_argument("file", help="C3D, ISB STA (.mat/.xml), TRC, or reference-pose CSV")
     i.add_argument("--json", action="store_true", help="print one JSON object")
@@ -444,7 +446,7 @@ def main(argv=None):
             return 2
         run_bench(models, as_json=args.json, frames=args.frames,
                   baseline_frames=min(args.baseline_frames, args.frames), repeats=args.repeats,
-                  study=not args.no_study, gui=not args.no_gui)
+                  study=not args.no_study, gui=not args.no_gui, real=not args.no_real)
         return 0
     if args.command == "inspect":
         return _inspect(args)

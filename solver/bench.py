@@ -5,6 +5,11 @@ the batched solver (median of 5 runs, wall time / frames) and 50 of its frames b
 scipy's SLSQP one frame at a time (same tolerance; time per frame extrapolated).
 Both run in the same process, one after the other, so their ratio is meaningful
 on a noisy machine even when the absolute times are not.
+
+The same run times every model on each shared ISB trial (``../shared/data/isb_sta``
+beside the checkout; the OTTAWA walking trial, stored as .mat and .xml, counted once):
+the median wall time of ``solve()`` over the repeats divided by the frames, with the
+joint model's calibration timed apart, as a study runs them.
 """
 
 from __future__ import annotations
@@ -21,6 +26,9 @@ from .synthetic import make_trial
 
 GOAL_US_PER_FRAME = 50.0
 GOAL_SPEEDUP = 100.0
+#: Issue 12's goal on real trials: per model, the median over the ISB trials <= 50
+#: us/frame and the worst trial within 3x that median.
+GOAL_REAL_WORST_RATIO = 3.0
 
 
 def _median_time(fn, repeats):
@@ -71,6 +79,84 @@ def _shared_data():
     return Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+def isb_trials(folder=None):
+    """The shared ISB trials, one file per trial: a trial stored as both .mat and .xml
+    (OTTAWA walking) is counted once, the .mat kept."""
+    folder = folder or _shared_data() / "isb_sta"
+    by_stem = {}
+    for f in sorted(folder.glob("*")):
+        if f.suffix.lower() in (".mat", ".xml") and f.is_file():
+            keep = by_stem.get(f.stem)
+            if keep is None or (keep.suffix.lower() == ".xml" and f.suffix.lower() == ".mat"):
+                by_stem[f.stem] = f
+    return [by_stem[k] for k in sorted(by_stem)]
+
+
+def bench_real(models, repeats=5, folder=None):
+    """Every model on every shared ISB trial.
+
+    Returns
+    -------
+    rows : list of dict
+        {"model", "trial", "frames", "us_per_frame", "calibration_ms", "iterations",
+        "converged_share"}: us_per_frame is the median wall time of ``solve()`` over
+        ``repeats`` divided by the trial's frames; calibration_ms the joint model's
+        calibration as a study does it (the parallel models share one assembly path, so
+        parallel_soft after parallel reuses it); iterations the mean Newton iterations of
+        the frames the solver worked on; converged_share the converged frames over the
+        frames with marker data.
+    note : str or None
+        Why there are no rows (no shared data).
+    """
+    from .solve import NO_DATA
+    from .study.run import elastic_weight, joint_for, prepare
+    from .study.study_file import Study
+
+    folder = folder or _shared_data() / "isb_sta"
+    trials = isb_trials(folder) if folder.is_dir() else []
+    if not trials:
+        return [], f"real trials skipped: no ISB trial in {folder}"
+    rows = []
+    for path in trials:
+        study = Study.for_trial(path)
+        p = prepare(study)
+        kin, F = p.model.kinematics, int(p.markers.shape[0])
+        w = None
+        if "elastic" in models and study.settings["elastic"]["w"] == "auto":
+            w = elastic_weight(study, p)[0]  # a solve of its own: not the calibration
+        for code in models:
+            t = time.perf_counter()
+            joint = joint_for(study, code, kin, p.x_calibration, p.x_motion, w=w)
+            t_cal = time.perf_counter() - t
+            times = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                res = solve(p.model, joint, p.markers)
+                times.append(time.perf_counter() - t)
+            t_solve = float(np.median(times))
+            worked = res.iterations > 0
+            with_data = res.status != NO_DATA
+            rows.append({
+                "model": code, "trial": path.name, "frames": F,
+                "us_per_frame": t_solve / F * 1e6, "calibration_ms": t_cal * 1e3,
+                "iterations": float(np.mean(res.iterations[worked])) if worked.any() else 0.0,
+                "converged_share": float(np.sum(res.converged) / max(int(with_data.sum()), 1)),
+            })
+    return rows, None
+
+
+def real_summary(rows):
+    """Per model: the median us/frame over the trials and the worst trial's ratio to it."""
+    out = {}
+    for code in dict.fromkeys(r["model"] for r in rows):
+        us = np.array([r["us_per_frame"] for r in rows if r["model"] == code])
+        med = float(np.median(us))
+        out[code] = {"median_us_per_frame": med, "worst_ratio": float(us.max() / med),
+                     "meets_goal": bool(med <= GOAL_US_PER_FRAME
+                                        and us.max() <= GOAL_REAL_WORST_RATIO * med)}
+    return out
+
+
 def bench_study(path=None):
     """Wall times of the 6-model study and of 511 sensitivity runs on a real trial.
 
@@ -119,8 +205,12 @@ def bench_gui():
 
 
 def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frames=50,
-              repeats=5, study=True, gui=True):
-    """Run the benchmark and print a table (or one JSON object)."""
+              repeats=5, study=True, gui=True, real=True):
+    """Run the benchmark and print a table (or one JSON object).
+
+    ``real``: also time every model on the shared ISB trials (:func:`bench_real`; the
+    JSON's top-level list "real", with a per-model "real_summary").
+    """
     models = list(models or MODELS)
     rows = []
     for code in models:
@@ -137,6 +227,25 @@ def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frame
         "goal": {"us_per_frame": GOAL_US_PER_FRAME, "speedup": GOAL_SPEEDUP},
         "solver": rows,
     }
+    if real:
+        rrows, note = bench_real(models, repeats)
+        result["real"] = rrows
+        result["real_summary"] = real_summary(rrows) if rrows else {}
+        if note:
+            result["real_note"] = note
+        if not as_json:
+            if note:
+                out(note)
+            for r in rrows:
+                out(f"{r['trial']:<32} {r['model']:<14} {r['frames']:5d} frames "
+                    f"{r['us_per_frame']:8.1f} us/frame   calibration "
+                    f"{r['calibration_ms']:7.1f} ms   iterations {r['iterations']:5.2f}   "
+                    f"converged {100 * r['converged_share']:5.1f}%")
+            for code, sm in result["real_summary"].items():
+                out(f"real trials, {code:<14} median {sm['median_us_per_frame']:7.1f} us/frame, "
+                    f"worst trial x{sm['worst_ratio']:.2f} the median (goal <= "
+                    f"{GOAL_US_PER_FRAME:.0f} and x{GOAL_REAL_WORST_RATIO:.0f}: "
+                    f"{'ok' if sm['meets_goal'] else 'MISSES GOAL'})")
     if study:
         st = bench_study()
         result["study"] = st
