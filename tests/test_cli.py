@@ -5,14 +5,16 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from kneemko.cli import main
 
 
 def test_bench_json_is_one_object_with_side_by_side_numbers(capsys):
-    assert main(["bench", "--json", "--no-study", "--no-gui", "--models", "none,hinge",
-                 "--frames", "40", "--baseline-frames", "3", "--repeats", "1"]) == 0
+    assert main(["bench", "--json", "--no-study", "--no-gui", "--no-real", "--models",
+                 "none,hinge", "--frames", "40", "--baseline-frames", "3", "--repeats", "1"]) == 0
     out = json.loads(capsys.readouterr().out)
+    assert "real" not in out
     rows = {r["model"]: r for r in out["solver"]}
     assert set(rows) == {"none", "hinge"}
     for r in rows.values():
@@ -20,6 +22,44 @@ def test_bench_json_is_one_object_with_side_by_side_numbers(capsys):
         assert r["us_per_frame"] > 0 and r["slsqp_us_per_frame"] > 0
         assert abs(r["speedup"] - r["slsqp_us_per_frame"] / r["us_per_frame"]) < 1e-6 * r["speedup"]
     assert out["goal"] == {"us_per_frame": 50.0, "speedup": 100.0}
+
+
+ISB_FRAMES = {"dataSample_CSUOHIO_running.mat": 115, "dataSample_NTU_kneeFlex.mat": 120,
+              "dataSample_NTU_stepUp.mat": 145, "dataSample_NTU_walking.mat": 89,
+              "dataSample_OTTAWA_walking.mat": 120}
+
+
+def test_bench_json_times_every_model_on_every_isb_trial(shared_data, capsys):
+    assert main(["bench", "--json", "--no-study", "--no-gui", "--models", "none,hinge",
+                 "--frames", "20", "--baseline-frames", "2", "--repeats", "1"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {r["model"] for r in out["solver"]} == {"none", "hinge"}  # the same run
+    rows = out["real"]
+    # OTTAWA walking (.mat and .xml, the same content) counted once.
+    assert sorted((r["model"], r["trial"]) for r in rows) == sorted(
+        (m, t) for m in ("none", "hinge") for t in ISB_FRAMES)
+    keys = {"model", "trial", "frames", "us_per_frame", "calibration_ms", "iterations",
+            "converged_share"}
+    for r in rows:
+        assert set(r) == keys
+        assert r["frames"] == ISB_FRAMES[r["trial"]]
+        assert r["us_per_frame"] > 0 and r["calibration_ms"] >= 0
+        assert r["iterations"] >= (1.0 if r["model"] == "none" else 2.0)
+        assert 0.9 <= r["converged_share"] <= 1.0
+    for code, sm in out["real_summary"].items():
+        us = [r["us_per_frame"] for r in rows if r["model"] == code]
+        assert sm["median_us_per_frame"] == pytest.approx(float(np.median(us)))
+        assert sm["worst_ratio"] == pytest.approx(max(us) / float(np.median(us)))
+
+
+def test_bench_real_counts_a_trial_in_two_formats_once_and_notes_missing_data(tmp_path):
+    from solver.bench import bench_real, isb_trials
+
+    for name in ("a.xml", "a.mat", "b.xml", "notes.txt"):
+        (tmp_path / name).write_text("x")
+    assert [f.name for f in isb_trials(tmp_path)] == ["a.mat", "b.xml"]
+    rows, note = bench_real(["none"], 1, folder=tmp_path / "absent")
+    assert rows == [] and "absent" in note
 
 
 def test_bench_rejects_unknown_models_without_traceback(capsys):
