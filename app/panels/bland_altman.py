@@ -2,8 +2,12 @@
 
 Each cell plots, over the comparison frames, ``estimate - reference`` against the
 reference value, with the bias line and the two limits of agreement, and shows the
-solver's statistics (``run.agreement``: nothing is recomputed here). When the trial
-has no reference, the comparison is the baseline model (``state.comparison()``).
+solver's statistics (``run.agreement``: nothing is recomputed here). What the models
+are compared with is ``state.comparison()``, named in the title and the axes in its own
+words (``state.comparison_label()``): reference bone poses ("ref"), the lab's own knee
+angles in the file ("lab": a lab model, not a bone reference, which gives no
+displacements) or the baseline model ("base") when there is neither, or the study asks
+for it.
 
 The grid is built once per study / model choice; a result only updates its own
 column with ``setData`` / ``setPos`` (the elastic model is re-solved live while w is
@@ -118,6 +122,7 @@ class _Cell:
         self.values = None
         self.status = None
         self.title = ""
+        self.not_given = False  # the comparison has no value of this DoF (lab angles)
         # The statistics: a plain text item over the (fixed-height, empty) title row, so
         # that a new text never re-lays out the whole grid (LabelItem.setText would).
         self._text = QGraphicsTextItem(plot.titleLabel)
@@ -232,10 +237,16 @@ class BlandAltmanGrid(QWidget):
 
     # ------------------------------------------------------------------ build
     def _comparison_name(self):
+        """(axis tag "ref" | "lab" | "base", the baseline model's code or None)."""
         what = self.state.comparison()[1]
         if what.startswith("model:"):
             return "base", what.split(":", 1)[1]
-        return "ref", None
+        return ("lab" if what == "lab" else "ref"), None
+
+    def _not_given(self, k):
+        """Whether DoF ``k`` has no value at all in the lab's angles (LM, AP, PD)."""
+        U_cmp, what = self.state.comparison()
+        return what == "lab" and U_cmp is not None and not np.isfinite(U_cmp[:, k]).any()
 
     def _basis(self):
         """The state's scoring basis when it is on common frames, else None.
@@ -262,18 +273,24 @@ class BlandAltmanGrid(QWidget):
         if s.prepared is None:
             self.title.setText("Bland-Altman agreement: open a study")
             return
-        _, base = self._comparison_name()
+        tag, base = self._comparison_name()
         flex = "flexion +" if s.flexion_positive else "extension +"
         n = s.n_frames()
         b = self._basis()
         frames = (f"{n} frames" if b is None else
                   f"scored on the {b['n_common']} of {n} frames every model solved")
-        if base is None:
-            text = (f"Agreement with the reference: estimate − reference against the "
-                    f"reference ({frames}; EF {flex})")
+        label = s.comparison_label()
+        if tag == "lab":
+            # The label says whose model and that it is not a bone reference.
+            text = (f"Agreement with the {label}: estimate − lab against the lab value "
+                    f"({frames}; EF {flex})")
+        elif base is None:
+            text = (f"Agreement with the {label or 'reference bone poses'}: estimate − "
+                    f"reference against the reference ({frames}; EF {flex})")
         else:
+            why = label.split("(", 1)[1].rstrip(")") if "(" in label else "no reference"
             text = (f"Agreement with the {MODEL_SHORT.get(base, base)} model "
-                    f"(no reference): estimate − baseline against the baseline "
+                    f"({why}): estimate − baseline against the baseline "
                     f"({frames}; EF {flex})")
         if text != self.title.text():
             self.title.setText(text)
@@ -345,6 +362,7 @@ class BlandAltmanGrid(QWidget):
                 cell = _Cell(plot, code, k, MODEL_COLOURS.get(code, "#444"),
                              self._tip_for(tag, unit))
                 cell.scatter.sigClicked.connect(self._on_points_clicked)
+                cell.not_given = self._not_given(k)
                 vb.sig_rect.connect(self._on_rect)
                 vb.sig_reset.connect(lambda k=k: self._reset_row(k))
                 vb.sigRangeChangedManually.connect(lambda *_, k=k: self._set_manual(k))
@@ -354,7 +372,7 @@ class BlandAltmanGrid(QWidget):
                     plot.setXLink(master)
                     plot.setYLink(master)
                 self.cells[(code, dof)] = cell
-                cell.set_title(self._waiting_title(code))
+                cell.set_title(self._waiting_title(code, cell))
         self.view.ci.layout.setRowFixedHeight(0, 18)
         self.view.setMinimumSize(len(self.codes) * CELL_W + 20, 6 * CELL_H + 24)
         for code in self.codes:
@@ -371,10 +389,12 @@ class BlandAltmanGrid(QWidget):
         return tip
 
     # ----------------------------------------------------------------- update
-    def _waiting_title(self, code):
+    def _waiting_title(self, code, cell=None):
         _, base = self._comparison_name()
         if base is not None and code == base:
             return "<i>baseline (compared against)</i>"
+        if cell is not None and cell.not_given:
+            return f"<span style='color:{IMPOSED_COLOUR}'><i>not given by the lab model</i></span>"
         return "<i>waiting for the result…</i>"
 
     def _cell_title(self, status, v):
@@ -397,7 +417,7 @@ class BlandAltmanGrid(QWidget):
             for dof in names:
                 cell = self.cells[(code, dof)]
                 cell.clear()
-                cell.set_title(self._waiting_title(code))
+                cell.set_title(self._waiting_title(code, cell))
             return
         sign = s.display_U(np.ones(6))
         ref, est = s.display_U(U_cmp), s.display_U(run.U)
@@ -405,6 +425,10 @@ class BlandAltmanGrid(QWidget):
         mask = self._basis_mask()
         for k, dof in enumerate(names):
             cell = self.cells[(code, dof)]
+            if cell.not_given:
+                cell.clear()
+                cell.set_title(self._waiting_title(code, cell))
+                continue
             ok = np.isfinite(ref[:, k]) & np.isfinite(est[:, k])
             if mask is not None:
                 ok &= mask

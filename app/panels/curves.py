@@ -2,9 +2,11 @@
 
 Six stacked plots share the time axis; the reference is black, each model has its
 colour (also used by the Bland-Altman grid), DoFs a model imposes are dashed, gaps
-stay gaps (``connect='finite'``). A vertical cursor shows the current comparison
-frame: drag it (or click in a plot) to move the study's time; selected frames are
-marked on every curve. Results update their own curves in place.
+stay gaps (``connect='finite'``). The legend names what the models are compared with
+in the comparison's words: "Reference" (bone poses), "Lab (...)" (the lab's own knee
+angles, a lab model: no displacements) or the baseline model. A vertical cursor shows
+the current comparison frame: drag it (or click in a plot) to move the study's time;
+selected frames are marked on every curve. Results update their own curves in place.
 """
 
 from __future__ import annotations
@@ -142,22 +144,47 @@ class KinematicsCurves(QWidget):
                 plot.removeItem(item)
             self._rebuild_legend()
 
+    def _reference_name(self):
+        """The black curve's name: "Lab (<model and output>)" for the lab's knee angles
+        (from ``state.comparison_label()``), else "Reference"."""
+        p = self.state.prepared
+        comparison = getattr(p, "comparison", None) or {}
+        if comparison.get("kind") != "lab":
+            return "Reference"
+        label = comparison.get("label") or ""
+        inner = label[label.find("(") + 1:label.rfind(")")] if "(" in label else ""
+        return f"Lab ({inner})" if inner else "Lab model"
+
+    def _name(self, code):
+        """A legend entry's name; the baseline model says it is the comparison."""
+        if code == "reference":
+            return self._reference_name()
+        what = self.state.comparison()[1] if self.state.prepared is not None else ""
+        return MODEL_SHORT[code] + (" (baseline)" if what == f"model:{code}" else "")
+
     def _rebuild_legend(self):
         entries = []
         for code in ["reference", *MODEL_ORDER]:
             if code in self.curves:
                 colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS[code]
-                name = "Reference" if code == "reference" else MODEL_SHORT[code]
                 entries.append(f"<span style='color:{colour}'>&#9473;&#9473;</span>&nbsp;"
-                               f"{name}")
+                               f"{self._name(code)}")
         if entries:
             entries.append("<span style='color:#666'>- - - imposed DoF</span>")
-        self.legend.setText(" &nbsp; ".join(entries))
+        text = " &nbsp; ".join(entries)
+        if text != self.legend.text():
+            self.legend.setText(text)
+        label = self.state.comparison_label() if self.state.prepared is not None else ""
+        self.legend.setToolTip(f"Compared with: {label}" if label else "")
         self.legend.setVisible(bool(entries))
 
     def legend_names(self):
-        """Names in the legend, in order."""
+        """Codes in the legend, in order ("reference" for the black curve)."""
         return [code for code in ["reference", *MODEL_ORDER] if code in self.curves]
+
+    def legend_entries(self):
+        """The names the legend shows, in order (e.g. "Lab (...)", "None (baseline)")."""
+        return [self._name(code) for code in self.legend_names()]
 
     def _set_curves(self, code, U, status=None):
         t = self._time()

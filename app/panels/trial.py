@@ -35,6 +35,7 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QHeaderView,
     QLabel,
+    QLineEdit,
     QListWidget,
     QListWidgetItem,
     QProgressBar,
@@ -73,6 +74,13 @@ _NOT_LOADING = ("solve:", "sensitivity:", "sweep:") + tuple(f"{v}:" for v in MOD
 _MARKER_SET_PROBLEM = re.compile(r"\[marker[ _]set\]|no marker set matches|"
                                  r"no marker-set preset matches|no marker is assigned")
 _FILE_OF_ERROR = re.compile(r"^(?:load: )?(.+?)(?: \[[^\]]*\])?: ")
+#: A subject measurement a refusal asks for (``subject.leg_length_mm``).
+_SUBJECT_FIELD = re.compile(r"\bsubject\.(\w+_mm)\b")
+#: The subject measurements shown (marker_sets.SUBJECT_FIELDS keys), in words.
+SUBJECT_ROWS = (("leg_length", "Leg length"), ("knee_width", "Knee width"),
+                ("ankle_width", "Ankle width"), ("inter_asis", "Inter-ASIS distance"),
+                ("asis_trochanter", "ASIS-trochanter distance"),
+                ("marker_diameter", "Marker diameter"))
 
 INFO_ROWS = (("study", "Study"), ("file", "File"), ("format", "Format"),
              ("lab_task", "Lab / task"), ("side", "Knee"), ("frames", "Frames"),
@@ -138,6 +146,9 @@ class TrialPanel(QWidget):
         self._detected_set = None  # the preset the target trial's labels select
         self._derived = False  # the pending study is the target's with one change
         self._build_note = ""  # shown under the static controls once loaded
+        self._subject_dirty = False  # the measurement fields hold text not applied yet
+        self._subject_bad = None  # study key of the measurement to highlight
+        self._subject_note = ""  # shown under the measurements once loaded
         self._build()
         s = state
         s.sig_study_loaded.connect(self._on_loaded)
@@ -208,6 +219,7 @@ class TrialPanel(QWidget):
         # What a clinical trial needs first (its static, its marker set) and what to
         # question in its results come before the details.
         lay.addWidget(self._build_model_building())
+        lay.addWidget(self._build_subject())
         lay.addWidget(self._build_warnings())
         lay.addWidget(self._build_info())
         lay.addWidget(self._build_window())
@@ -217,6 +229,7 @@ class TrialPanel(QWidget):
         lay.addStretch(1)
         scroll.setWidget(body)
         outer.addWidget(scroll, 1)
+        self._scroll = scroll
 
     def _build_model_building(self):
         """Static trial (attach, change, clear), marker set, side, and what the models
@@ -290,6 +303,78 @@ class TrialPanel(QWidget):
         self.build_message.setVisible(False)
         form.addRow(self.build_message)
         self.build_box = box
+        return box
+
+    def _build_subject(self):
+        """Subject measurements (mm) the marker set's joint centres are computed with
+        (study field ``subject``): an empty field takes the file's value, shown as its
+        placeholder when the file has one. Collapsed until needed or given."""
+        from solver.study.study_file import SUBJECT_BOUNDS
+        from solver.trials.marker_sets import SUBJECT_FIELDS
+
+        box = _group("Subject measurements")
+        box.setObjectName("subject_box")
+        lay = QVBoxLayout(box)
+        row = QHBoxLayout()
+        self.subject_toggle = QToolButton()
+        self.subject_toggle.setObjectName("subject_toggle")
+        self.subject_toggle.setCheckable(True)
+        self.subject_toggle.setArrowType(Qt.RightArrow)
+        self.subject_toggle.setToolTip("Show or hide the measurements")
+        self.subject_toggle.toggled.connect(self._toggle_subject)
+        self.subject_summary = QLabel("–")
+        self.subject_summary.setObjectName("subject_summary")
+        self.subject_summary.setWordWrap(True)
+        self.subject_summary.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        row.addWidget(self.subject_toggle, 0, Qt.AlignTop)
+        row.addWidget(self.subject_summary, 1)
+        lay.addLayout(row)
+        self.subject_body = QWidget()
+        body = QVBoxLayout(self.subject_body)
+        body.setContentsMargins(0, 0, 0, 0)
+        form = QFormLayout()
+        form.setRowWrapPolicy(QFormLayout.DontWrapRows)
+        form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
+        form.setLabelAlignment(Qt.AlignRight | Qt.AlignVCenter)
+        self.subject_edits: dict[str, QLineEdit] = {}
+        self._subject_titles = {}
+        for key, title in SUBJECT_ROWS:
+            study_key = SUBJECT_FIELDS[key][0]
+            lo, hi = SUBJECT_BOUNDS[study_key]
+            edit = QLineEdit()
+            edit.setObjectName(f"subject_{study_key}")
+            edit.setClearButtonEnabled(True)
+            edit.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
+            edit.setMinimumWidth(64)
+            edit.setToolTip(f"subject.{study_key}: {lo:g} to {hi:g} mm; empty: the file's value")
+            edit.textEdited.connect(self._subject_edited)
+            edit.returnPressed.connect(self.apply_subject)
+            self.subject_edits[study_key] = edit
+            self._subject_titles[study_key] = title
+            form.addRow(self._dim(f"{title} (mm)"), edit)
+        body.addLayout(form)
+        buttons = QHBoxLayout()
+        self.subject_revert = QPushButton("Revert")
+        self.subject_revert.setToolTip("Show the measurements in use")
+        self.subject_revert.clicked.connect(self.revert_subject)
+        self.subject_apply = QPushButton("Apply")
+        self.subject_apply.setObjectName("subject_apply")
+        self.subject_apply.setToolTip("Prepare the study again with these measurements")
+        self.subject_apply.clicked.connect(self.apply_subject)
+        buttons.addStretch(1)
+        buttons.addWidget(self.subject_revert)
+        buttons.addWidget(self.subject_apply)
+        body.addLayout(buttons)
+        self.subject_message = QLabel()
+        self.subject_message.setObjectName("subject_message")
+        self.subject_message.setWordWrap(True)
+        self.subject_message.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.subject_message.setTextInteractionFlags(Qt.TextSelectableByMouse)
+        self.subject_message.setVisible(False)
+        body.addWidget(self.subject_message)
+        self.subject_body.setVisible(False)
+        lay.addWidget(self.subject_body)
+        self.subject_box = box
         return box
 
     @staticmethod
@@ -573,6 +658,9 @@ class TrialPanel(QWidget):
         self._derived = False
         self._refused = self._refused_trial = None
         self._run_warnings = {}
+        self._subject_dirty, self._subject_bad = False, None
+        self._show_subject_message(self._subject_note, "info")
+        self._subject_note = ""
         self.clear_error()
         self.build_busy.setVisible(False)
         trial = p.trial
@@ -1005,6 +1093,8 @@ class TrialPanel(QWidget):
     def open_path(self, path):
         """Open a study or trial file through the state."""
         self._pending, self._derived, self._build_note = None, False, ""
+        self._subject_dirty, self._subject_bad, self._subject_note = False, None, ""
+        self._show_subject_message("")
         self.state.load_path(path)
 
     def _start_load(self, study):
@@ -1066,6 +1156,8 @@ class TrialPanel(QWidget):
         if self._refused is not None:
             # Dismissed: the controls speak of the loaded study again.
             self._refused = self._refused_trial = None
+            self._subject_dirty, self._subject_bad = False, None
+            self._show_subject_message("")
             p = self.state.prepared
             self._map_study, self._map_trial = ((self.state.study, p.trial)
                                                 if p is not None and p.trial.markers.shape[1]
@@ -1104,8 +1196,23 @@ class TrialPanel(QWidget):
             self._map_study, self._map_trial = refused, None
         elif self._refused is not None and not derived:
             self._map_study = self._map_trial = None  # until its trial has been read
+        # A measurement the marker set needs: its field is opened and highlighted.
+        m = _SUBJECT_FIELD.search(text)
+        key = m.group(1) if m and m.group(1) in self.subject_edits else None
+        subject_change, self._subject_note = bool(self._subject_note), ""
+        if not derived:
+            self._subject_dirty = False
+        self._subject_bad = key
         self._update_map_button()
         self._fill_build()
+        if key is not None:
+            self._show_subject_message(
+                f"{self._subject_titles[key]} needed (see the message above): type it in mm "
+                "and Apply." + (" Nothing was changed." if subject_change else ""), "error")
+            self._show_subject_field(key)
+        elif subject_change:
+            self._show_subject_message("Nothing was changed (see the message above).",
+                                       "error")
 
     @staticmethod
     def _same_trial(a, b):
@@ -1172,6 +1279,7 @@ class TrialPanel(QWidget):
         self.static_clear_button.setEnabled(bool(static))
         self._fill_marker_sets(study, trial)
         self._fill_side(study, trial)
+        self._fill_subject(study, trial)
         text = self.state.comparison_label()
         self.comparison_label.setText(text or "–")
         self.comparison_label.setStyleSheet("color: #8a4b00;" if "not a bone reference" in text
@@ -1368,6 +1476,158 @@ class TrialPanel(QWidget):
 
     def _side_chosen(self, index):
         self.set_side(self.side_combo.itemData(index))
+
+    # ================================================== subject measurements
+    @staticmethod
+    def _file_subject(trial):
+        """The measurements the trial file gives: {study key: (mm or None, where)}."""
+        # The solver's own lookup (side letters, both legs' mean, BTS names), so the
+        # placeholder is the value preparing will use.
+        from solver.trials.marker_sets import SUBJECT_FIELDS, _subject_value
+        from solver.trials.trial import TrialError
+
+        out = {}
+        if trial is None:
+            return out
+        for key, (study_key, _names, _bounds) in SUBJECT_FIELDS.items():
+            try:
+                v, where = _subject_value(trial, key, trial.side, None)
+            except TrialError as err:
+                v, where = None, f"the file's {err.field} is not plausible"
+            out[study_key] = (v, where if v is not None else where.replace(
+                f"the study field subject.{study_key} or ", ""))
+        return out
+
+    def _fill_subject(self, study, trial):
+        """Placeholders from the target trial, texts from the target study (unless the
+        user is typing), the highlighted field and the summary."""
+        self.subject_box.setVisible(study is not None)
+        given = study.settings["subject"] if study is not None else {}
+        file_values = self._file_subject(trial)
+        for key, edit in self.subject_edits.items():
+            v, where = file_values.get(key, (None, ""))
+            edit.setPlaceholderText(f"from the file: {v:g}" if v is not None else
+                                    "not in the file" if trial is not None else "")
+            lo_hi = edit.toolTip().split("\n", 1)[0]
+            edit.setToolTip(lo_hi + (f"\nFile: {v:g} mm ({where})" if v is not None else
+                                     f"\nFile: none ({where})" if where else ""))
+            if not self._subject_dirty:
+                x = given.get(key)
+                edit.setText("" if x is None else f"{x:g}")
+            edit.setEnabled(study is not None)
+        self.subject_apply.setEnabled(study is not None)
+        self._mark_subject(self._subject_bad)
+        here = [f"{self._subject_titles[k].lower()} {v:g} mm" for k, v in given.items()
+                if v is not None]
+        n_file = sum(v is not None for v, _ in file_values.values())
+        self.subject_summary.setText(
+            ("Given here: " + ", ".join(here) + "; the others from the file." if here else
+             "All from the file" + (f" ({n_file} of {len(self.subject_edits)} in it)"
+                                    if trial is not None else "") + ".")
+            + " Used for the joint centres the marker set computes.")
+        if here or self._subject_bad:
+            self.subject_toggle.setChecked(True)
+
+    def _toggle_subject(self, shown):
+        self.subject_toggle.setArrowType(Qt.DownArrow if shown else Qt.RightArrow)
+        self.subject_body.setVisible(shown)
+
+    def _mark_subject(self, key):
+        for k, edit in self.subject_edits.items():
+            edit.setStyleSheet("border: 1px solid #d00000; background: #fff0f0;"
+                               if k == key else "")
+
+    def _show_subject_message(self, text, level="info"):
+        self.subject_message.setVisible(bool(text))
+        self.subject_message.setText(text)
+        self.subject_message.setStyleSheet("color: #1a5a1a;" if level == "info"
+                                           else "color: #b00000;")
+
+    def _subject_edited(self, *_):
+        self._subject_dirty = True
+
+    def _show_subject_field(self, key):
+        """Open the measurements, highlight ``key``'s field and scroll to it."""
+        self._subject_bad = key
+        self.subject_toggle.setChecked(True)
+        self._mark_subject(key)
+        edit = self.subject_edits[key]
+        self._scroll.ensureWidgetVisible(edit)
+        edit.setFocus()
+
+    def subject_from_fields(self):
+        """The ``subject`` settings the fields describe, checked as a study is.
+
+        Returns
+        -------
+        subject : dict or None
+            {study key: mm or None (from the file)}; None when a value is refused.
+        error : TrialError or None
+            Naming the study (or trial) file, ``subject.<key>`` and the bounds.
+        """
+        from solver.trials.trial import TrialError
+
+        study = self._target()
+        values = {}
+        for key, edit in self.subject_edits.items():
+            text = edit.text().strip()
+            if not text:
+                values[key] = None
+                continue
+            number = re.sub(r"\s*mm$", "", text, flags=re.IGNORECASE).replace(",", ".")
+            try:
+                values[key] = float(number)
+            except ValueError:
+                values[key] = text  # the schema says what was expected
+        new = copy.deepcopy(study)
+        new.settings["subject"] = values
+        try:
+            new.check()
+        except TrialError as err:
+            where = study.path or str(study.resolve("trial"))
+            problem = err.problem + ("; leave it empty for the file's value"
+                                     if err.field.startswith("subject.") else "")
+            return None, TrialError(where, err.field, problem)
+        return new.settings["subject"], None
+
+    def apply_subject(self):
+        """Prepare the target study again with the measurements typed (checked first: a
+        bad value is one message under the fields, its field highlighted, and nothing is
+        prepared). Returns whether a study is being prepared."""
+        study = self._target()
+        if study is None:
+            return False
+        values, err = self.subject_from_fields()
+        if err is not None:
+            key = err.field.split(".", 1)[1] if err.field.startswith("subject.") else None
+            self._show_subject_message(str(err).rstrip(".") + ". Nothing was changed.",
+                                       "error")
+            if key in self.subject_edits:
+                self._show_subject_field(key)
+            return False
+        if values == study.settings["subject"]:
+            self._subject_dirty = False
+            self._show_subject_message("These are the measurements in use.", "info")
+            return False
+        new = copy.deepcopy(study)
+        new.settings["subject"] = values
+        here = [f"{self._subject_titles[k].lower()} {v:g} mm" for k, v in values.items()
+                if v is not None]
+        done = ("Subject measurements: " + ", ".join(here) + "; the others from the file."
+                if here else "Subject measurements: all from the file.")
+        self._subject_bad = None
+        self._mark_subject(None)
+        self._show_subject_message("")
+        # Said under the measurements once loaded, not twice.
+        self._rebuild(new, "Preparing the study with the subject measurements…", "")
+        self._subject_note = done
+        return True
+
+    def revert_subject(self):
+        """Show the target study's measurements again (typed text dropped)."""
+        self._subject_dirty, self._subject_bad = False, None
+        self._show_subject_message("")
+        self._fill_subject(self._target(), self._target_trial())
 
     # =========================================================== marker sets
     def map_markers(self):
