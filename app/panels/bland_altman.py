@@ -32,6 +32,7 @@ from PySide6.QtWidgets import (
     QGraphicsTextItem,
     QLabel,
     QScrollArea,
+    QSizePolicy,
     QVBoxLayout,
     QWidget,
 )
@@ -207,6 +208,9 @@ class BlandAltmanGrid(QWidget):
         f = self.title.font()
         f.setBold(True)
         self.title.setFont(f)
+        # A lab model's label is long: wrapped, it never widens the dock.
+        self.title.setWordWrap(True)
+        self.title.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
         self.hint = QLabel("drag: select frames (Ctrl/Shift: add) · click a point: one frame · "
                            "double-click: reset axes · wheel / right-drag: zoom · "
                            "middle-drag: pan")

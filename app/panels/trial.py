@@ -76,6 +76,8 @@ _MARKER_SET_PROBLEM = re.compile(r"\[marker[ _]set\]|no marker set matches|"
 _FILE_OF_ERROR = re.compile(r"^(?:load: )?(.+?)(?: \[[^\]]*\])?: ")
 #: A subject measurement a refusal asks for (``subject.leg_length_mm``).
 _SUBJECT_FIELD = re.compile(r"\bsubject\.(\w+_mm)\b")
+#: Joint-centre methods that use subject measurements (marker_sets, joint_centres).
+_MEASURED = ("davis1991", "harrington2007", "chord")
 #: The subject measurements shown (marker_sets.SUBJECT_FIELDS keys), in words.
 SUBJECT_ROWS = (("leg_length", "Leg length"), ("knee_width", "Knee width"),
                 ("ankle_width", "Ankle width"), ("inter_asis", "Inter-ASIS distance"),
@@ -1498,11 +1500,23 @@ class TrialPanel(QWidget):
                 f"the study field subject.{study_key} or ", ""))
         return out
 
+    def _computes_centres(self, study):
+        """Whether the target's marker set computes joint centres (from measurements)."""
+        ms = self._marker_set_in_use(study) if study is not None else None
+        if ms is None:
+            return False
+        alternatives = [a for v in ms.landmarks.values()
+                        for a in (v if isinstance(v, list) else [v])]
+        return any(isinstance(a, dict) and a.get("method") in _MEASURED for a in alternatives)
+
     def _fill_subject(self, study, trial):
         """Placeholders from the target trial, texts from the target study (unless the
-        user is typing), the highlighted field and the summary."""
-        self.subject_box.setVisible(study is not None)
+        user is typing), the highlighted field and the summary. Shown when the marker
+        set computes joint centres, a measurement is given or one is asked for."""
         given = study.settings["subject"] if study is not None else {}
+        self.subject_box.setVisible(study is not None and (
+            self._subject_bad is not None or any(v is not None for v in given.values())
+            or self._computes_centres(study)))
         file_values = self._file_subject(trial)
         for key, edit in self.subject_edits.items():
             v, where = file_values.get(key, (None, ""))

@@ -244,13 +244,19 @@ def test_lab_angles_named_in_the_grid_and_the_curves(qtbot, panels, shared_data)
     assert grid.n_points("hinge", "LM") > 100
 
 
-def test_reference_bone_poses_keep_their_words(qtbot, solved):
+def test_reference_bone_poses_keep_their_words(qtbot, solved, tmp_path):
     from app.panels.bland_altman import BlandAltmanGrid
     from app.panels.curves import KinematicsCurves
+    from app.panels.trial import TrialPanel
+    from app.recent import RecentFiles
 
     grid, curves = BlandAltmanGrid(solved), KinematicsCurves(solved)
-    qtbot.addWidget(grid)
-    qtbot.addWidget(curves)
+    panel = TrialPanel(solved, recent=RecentFiles(QSettings(str(tmp_path / "recent.ini"),
+                                                            QSettings.IniFormat)))
+    for w in (grid, curves, panel):
+        qtbot.addWidget(w)
+    # The demo's marker set computes no joint centre: no measurements to ask for.
+    assert not panel.subject_box.isVisibleTo(panel)
     assert solved.comparison()[1] == "reference"
     assert grid.title.text().startswith("Agreement with the reference bone poses: "
                                         "estimate − reference")
