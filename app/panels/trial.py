@@ -1269,9 +1269,9 @@ class TrialPanel(QWidget):
             name = os.path.basename(str(study.resolve("trial")))
             loaded = self.state.study is not None
             self.target_label.setText(
-                f"For {name} (refused above): attach its static trial or choose its "
-                "marker set here" + ("; the trial shown below is still the one loaded."
-                                     if loaded else "."))
+                f"For {name} (refused above): attach its static trial, choose its "
+                "marker set or give its subject measurements here"
+                + ("; the trial shown below is still the one loaded." if loaded else "."))
         static = study.resolve("static") if study is not None else None
         self.static_label.setText(os.path.basename(static) if static else "none")
         self.static_label.setToolTip(static or "No static trial: the model is built from "
