@@ -365,18 +365,36 @@ class _Structure:
 
 def _scaled_kkt(G, At, Winv):
     """The KKT matrix [[G (x) I3, A^T], [A, -C]] scaled by rows and columns (so that a
-    rank test does not depend on units), and the scale d."""
+    rank test does not depend on units), and the scale d.
+
+    Built block by block, the row maxima from the blocks and the scaling in place:
+    the same numbers as scaling the assembled matrix, with fewer passes over P n^2
+    values (this runs on every converged frame of a weak segment).
+    """
     P, nr = At.shape[0], At.shape[2]
     n = 24 + nr
-    K = np.zeros((P, n, n))
-    K[:, :24, :24] = np.einsum("pab,de->padbe", G, np.eye(3)).reshape(P, 24, 24)
-    K[:, :24, 24:] = At
-    K[:, 24:, :24] = np.swapaxes(At, 1, 2)
+    absA = np.abs(At)
+    rmax = np.concatenate([np.maximum(np.repeat(np.max(np.abs(G), axis=2), 3, axis=1),
+                                      np.max(absA, axis=2)), np.max(absA, axis=1)], axis=1)
+    C = None
     if Winv is not None:
         ns = Winv.shape[1]
-        K[:, n - ns:, n - ns:] = -np.minimum(Winv, 1e12)
-    d = 1.0 / np.sqrt(np.maximum(np.max(np.abs(K), axis=2), 1e-300))
-    return d[:, :, None] * K * d[:, None, :], d
+        C = np.minimum(Winv, 1e12)
+        rmax[:, n - ns:] = np.maximum(rmax[:, n - ns:], np.max(np.abs(C), axis=2))
+    d = 1.0 / np.sqrt(np.maximum(rmax, 1e-300))
+    # Each block is scaled as (d_i K_ij) d_j, the order of the assembled matrix's scaling.
+    K = np.zeros((P, n, n))
+    H = K[:, :24, :24].reshape(P, 8, 3, 8, 3)  # a view: G (x) I3 is written into it
+    d3 = d[:, :24].reshape(P, 8, 3)
+    for c in range(3):
+        H[:, :, c, :, c] = G * d3[:, :, c, None] * d3[:, None, :, c]
+    As = At * d[:, :24, None] * d[:, None, 24:]
+    K[:, :24, 24:] = As
+    K[:, 24:, :24] = np.swapaxes(At, 1, 2) * d[:, 24:, None] * d[:, None, :24]
+    if C is not None:
+        dn = d[:, n - ns:]
+        K[:, n - ns:, n - ns:] = -C * dn[:, :, None] * dn[:, None, :]
+    return K, d
 
 
 #: Rank threshold of the dense path: a scaled KKT matrix is singular when its smallest
@@ -434,14 +452,14 @@ def _certified_nonsingular(Ks):
     """
     P, n = Ks.shape[:2]
     tau = 5.0 * (n + 1) ** 2 * (np.finfo(float).eps / 2)
-    f2 = np.einsum("pij,pij->p", Ks, Ks)
+    B = Ks @ Ks
+    diag = B.reshape(P, n * n)[:, ::n + 1]  # a view of the diagonals
+    f2 = np.sum(diag, axis=1)  # trace(Ks Ks) = ||Ks||_F^2 (to within gamma_n)
+    diag -= (tau * f2)[:, None]
     ok = np.isfinite(f2) & (f2 > 0)
     out = np.zeros(P, bool)
     if ok.any():
-        K = Ks[ok]
-        B = K @ K
-        B -= (tau * f2[ok])[:, None, None] * np.eye(n)
-        out[ok] = _cholesky_ok(B)
+        out[ok] = _cholesky_ok(B[ok] if not ok.all() else B)
     return out
 
 
@@ -452,11 +470,18 @@ def _kkt_singular(G, At, Winv):
     return _svd_singular(np.linalg.svd(_scaled_kkt(G, At, Winv)[0], compute_uv=False))
 
 
-def _rank_check(G, At, Winv):
-    """The rank test at the solution: the certificate first, the SVD on the rest."""
-    Ks, _ = _scaled_kkt(G, At, Winv)
-    sing = np.zeros(Ks.shape[0], bool)
-    rest = ~_certified_nonsingular(Ks)
+def _rank_check(G, At, Winv, block=64):
+    """The rank test at the solution: the certificate first, the SVD on the rest.
+
+    Blocks of 64 problems keep the matrices in cache (the certificate took 17 instead
+    of 24 us per 36x36 matrix, measured)."""
+    P = G.shape[0]
+    rest = np.ones(P, bool)
+    for i in range(0, P, block):
+        j = slice(i, i + block)
+        Ks, _ = _scaled_kkt(G[j], At[j], None if Winv is None else Winv[j])
+        rest[j] = ~_certified_nonsingular(Ks)
+    sing = np.zeros(P, bool)
     if rest.any():
         sing[rest] = _kkt_singular(G[rest], At[rest], None if Winv is None else Winv[rest])
     return sing
