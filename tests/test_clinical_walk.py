@@ -78,3 +78,19 @@ def test_a_plug_in_gait_trial_with_its_static(walk, tmp_path):
         est, lab = r.runs[code].U[:, 0], r.U_reference[:, 0]
         ok = np.isfinite(est) & np.isfinite(lab)
         assert np.corrcoef(est[ok], lab[ok])[0, 1] >= 0.97
+
+
+def test_the_studys_measurements_override_the_files(walk):
+    """walk.c3d has its own knee width (PROCESSING:RKneeWidth 109 mm): a study value moves
+    the chord knee centre by half the difference."""
+    from solver.study.run import prepare
+
+    f, _ = walk
+    before = prepare(Study.for_trial(str(f))).trial
+    after = prepare(Study.for_trial(str(f), subject={"knee_width_mm": 140.0})).trial
+    kne = before.marker("RKNE")
+    d_before = np.linalg.norm(before.marker("RKJC (chord)") - kne, axis=1)
+    d_after = np.linalg.norm(after.marker("RKJC (chord)") - kne, axis=1)
+    np.testing.assert_allclose(d_after - d_before, (140.0 - 109.0) / 2000.0, atol=1e-9)
+    assert any("140 mm" in str(n) and "subject.knee_width_mm" in str(n)
+               for n in after.provenance.warnings)

@@ -846,12 +846,38 @@ def apply_marker_set(trial: Trial, marker_set: MarkerSet, subject_overrides=None
     TrialError
         Naming the measurement (study field and C3D parameter) or the markers missing.
     """
+    # Centres computed when the file was read used the file's measurements only: drop
+    # them so that the study's measurements (over the file's) are used.
+    trial = _without_computed_centres(trial, marker_set)
     trial = add_virtual_points(trial, marker_set, subject_overrides, strict=True)
     if trial.static is not None:
+        static = _without_computed_centres(trial.static, marker_set)
         trial = replace(trial, static=add_virtual_points(
-            trial.static, marker_set, subject_overrides, strict=True,
+            static, marker_set, subject_overrides, strict=True,
             fallback_subject=getattr(trial, "subject", None)))
     return assign_segments(trial, marker_set, subject_overrides)
+
+
+def _without_computed_centres(trial: Trial, marker_set: MarkerSet) -> Trial:
+    """The trial without the joint centres KneeMKO added to it (virtual labels with
+    KneeMKO's provenance note "<label>: ..."); a file's own markers are kept."""
+    notes = [str(n) for n in trial.provenance.warnings]
+    drop = set()
+    for role in JOINT_CENTRES:
+        got = marker_set._centre(role, trial.labels, trial.side)
+        if got is not None and got[1] is not None and got[0] in trial.labels and any(
+                n.startswith(f"{got[0]}: ") for n in notes):
+            drop.add(got[0])
+    if not drop:
+        return trial
+    keep = [k for k, lab in enumerate(trial.labels) if lab not in drop]
+    prov = replace(trial.provenance, warnings=[
+        n for n in trial.provenance.warnings
+        if not any(str(n).startswith(f"{lab}: ") for lab in drop)])
+    return replace(trial, markers=trial.markers[:, keep],
+                   labels=tuple(trial.labels[k] for k in keep),
+                   segment_of={k: v for k, v in trial.segment_of.items() if k not in drop},
+                   provenance=prov)
 
 
 # ------------------------------------------------------------- segment building

@@ -182,9 +182,6 @@ def test_loaded_trial_keeps_its_study_on_bad_values_and_shows_the_files(qtbot, p
     assert panel.subject_edits["knee_width_mm"].text() == "" and _highlighted(panel) == []
 
 
-@pytest.mark.xfail(strict=True, reason="solver: load_trial computes the Plug-in Gait joint "
-                   "centres with the file's measurements and prepare's apply_marker_set keeps "
-                   "them, so subject values over a file's own are not used")
 def test_a_measurement_typed_over_the_files_moves_the_knee_centre(qtbot, panels,
                                                                    shared_data):
     s, panel, grid, curves = panels
