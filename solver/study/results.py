@@ -647,3 +647,127 @@ def read_results(folder):
             head, rows = load_table(name)
             out[name[:-4]] = (head, floats(rows, range(len(head))))
     return out
+
+
+#: The summary files at the top of a multi-trial results folder (:func:`write_multi_results`).
+MULTI_TRIALS_FOLDER = "trials"
+
+
+def write_multi_results(results, out_dir, field="results folder"):
+    """Write a multi-trial study's results folder, atomically, never over a user's files.
+
+    Layout::
+
+        .kneemko-results            the marker (as for one trial), listing the files below
+        trials.json                 every trial: name, labels, "ok" or its error message,
+                                    its sub-folder
+        pooled_statistics.json      pooled agreement (solver.study.multi_trial): groups
+                                    "all", "by_task", "by_subject"; R2017's envelope
+        pooled_statistics.csv       the same, one row per group x model x DoF
+        table_by_task.csv           R2017's table: task x model, bias and 1.96 sd per DoF
+        trials/<name>/              each completed trial's results folder as
+                                    :func:`write_results` writes it (with its own marker:
+                                    ``read_results`` and ``kneemko report`` read it)
+
+    The whole folder obeys :func:`write_results`' rules (new, empty, or one KneeMKO
+    wrote; written under a temporary name and renamed into place).
+
+    Parameters
+    ----------
+    results : solver.study.multi_trial.MultiTrialResults
+    out_dir : str or path
+    field : str
+        How the user named the folder, for messages.
+
+    Returns
+    -------
+    str
+        The absolute path of ``out_dir``.
+
+    Raises
+    ------
+    TrialError
+        As :func:`write_results`; nothing is changed then.
+    """
+    from .bland_altman import R2017_ENVELOPE
+    from .multi_trial import task_table
+
+    def fill(d):
+        sub_root = os.path.join(d, MULTI_TRIALS_FOLDER)
+        os.mkdir(sub_root)
+        index = []
+        for name in results.order:
+            entry = {"name": name, "labels": results.labels.get(name, {})}
+            if name in results.trials:
+                sub = safe_file_name(name, "trial")
+                os.mkdir(os.path.join(sub_root, sub))
+                _write_all(results.trials[name], os.path.join(sub_root, sub))
+                _write_marker(os.path.join(sub_root, sub), sub)
+                entry.update(status="ok", folder=f"{MULTI_TRIALS_FOLDER}/{sub}")
+            else:
+                entry.update(status="failed", error=results.errors.get(name, "not run"))
+            index.append(entry)
+        _write(d, "trials.json", _dumps({"name": results.name, "workers": results.workers,
+                                         "elapsed_s": results.elapsed_s, "trials": index}))
+        pooled = {"all": results.pooled().get("all"), "by_task": results.pooled("task"),
+                  "by_subject": results.pooled("subject")}
+        _write(d, "pooled_statistics.json", _dumps({
+            "convention": CONVENTION, "pooled": pooled, "r2017_envelope": R2017_ENVELOPE,
+            "method": "per model, the agreement over the concatenation of every trial's "
+                      "scored frames (rotation differences wrapped to (-180, 180])"}))
+        rows = []
+        for kind, groups in (("all", {"all": pooled["all"]} if pooled["all"] else {}),
+                             ("task", pooled["by_task"]), ("subject", pooled["by_subject"])):
+            for g, grp in groups.items():
+                for code, cells in grp["statistics"].items():
+                    for dof in DOF_NAMES:
+                        a = cells[dof]
+                        rows.append([kind, g, code, dof, a["unit"], a["n"], a["left_out"],
+                                     _num(a["bias"]), _num(a["sd"]), _num(a["loa_low"]),
+                                     _num(a["loa_high"]), _num(a["rmse"]), _num(a["r2"]),
+                                     len(grp["trials"])])
+        _write(d, "pooled_statistics.csv", _csv(rows, [
+            "group_by", "group", "model", "dof", "unit", "n", "left_out", "bias", "sd",
+            "loa_low", "loa_high", "rmse", "r2", "trials"]))
+        table = task_table(results)
+        head = ["task", "model", "trials", "frames"] + [
+            f"{dof}_{q}" for dof in DOF_NAMES for q in ("bias", "ci")] + ["outside_envelope"]
+        _write(d, "table_by_task.csv", _csv(
+            [[r["task"], r["model"], r["trials"], r["frames"]]
+             + [_num(r[f"{dof}_{q}"]) for dof in DOF_NAMES for q in ("bias", "ci")]
+             + [" ".join(r["outside_envelope"])] for r in table], head))
+
+    return _write_folder(out_dir, field, fill)
+
+
+def _write_folder(out_dir, field, fill):
+    """:func:`write_results`' atomic dance around ``fill(temporary folder)``."""
+    path = os.path.abspath(os.fspath(out_dir))
+    mode, real = _plan(path, field)
+    created = []
+    try:
+        parent = os.path.dirname(real)
+        if mode == "create":
+            created = _makedirs(parent)
+        where = real if mode in ("fill", "refill") else parent
+        remove_stale_temporaries(where)
+        tmp = make_temporary_folder(where, "kneemko-results")
+        try:
+            fill(tmp)
+            _write_marker(tmp, os.path.basename(real))
+            {"create": lambda: os.rename(tmp, real), "replace": lambda: _replace(tmp, real),
+             "refill": lambda: _refill(tmp, real), "fill": lambda: _fill(tmp, real)}[mode]()
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    except BaseException as err:
+        for d in reversed(created):
+            try:
+                os.rmdir(d)
+            except OSError:
+                break
+        if isinstance(err, OSError):
+            raise TrialError(path, field, f"cannot write the results folder "
+                             f"({err.strerror or err}); nothing was changed") from None
+        raise
+    return path

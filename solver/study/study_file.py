@@ -49,6 +49,26 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
                  "constraint_tolerance": 1e-9}
     }
 
+Many trials (a multi-trial study, :mod:`solver.study.multi_trial`): instead of ``trial``
+the document holds a list ``trials``; every other setting above is shared, and each
+entry gives its own files and labels (only ``trial`` is required)::
+
+      "trials": [
+        {"name": "NTU_walking",                # sub-folder of the results; default: the
+                                               # trial file's name; unique
+         "trial": "NTU_walking.mat", "static": null, "reference": "trial",
+         "static_reference": null, "marker_set": null, "side": null, "rate": null,
+         "crop": [0, 120],                     # = conditioning.crop, for this trial
+         "subject": {...}, "conditioning": {...},   # override the shared ones by key
+         "labels": {"subject": "S1", "task": "walking", "condition": null}},
+        ...
+      ]
+
+Each entry is checked with the rules of :data:`SCHEMA` (a bad value names
+``trials[i].<field>``), ``labels`` with :data:`LABEL_SCHEMA`. A study without ``trials``
+is a single-trial study and loads exactly as before (:meth:`Study.load`);
+:func:`trial_entries` derives one :class:`Study` per entry.
+
 ``route``: "reference" builds the model from the reference bone poses (METHOD
 Section 10, no static trial needed), "static" from the static trial's landmarks
 (R2016), "auto" picks "static" when a static trial is given, else "reference".
@@ -396,3 +416,119 @@ class Study:
             if p and p != "trial" and not str(p).startswith("preset:"):
                 d[key] = os.path.relpath(p, new_folder)
         atomic_write_text(path, json.dumps(d, indent=2) + "\n")
+
+
+#: What one entry of a multi-trial study's ``trials`` may hold (the rest is shared).
+TRIAL_ENTRY_KEYS = ("name", "trial", "static", "reference", "static_reference", "marker_set",
+                    "side", "rate", "crop", "subject", "conditioning", "labels")
+#: An entry's labels: free text grouping trials for pooled statistics.
+LABEL_SCHEMA = {f"labels.{k}": (Nullable(Text(200, what="a label")), "free text; null: none")
+                for k in ("subject", "task", "condition")}
+#: Most trials in one study (each is a folder of results and at least one task a model).
+MAX_TRIALS = 10_000
+
+
+@dataclass
+class TrialEntry:
+    """One trial of a multi-trial study: its name, labels and single-trial :class:`Study`."""
+
+    name: str
+    labels: dict
+    study: Study
+
+
+def is_multi_trial(doc):
+    """Whether a parsed study document is a multi-trial study (it has ``trials``)."""
+    return isinstance(doc, dict) and "trials" in doc
+
+
+def trial_entries(doc, folder=".", path=""):
+    """The trials of a multi-trial study document, each as a single-trial :class:`Study`.
+
+    Parameters
+    ----------
+    doc : dict
+        The parsed study file (``"format": "kneemko-study"`` and a list ``trials``).
+    folder : str
+        Relative paths (shared and per trial) are resolved against it.
+    path : str
+        The study file, named in messages.
+
+    Returns
+    -------
+    list of TrialEntry
+        In the file's order; each study's ``name`` is the entry's name.
+
+    Raises
+    ------
+    TrialError
+        Naming the file and the field (``trials[2].side``...) for the first bad value,
+        an unknown key, a missing trial file name or a duplicated name.
+    """
+    from ..files import safe_file_name
+
+    where = path or "(study settings)"
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise TrialError(path, "format", f"not a study file (expected \"format\": "
+                         f"\"{FORMAT}\")")
+    trials = doc.get("trials")
+    if not isinstance(trials, list) or not 1 <= len(trials) <= MAX_TRIALS:
+        raise TrialError(where, "trials", f"expected a list of 1..{MAX_TRIALS:,} trials, got "
+                         f"{short(trials)}")
+    if doc.get("trial") is not None:
+        raise TrialError(where, "trial", "a multi-trial study names its files in \"trials\" "
+                         "only; remove \"trial\"")
+    shared = {k: v for k, v in doc.items() if k != "trials"}
+    out, seen = [], {}
+    for i, entry in enumerate(trials):
+        field_ = f"trials[{i}]"
+        if not isinstance(entry, dict):
+            raise TrialError(where, field_, f"expected an object, got {short(entry)}")
+        unknown = sorted(set(entry) - set(TRIAL_ENTRY_KEYS))
+        if unknown:
+            raise TrialError(where, f"{field_}.{unknown[0]}", f"unknown trial setting; "
+                             f"expected some of {', '.join(TRIAL_ENTRY_KEYS)} (the others "
+                             "are shared by every trial)")
+        if not isinstance(entry.get("trial"), str) or not entry["trial"]:
+            raise TrialError(where, f"{field_}.trial", f"expected a file path, got "
+                             f"{short(entry.get('trial'))}")
+        labels = {"subject": None, "task": None, "condition": None}
+        if entry.get("labels") is not None:
+            if not isinstance(entry["labels"], dict):
+                raise TrialError(where, f"{field_}.labels", f"expected an object, got "
+                                 f"{short(entry['labels'])}")
+            bad = sorted(set(entry["labels"]) - set(labels))
+            if bad:
+                raise TrialError(where, f"{field_}.labels.{bad[0]}", "unknown label; "
+                                 f"expected some of {', '.join(labels)}")
+            labels.update(entry["labels"])
+        validate({"labels": labels}, LABEL_SCHEMA, where, prefix=f"{field_}.")
+        name = entry.get("name")
+        if name is None:
+            name = os.path.splitext(os.path.basename(entry["trial"]))[0]
+        validate({"name": name}, {"name": SCHEMA["name"]}, where, prefix=f"{field_}.")
+        key = safe_file_name(name, "trial")
+        if key in seen:
+            raise TrialError(where, f"{field_}.name", f"{name!r} names the same results "
+                             f"folder as trials[{seen[key]}]; give each trial its own name")
+        seen[key] = i
+        over = {k: v for k, v in entry.items() if k not in ("labels", "crop")}
+        over["name"] = name
+        d = copy.deepcopy(shared)
+        for k, v in over.items():
+            if isinstance(v, dict) and isinstance(d.get(k), dict):
+                d[k] = {**d[k], **v}
+            else:
+                d[k] = v
+        if "crop" in entry:
+            d["conditioning"] = {**(d.get("conditioning") or {}), "crop": entry["crop"]}
+        try:
+            study = Study.from_dict(d, folder, path)
+        except TrialError as err:
+            # The shared settings were fine alone: name the entry whose values fail.
+            top = err.field.split(".")[0]
+            own = top in entry or (top == "conditioning" and "crop" in entry)
+            fld = f"{field_}.{err.field}" if own else err.field
+            raise TrialError(err.file, fld, err.problem) from None
+        out.append(TrialEntry(name, labels, study))
+    return out
