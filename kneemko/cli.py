@@ -48,7 +48,18 @@ def _parser():
                            ("sensitivity", "run the stiffness sensitivity analysis of a study"),
                            ("sweep-w", "run the w sweep of the elastic model of a study")):
         r = sub.add_parser(name, help=helptext)
-        r.add_argument("study", help="study file (.json) or a trial file (ISB .mat/.xml)")
+        if name == "run":
+            r.add_argument("study", nargs="+", metavar="INPUT",
+                           help="a study file (.json, one trial or many: \"trials\"), a "
+                                "trial file, several trial files, or a folder of them")
+            r.add_argument("--workers", type=int, default=None, metavar="N",
+                           help="several trials: N local dask worker processes (default: "
+                                "the machine's cores; 1: in this process)")
+            r.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                           help="several trials: run on this dask scheduler "
+                                "(tcp://HOST:PORT) instead of local workers")
+        else:
+            r.add_argument("study", help="study file (.json) or a trial file (ISB .mat/.xml)")
         r.add_argument("--models", default=None,
                        help="all, or comma-separated codes (none,spherical,hinge,parallel,"
                             "parallel_soft,coupling,elastic)")
@@ -231,6 +242,166 @@ def _results_folder(study, given, option):
     return folder
 
 
+def _is_multi_input(inputs):
+    """Whether ``kneemko run``'s inputs are several trials (files, a folder, ``trials``)."""
+    import os
+
+    if len(inputs) > 1 or os.path.isdir(inputs[0]):
+        return True
+    if not inputs[0].lower().endswith(".json"):
+        return False
+    from solver.files import read_json
+    from solver.study.study_file import MAX_FILE_BYTES, is_multi_trial
+    from solver.trials import TrialError
+
+    try:
+        return is_multi_trial(read_json(inputs[0], "study file", max_bytes=MAX_FILE_BYTES))
+    except TrialError:
+        return False  # the single-trial path reports it as it always has
+
+
+def _multi_entries(args, inputs):
+    """The trials of several inputs and the default results folder."""
+    import os
+
+    from solver.files import safe_file_name
+    from solver.study.multi_trial import from_files, from_folder, load_multi_trial
+    from solver.study.results import RESULTS_FOLDER
+    from solver.trials import TrialError
+
+    if getattr(args, "static", None):
+        raise TrialError(args.static, "--static", "one static trial cannot serve several "
+                         "trials; pair statics with their trials in a study file "
+                         "(\"trials\": [{\"trial\": ..., \"static\": ...}])")
+    first = os.path.abspath(inputs[0])
+    if len(inputs) == 1 and os.path.isdir(first):
+        entries = from_folder(first)
+        name = os.path.basename(first.rstrip(os.sep)) or "trials"
+        where = first
+    elif len(inputs) == 1:
+        entries = load_multi_trial(first)
+        from solver.files import read_json
+
+        doc = read_json(first, "study file")
+        name = doc.get("name") or os.path.splitext(os.path.basename(first))[0]
+        where = os.path.dirname(first)
+    else:
+        for p in inputs:
+            if os.path.isdir(p) or p.lower().endswith(".json"):
+                raise TrialError(p, "INPUT", "several inputs must all be trial files; give "
+                                 "a folder or a study file alone")
+        entries = from_files(inputs)
+        name = f"{len(entries)}_trials"
+        where = os.path.dirname(first)
+    default = os.path.join(where, RESULTS_FOLDER, safe_file_name(name, "results"))
+    return entries, name, default
+
+
+def _run_multi(args, inputs, configure):
+    """``kneemko run`` of several trials (:mod:`solver.study.multi_trial`)."""
+    import json
+    import os
+
+    from solver.solve import SolveCancelled
+    from solver.study.multi_trial import run_many, task_table
+    from solver.study.results import check_results_folder, write_multi_results
+    from solver.trials import TrialError
+
+    try:
+        entries, name, default = _multi_entries(args, inputs)
+        for e in entries:
+            configure(e.study)
+        if args.workers is not None and args.workers < 1:
+            raise TrialError("", "--workers", f"expected an integer >= 1, got {args.workers}")
+        workers = args.workers or os.cpu_count() or 1
+        out = os.path.abspath(args.out) if args.out else default
+        check_results_folder(out, "--out")
+        bar = _ProgressBar()
+        try:
+            res = run_many(entries, workers=workers, scheduler=args.scheduler, progress=bar,
+                           name=name)
+        finally:
+            bar.close()
+        if not res.trials:
+            raise TrialError("", "trials", "no trial completed; nothing was written: "
+                             + "; ".join(f"{n}: {m}" for n, m in res.errors.items()))
+        folder = write_multi_results(res, out, "--out")
+    except (TrialError, ValueError) as err:
+        print(f"kneemko {args.command}: {err}", file=sys.stderr)
+        return 1
+    except SolveCancelled:
+        print(f"kneemko {args.command}: cancelled", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"kneemko {args.command}: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    pooled = res.pooled().get("all") or {"statistics": {}, "trials": []}
+    if args.json:
+        trials = {}
+        for n in res.order:
+            if n in res.trials:
+                r = res.trials[n]
+                trials[n] = {"compared_with": r.compared_with, "basis": r.basis,
+                             "labels": res.labels[n], "statistics": r.statistics(),
+                             "converged_share": {c: float(run.result.converged.mean())
+                                                 for c, run in r.runs.items()}}
+            else:
+                trials[n] = {"labels": res.labels[n], "error": res.errors[n]}
+        print(json.dumps({"trials": trials,
+                          "pooled": {"trials": pooled["trials"],
+                                     "statistics": pooled["statistics"],
+                                     "by_task": res.pooled("task"),
+                                     "by_subject": res.pooled("subject")},
+                          "table_by_task": task_table(res), "workers": res.workers,
+                          "elapsed_s": res.elapsed_s, "results": folder},
+                         indent=1, default=_json_default))
+    else:
+        print(f"results written to {folder}")
+        for n in res.order:
+            print(f"  {n}: " + ("ok" if n in res.trials else f"FAILED: {res.errors[n]}"))
+        for code, cells in pooled["statistics"].items():
+            ef = cells["EF"]
+            print(f"  pooled {code:<14} EF bias {ef['bias']:.2f} deg, 1.96 sd "
+                  f"{1.96 * ef['sd']:.2f} deg over {ef['n']} frames")
+    for n, msg in res.errors.items():
+        print(f"kneemko {args.command}: {n}: {msg}", file=sys.stderr)
+    return 1 if res.errors else 0
+
+
+def _configure(study, args):
+    """The command line's settings over a study's (``run``, ``sensitivity``, ``sweep-w``):
+    --models, --rate, the trial options, the analyses and their sizes; checked."""
+    from solver.joint_models import MODELS
+    from solver.trials import TrialError
+
+    s = study.settings
+    if args.models and args.models != "all":
+        models = [m.strip() for m in args.models.split(",") if m.strip()]
+        bad = [m for m in models if m not in MODELS]
+        if bad:
+            raise TrialError("", "--models", f"unknown model(s) {', '.join(bad)}; expected "
+                             f"{', '.join(MODELS)}")
+        s["models"] = models
+    elif args.models == "all":
+        s["models"] = list(MODELS)
+    if args.rate is not None:
+        s["rate"] = args.rate
+    _apply_trial_options(study, args)
+    if args.command == "sensitivity":
+        s["sensitivity"]["enabled"] = True
+    if args.command == "sweep-w":
+        s["w_sweep"]["enabled"] = True
+    for key, val in (("runs", args.runs), ("seed", args.seed),
+                     ("candidates", args.candidates)):
+        if val is not None:
+            s["sensitivity"][key] = val
+    if args.w_range:
+        s["w_sweep"].update(lo=args.w_range[0], hi=args.w_range[1], n=int(args.w_range[2]))
+    if (s["sensitivity"]["enabled"] or s["w_sweep"]["enabled"]) and \
+            "elastic" not in s["models"]:
+        s["models"].append("elastic")
+
+
 def _run(args):
     """``kneemko run`` / ``sensitivity`` / ``sweep-w``.
 
@@ -240,40 +411,18 @@ def _run(args):
     """
     import json
 
-    from solver.joint_models import MODELS
     from solver.solve import SolveCancelled
     from solver.study.results import write_results
     from solver.study.run import run_study
     from solver.trials import TrialError
 
+    if isinstance(args.study, list):  # kneemko run INPUT...
+        if _is_multi_input(args.study):
+            return _run_multi(args, args.study, lambda st: _configure(st, args))
+        args.study = args.study[0]
     try:
         study = _load_study(args.study)
-        s = study.settings
-        if args.models and args.models != "all":
-            models = [m.strip() for m in args.models.split(",") if m.strip()]
-            bad = [m for m in models if m not in MODELS]
-            if bad:
-                raise TrialError("", "--models", f"unknown model(s) {', '.join(bad)}; expected "
-                                 f"{', '.join(MODELS)}")
-            s["models"] = models
-        elif args.models == "all":
-            s["models"] = list(MODELS)
-        if args.rate is not None:
-            s["rate"] = args.rate
-        _apply_trial_options(study, args)
-        if args.command == "sensitivity":
-            s["sensitivity"]["enabled"] = True
-        if args.command == "sweep-w":
-            s["w_sweep"]["enabled"] = True
-        for key, val in (("runs", args.runs), ("seed", args.seed),
-                         ("candidates", args.candidates)):
-            if val is not None:
-                s["sensitivity"][key] = val
-        if args.w_range:
-            s["w_sweep"].update(lo=args.w_range[0], hi=args.w_range[1], n=int(args.w_range[2]))
-        if (s["sensitivity"]["enabled"] or s["w_sweep"]["enabled"]) and \
-                "elastic" not in s["models"]:
-            s["models"].append("elastic")
+        _configure(study, args)
         out = _results_folder(study, args.out, "--out")
         bar = _ProgressBar()
         try:
