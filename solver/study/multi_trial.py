@@ -421,9 +421,10 @@ def _run_dask(jobs, out, workers, scheduler, progress, cancel):
                         out.errors[name] = _message(err)
                         continue
                     t["prep"], t["tasks"] = value, tasks
-                    pf = client.scatter(value, hash=False)
+                    # The prepare future itself (not scattered data): if the worker holding
+                    # the prepared trial dies, dask recomputes it from its lineage.
                     for c in tasks:
-                        g = client.submit(_model_task, copy_study(t["study"]), c, pf,
+                        g = client.submit(_model_task, copy_study(t["study"]), c, f,
                                           c == extras, key=f"{c}-{name}-{id(t)}",
                                           retries=TASK_RETRIES, pure=False)
                         pending[g] = ("model", name, c)

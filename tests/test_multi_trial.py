@@ -1,0 +1,277 @@
+"""Multi-trial studies (issue 13): the study format, run_many on dask.distributed, pooled
+statistics, the results folder and ``kneemko run`` with several inputs."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from kneemko.cli import main
+from solver.resources import resource_path
+from solver.study.multi_trial import (
+    folder_trials,
+    from_files,
+    load_multi_trial,
+    run_many,
+)
+from solver.study.results import read_marker, read_results
+from solver.study.run import run_study
+from solver.study.study_file import FORMAT, Study, trial_entries
+from solver.trials.trial import TrialError
+
+MODELS = ["none", "hinge"]
+DEMO = str(resource_path("demo", "study.json"))
+DEMO_DIR = os.path.dirname(DEMO)
+ISB = ["dataSample_CSUOHIO_running", "dataSample_NTU_kneeFlex", "dataSample_NTU_stepUp",
+       "dataSample_NTU_walking", "dataSample_OTTAWA_walking"]
+TASKS = {"CSUOHIO_running": "running", "NTU_kneeFlex": "knee flexion",
+         "NTU_stepUp": "step-up", "NTU_walking": "walking", "OTTAWA_walking": "walking"}
+
+
+def _demo_entry(**over):
+    d = {"name": "demo", "trial": os.path.join(DEMO_DIR, "dynamic.c3d"),
+         "static": os.path.join(DEMO_DIR, "static.c3d"),
+         "reference": os.path.join(DEMO_DIR, "reference_poses.csv"),
+         "static_reference": os.path.join(DEMO_DIR, "static_reference_poses.csv"),
+         "marker_set": os.path.join(DEMO_DIR, "markerset.json"),
+         "labels": {"subject": "synthetic", "task": "stair ascent"}}
+    d.update(over)
+    return d
+
+
+def _isb_entry(data, stem):
+    key = stem.removeprefix("dataSample_")
+    return {"name": key, "trial": str(data / "isb_sta" / f"{stem}.mat"), "reference": "trial",
+            "labels": {"subject": key.split("_")[0], "task": TASKS[key]}}
+
+
+def _run_cli(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _wrap(d):
+    return (d + 180.0) % 360.0 - 180.0  # numpy's own wrap (equal away from +-180 exactly)
+
+
+# --- the study format -----------------------------------------------------------------
+
+def test_trials_format_shares_settings_and_names_the_entry_at_fault(tmp_path):
+    doc = {"format": FORMAT, "name": "two", "models": ["none"], "statistics": {"frames": "own"},
+           "trials": [_demo_entry(), _demo_entry(name="demo cropped", crop=[0, 80],
+                                                 labels={"condition": "short"})]}
+    entries = trial_entries(doc, str(tmp_path), "s.json")
+    assert [e.name for e in entries] == ["demo", "demo cropped"]
+    a, b = (e.study.settings for e in entries)
+    assert a["models"] == b["models"] == ["none"]  # shared
+    assert a["statistics"]["frames"] == "own"
+    assert a["conditioning"]["crop"] is None and b["conditioning"]["crop"] == [0, 80]
+    # An entry's labels are its own (not merged with another entry's).
+    assert entries[1].labels == {"subject": None, "task": None, "condition": "short"}
+    assert entries[0].labels["task"] == "stair ascent"
+    assert a["name"] == "demo"
+    bad = [({"side": "up"}, "trials[1].side"), ({"rate": -3}, "trials[1].rate"),
+           ({"speed": 2}, "trials[1].speed"), ({"labels": {"task": 5}}, "trials[1].labels.task"),
+           ({"labels": {"age": "x"}}, "trials[1].labels.age"), ({"name": "demo"},
+                                                                  "trials[1].name"),
+           ({"crop": [9, 2]}, "trials[1].conditioning.crop"), ({"trial": None}, "trials[1].trial")]
+    for over, field in bad:
+        d = {"format": FORMAT, "trials": [_demo_entry(), _demo_entry(**{"name": "b", **over})]}
+        with pytest.raises(TrialError) as e:
+            trial_entries(d, str(tmp_path), "s.json")
+        assert e.value.field == field and e.value.file == "s.json", (over, str(e.value))
+    with pytest.raises(TrialError, match=r"\[trials\]"):
+        trial_entries({"format": FORMAT, "trials": []}, ".", "s.json")
+
+
+def test_single_trial_study_loads_and_runs_as_before(tmp_path):
+    """A study without "trials" is today's study: same settings, same CLI JSON and layout."""
+    doc = json.load(open(DEMO))
+    st = Study.load(DEMO)
+    assert "trials" not in st.settings and st.settings["trial"] == doc["trial"]
+    with pytest.raises(TrialError, match="unknown setting 'trials'"):
+        Study.from_dict({**doc, "trials": [_demo_entry()]})  # the single-trial API refuses
+    rc, out, _ = _run_cli(["run", DEMO, "--models", "none", "--json", "--out",
+                           str(tmp_path / "r")])
+    assert rc == 0
+    got = json.loads(out)
+    assert set(got) == {"compared_with", "basis", "method", "statistics", "converged_share",
+                        "results"}
+    st.settings["models"] = ["none"]
+    assert got["statistics"] == json.loads(json.dumps(run_study(st).statistics()))
+    assert os.path.isfile(tmp_path / "r" / "statistics.json")
+    assert not os.path.exists(tmp_path / "r" / "trials")
+
+
+def test_folder_pairs_mat_xml_and_one_static(tmp_path):
+    for n in ("b.mat", "b.xml", "a.c3d", "a_static.c3d", "notes.txt"):
+        (tmp_path / n).write_bytes(b"")
+    (tmp_path / "sub.c3d").mkdir()
+    trials, static = folder_trials(tmp_path)
+    assert [os.path.basename(t) for t in trials] == ["a.c3d", "b.mat"]
+    assert static == str(tmp_path / "a_static.c3d")
+    (tmp_path / "b_static.c3d").write_bytes(b"")
+    with pytest.raises(TrialError, match="2 static trials"):
+        folder_trials(tmp_path)
+
+
+# --- running --------------------------------------------------------------------------
+
+def test_isb_trials_and_demo_as_one_study(shared_data, tmp_path):
+    """Per-trial statistics equal single-trial run_study's; pooled statistics equal numpy on
+    the concatenated differences of every trial's common frames; the results folder."""
+    doc = {"format": FORMAT, "name": "ISB and demo", "models": MODELS,
+           "trials": [_isb_entry(shared_data, s) for s in ISB] + [_demo_entry()]}
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "results"
+    rc, text, err = _run_cli(["run", str(path), "--workers", "1", "--json", "--out", str(out)])
+    assert rc == 0, err
+    got = json.loads(text)
+    names = [e.name for e in load_multi_trial(path)]
+    assert list(got["trials"]) == names and len(names) == 6
+    diffs = {c: [] for c in MODELS}
+    by_task = {}
+    for e in load_multi_trial(path):
+        single = run_study(e.study)
+        assert got["trials"][e.name]["statistics"] == json.loads(
+            json.dumps(single.statistics())), e.name
+        assert single.compared_with == "reference"
+        mask = np.all(np.isfinite(single.U_reference), axis=1)
+        for c in MODELS:
+            mask &= np.all(np.isfinite(single.runs[c].U), axis=1)
+        for c in MODELS:
+            d = single.runs[c].U[mask] - single.U_reference[mask]
+            d[:, :3] = _wrap(d[:, :3])
+            diffs[c].append(d)
+            by_task.setdefault((e.labels["task"], c), []).append(d)
+    for c in MODELS:
+        d = np.concatenate(diffs[c])
+        cells = got["pooled"]["statistics"][c]
+        for k, dof in enumerate(("EF", "AA", "IER", "LM", "AP", "PD")):
+            assert cells[dof]["n"] == len(d)
+            assert cells[dof]["bias"] == pytest.approx(d[:, k].mean(), abs=1e-12)
+            assert cells[dof]["sd"] == pytest.approx(d[:, k].std(ddof=1), abs=1e-12)
+            assert cells[dof]["rmse"] == pytest.approx(np.sqrt((d[:, k] ** 2).mean()), abs=1e-12)
+    assert got["pooled"]["trials"] == names
+    rows = {(r["task"], r["model"]): r for r in got["table_by_task"]}
+    assert set(rows) == set(by_task)  # walking pools NTU and OTTAWA
+    assert rows[("walking", "hinge")]["trials"] == 2
+    d = np.concatenate(by_task[("walking", "hinge")])
+    assert rows[("walking", "hinge")]["EF_bias"] == pytest.approx(d[:, 0].mean(), abs=1e-12)
+    assert rows[("walking", "hinge")]["EF_ci"] == pytest.approx(1.96 * d[:, 0].std(ddof=1),
+                                                                abs=1e-12)
+    # The folder: a marker over the summary and the trials' folders, each a results folder.
+    top = read_marker(out)
+    assert set(top["files"]) == {"trials.json", "pooled_statistics.json",
+                                 "pooled_statistics.csv", "table_by_task.csv", "trials"}
+    for n in names:
+        sub = read_results(out / "trials" / n)
+        assert sub["statistics"]["statistics"]["hinge"]["EF"]["bias"] == \
+            got["trials"][n]["statistics"]["hinge"]["EF"]["bias"]
+        assert read_marker(out / "trials" / n) is not None
+    # Run again: KneeMKO's own folder is replaced; a user's file in it stops it.
+    assert _run_cli(["run", str(path), "--workers", "1", "--out", str(out)])[0] == 0
+    (out / "mine.txt").write_text("keep")
+    rc, _, err = _run_cli(["run", str(path), "--workers", "1", "--out", str(out)])
+    assert rc == 1 and "mine.txt" in err and (out / "mine.txt").read_text() == "keep"
+
+
+def test_two_workers_equal_one(shared_data):
+    entries = from_files([str(shared_data / "isb_sta" / f"{s}.mat") for s in ISB[:3]])
+    one = run_many(entries, models=MODELS, workers=1)
+    two = run_many(entries, models=MODELS, workers=2)
+    assert not one.errors and not two.errors and two.workers == "2 local workers"
+    assert list(one.trials) == list(two.trials)
+    for n in one.trials:
+        for c in MODELS:
+            a, b = one.trials[n].runs[c], two.trials[n].runs[c]
+            np.testing.assert_allclose(a.U, b.U, rtol=0, atol=1e-9, equal_nan=True)
+            for dof, cell in a.agreement.items():
+                for key in ("n", "bias", "sd", "rmse"):
+                    assert getattr(b.agreement[dof], key) == pytest.approx(
+                        getattr(cell, key), abs=1e-9, nan_ok=True)
+    pa, pb = one.pooled()["all"]["statistics"], two.pooled()["all"]["statistics"]
+    for c in MODELS:
+        for dof in pa[c]:
+            assert pb[c][dof]["bias"] == pytest.approx(pa[c][dof]["bias"], abs=1e-9)
+            assert pb[c][dof]["sd"] == pytest.approx(pa[c][dof]["sd"], abs=1e-9)
+
+
+def test_failing_trials_get_their_entry_and_the_others_complete(tmp_path):
+    (tmp_path / "broken.mat").write_bytes(b"not a mat file at all")
+    doc = {"format": FORMAT, "models": ["none"],
+           "trials": [_demo_entry(), {"trial": str(tmp_path / "missing.c3d")},
+                      {"trial": str(tmp_path / "broken.mat"), "reference": "trial"}]}
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "r"
+    rc, text, err = _run_cli(["run", str(path), "--workers", "1", "--json", "--out", str(out)])
+    assert rc == 1
+    got = json.loads(text)
+    assert "statistics" in got["trials"]["demo"] and "error" not in got["trials"]["demo"]
+    assert "missing.c3d" in got["trials"]["missing"]["error"]
+    assert "broken.mat" in got["trials"]["broken"]["error"]
+    assert "Traceback" not in err and "missing.c3d" in err
+    index = json.loads((out / "trials.json").read_text())["trials"]
+    assert [t["status"] for t in index] == ["ok", "failed", "failed"]
+    assert sorted(os.listdir(out / "trials")) == ["demo"]
+    # Every trial failing: one message, nothing written.
+    doc["trials"] = doc["trials"][1:]
+    path.write_text(json.dumps(doc))
+    rc, _, err = _run_cli(["run", str(path), "--workers", "1", "--out", str(tmp_path / "r2")])
+    assert rc == 1 and "no trial completed" in err and not os.path.exists(tmp_path / "r2")
+
+
+def test_static_with_several_files_refused(tmp_path):
+    dyn = os.path.join(DEMO_DIR, "dynamic.c3d")
+    out = tmp_path / "r"
+    rc, text, err = _run_cli(["run", dyn, dyn, "--static", os.path.join(DEMO_DIR, "static.c3d"),
+                              "--out", str(out)])
+    assert rc == 1 and text == "" and "--static" in err and err.count("\n") == 1
+    assert not os.path.exists(out)
+
+
+def test_a_killed_worker_is_replaced_and_the_study_completes(shared_data):
+    """SIGKILL a worker while it runs a task: dask reruns the task, nothing is lost."""
+    from distributed import Client, LocalCluster
+
+    entries = from_files([str(shared_data / "isb_sta" / f"{s}.mat") for s in ISB])
+    serial = run_many(entries, models=MODELS, workers=1)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as watcher:
+        box, killed = {}, []
+        th = threading.Thread(target=lambda: box.setdefault("r", run_many(
+            entries, models=MODELS, scheduler=cluster.scheduler_address)))
+        th.start()
+        deadline = time.monotonic() + 60
+        while not killed and time.monotonic() < deadline and th.is_alive():
+            # A worker solving a model (after the trials were prepared): it holds
+            # prepared trials other tasks still need, and its own task is lost.
+            busy = [w for w, keys in watcher.processing().items()
+                    if any(not str(k).startswith("prepare-") for k in keys)]
+            for nanny in cluster.workers.values():
+                if busy and nanny.worker_address == busy[0]:
+                    pid = nanny.process.process.pid
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+                    break
+            time.sleep(0.01)
+        th.join(120)
+    assert killed, "no worker was busy: nothing was killed"
+    res = box["r"]
+    assert not res.errors and list(res.trials) == list(serial.trials)
+    for n in serial.trials:
+        for c in MODELS:
+            np.testing.assert_allclose(res.trials[n].runs[c].U, serial.trials[n].runs[c].U,
+                                       rtol=0, atol=1e-9, equal_nan=True)
