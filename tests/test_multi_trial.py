@@ -275,3 +275,21 @@ def test_a_killed_worker_is_replaced_and_the_study_completes(shared_data):
         for c in MODELS:
             np.testing.assert_allclose(res.trials[n].runs[c].U, serial.trials[n].runs[c].U,
                                        rtol=0, atol=1e-9, equal_nan=True)
+
+
+def test_cancel_stops_the_study(shared_data):
+    """Cancel raises SolveCancelled in this process and on a cluster (tasks cancelled)."""
+    from solver.solve import SolveCancelled
+
+    entries = from_files([str(shared_data / "isb_sta" / f"{s}.mat") for s in ISB])
+    for workers in (1, 2):
+        seen = []
+
+        def cancel(seen=seen):
+            return bool(seen)  # once any progress was reported
+
+        t0 = time.monotonic()
+        with pytest.raises(SolveCancelled):
+            run_many(entries, models=MODELS, workers=workers, cancel=cancel,
+                     progress=lambda f, m, seen=seen: seen.append(f))
+        assert seen and max(seen) < 1.0 and time.monotonic() - t0 < 60

@@ -215,7 +215,6 @@ def _assemble(study, prepared, by_code):
     results : StudyResults
     scores : dict model -> (U estimate, U compared with, frames scored (bool))
     """
-    from ..trials.validate import solvable_models  # noqa: F401 (same rule as _plan)
     from .run import StudyResults, method_record, scoring_basis
 
     p, ok, skipped = prepared
