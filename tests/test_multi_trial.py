@@ -293,3 +293,12 @@ def test_cancel_stops_the_study(shared_data):
             run_many(entries, models=MODELS, workers=workers, cancel=cancel,
                      progress=lambda f, m, seen=seen: seen.append(f))
         assert seen and max(seen) < 1.0 and time.monotonic() - t0 < 60
+
+
+def test_bad_scheduler_address_is_one_message(tmp_path):
+    dyn = os.path.join(DEMO_DIR, "dynamic.c3d")
+    out = tmp_path / "r"
+    rc, text, err = _run_cli(["run", dyn, dyn, "--models", "none", "--scheduler", "nonsense",
+                              "--out", str(out)])
+    assert rc == 1 and text == "" and "[--scheduler]" in err and "tcp://HOST:PORT" in err
+    assert "Traceback" not in err and not os.path.exists(out)

@@ -368,6 +368,9 @@ def _client(workers, scheduler):
         except (OSError, TimeoutError) as err:
             raise TrialError(scheduler, "--scheduler", f"cannot reach the dask scheduler "
                              f"({err})") from None
+        except (ValueError, TypeError) as err:  # e.g. no port
+            raise TrialError(scheduler, "--scheduler", f"expected a scheduler address "
+                             f"tcp://HOST:PORT ({err})") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            dashboard_address=None)
     return Client(cluster), cluster
