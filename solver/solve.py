@@ -20,8 +20,10 @@ their own curvature is dropped; convergence is checked, not assumed.
 
 Every structured step is verified against the full KKT equations; a problem whose
 8x8 block is singular (a segment with fewer than four markers, first iteration) is
-solved with the dense KKT matrix instead (SVD, with a rank check that flags
-under-determined frames).
+solved with the dense KKT matrix instead, with a rank test that flags under-determined
+frames. A batched Cholesky certificate (:func:`_certified_nonsingular`) proves most
+of those matrices far from singular, which are then solved by LU; only the rest go to
+the SVD, so trials with 3-marker or near-coplanar segments have no per-frame SVD.
 """
 
 from __future__ import annotations
