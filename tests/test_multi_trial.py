@@ -302,3 +302,18 @@ def test_bad_scheduler_address_is_one_message(tmp_path):
                               "--out", str(out)])
     assert rc == 1 and text == "" and "[--scheduler]" in err and "tcp://HOST:PORT" in err
     assert "Traceback" not in err and not os.path.exists(out)
+
+
+def test_a_trial_compared_with_the_baseline_model_is_scored_as_alone(shared_data):
+    """No reference: the baseline (not among the models asked for) is solved as its own
+    task and every model scored against it, as run_study scores them."""
+    walk = str(shared_data / "c3d" / "kineticstoolkit" / "walk.c3d")
+    res = run_many(from_files([walk], comparison="baseline"), models=["hinge"], workers=1)
+    st = Study.for_trial(walk, comparison="baseline")
+    st.settings["models"] = ["hinge"]
+    single = run_study(st)
+    got = res.trials["walk"]
+    assert got.compared_with == single.compared_with == "model:none"
+    assert list(got.runs) == ["hinge"]  # the baseline is compared with, not reported
+    assert json.dumps(got.statistics()) == json.dumps(single.statistics())
+    assert got.notes == single.notes and got.basis == single.basis

@@ -296,6 +296,11 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
     Returns
     -------
     MultiTrialResults
+
+    Notes
+    -----
+    Local workers are new processes (spawned): a script calling this with
+    ``workers > 1`` needs the usual ``if __name__ == "__main__":`` guard.
     """
     import copy
 
