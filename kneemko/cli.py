@@ -55,6 +55,9 @@ def _parser():
             r.add_argument("--workers", type=int, default=None, metavar="N",
                            help="several trials: N local dask worker processes (default: "
                                 "the machine's cores; 1: in this process)")
+            r.add_argument("--sensitivity", type=int, default=None, metavar="N",
+                           help="also run N stiffness-sensitivity runs (per trial), as "
+                                "kneemko sensitivity --runs N does")
             r.add_argument("--scheduler", default=None, metavar="ADDRESS",
                            help="several trials: run on this dask scheduler "
                                 "(tcp://HOST:PORT) instead of local workers")
@@ -389,6 +392,8 @@ def _configure(study, args):
     _apply_trial_options(study, args)
     if args.command == "sensitivity":
         s["sensitivity"]["enabled"] = True
+    if getattr(args, "sensitivity", None) is not None:  # run --sensitivity N
+        s["sensitivity"].update(enabled=True, runs=args.sensitivity)
     if args.command == "sweep-w":
         s["w_sweep"]["enabled"] = True
     for key, val in (("runs", args.runs), ("seed", args.seed),

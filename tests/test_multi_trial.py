@@ -317,3 +317,17 @@ def test_a_trial_compared_with_the_baseline_model_is_scored_as_alone(shared_data
     assert list(got.runs) == ["hinge"]  # the baseline is compared with, not reported
     assert json.dumps(got.statistics()) == json.dumps(single.statistics())
     assert got.notes == single.notes and got.basis == single.basis
+
+
+def test_run_sensitivity_option_runs_it_per_trial(shared_data, tmp_path):
+    files = [str(shared_data / "isb_sta" / f"{s}.mat") for s in ISB[3:]]
+    out = tmp_path / "r"
+    rc, _, err = _run_cli(["run", *files, "--models", "none", "--sensitivity", "3",
+                           "--candidates", "200", "--workers", "1", "--out", str(out)])
+    assert rc == 0, err
+    for stem in ISB[3:]:
+        sens = json.loads((out / "trials" / stem / "sensitivity.json").read_text())
+        assert sens["runs"] == 3
+        assert read_results(out / "trials" / stem)["settings"]["models"] == ["none", "elastic"]
+    rc, _, err = _run_cli(["run", files[0], "--sensitivity", "0", "--out", str(tmp_path / "x")])
+    assert rc == 1 and "sensitivity.runs" in err and not os.path.exists(tmp_path / "x")
