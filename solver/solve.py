@@ -601,9 +601,10 @@ def _kkt_step(G, g, At, Winv, r, state):
 def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None):
     """Fit the multi-body model with a knee joint model to every frame at once.
 
-    BLAS runs on one thread here: the batched problems are tiny (8x8 to 41x41), so
-    threads only add overhead, and on a busy machine two BLAS threads made a batched
-    SVD 20x slower (16.6 s against 0.78 s for 1328 41x41 matrices, measured).
+    BLAS runs on one thread (:func:`pin_blas_threads`, done once for the process when
+    this module is imported): the batched problems are tiny (8x8 to 41x41), so threads
+    only add overhead, and on a busy machine two BLAS threads made a batched SVD 20x
+    slower (16.6 s against 0.78 s for 1328 41x41 matrices, measured).
 
     Parameters
     ----------
@@ -626,8 +627,22 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
     -------
     SolveResult
     """
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _solve(mb, joint, markers, x0, options, progress, cancel)
+    return _solve(mb, joint, markers, x0, options, progress, cancel)
+
+
+def pin_blas_threads():
+    """Limit BLAS to one thread for the whole process (called once, at import).
+
+    Not per call: OpenBLAS's thread count is process-wide, and changing it while other
+    threads run BLAS (the GUI solves models in several worker threads) is not safe
+    (threadpoolctl issue #205); while solve() set and restored it per call, two test
+    suite runs hung with every thread waiting, the likely cause. Everything KneeMKO
+    computes is small batched linear algebra, which a single BLAS thread serves best.
+    """
+    threadpool_limits(limits=1, user_api="blas")
+
+
+pin_blas_threads()
 
 
 def _solve(mb, joint, markers, x0, options, progress, cancel):
