@@ -376,9 +376,24 @@ def _client(workers, scheduler):
         except (ValueError, TypeError) as err:  # e.g. no port
             raise TrialError(scheduler, "--scheduler", f"expected a scheduler address "
                              f"tcp://HOST:PORT ({err})") from None
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class _Quiet(WorkerPlugin):
+        """Our local workers log only what is critical: a task's error comes back to
+        the client (the trial's message), and closing the cluster can race a heartbeat,
+        which a worker would print as a traceback (the command line prints none).
+        A plugin, so that a worker restarted after a loss is quiet too."""
+
+        def setup(self, worker):
+            import logging
+
+            logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            dashboard_address=None)
-    return Client(cluster), cluster
+    client = Client(cluster)
+    client.register_plugin(_Quiet(), name="kneemko-quiet")
+    return client, cluster
 
 
 def _run_dask(jobs, out, workers, scheduler, progress, cancel):
