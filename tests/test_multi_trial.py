@@ -99,7 +99,8 @@ def test_single_trial_study_loads_and_runs_as_before(tmp_path):
     doc = json.load(open(DEMO))
     st = Study.load(DEMO)
     assert "trials" not in st.settings and st.settings["trial"] == doc["trial"]
-    with pytest.raises(TrialError, match="unknown setting 'trials'"):
+    with pytest.raises(TrialError, match=r"\[trials\]: a study of several trials: run it "
+                       "with kneemko run"):
         Study.from_dict({**doc, "trials": [_demo_entry()]})  # the single-trial API refuses
     rc, out, _ = _run_cli(["run", DEMO, "--models", "none", "--json", "--out",
                            str(tmp_path / "r")])

@@ -347,6 +347,10 @@ class Study:
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise TrialError(path, "format", f"not a study file (expected \"format\": "
                              f"\"{FORMAT}\")")
+        if "trials" in d:
+            raise TrialError(path or "(study settings)", "trials", "a study of several "
+                             "trials: run it with kneemko run (the single-trial commands "
+                             "and the window take a study of one trial)")
         s = default_settings()
         _merge(s, {k: v for k, v in d.items() if k != "format"}, "", path)
         if not s["trial"]:
