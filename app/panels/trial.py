@@ -57,6 +57,10 @@ from solver.trials.trial import SEGMENTS
 from ..recent import RecentFiles
 from ..state import MODEL_SHORT
 
+#: Provenance lines of a joint centre KneeMKO computed (marker_sets.add_virtual_points):
+#: notes, not warnings.
+_COMPUTED_CENTRE = re.compile(r"^\S+ \([^)]*\): (hip|knee|ankle) joint centre by ")
+
 #: Task names this panel runs on the state's task runner.
 TASK_FULL = "trial:full"
 TASK_MAP = "trial:map"
@@ -833,8 +837,11 @@ class TrialPanel(QWidget):
                     text = text.split(":", 1)[1].strip()
                 warnings.append(f"{MODEL_SHORT.get(code, code)}: {text}")
         for w in (self._described or {}).get("warnings", ()):
-            # Which preset assigned the segments is information (shown as the marker set).
-            (notes if w.startswith("segments assigned with marker set") else prepared).append(w)
+            # Which preset assigned the segments, and how a joint centre was computed
+            # ("RHJC (Davis 1991): hip joint centre by ..."), are information.
+            info = w.startswith("segments assigned with marker set") or bool(
+                _COMPUTED_CENTRE.match(w))
+            (notes if info else prepared).append(w)
         warnings += prepared
         for text, kind in [(w, "warning") for w in warnings] + [(n, "note") for n in notes]:
             it = QListWidgetItem(("⚠ " if kind == "warning" else "• ") + text)

@@ -174,6 +174,10 @@ def test_plug_in_gait_walk_opens_with_no_mapping_and_its_lab_angles(qtbot, empty
     own = "no static trial: calibrated on the trial's own"
     assert any(n.startswith(own) for n in s.prepared.notes)
     assert any("further apart" in w for w in panel.warnings())  # a prepared warning
+    # How the joint centres were computed is a note, not a warning to check.
+    assert not any("joint centre by" in w for w in panel.warnings())
+    notes = [panel.warnings_list.item(k).toolTip() for k in range(panel.warnings_list.count())]
+    assert any(n.startswith("RHJC (Davis 1991): hip joint centre by") for n in notes)
     # Attach a static (here the walk itself), then clear it: back to its own frames.
     _loaded(qtbot, s, lambda: panel.attach_static(walk))
     assert s.prepared.trial.static is not None
