@@ -172,3 +172,12 @@ def test_inspect_takes_the_same_options_and_refuses_bad_values(shared_data, caps
                  "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["side"] == "left" and len(d["markers_per_segment"]["thigh"]) == 3
+
+
+def test_inspect_prints_computed_joint_centres_as_notes(shared_data, capsys):
+    f = str(shared_data / "c3d" / "kineticstoolkit" / "walk.c3d")
+    assert main(["inspect", f]) == 0
+    out = capsys.readouterr().out
+    assert "  note: RHJC (Davis 1991): hip joint centre by" in out
+    assert "warning: RHJC (Davis 1991)" not in out
+    assert "warning: RKJC (chord)" not in out

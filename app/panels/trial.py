@@ -52,14 +52,11 @@ from PySide6.QtWidgets import (
 )
 
 from solver.trials.load import describe
+from solver.trials.marker_sets import COMPUTED_CENTRE
 from solver.trials.trial import SEGMENTS
 
 from ..recent import RecentFiles
 from ..state import MODEL_SHORT
-
-#: Provenance lines of a joint centre KneeMKO computed (marker_sets.add_virtual_points):
-#: notes, not warnings.
-_COMPUTED_CENTRE = re.compile(r"^\S+ \([^)]*\): (hip|knee|ankle) joint centre by ")
 
 #: Task names this panel runs on the state's task runner.
 TASK_FULL = "trial:full"
@@ -840,7 +837,7 @@ class TrialPanel(QWidget):
             # Which preset assigned the segments, and how a joint centre was computed
             # ("RHJC (Davis 1991): hip joint centre by ..."), are information.
             info = w.startswith("segments assigned with marker set") or bool(
-                _COMPUTED_CENTRE.match(w))
+                COMPUTED_CENTRE.match(w))
             (notes if info else prepared).append(w)
         warnings += prepared
         for text, kind in [(w, "warning") for w in warnings] + [(n, "note") for n in notes]:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .marker_sets import MarkerSet, assign_segments, find_preset
+from .marker_sets import COMPUTED_CENTRE, MarkerSet, assign_segments, find_preset
 from .trial import SEGMENTS, Trial, TrialError, check_input_file, check_rate
 
 EXTENSIONS = {".c3d": "C3D", ".mat": "ISB STA (MATLAB)", ".xml": "ISB STA (XML)",
@@ -245,7 +245,9 @@ def format_description(d):
     for c in d["conditioning"]:
         lines.append(f"  conditioning: {c}")
     for w in d["warnings"]:
-        lines.append(f"  warning: {w}")
+        # How a joint centre was computed ("RHJC (Davis 1991): hip joint centre by ...")
+        # is provenance, not a warning.
+        lines.append(f"  {'note' if COMPUTED_CENTRE.match(w) else 'warning'}: {w}")
     if d["acknowledgement"]:
         lines.append(f"  please acknowledge: {d['acknowledgement']}")
     return "\n".join(lines)

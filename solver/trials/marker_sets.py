@@ -67,6 +67,7 @@ from __future__ import annotations
 import fnmatch
 import json
 import os
+import re
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -102,6 +103,9 @@ MAX_FILE_BYTES = 10_000_000
 #: pose (the knee most extended). 10 frames is 0.1 s at 100 Hz: a short stretch of
 #: the pose, averaged against marker noise.
 OWN_FRAMES = 10
+#: The provenance line :func:`add_virtual_points` writes for each centre it computes
+#: ("RHJC (Davis 1991): hip joint centre by ..."): information, not a warning.
+COMPUTED_CENTRE = re.compile(r"^\S+ \([^)]*\): (hip|knee|ankle) joint centre by ")
 #: Virtual point names: the joint and the method, e.g. "RHJC (Davis 1991)".
 _ABBR = {"hip_centre": "HJC", "knee_centre": "KJC", "ankle_centre": "AJC"}
 _TITLE = {"davis1991": "Davis 1991", "harrington2007": "Harrington 2007", "chord": "chord"}
