@@ -370,41 +370,7 @@ def write_results(results, out_dir, field="results folder"):
         write fails (full disk, read-only folder: the message says why). Nothing is
         changed then: previous results stay as they were, no temporary is left.
     """
-    path = os.path.abspath(os.fspath(out_dir))
-    mode, real = _plan(path, field)
-    created = []
-    try:
-        parent = os.path.dirname(real)
-        if mode == "create":
-            created = _makedirs(parent)
-        where = real if mode in ("fill", "refill") else parent
-        remove_stale_temporaries(where)
-        tmp = make_temporary_folder(where, "kneemko-results")
-        try:
-            _write_all(results, tmp)
-            _write_marker(tmp, os.path.basename(real))
-            if mode == "create":
-                os.rename(tmp, real)
-            elif mode == "replace":
-                _replace(tmp, real)
-            elif mode == "refill":
-                _refill(tmp, real)
-            else:
-                _fill(tmp, real)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-    except BaseException as err:
-        for d in reversed(created):
-            try:
-                os.rmdir(d)
-            except OSError:
-                break
-        if isinstance(err, OSError):
-            raise TrialError(path, field, f"cannot write the results folder "
-                             f"({err.strerror or err}); nothing was changed") from None
-        raise
-    return path
+    return _write_folder(out_dir, field, lambda tmp: _write_all(results, tmp))
 
 
 def _write_marker(folder, name):
@@ -741,7 +707,9 @@ def write_multi_results(results, out_dir, field="results folder"):
 
 
 def _write_folder(out_dir, field, fill):
-    """:func:`write_results`' atomic dance around ``fill(temporary folder)``."""
+    """Write a results folder atomically: ``fill(temporary folder)``, the marker, then
+    the temporary swapped in by the plan of :func:`_plan` (create, replace, fill or
+    refill); on failure nothing is changed and no temporary is left."""
     path = os.path.abspath(os.fspath(out_dir))
     mode, real = _plan(path, field)
     created = []
