@@ -31,6 +31,7 @@ from .state import MODEL_SHORT, StudyState
 #: (module, class) of each panel; a panel that cannot be built is shown as a notice.
 PANELS = {
     "trial": ("app.panels.trial", "TrialPanel"),
+    "trial_list": ("app.panels.trial_list", "TrialList"),
     "models": ("app.panels.models", "ModelsPanel"),
     "stiffness": ("app.panels.stiffness_editor", "StiffnessEditor"),
     "teaching": ("app.panels.teaching", "TeachingPanel"),
@@ -121,9 +122,15 @@ class MainWindow(QMainWindow):
 
     def _build_docks(self):
         self.panels["trial"] = _make_panel("trial", self.state, self)
+        # The trial list of a multi-trial study above the selected trial's panel.
+        self.panels["trial_list"] = _make_panel("trial_list", self.state, self)
+        trial_split = QSplitter(Qt.Vertical)
+        trial_split.addWidget(self.panels["trial_list"])
+        trial_split.addWidget(self.panels["trial"])
+        trial_split.setStretchFactor(1, 1)
         dock = QDockWidget("Trial", self)
         dock.setObjectName("dock_trial")
-        dock.setWidget(self.panels["trial"])
+        dock.setWidget(trial_split)
         self.addDockWidget(Qt.LeftDockWidgetArea, dock)
         side = QTabWidget()
         for key, title in (("models", "Models"), ("stiffness", "Stiffness"),
@@ -243,6 +250,9 @@ class MainWindow(QMainWindow):
 
         self._settings().setValue("last_folder", os.path.dirname(os.path.abspath(path)))
         self.message.setText(f"Loading {path}…")
+        trials = self._trial_list()
+        if trials is not None and trials.open_study(path):
+            return
         if str(path).lower().endswith(".json"):
             try:
                 study = Study.load(path)
@@ -266,6 +276,11 @@ class MainWindow(QMainWindow):
             add_recent(path)
         except Exception:  # noqa: BLE001 - recent files are a convenience
             pass
+
+    def _trial_list(self):
+        """The multi-trial list panel, or None when it could not be built."""
+        panel = self.panels.get("trial_list")
+        return panel if hasattr(panel, "open_study") else None
 
     def _locate_dialog(self, key, missing):
         import os
@@ -392,6 +407,9 @@ class MainWindow(QMainWindow):
         """
         import os
 
+        trials = self._trial_list()
+        if trials is not None and trials.active:
+            return trials.export_report(path)
         s = self.state
         if not s.runs:
             self._show_message("warning", "run the models before exporting a report")
@@ -462,6 +480,10 @@ class MainWindow(QMainWindow):
 
     def run(self):
         """Solve every chosen model; then, on small trials, the w sweep and sensitivity."""
+        trials = self._trial_list()
+        if trials is not None and trials.active:
+            trials.run_all()
+            return
         s = self.state
         if s.prepared is None:
             s.run_models()
