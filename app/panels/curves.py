@@ -19,13 +19,9 @@ from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
 from solver.kinematics import DOF_UNITS
 
+from ..colours import MODEL_COLOURS, REFERENCE_COLOUR  # noqa: F401 - re-exported to panels
 from ..state import MODEL_ORDER, MODEL_SHORT
 
-#: One colour per model, everywhere (tab10, without the grey kept for imposed DoFs).
-MODEL_COLOURS = {"none": "#1f77b4", "spherical": "#ff7f0e", "hinge": "#2ca02c",
-                 "parallel": "#d62728", "parallel_soft": "#9467bd", "coupling": "#8c564b",
-                 "elastic": "#e377c2"}
-REFERENCE_COLOUR = "#000000"
 #: Highlight of the selected frames (linked views).
 SELECTION_PEN = pg.mkPen("#000000", width=1)
 SELECTION_BRUSH = pg.mkBrush("#ffc400")
