@@ -1,8 +1,12 @@
 """Reports: what a study shows, as a PDF (Qt's own PDF writer) or a single HTML page.
 
 The report is made from a results folder of ``kneemko run`` (``solver.study.results``),
-so the command and the GUI's Export produce the same document. Figures are drawn with
-pyqtgraph into offscreen widgets and embedded as PNG images; the PDF is a
+so the command and the GUI's Export produce the same document. A multi-trial results
+folder (``write_multi_results``, read by
+:func:`solver.study.multi_results_reader.read_multi_results`) gives one report of the
+study: its trials, R2017's per-task table, a pooled Bland-Altman grid and a short
+section per trial. Figures are drawn with pyqtgraph into offscreen widgets, in the
+window's model colours (:mod:`app.colours`), and embedded as PNG images; the PDF is a
 ``QTextDocument`` printed by ``QPdfWriter`` (no browser involved). Files are written
 atomically (temporary file, then rename).
 """
@@ -17,16 +21,22 @@ import re
 
 import numpy as np
 
+from app.colours import MODEL_COLOURS, REFERENCE_COLOUR, model_rgb
 from solver import __version__
 from solver.files import atomic_write
 from solver.kinematics import DOF_NAMES, DOF_UNITS
 
-MODEL_COLOURS = {"none": (120, 120, 120), "spherical": (31, 119, 180), "hinge": (255, 127, 14),
-                 "parallel": (44, 160, 44), "parallel_soft": (148, 103, 189),
-                 "coupling": (214, 39, 40), "elastic": (23, 190, 207)}
 MODEL_LABELS = {"none": "None", "spherical": "Spherical", "hinge": "Hinge",
                 "parallel": "Parallel (R2016)", "parallel_soft": "Parallel (R2017)",
                 "coupling": "Coupling", "elastic": "Elastic"}
+#: Background of a Bland-Altman cell whose DoF the model imposes (its points and lines
+#: take the window's grey, ``app.panels.bland_altman.IMPOSED_COLOUR``).
+IMPOSED_BACKGROUND = "#efefef"
+#: Colours and symbols of the trials in the pooled grid (cycled; colour-blind safe
+#: Dark2 without its grey, which marks imposed DoFs).
+TRIAL_COLOURS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02",
+                 "#a6761d")
+TRIAL_SYMBOLS = ("o", "s", "t", "d", "+", "x", "star")
 
 
 def _ensure_app():
@@ -82,7 +92,15 @@ def _layout(width, height):
 
 
 def _colour(code):
-    return MODEL_COLOURS.get(code, (0, 0, 0))
+    """The window's colour of a model, as (r, g, b)."""
+    return model_rgb(code)
+
+
+def _imposed_colour():
+    """The window's grey for imposed DoFs (one source: the Bland-Altman panel)."""
+    from app.panels.bland_altman import IMPOSED_COLOUR
+
+    return IMPOSED_COLOUR
 
 
 # ------------------------------------------------------------------- figures
@@ -105,63 +123,209 @@ def _scored_frames(res, models, ref):
     return mask if basis.get("n_common") == int(mask.sum()) else everything
 
 
-def figure_bland_altman(res):
-    """Grid of DoFs x models: difference against the compared value, bias and limits."""
+def _compared_values(res):
+    """(U compared with (Fc, 6), models scored) of a trial's results, or (None, [])."""
+    stats = res["statistics"]["statistics"]
+    models = [m for m in res["settings"]["models"] if m in stats and m in res["comparison"]]
+    if res["reference"] is not None:
+        return res["reference"][1], models
+    base = str(res["settings"].get("compared_with", "")).split(":", 1)[-1]
+    if base not in res["comparison"]:  # a baseline model not asked for: not written
+        return None, []
+    return res["comparison"][base][1], models
+
+
+def dof_status(res, code, dof):
+    """How model ``code`` treats ``dof`` in a trial's results: "free", "imposed" or
+    "penalised" (statistics.json's, else diagnostics.json's; "free" when unknown)."""
+    cell = res["statistics"]["statistics"].get(code, {}).get(dof, {})
+    status = cell.get("dof_status") if isinstance(cell, dict) else None
+    if status is None:
+        status = (res.get("diagnostics", {}).get(code, {}).get("dof_status") or {}).get(dof)
+    return status or "free"
+
+
+def cell_text(st, status):
+    """A Bland-Altman cell's statistics as the figure writes them in the cell (HTML).
+
+    Parameters
+    ----------
+    st : dict
+        The cell's agreement (bias, loa_low, loa_high, rmse, r2; None or "not
+        available" where undefined).
+    status : str
+        "free", "imposed" or "penalised": an imposed DoF's text is greyed and says so.
+    """
+    def num(v):  # as the window's cells: no "-0.00"
+        text = _fmt(v)
+        return _e(text[1:] if text.startswith("-") and _finite(text) == 0 else text)
+
+    line1 = f"bias {num(st.get('bias'))}  LoA [{num(st.get('loa_low'))}, " \
+            f"{num(st.get('loa_high'))}]"
+    line2 = f"RMSE {num(st.get('rmse'))}"
+    if status == "imposed":
+        return (f"<span style='color:{_imposed_colour()}'>{line1}<br>{line2} · "
+                f"<b>imposed</b></span>")
+    if status == "penalised":
+        return f"{line1}<br>{line2} · <i>penalised</i>"
+    return f"{line1}<br>{line2}"
+
+
+def _ba_grid(w, models, cell, x_label):
+    """Fill a layout with a DoFs x models Bland-Altman grid.
+
+    ``cell(code, r)`` gives ``(series, stats, status)``: ``series`` a list of
+    ``(x, y, rgb, symbol, name)`` point sets, ``stats`` the cell's agreement and
+    ``status`` the model's DoF status. A header row names the models in their colour;
+    each cell writes its bias, LoA and RMSE; an imposed DoF is greyed (points, lines,
+    text and background), as the window's grid greys it.
+
+    Returns
+    -------
+    dict
+        ``(code, dof) -> PlotItem``, and ``"series"`` -> {name: the first coloured
+        point item of that name} (for a legend).
+    """
     import pyqtgraph as pg
 
-    models = [m for m in res["settings"]["models"] if m in res["statistics"]["statistics"]]
-    if not models:
-        return None
-    ref_t, ref = res["reference"] if res["reference"] is not None else (None, None)
-    if ref is None:
-        base = res["settings"]["compared_with"].split(":", 1)[-1]
-        ref = res["comparison"][base][1]
+    grey = _imposed_colour()
+    for c, code in enumerate(models):
+        w.addLabel(f"<b>{_e(_label(code))}</b>", row=0, col=c + 1, size="10pt",
+                   color=MODEL_COLOURS.get(code, "#000000"))
+    plots, first = {}, {}
+    for r, dof in enumerate(DOF_NAMES):
+        w.addLabel(f"{dof} ({DOF_UNITS[r]})", row=r + 1, col=0, angle=-90, size="9pt")
+        for c, code in enumerate(models):
+            p = w.addPlot(row=r + 1, col=c + 1)
+            series, st, status = cell(code, r)
+            imposed = status == "imposed"
+            if imposed:
+                p.getViewBox().setBackgroundColor(IMPOSED_BACKGROUND)
+            for x, y, rgb, symbol, name in series:
+                item = p.plot(x, y, pen=None, symbol=symbol, symbolSize=4, symbolPen=None,
+                              symbolBrush=pg.mkBrush(grey if imposed else rgb), name=name)
+                if not imposed:
+                    first.setdefault(name, item)
+            line = grey if imposed else (0, 0, 0)
+            for key, style in (("bias", pg.QtCore.Qt.SolidLine),
+                               ("loa_low", pg.QtCore.Qt.DashLine),
+                               ("loa_high", pg.QtCore.Qt.DashLine)):
+                v = _finite(st.get(key))
+                if v is not None:
+                    p.addLine(y=v, pen=pg.mkPen(line, width=1, style=style))
+            p.setTitle(cell_text(st, status), size="7pt")
+            if c == 0:
+                p.setLabel("left", "difference")
+            if r == 5:
+                p.setLabel("bottom", x_label)
+            plots[(code, dof)] = p
+    plots["series"] = first
+    return plots
+
+
+def _short_comparison(res, legend=False):
+    """What a trial is compared with, in a few words (axes; ``legend``: a curve's name)."""
+    what = str(res["settings"].get("compared_with", ""))
+    if what == "lab":
+        return "lab's knee angles (not a bone reference)" if legend else "lab angles"
+    if what.startswith("model:"):
+        return f"baseline {_label(what.split(':', 1)[1])}"
+    return "reference bone poses" if legend else "reference"
+
+
+def _bland_altman_cells(res):
+    """(models, cell function) of one trial's Bland-Altman grid, or (None, None)."""
+    ref, models = _compared_values(res)
+    if ref is None or not models:
+        return None, None
     scored = _scored_frames(res, models, ref)
-    with _layout(260 * len(models) + 60, 190 * 6 + 40) as w:
-        for r, dof in enumerate(DOF_NAMES):
-            for c, code in enumerate(models):
-                p = w.addPlot(row=r, col=c)
-                est = res["comparison"][code][1][:, r]
-                ok = np.isfinite(est) & np.isfinite(ref[:, r]) & scored
-                p.plot(ref[ok, r], est[ok] - ref[ok, r], pen=None, symbol="o", symbolSize=4,
-                       symbolBrush=pg.mkBrush(*_colour(code), 160), symbolPen=None)
-                st = res["statistics"]["statistics"][code][dof]
-                for v, style in ((st["bias"], pg.QtCore.Qt.SolidLine),
-                                 (st["loa_low"], pg.QtCore.Qt.DashLine),
-                                 (st["loa_high"], pg.QtCore.Qt.DashLine)):
-                    v = _finite(v)
-                    if v is not None:
-                        p.addLine(y=v, pen=pg.mkPen((0, 0, 0), width=1, style=style))
-                if r == 0:
-                    p.setTitle(_e(_label(code)), size="9pt")  # a rich-text item
-                if c == 0:
-                    p.setLabel("left", f"{dof} diff ({DOF_UNITS[r]})")
-                if r == 5:
-                    p.setLabel("bottom", "compared value")
-        return _grab(w)
+    stats = res["statistics"]["statistics"]
+
+    def cell(code, r):
+        est = res["comparison"][code][1][:, r]
+        ok = np.isfinite(est) & np.isfinite(ref[:, r]) & scored
+        series = [(ref[ok, r], est[ok] - ref[ok, r], _colour(code), "o", _label(code))]
+        return series, stats[code][DOF_NAMES[r]], dof_status(res, code, DOF_NAMES[r])
+    return models, cell
 
 
-def figure_kinematics(res):
-    """The six DoFs over time: reference (black) and every model."""
+def figure_bland_altman(res, keep=None):
+    """Grid of DoFs x models: difference against the compared value, bias and limits,
+    each cell's bias, LoA and RMSE written in it, imposed DoFs greyed.
+
+    ``keep`` (a dict, optional) receives the plot items and the figure's geometry
+    (``_ba_grid``'s dict, ``"size"``), for tests that read the picture's pixels.
+    """
+    models, cell = _bland_altman_cells(res)
+    if models is None:
+        return None
+    with _layout(260 * len(models) + 90, 190 * 6 + 70) as w:
+        plots = _ba_grid(w, models, cell, f"{_short_comparison(res)} value")
+        img = _grab(w)
+        if keep is not None:
+            keep.update(_geometry(w, plots))
+        return img
+
+
+def _geometry(w, plots):
+    """Each plot's view box in the grabbed image's pixels (tests read colours there)."""
+    out = {}
+    for key, p in plots.items():
+        if key == "series":
+            continue
+        rect = p.getViewBox().sceneBoundingRect()
+        tl = w.mapFromScene(rect.topLeft())
+        br = w.mapFromScene(rect.bottomRight())
+        out[key] = (tl.x(), tl.y(), br.x(), br.y())
+    return out
+
+
+def _legend_row(w, row, entries, cols):
+    """A legend in its own row under the plots (it never covers a curve)."""
     import pyqtgraph as pg
 
-    with _layout(900, 6 * 170 + 60) as w:
-        models = res["settings"]["models"]
+    legend = pg.LegendItem(colCount=max(1, len(entries)), labelTextSize="9pt", frame=False)
+    for item, name in entries:
+        legend.addItem(item, name)
+    w.addItem(legend, row=row, col=0, colspan=cols)
+    return legend
+
+
+def figure_kinematics(res, keep=None):
+    """The six DoFs over time: the comparison (black) and every model, with a legend of
+    them all in a row under the plots (``keep``: as :func:`figure_bland_altman`, plus
+    ``"legend"``, its names and its rectangle)."""
+    import pyqtgraph as pg
+
+    models = [m for m in res["settings"]["models"] if m in res["comparison"]]
+    with _layout(900, 6 * 170 + 100) as w:
+        plots, entries = {}, []
         for r, dof in enumerate(DOF_NAMES):
             p = w.addPlot(row=r, col=0)
             p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
-            if r == 0:
-                p.addLegend(offset=(10, 5), labelTextSize="8pt")
             if res["reference"] is not None:
                 t, U = res["reference"]
-                p.plot(t, U[:, r], pen=pg.mkPen("k", width=2), name="reference", connect="finite")
+                item = p.plot(t, U[:, r], pen=pg.mkPen(REFERENCE_COLOUR, width=2),
+                              connect="finite")
+                if r == 0:
+                    entries.append((item, _short_comparison(res, legend=True)))
             for code in models:
                 t, U = res["comparison"][code]
-                p.plot(t, U[:, r], pen=pg.mkPen(_colour(code), width=1.5),
-                       name=MODEL_LABELS.get(code, code), connect="finite")
+                item = p.plot(t, U[:, r], pen=pg.mkPen(_colour(code), width=1.5),
+                              connect="finite")
+                if r == 0:
+                    entries.append((item, _label(code)))
             if r == 5:
                 p.setLabel("bottom", "time (s)")
-        return _grab(w)
+            plots[("kinematics", dof)] = p
+        legend = _legend_row(w, 6, entries, 1)
+        img = _grab(w)
+        if keep is not None:
+            keep.update(_geometry(w, plots))
+            rect = legend.sceneBoundingRect()
+            tl, br = w.mapFromScene(rect.topLeft()), w.mapFromScene(rect.bottomRight())
+            keep["legend"] = ([name for _, name in entries], (tl.x(), tl.y(), br.x(), br.y()))
+        return img
 
 
 def figure_sensitivity(res):
@@ -271,6 +435,54 @@ def _table(header, rows):
 
 def _label(code):
     return MODEL_LABELS.get(code, code)
+
+
+def comparison_words(res):
+    """What a trial's models are compared with, in words.
+
+    E.g. "reference bone poses (CSV reference_poses.csv)", "the lab's own knee angles
+    in the file: lab model (Vicon Plug-in Gait RKneeAngles), not a bone reference" or
+    "the baseline model None (no reference)", from settings.json's ``compared_with``,
+    method.json's comparison and trial.json's reference (what ``run.py``'s
+    ``comparison_label`` says, with the reference's source).
+    """
+    what = str(res["settings"].get("compared_with") or "")
+    method = res.get("method") if isinstance(res.get("method"), dict) else {}
+    cmp_ = method.get("comparison") if isinstance(method.get("comparison"), dict) else {}
+    ref = (res.get("trial") or {}).get("reference")
+    ref = ref if isinstance(ref, dict) else {}
+    if what == "reference":
+        label = cmp_.get("label") or "reference bone poses"
+        return label + (f" ({ref['source']})" if ref.get("source") else "")
+    if what == "lab":
+        label = cmp_.get("label")
+        return "the lab's own knee angles in the file" + (
+            f": {label}" if label else " (a lab model, not a bone reference)")
+    if what.startswith("model:"):
+        why = "no reference" if not ref else "the study's comparison is \"baseline\""
+        return f"the baseline model {_label(what.split(':', 1)[1])} ({why})"
+    return what or "not recorded"
+
+
+def _written(marker):
+    """When a results folder was written (its marker's UTC date), in words, or ""."""
+    date = marker.get("date") if isinstance(marker, dict) else None
+    if not isinstance(date, str) or not date:
+        return ""
+    return date.replace("T", " ").replace("+00:00", " UTC")
+
+
+def _dates_text(res):
+    """The report's dates: when the study ran (kneemko run records it) and when its
+    results folder was written (every folder's marker has it; a GUI export's only
+    date)."""
+    parts = []
+    if res["settings"].get("date"):
+        parts.append(f"study run {res['settings']['date']}")
+    written = _written(res.get("marker"))
+    if written:
+        parts.append(f"results written {written}")
+    return "; ".join(parts) or "date not recorded"
 
 
 _KNEE_CENTRE = {
@@ -414,6 +626,45 @@ def _envelope_html():
             f"+-{r['ci']:g} deg and +-{d['ci']:g} mm. Cells outside it are marked *.</p>")
 
 
+def _statistics_html(stats, basis, against_reference, status=None):
+    """One agreement table per model (DoF rows), cells outside R2017's envelope marked
+    when the comparison is the reference bone poses.
+
+    ``status(code, dof)`` gives a DoF's status where the cells do not hold it (pooled
+    statistics); ``basis`` names the frames each model lost to the common frames.
+    """
+    from solver.study.bland_altman import outside_envelope
+
+    lost = basis.get("left_out", {}) if isinstance(basis, dict) and \
+        basis.get("frames") == "common" and isinstance(basis.get("left_out"), dict) else {}
+    out = []
+    for code, per in stats.items():
+        rows = []
+        for dof in DOF_NAMES:
+            c = per[dof]
+            mark = outside_envelope(dof, c["bias"], c["sd"]) if against_reference else {}
+            sd = _finite(c["sd"])
+            ci = _fmt(None if sd is None else 1.96 * sd)
+            rows.append([dof, c["unit"], c["n"], c["left_out"],
+                         _Outside(_fmt(c["bias"])) if mark.get("bias") else _fmt(c["bias"]),
+                         _fmt(c["sd"]), _Outside(ci) if mark.get("ci") else ci,
+                         f"[{_fmt(c['loa_low'])}, {_fmt(c['loa_high'])}]",
+                         _fmt(c["rmse"]), _fmt(c["r2"]),
+                         c.get("dof_status") or (status(code, dof) if status else "")])
+        extra = (f" (on the common frames: {lost[code]} frames it solved left out)"
+                 if lost.get(code) else "")
+        out.append(f"<p><b>{_e(_label(code))}</b>{_e(extra)}</p>")
+        out.append(_table(["DoF", "unit", "n", "left out", "bias", "sd", "1.96 sd", "LoA",
+                           "RMSE", "r2", "status"], rows))
+    return out
+
+
+def _img(src, name, image_width):
+    """A figure's paragraph; ``image_width`` an int or a function of the figure's name."""
+    width = image_width(name) if callable(image_width) else image_width
+    return f"<p><img src='{_e(src)}' width='{int(width)}'></p>"
+
+
 def report_html(res, image_src, image_width=640):
     """The report as HTML.
 
@@ -423,8 +674,8 @@ def report_html(res, image_src, image_width=640):
         A results folder read by :func:`solver.study.results.read_results`.
     image_src : callable(str) -> str or None
         Each figure's ``src`` (a data URI or a document resource), None to leave it out.
-    image_width : int
-        Width of the figures in pixels.
+    image_width : int or callable(str) -> int
+        Width of the figures in pixels (or each figure's, by name).
 
     Returns
     -------
@@ -440,8 +691,9 @@ def report_html(res, image_src, image_width=640):
            " h2{font-size:13pt} table{border-collapse:collapse;font-size:8pt}"
            " th{background:#eee}</style></head><body>"]
     out.append(f"<h1>KneeMKO report: {_e(s.get('name') or '')}</h1>")
-    out.append(f"<p>KneeMKO {_e(s.get('version', __version__))}; study run "
-               f"{_e(s.get('date', ''))}. Kinematics: {_e(s.get('convention', ''))}.</p>")
+    out.append(f"<p>KneeMKO {_e(s.get('version', __version__))}; {_e(_dates_text(res))}. "
+               f"Compared with: <b>{_e(comparison_words(res))}</b>. "
+               f"Kinematics: {_e(s.get('convention', ''))}.</p>")
     out.append("<h2>Trial</h2>")
     markers = trial.get("markers_per_segment") or {}
     rows = [["file", trial.get("file")], ["format", trial.get("format")],
@@ -464,7 +716,7 @@ def report_html(res, image_src, image_width=640):
     # Models and parameters.
     out.append("<h2>Models and parameters</h2>")
     out.append(f"<p>Models: {_e(', '.join(_label(m) for m in s['models']))}. "
-               f"Compared with: {_e(s.get('compared_with', ''))}.</p>")
+               f"Compared with: {_e(comparison_words(res))}.</p>")
     el = st["elastic"]
     S = el["stiffness"]
     prov_mark = {"published": "", "assumed": " (assumed)", "user": " (user)"}
@@ -496,8 +748,6 @@ def report_html(res, image_src, image_width=640):
                "(bias +- 1.96 sd), RMSE; r2 = squared Pearson correlation (n.a. when the "
                "estimate is constant). Rotation differences are wrapped to (-180, 180] deg "
                "(359 against -1 is 0); r2 correlates the unwrapped angles.</p>")
-    from solver.study.bland_altman import outside_envelope
-
     stats = res["statistics"]["statistics"]
     basis = res.get("basis") or res["statistics"].get("basis")
     out.append(_basis_html(basis, list(stats)))
@@ -507,26 +757,8 @@ def report_html(res, image_src, image_width=640):
         out.append(_envelope_html())
     else:
         out.append(f"<p>R2017's envelope is not shown: it was measured against bone poses, "
-                   f"and these statistics compare with {_e(s.get('compared_with', ''))}.</p>")
-    lost = basis.get("left_out", {}) if isinstance(basis, dict) and \
-        basis.get("frames") == "common" and isinstance(basis.get("left_out"), dict) else {}
-    for code, per in stats.items():
-        rows = []
-        for dof in DOF_NAMES:
-            c = per[dof]
-            mark = outside_envelope(dof, c["bias"], c["sd"]) if against_reference else {}
-            sd = _finite(c["sd"])
-            ci = _fmt(None if sd is None else 1.96 * sd)
-            rows.append([dof, c["unit"], c["n"], c["left_out"],
-                         _Outside(_fmt(c["bias"])) if mark.get("bias") else _fmt(c["bias"]),
-                         _fmt(c["sd"]), _Outside(ci) if mark.get("ci") else ci,
-                         f"[{_fmt(c['loa_low'])}, {_fmt(c['loa_high'])}]",
-                         _fmt(c["rmse"]), _fmt(c["r2"]), c["dof_status"]])
-        extra = (f" (on the common frames: {lost[code]} frames it solved left out)"
-                 if lost.get(code) else "")
-        out.append(f"<p><b>{_e(_label(code))}</b>{_e(extra)}</p>")
-        out.append(_table(["DoF", "unit", "n", "left out", "bias", "sd", "1.96 sd", "LoA",
-                           "RMSE", "r2", "status"], rows))
+                   f"and these statistics compare with {_e(comparison_words(res))}.</p>")
+    out += _statistics_html(stats, basis, against_reference)
     summ = res["summary"]["summary"]
     if summ:
         rows = [[_label(c), _fmt(v["rotations"]["mean_abs_bias"]),
@@ -543,7 +775,7 @@ def report_html(res, image_src, image_width=640):
         src = image_src(name)
         if src:
             out.append(f"<h2 style='page-break-before: always'>{title}</h2>")
-            out.append(f"<p><img src='{_e(src)}' width='{int(image_width)}'></p>")
+            out.append(_img(src, name, image_width))
     out.append("<h2>Solver diagnostics</h2>")
     rows = []
     for code, d in res["diagnostics"].items():
@@ -555,6 +787,238 @@ def report_html(res, image_src, image_width=640):
                      "; ".join(f"{k}: {v}" for k, v in reasons.items()) or "-"])
     out.append(_table(["model", "converged", "mean iterations", "mean marker RMS (mm)",
                        "frames not solved"], rows))
+    out.append(f"<p>Generated by KneeMKO {_e(__version__)}.</p></body></html>")
+    return "\n".join(out)
+
+
+# ------------------------------------------------------------- multi-trial report
+def _completed(mres):
+    """The trials of a multi-trial folder that completed (their results read)."""
+    return [t for t in mres["trials"] if t["results"] is not None]
+
+
+def _pooled_all(mres):
+    """The pooled group of every trial (pooled_statistics.json's "all"), or {}."""
+    grp = mres["pooled"]["pooled"].get("all")
+    return grp if isinstance(grp, dict) and isinstance(grp.get("statistics"), dict) else {}
+
+
+def _pooled_models(mres):
+    """The models pooled over all trials, in the trials' own order."""
+    stats = _pooled_all(mres).get("statistics", {})
+    order = []
+    for t in _completed(mres):
+        order += [m for m in t["results"]["settings"]["models"] if m not in order]
+    return [m for m in order if m in stats] + [m for m in stats if m not in order]
+
+
+def _pooled_status(mres):
+    """``status(code, dof)``: a DoF's status for a model, from the first trial scoring it."""
+    def status(code, dof):
+        for t in _completed(mres):
+            if code in t["results"]["statistics"]["statistics"]:
+                return dof_status(t["results"], code, dof)
+        return "free"
+    return status
+
+
+def trial_style(k):
+    """The colour (r, g, b) and symbol of the ``k``-th completed trial in the pooled grid."""
+    value = TRIAL_COLOURS[k % len(TRIAL_COLOURS)].lstrip("#")
+    rgb = tuple(int(value[i:i + 2], 16) for i in (0, 2, 4))
+    return rgb, TRIAL_SYMBOLS[(k // len(TRIAL_COLOURS)) % len(TRIAL_SYMBOLS)]
+
+
+def figure_pooled_bland_altman(mres, keep=None):
+    """The pooled grid: DoFs x models, every trial's scored frames (a colour and symbol
+    per trial, named in a legend under the grid), the pooled bias, LoA and RMSE in each
+    cell, imposed DoFs greyed (``keep``: as :func:`figure_bland_altman`)."""
+    models = _pooled_models(mres)
+    if not models:
+        return None
+    stats = _pooled_all(mres)["statistics"]
+    status = _pooled_status(mres)
+    per_trial = []  # (name, style, models, cell function) of each trial with a grid
+    for k, t in enumerate(_completed(mres)):
+        codes, fn = _bland_altman_cells(t["results"])
+        if codes is not None:
+            per_trial.append((t["name"], trial_style(k), codes, fn))
+
+    def cell(code, r):
+        series = []
+        for name, (rgb, symbol), codes, fn in per_trial:
+            if code in codes:
+                x, y, *_ = fn(code, r)[0][0]
+                series.append((x, y, rgb, symbol, name))
+        return series, stats[code][DOF_NAMES[r]], status(code, DOF_NAMES[r])
+
+    compared = {_short_comparison(t["results"]) for t in _completed(mres)}
+    x_label = f"{compared.pop()} value" if len(compared) == 1 else "compared value"
+    with _layout(260 * len(models) + 90, 190 * 6 + 70 + 22 * (len(per_trial) // 4 + 1)) as w:
+        plots = _ba_grid(w, models, cell, x_label)
+        first = plots["series"]
+        entries = [(first[n], n) for n, *_ in per_trial if n in first]
+        legend = _legend_row(w, 7, entries, len(models) + 1)
+        legend.setColumnCount(min(4, max(1, len(entries))))
+        img = _grab(w)
+        if keep is not None:
+            keep.update(_geometry(w, plots))
+            keep["trials"] = [n for n, *_ in per_trial]
+        return img
+
+
+def _label_text(v):
+    return "-" if v in (None, "") else v
+
+
+def _envelope_row(width_before):
+    """R2017's envelope as a table row beside the per-task table's bias and 1.96 sd."""
+    from solver.study.bland_altman import R2017_ENVELOPE, ROTATIONS
+
+    row = ["R2017's envelope"] + [""] * (width_before - 1)
+    for dof in DOF_NAMES:
+        env = R2017_ENVELOPE["rotations" if dof in ROTATIONS else "displacements"]
+        row += [f"{env['bias'][0]:g} to {env['bias'][1]:g}", f"up to {env['ci']:g}"]
+    return row + [""]
+
+
+def _task_table_html(mres):
+    """R2017's table: task x model rows, bias and 1.96 sd per DoF (table_by_task.csv),
+    R2017's envelope in the last row; cells outside it marked, for tasks compared with
+    the reference bone poses only."""
+    from solver.study.bland_altman import outside_envelope
+
+    by_task = mres["pooled"]["pooled"].get("by_task") or {}
+    header = ["task", "model", "trials", "frames"]
+    for dof, unit in zip(DOF_NAMES, DOF_UNITS):
+        header += [f"{dof} bias ({unit})", f"{dof} 1.96 sd"]
+    header.append("outside R2017")
+    rows, unmarked = [], set()
+    for r in mres["table"]:
+        grp = by_task.get(r["task"]) if isinstance(by_task.get(r["task"]), dict) else {}
+        against_reference = grp.get("compared_with") == ["reference"]
+        if not against_reference:
+            unmarked.add(r["task"])
+        row = [r["task"], _label(r["model"]), r["trials"], r["frames"]]
+        for dof in DOF_NAMES:
+            bias, ci = r[f"{dof}_bias"], r[f"{dof}_ci"]
+            sd = ci / 1.96 if np.isfinite(ci) else None
+            mark = outside_envelope(dof, bias, sd) if against_reference else {}
+            row += [_Outside(_fmt(bias)) if mark.get("bias") else _fmt(bias),
+                    _Outside(_fmt(ci)) if mark.get("ci") else _fmt(ci)]
+        row.append(" ".join(r["outside_envelope"]) if against_reference else "-")
+        rows.append(row)
+    rows.append(_envelope_row(4))
+    out = [_table(header, rows)]
+    if unmarked:
+        out.append(f"<p>Not marked (compared with something other than reference bone "
+                   f"poses, where R2017's envelope says nothing): "
+                   f"{_e(', '.join(sorted(unmarked)))}.</p>")
+    return out
+
+
+def _comparisons_text(mres):
+    """What the study's trials are compared with, in words (one phrase per kind)."""
+    words = []
+    for t in _completed(mres):
+        w = comparison_words(t["results"])
+        if w not in words:
+            words.append(w)
+    return "; ".join(words) or "nothing (no trial completed)"
+
+
+def multi_report_html(mres, image_src, image_width=640):
+    """The report of a multi-trial study as HTML.
+
+    Parameters
+    ----------
+    mres : dict
+        A multi-trial results folder read by
+        :func:`solver.study.multi_results_reader.read_multi_results`.
+    image_src : callable(str) -> str or None
+        The pooled grid's ``src`` (name ``"pooled_bland_altman"``), None to leave it out.
+    image_width : int or callable(str) -> int
+        As :func:`report_html`'s.
+
+    Returns
+    -------
+    str
+        The page: the trials, R2017's per-task table with its envelope, the pooled
+        agreement and grid, then a short section per trial. Every value read from the
+        folder is escaped.
+    """
+    from solver.study.results import CONVENTION
+
+    done = _completed(mres)
+    title = f"KneeMKO report: {mres['name'] or 'trials'}"
+    out = [f"<html><head><meta charset='utf-8'><title>{_e(title)}</title>",
+           "<style>body{font-family:sans-serif;font-size:10pt} h1{font-size:16pt}"
+           " h2{font-size:13pt} h3{font-size:11pt} table{border-collapse:collapse;"
+           "font-size:8pt} th{background:#eee}</style></head><body>"]
+    out.append(f"<h1>{_e(title)}</h1>")
+    written = _written(mres["marker"]) or "date not recorded"
+    out.append(f"<p>KneeMKO {_e(__version__)}; a study of {len(mres['trials'])} trials "
+               f"({len(done)} completed); results written {_e(written)}; run on "
+               f"{_e(mres.get('workers') or 'not recorded')}. Compared with: "
+               f"<b>{_e(_comparisons_text(mres))}</b>. Kinematics: "
+               f"{_e(mres['pooled'].get('convention') or CONVENTION)}.</p>")
+    out.append("<h2>Trials</h2>")
+    rows = []
+    for t in mres["trials"]:
+        lab = t["labels"]
+        if t["results"] is not None:
+            tr = t["results"]["trial"]
+            frames, cmp_, status = tr.get("frames"), comparison_words(t["results"]), "ok"
+        else:
+            frames, cmp_, status = "-", "-", f"failed: {t.get('error') or 'not run'}"
+        rows.append([t["name"], _label_text(lab.get("subject")), _label_text(lab.get("task")),
+                     _label_text(lab.get("condition")), frames, cmp_, status])
+    out.append(_table(["trial", "subject", "task", "condition", "frames", "compared with",
+                       "status"], rows))
+    out.append("<h2>R2017's table by task</h2>")
+    out.append("<p>Per task and model, the agreement over every frame of the task's trials "
+               "(each trial on its own scored frames; rotation differences wrapped to "
+               "(-180, 180] deg): bias and confidence interval 1.96 sd per DoF, in deg and "
+               "mm; frames counted on EF.</p>")
+    out.append(_envelope_html())
+    out += _task_table_html(mres)
+    grp = _pooled_all(mres)
+    if grp:
+        against_reference = grp.get("compared_with") == ["reference"]
+        out.append("<h2>Pooled agreement, all trials</h2>")
+        out.append(f"<p>Every model over the frames of the {len(grp.get('trials', []))} "
+                   f"trials that scored it (difference = estimate - compared value).</p>")
+        out += _statistics_html({m: grp["statistics"][m] for m in _pooled_models(mres)},
+                                None, against_reference, status=_pooled_status(mres))
+    src = image_src("pooled_bland_altman")
+    if src:
+        out.append("<h2 style='page-break-before: always'>Pooled Bland-Altman grid</h2>")
+        out.append("<p>Every trial's scored frames, one colour and symbol per trial; the "
+                   "lines and the numbers in each cell are the pooled bias and limits of "
+                   "agreement; imposed DoFs are grey.</p>")
+        out.append(_img(src, "pooled_bland_altman", image_width))
+    out.append("<h2 style='page-break-before: always'>The trials</h2>")
+    for t in mres["trials"]:
+        out.append(f"<h3>{_e(t['name'])}</h3>")
+        if t["results"] is None:
+            out.append(f"<p>Failed: {_e(t.get('error') or 'not run')}</p>")
+            continue
+        res = t["results"]
+        tr, s = res["trial"], res["settings"]
+        lab = t["labels"]
+        out.append(f"<p>Subject {_e(_label_text(lab.get('subject')))}, task "
+                   f"{_e(_label_text(lab.get('task')))}, condition "
+                   f"{_e(_label_text(lab.get('condition')))}; file {_e(tr.get('file'))}, "
+                   f"{_e(tr.get('frames'))} frames at {_e(tr.get('rate_hz'))} Hz, "
+                   f"{_e(tr.get('side'))} knee. Compared with: {_e(comparison_words(res))}. "
+                   f"Its figures: <code>kneemko report \"{_e(t['folder'])}\" -o FILE</code>"
+                   f".</p>")
+        for note in s.get("notes", []):
+            out.append(f"<p><i>{_e(note)}</i></p>")
+        stats = res["statistics"]["statistics"]
+        basis = res.get("basis") or res["statistics"].get("basis")
+        out.append(_basis_html(basis, list(stats)))
+        out += _statistics_html(stats, basis, s.get("compared_with") == "reference")
     out.append(f"<p>Generated by KneeMKO {_e(__version__)}.</p></body></html>")
     return "\n".join(out)
 
@@ -588,7 +1052,9 @@ def write_report(results_folder, out_path):
     Parameters
     ----------
     results_folder : str or path
-        A folder written by :func:`solver.study.results.write_results`.
+        A folder written by :func:`solver.study.results.write_results` (one trial) or
+        :func:`solver.study.results.write_multi_results` (several trials: one report
+        of the study, :func:`multi_report_html`).
     out_path : str or path
         ``*.pdf`` or ``*.html``. Written atomically: a failed write (full disk, no
         permission, an incomplete PDF) leaves any previous file there as it was.
@@ -604,7 +1070,8 @@ def write_report(results_folder, out_path):
         Not a results folder, a wrong extension, or the file could not be written
         (the message names it). No plot widget is left alive either way.
     """
-    from solver.study.results import read_results
+    from solver.study.multi_results_reader import is_multi_results, read_multi_results
+    from solver.study.results import read_marker, read_results
     from solver.trials import TrialError
 
     out_path = os.fspath(out_path)
@@ -612,13 +1079,30 @@ def write_report(results_folder, out_path):
     if ext not in (".html", ".pdf"):
         raise TrialError(out_path, "", "the report must end in .pdf or .html")
     _ensure_app()
-    res = read_results(results_folder)
-    figs = {k: v for k, v in _figures(res).items() if v is not None}
+    if is_multi_results(results_folder):
+        mres = read_multi_results(results_folder)
+        img = figure_pooled_bland_altman(mres)
+        figs = {"pooled_bland_altman": img} if img is not None else {}
+        page, name = (lambda src, width: multi_report_html(mres, src, width)), mres["name"]
+    else:
+        res = read_results(results_folder)
+        res["marker"] = read_marker(results_folder)  # when the folder was written
+        figs = {k: v for k, v in _figures(res).items() if v is not None}
+        page = lambda src, width: report_html(res, src, width)  # noqa: E731
+        name = res["settings"].get("name", "")
+    _write_page(out_path, ext, page, figs, name)
+    return out_path
+
+
+def _write_page(out_path, ext, page, figs, name):
+    """Write ``page(image_src, image_width)`` with its figures as HTML or PDF, atomically."""
+    from solver.trials import TrialError
+
     if ext == ".html":
         from PySide6.QtCore import QBuffer, QByteArray, QIODevice
 
-        def data_uri(name):
-            img = figs.get(name)
+        def data_uri(fig):
+            img = figs.get(fig)
             if img is None:
                 return None
             ba = QByteArray()
@@ -627,7 +1111,7 @@ def write_report(results_folder, out_path):
             img.save(buf, "PNG")
             return "data:image/png;base64," + base64.b64encode(bytes(ba)).decode()
 
-        text = report_html(res, data_uri)
+        text = page(data_uri, 640)
 
         def write(tmp):
             with open(tmp, "w", encoding="utf-8") as fh:
@@ -636,18 +1120,26 @@ def write_report(results_folder, out_path):
         from PySide6.QtCore import QMarginsF, QSizeF, QUrl
         from PySide6.QtGui import QPageLayout, QPageSize, QPdfWriter, QTextDocument
 
+        layout = QPageLayout(QPageSize(QPageSize.A4), QPageLayout.Portrait,
+                             QMarginsF(15, 15, 15, 15), QPageLayout.Millimeter)
+        page_h = layout.paintRectPixels(150).height()
+
+        def width(fig):
+            # 1000 px wide, narrower where the figure would be taller than a page (with
+            # its heading): a tall grid of few models must not be cut across pages.
+            img = figs[fig]
+            return int(min(1000, 0.85 * page_h * img.width() / max(1, img.height())))
+
         doc = QTextDocument()
-        for name, img in figs.items():
-            doc.addResource(QTextDocument.ImageResource, QUrl(f"fig://{name}"), img)
-        doc.setHtml(report_html(res, lambda n: f"fig://{n}" if n in figs else None,
-                                image_width=1000))
+        for fig, img in figs.items():
+            doc.addResource(QTextDocument.ImageResource, QUrl(f"fig://{fig}"), img)
+        doc.setHtml(page(lambda n: f"fig://{n}" if n in figs else None, width))
 
         def write(tmp):
             pdf = QPdfWriter(tmp)
-            pdf.setPageLayout(QPageLayout(QPageSize(QPageSize.A4), QPageLayout.Portrait,
-                                          QMarginsF(15, 15, 15, 15), QPageLayout.Millimeter))
+            pdf.setPageLayout(layout)
             pdf.setResolution(150)
-            pdf.setTitle(f"KneeMKO report: {res['settings'].get('name', '')}")
+            pdf.setTitle(f"KneeMKO report: {name}")
             pdf.setCreator(f"KneeMKO {__version__}")
             rect = pdf.pageLayout().paintRectPixels(pdf.resolution())
             doc.setPageSize(QSizeF(rect.width(), rect.height()))
@@ -660,4 +1152,3 @@ def write_report(results_folder, out_path):
         raise TrialError(out_path, "", f"the report cannot be written "
                          f"({err.strerror or err}); any previous report there is "
                          "unchanged") from None
-    return out_path

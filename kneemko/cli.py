@@ -81,7 +81,9 @@ def _parser():
                        help="w sweep: log range and number of values")
         _trial_options(r)
     rp = sub.add_parser("report", help="write a PDF or HTML report of a study")
-    rp.add_argument("study", help="study file (.json) or a trial file (ISB .mat/.xml)")
+    rp.add_argument("study", help="study file (.json), a trial file (ISB .mat/.xml), a "
+                    "folder of trials, or a results folder of kneemko run (one or several "
+                    "trials)")
     _trial_options(rp)
     rp.add_argument("-o", "--output", required=True, help="FILE.pdf or FILE.html")
     rp.add_argument("--results", default=None,
@@ -511,38 +513,84 @@ def _check_report_path(path):
                          "overwritten; choose another -o (or move the file)")
 
 
+def _report_folder(args):
+    """The results folder ``kneemko report`` reports on, written first when missing.
+
+    ``STUDY`` may itself be a results folder (of one trial or of several); ``--results``
+    naming a multi-trial results folder is used as it is; a multi-trial input (a study
+    with "trials", a folder of trials) is run with ``run_many`` in this process when its
+    results are missing, as a single study is with ``run_study``.
+    """
+    import os
+
+    from solver.study.multi_results_reader import is_multi_results
+    from solver.study.results import read_marker, write_results
+    from solver.study.run import run_study
+    from solver.trials import TrialError
+
+    given = os.path.abspath(args.study)
+    if args.results and is_multi_results(args.results):
+        return os.path.abspath(args.results)
+    if os.path.isdir(given) and read_marker(given) is not None and (
+            is_multi_results(given) or os.path.exists(os.path.join(given, "statistics.json"))):
+        return given  # a results folder itself
+    if _is_multi_input([args.study]):
+        from solver.study.multi_trial import run_many
+        from solver.study.results import check_results_folder, write_multi_results
+
+        entries, name, default = _multi_entries(args, [args.study])
+        folder = os.path.abspath(args.results) if args.results else default
+        if not is_multi_results(folder):
+            check_results_folder(folder, "--results")
+            for e in entries:
+                _apply_trial_options(e.study, args)
+            bar = _ProgressBar()
+            try:
+                res = run_many(entries, workers=1, progress=bar, name=name)
+            finally:
+                bar.close()
+            if not res.trials:
+                raise TrialError("", "trials", "no trial completed; nothing was written: "
+                                 + "; ".join(f"{n}: {m}" for n, m in res.errors.items()))
+            write_multi_results(res, folder, "--results")
+            print(f"results written to {folder}")
+        return folder
+    study = _load_study(args.study)
+    _apply_trial_options(study, args)
+    if args.results:
+        folder = os.path.abspath(args.results)
+    else:
+        from solver.study.results import default_results_folder
+
+        folder = default_results_folder(study)
+    if not os.path.exists(os.path.join(folder, "statistics.json")):
+        _results_folder(study, folder, "--results")
+        bar = _ProgressBar()
+        try:
+            results = run_study(study, progress=bar)
+        finally:
+            bar.close()
+        write_results(results, folder, "--results")
+        print(f"results written to {folder}")
+    return folder
+
+
 def _report(args):
     """``kneemko report``: from the results folder, running the study only if missing.
 
     Without ``--results`` the results are those ``kneemko run`` writes by default
-    (beside the study file); when missing they are computed and written there.
+    (beside the study file); when missing they are computed and written there. A
+    multi-trial study (or its results folder) gives one report of all its trials.
     An existing ``-o`` file is replaced only if it is a KneeMKO report.
     """
     import os
 
-    from solver.study.results import write_results
-    from solver.study.run import run_study
+    from solver.solve import SolveCancelled
     from solver.trials import TrialError
 
     try:
         _check_report_path(args.output)
-        study = _load_study(args.study)
-        _apply_trial_options(study, args)
-        if args.results:
-            folder = os.path.abspath(args.results)
-        else:
-            from solver.study.results import default_results_folder
-
-            folder = default_results_folder(study)
-        if not os.path.exists(os.path.join(folder, "statistics.json")):
-            _results_folder(study, folder, "--results")
-            bar = _ProgressBar()
-            try:
-                results = run_study(study, progress=bar)
-            finally:
-                bar.close()
-            write_results(results, folder, "--results")
-            print(f"results written to {folder}")
+        folder = _report_folder(args)
         from app.report import write_report
 
         try:
@@ -552,6 +600,9 @@ def _report(args):
                              f"({err.strerror or err}); nothing was written") from None
     except (TrialError, ValueError) as err:
         print(f"kneemko report: {err}", file=sys.stderr)
+        return 1
+    except SolveCancelled:
+        print("kneemko report: cancelled; no report was written", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("kneemko report: interrupted; no report was written", file=sys.stderr)
