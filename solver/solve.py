@@ -87,6 +87,11 @@ class SolverOptions:
     curvature_below : float
         The constraints' curvature (multiplier terms) enters the Hessian once the
         previous step is below this (m); Gauss-Newton before.
+    coarse_step : int
+        Without a warm start, every ``coarse_step``-th frame is solved first and the
+        others start from those solutions interpolated in time (:func:`_coarse_then_fine`);
+        0 or 1 starts every frame from its markers. Not a study setting: the results are
+        the same either way, only the iterations differ.
     """
 
     max_iterations: int = 60
@@ -95,6 +100,7 @@ class SolverOptions:
     chunk_size: int = 1024
     max_step: float = 0.1
     curvature_below: float = 1e-2
+    coarse_step: int = 4
 
     def check(self):
         """Raise ValueError naming the first option out of its bounds (:data:`OPTION_RULES`).
@@ -113,6 +119,11 @@ class SolverOptions:
             except Invalid:
                 raise ValueError(f"solver option {name}: expected {rule.expected}, got "
                                  f"{short(v)}") from None
+        try:
+            self.coarse_step = Int(0, 1000)(self.coarse_step)
+        except Invalid:
+            raise ValueError("solver option coarse_step: expected an integer from 0 to 1000, "
+                             f"got {short(self.coarse_step)}") from None
         return self
 
 
@@ -282,6 +293,9 @@ class _Structure:
         lin = joint.linear_rows(kin)
         self.lin, self.lin_target, self.lin_scale = lin.alpha, lin.target, lin.scale
         self.nb, self.nl = len(self.target), len(self.lin_target)
+        # Whether the joint adds anything to the two rigid bodies (model None does not:
+        # its marker-based start is its solution).
+        self.has_joint_rows = bool(bil.count or self.nl or joint.n_general or joint.n_soft)
         self.amark = mb.marker_vectors()
         self.amark_outer = np.einsum("ma,mb->mab", self.amark, self.amark).reshape(-1, 64)
         self.csym_flat = self.csym.reshape(self.nb, 64)
@@ -597,6 +611,189 @@ def _kkt_step(G, g, At, Winv, r, state):
     return dx, nu, bad
 
 
+class _Newton:
+    """The Newton iterations of one chunk's problems, on any subset of them.
+
+    Holds the chunk's constant marker terms (M, b0, ridge) and each problem's run;
+    :meth:`run` iterates a subset from given starts (and multipliers) to convergence.
+    """
+
+    def __init__(self, st, opts, M, b0, ridge, ri, wsum, cancel):
+        self.st, self.opts, self.M, self.b0, self.ridge, self.ri = st, opts, M, b0, ridge, ri
+        self.wsum = wsum
+        self.cancel = cancel
+        self.soft_curv = hasattr(st.joint, "soft_curvature")
+
+    def run(self, x_start, pos, report, lam0=None, mu0=None):
+        """Iterate the problems ``pos`` (indices into the chunk) from ``x_start``.
+
+        ``lam0`` (and ``mu0``, the soft rows' multipliers) warm-start the multipliers:
+        the constraints' curvature then enters the first step (problems started close
+        to their solution, from their neighbours'); without them the first step is
+        Gauss-Newton. Returns x, lam, status and iteration counts of those problems.
+        """
+        st, opts, joint = self.st, self.opts, self.st.joint
+        M, b0, ridge, ri = self.M[pos], self.b0[pos], self.ridge[pos], self.ri[pos]
+        n = pos.size
+        x = np.array(x_start, dtype=float)
+        lam = np.zeros((n, st.nb)) if lam0 is None else np.array(lam0, dtype=float)
+        curved_first = lam0 is not None
+        active = np.ones(n, bool)
+        done_status = np.full(n, NOT_CONVERGED)
+        it_count = np.zeros(n, int)
+        prev_step = np.full(n, np.inf)
+        max_step = joint.trust_radius or opts.max_step
+        lin_state = {"cholesky": True}
+        soft_curv = self.soft_curv
+        mu = None if mu0 is None else np.array(mu0, dtype=float)
+        for it in range(opts.max_iterations):
+            if self.cancel is not None and self.cancel():
+                raise SolveCancelled("solve cancelled")
+            a = np.flatnonzero(active)
+            if a.size == 0:
+                break
+            xa = x[a]
+            r, At, Winv, hv, _ = st.rows(xa, ri[a])
+            g = (M[a] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[a]
+            # Exact Lagrangian Hessian near the solution (quadratic convergence); far from
+            # it the multipliers are poor estimates that can make G indefinite, so the
+            # Gauss-Newton Hessian (markers only) is used there.
+            near = (prev_step[a] <= opts.curvature_below)[:, None]
+            if it == 0 and curved_first:
+                near = np.ones_like(near)
+            G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
+            if soft_curv and mu is not None and near.any():
+                nr_ = near[:, 0]
+                G[nr_] += joint.soft_curvature(st.kin, xa[nr_], mu[a][nr_])
+            dx, nu, bad = _kkt_step(G, g, At, Winv, r, lin_state)
+            if dx is None:
+                dx, nu = np.zeros_like(xa), np.zeros(r.shape)
+            sing = np.zeros(a.size, bool)
+            if bad.any():
+                b = np.flatnonzero(bad)
+                dx[b], nu[b], sing[b] = _dense_step(G[b], g[b], At[b],
+                                                    None if Winv is None else Winv[b], r[b])
+            step = np.max(np.abs(dx), axis=1)
+            big = step > max_step
+            if big.any():
+                # Trust region: a long step is cut to max_step along its direction. Starts
+                # satisfy the constraints (marker fit or joint path), so the cut steps stay
+                # close to the joint's manifold.
+                dx[big] *= (max_step / step[big])[:, None]
+                step[big] = max_step
+            x[a] = xa + dx
+            lam[a] = nu[:, :st.nb]
+            if soft_curv:
+                if mu is None:
+                    mu = np.zeros((n, Winv.shape[1]))
+                mu[a] = nu[:, nu.shape[1] - Winv.shape[1]:]
+            it_count[a] += 1
+            finite = np.all(np.isfinite(x[a]), axis=1)
+            # Remaining error estimated from the contraction rate of the last two steps,
+            # so a frame need not take one more step just to see it is tiny.
+            with np.errstate(invalid="ignore"):
+                rate = np.minimum(step / prev_step[a], 0.99)
+            remaining = np.where(np.isfinite(prev_step[a]) & (rate < 0.5),
+                                 step * rate / (1.0 - rate), np.inf)
+            prev_step[a] = step
+            conv = (step <= opts.step_tolerance) | (remaining <= opts.step_tolerance)
+            done_status[a[sing]] = SINGULAR
+            done_status[a[~finite]] = DIVERGED
+            done_status[a[conv & finite & ~sing]] = CONVERGED
+            active[a[sing | ~finite | conv]] = False
+            report(it, int(active.sum()))
+        self.mu = mu
+        return x, lam, done_status, it_count
+
+    def merit(self, x, pos):
+        """A merit of starts x (P, 24) of the problems ``pos``: the marker term plus the soft
+        energy plus the hard rows' squared violations weighted by the frame's marker
+        weight (so a violation counts as much as every marker off by as much).
+
+        The marker term is taken up to its constant: ``1/2 x' (M (x) I3) x - b0' x``."""
+        st = self.st
+        M, b0 = self.M[pos], self.b0[pos]
+        with np.errstate(all="ignore"):
+            X = x.reshape(-1, 8, 3)
+            f = 0.5 * np.sum((M @ X) * X, axis=(1, 2)) - np.sum(b0 * x, axis=1)
+            _, _, _, hv, energy = st.rows(x, self.ri[pos])
+            out = f + energy + 0.5 * self.wsum[pos] * np.sum(hv**2, axis=1)
+        return np.where(np.isfinite(out), out, np.inf)
+
+
+def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
+    """Solve a chunk in two passes: every k-th frame from the marker-based start, then
+    the others from their neighbours' solutions interpolated in time.
+
+    Why (measured on the shared ISB trials and walk.c3d, issue 12): a start interpolated
+    from solutions k = 4 frames apart converges in about 3 iterations where the marker
+    start needs 4 (hinge, spherical) to 7-8 (parallel mechanisms); with the coarse
+    frames' 4-8 that is about 3.3-4 per frame instead of 4-8. k = 2 halves the gain of
+    the second pass, k = 8 starts too far on fast motions (walk.c3d, running). A block
+    sweep warm-started from the previous block's last frame was measured too: starts one
+    frame apart gain less (3.5-4.3 iterations) than interpolation between solutions
+    bracketing the frame.
+
+    The coarse frames are each run of consecutive problems' first and last and every
+    k-th between, so that every other frame lies between two solved frames of its own run
+    (a gap of unsolvable frames, a crop, another parameter set ends a run). A frame whose
+    bracketing frames did not converge, or whose interpolated start has a worse merit
+    (:meth:`_Newton.merit`) than its marker-based start, starts from the latter; a frame
+    that fails from the interpolated start is solved again from the marker-based start
+    (its iterations are counted twice), so a warm start never loses a frame.
+    """
+    P = ids.size
+    # Runs of consecutive frames of the same problem set.
+    brk = np.ones(P, bool)
+    brk[1:] = (np.diff(ids) != 1) | (np.diff(frame_of[ids]) != 1)
+    run_start = np.maximum.accumulate(np.where(brk, np.arange(P), 0))
+    last = np.ones(P, bool)
+    last[:-1] = brk[1:]
+    coarse = ((np.arange(P) - run_start) % k == 0) | last
+    cpos = np.flatnonzero(coarse)
+    x = np.empty_like(x_cold)
+    lam = np.zeros((P, newton.st.nb))
+    status = np.full(P, NOT_CONVERGED)
+    its = np.zeros(P, int)
+    share = cpos.size / P
+    x[cpos], lam[cpos], status[cpos], its[cpos] = newton.run(
+        x_cold[cpos], cpos, lambda it, n: report(share, 0.0, it, n))
+    mu_c = newton.mu
+    fpos = np.flatnonzero(~coarse)
+    if fpos.size == 0:
+        return x, lam, status, its
+    # Bracketing coarse frames (same run: its first and last frames are coarse).
+    j = np.searchsorted(cpos, fpos)
+    left, right = cpos[j - 1], cpos[j]
+    t = ((fpos - left) / (right - left))[:, None]
+    warm = (status[left] == CONVERGED) & (status[right] == CONVERGED)
+    xw = (1 - t) * x[left] + t * x[right]
+    lw = (1 - t) * lam[left] + t * lam[right]
+    mw = None
+    if mu_c is not None:
+        cidx = np.searchsorted(cpos, left), np.searchsorted(cpos, right)
+        mw = (1 - t) * mu_c[cidx[0]] + t * mu_c[cidx[1]]
+    if warm.any():
+        wp = fpos[warm]
+        warm[warm] = newton.merit(xw[warm], wp) <= newton.merit(x_cold[wp], wp)
+    rest = 1.0 - share
+    cold = np.zeros(P, bool)
+    if warm.any():
+        wp = fpos[warm]
+        x[wp], lam[wp], status[wp], its[wp] = newton.run(
+            xw[warm], wp, lambda it, n: report(rest, share, it, n), lw[warm],
+            None if mw is None else mw[warm])
+        cold[wp[status[wp] != CONVERGED]] = True  # solved again from the marker start
+    cold[fpos[~warm]] = True
+    cp = np.flatnonzero(cold)
+    if cp.size:
+        before = its[cp].copy()  # a failed warm attempt's iterations, zero otherwise
+        x[cp], lam[cp], status[cp], its[cp] = newton.run(
+            x_cold[cp], cp, lambda it, n: report(rest, share, it, n))
+        its[cp] += before
+    return x, lam, status, its
+
+
 # ------------------------------------------------------------------------ main entry
 def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None):
     """Fit the multi-body model with a knee joint model to every frame at once.
@@ -663,6 +860,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
             start = _start_on_path(mb, joint, start)
         return start
 
+    x0_given = x0 is not None
     x0 = marker_start() if x0 is None else x0
     x0 = np.array(np.broadcast_to(np.asarray(x0, float), (R, F, 24))).reshape(R * F, 24)
     # A warm start with gaps (frames a previous solve could not do) falls back to the
@@ -689,6 +887,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
         UNDERDETERMINED
 
     n_chunks = max(1, -(-todo.size // opts.chunk_size))
+    coarse_k = opts.coarse_step if (x0_given is False and st.has_joint_rows) else 0
     for c in range(n_chunks):
         ids = todo[c * opts.chunk_size:(c + 1) * opts.chunk_size]
         if ids.size == 0:
@@ -698,72 +897,22 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
         M = (wc @ st.amark_outer).reshape(-1, 8, 8)
         b0 = (st.amark.T @ (wc[..., None] * r0[fi])).reshape(-1, 24)
         ridge = 1e-13 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(8)
-        x = x0[ids].copy()
-        lam = np.zeros((ids.size, st.nb))
-        active = np.ones(ids.size, bool)
-        done_status = np.full(ids.size, NOT_CONVERGED)
-        it_count = np.zeros(ids.size, int)
-        prev_step = np.full(ids.size, np.inf)
-        max_step = joint.trust_radius or opts.max_step
-        lin_state = {"cholesky": True}
-        soft_curv = hasattr(joint, "soft_curvature")
-        mu = None
-        for it in range(opts.max_iterations):
-            if cancel is not None and cancel():
-                raise SolveCancelled("solve cancelled")
-            a = np.flatnonzero(active)
-            if a.size == 0:
-                break
-            xa = x[a]
-            r, At, Winv, hv, _ = st.rows(xa, ri[a])
-            g = (M[a] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[a]
-            # Exact Lagrangian Hessian near the solution (quadratic convergence); far from
-            # it the multipliers are poor estimates that can make G indefinite, so the
-            # Gauss-Newton Hessian (markers only) is used there.
-            near = (prev_step[a] <= opts.curvature_below)[:, None]
-            G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
-            if soft_curv and mu is not None and near.any():
-                nr_ = near[:, 0]
-                G[nr_] += joint.soft_curvature(st.kin, xa[nr_], mu[a][nr_])
-            dx, nu, bad = _kkt_step(G, g, At, Winv, r, lin_state)
-            if dx is None:
-                dx, nu = np.zeros_like(xa), np.zeros(r.shape)
-            sing = np.zeros(a.size, bool)
-            if bad.any():
-                b = np.flatnonzero(bad)
-                dx[b], nu[b], sing[b] = _dense_step(G[b], g[b], At[b],
-                                                    None if Winv is None else Winv[b], r[b])
-            step = np.max(np.abs(dx), axis=1)
-            big = step > max_step
-            if big.any():
-                # Trust region: a long step is cut to max_step along its direction. Starts
-                # satisfy the constraints (marker fit or joint path), so the cut steps stay
-                # close to the joint's manifold.
-                dx[big] *= (max_step / step[big])[:, None]
-                step[big] = max_step
-            x[a] = xa + dx
-            lam[a] = nu[:, :st.nb]
-            if soft_curv:
-                if mu is None:
-                    mu = np.zeros((ids.size, Winv.shape[1]))
-                mu[a] = nu[:, nu.shape[1] - Winv.shape[1]:]
-            it_count[a] += 1
-            finite = np.all(np.isfinite(x[a]), axis=1)
-            # Remaining error estimated from the contraction rate of the last two steps,
-            # so a frame need not take one more step just to see it is tiny.
-            with np.errstate(invalid="ignore"):
-                rate = np.minimum(step / prev_step[a], 0.99)
-            remaining = np.where(np.isfinite(prev_step[a]) & (rate < 0.5),
-                                 step * rate / (1.0 - rate), np.inf)
-            prev_step[a] = step
-            conv = (step <= opts.step_tolerance) | (remaining <= opts.step_tolerance)
-            done_status[a[sing]] = SINGULAR
-            done_status[a[~finite]] = DIVERGED
-            done_status[a[conv & finite & ~sing]] = CONVERGED
-            active[a[sing | ~finite | conv]] = False
+        newton = _Newton(st, opts, M, b0, ridge, ri, wc.sum(1), cancel)
+
+        last = [c / n_chunks]  # progress never goes back (a pass may be run again)
+
+        def report(share, done, it, n_active, c=c, last=last):
             if progress is not None:
-                progress((c + (it + 1) / opts.max_iterations) / n_chunks,
-                         f"iteration {it + 1}, {int(active.sum())} problems still active")
+                last[0] = max(last[0], (c + done + share * (it + 1) / opts.max_iterations)
+                              / n_chunks)
+                progress(last[0], f"iteration {it + 1}, {n_active} problems still active")
+
+        if coarse_k > 1:
+            x, lam, done_status, it_count = _coarse_then_fine(newton, x0[ids], ids, frame_of,
+                                                              coarse_k, report)
+        else:
+            x, lam, done_status, it_count = newton.run(x0[ids], np.arange(ids.size),
+                                                       lambda it, n: report(1.0, 0.0, it, n))
         # Final diagnostics at the solution; hard constraints must hold there.
         with np.errstate(all="ignore"):
             xf = np.nan_to_num(x)

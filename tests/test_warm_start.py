@@ -1,0 +1,112 @@
+"""The solver's coarse pass (issue 12): every k-th frame first, the others warm-started from
+those solutions interpolated in time. Same results as starting every frame from its
+markers, fewer iterations, and robust starts (gaps, discontinuities, failures)."""
+
+import numpy as np
+import pytest
+
+import solver.solve as S
+from solver.joint_models import Elastic, make_model
+from solver.solve import CONVERGED, NO_DATA, SolverOptions, solve
+from solver.synthetic.poses import make_trial
+
+COLD = SolverOptions(coarse_step=0)
+
+
+def sta_case(code="hinge", n=81, seed=4):
+    """Markers of a knee moving freely (model None), solved with a constrained knee: the
+    marker-based start violates the joint by a smooth, STA-like amount."""
+    tr = make_trial("none", n, seed=seed)
+    joint = make_model(code).calibrate(tr.model.kinematics, tr.x_true[:1])
+    return tr, joint
+
+
+def assert_same(res, cold, tol=1e-6):
+    np.testing.assert_array_equal(res.status, cold.status)
+    ok = cold.converged
+    assert np.max(np.abs(res.U[ok] - cold.U[ok])) <= tol
+
+
+@pytest.mark.parametrize("code", ["spherical", "hinge", "coupling"])
+def test_coarse_pass_same_results_fewer_iterations(code):
+    tr, joint = sta_case(code)
+    res, cold = solve(tr.model, joint, tr.markers), solve(tr.model, joint, tr.markers,
+                                                          options=COLD)
+    assert np.all(cold.converged)
+    assert_same(res, cold)
+    assert res.iterations.mean() < cold.iterations.mean() - 0.15
+
+
+def test_gaps_and_crops_keep_every_frame():
+    tr, joint = sta_case("hinge", 60)
+    m = tr.markers.copy()
+    m[10:14] = np.nan  # a gap: no data at all
+    m[30, :2] = np.nan  # a frame with fewer thigh markers
+    m[45:] = np.nan  # the trial cropped at its end
+    res, cold = solve(tr.model, joint, m), solve(tr.model, joint, m, options=COLD)
+    assert_same(res, cold)
+    assert np.all(res.status[10:14] == NO_DATA) and np.all(res.status[45:] == NO_DATA)
+    assert np.all(res.converged[:10]) and np.all(res.converged[14:45])
+    assert res.iterations[:45].sum() < cold.iterations[:45].sum()
+
+
+def test_discontinuous_trial_falls_back_to_the_marker_start():
+    """Frames of two unrelated motions interleaved: interpolating between solutions two
+    frames apart gives a start far from the frame; its merit is worse than the marker
+    start's, which is used instead (same iterations as without the coarse pass)."""
+    a, joint = sta_case("hinge", 41, seed=4)
+    b = make_trial("none", 41, seed=9)
+    m = a.markers.copy()
+    m[1::2] = b.markers[1::2]  # odd frames from another motion (another subject's pose)
+    res, cold = solve(a.model, joint, m), solve(a.model, joint, m, options=COLD)
+    assert_same(res, cold)
+    odd = np.arange(41) % 2 == 1
+    np.testing.assert_array_equal(res.iterations[odd], cold.iterations[odd])
+
+
+def test_frame_failing_from_the_warm_start_is_solved_from_the_marker_start(monkeypatch):
+    tr, joint = sta_case("hinge", 41)
+    cold = solve(tr.model, joint, tr.markers, options=COLD)
+    run = S._Newton.run
+
+    def failing_warm(self, x_start, pos, report, lam0=None, mu0=None):
+        x, lam, status, its = run(self, x_start, pos, report, lam0, mu0)
+        if lam0 is not None:  # the warm pass: pretend every frame failed
+            status = np.full_like(status, S.NOT_CONVERGED)
+        return x, lam, status, its
+
+    monkeypatch.setattr(S._Newton, "run", failing_warm)
+    res = solve(tr.model, joint, tr.markers)
+    assert_same(res, cold)
+    fine = np.arange(41) % 4 != 0
+    fine[-1] = False  # the run's last frame is a coarse one
+    # Both attempts are counted (where the warm start was taken: most frames).
+    assert np.all(res.iterations[fine] >= cold.iterations[fine])
+    assert np.mean(res.iterations[fine] > cold.iterations[fine]) > 0.8
+
+
+def test_parameter_sets_are_separate_runs():
+    """With several parameter sets (a sensitivity batch) and no warm start, frames are
+    interpolated only within their own set."""
+    tr, _ = sta_case("hinge", 33)
+    joint = Elastic(w=np.array([1e-9, 1e-8, 1e-7]))
+    res, cold = solve(tr.model, joint, tr.markers), solve(tr.model, joint, tr.markers,
+                                                          options=COLD)
+    assert res.status.shape == (3, 33) and np.all(res.status == CONVERGED)
+    assert_same(res, cold)
+
+
+def test_given_warm_start_is_used_as_is():
+    tr, joint = sta_case("hinge", 41)
+    x0 = solve(tr.model, joint, tr.markers, options=COLD).x
+    x0[5] = np.nan  # a gap in the warm start: that frame starts from its markers
+    res = solve(tr.model, joint, tr.markers, x0=x0)
+    ref = solve(tr.model, joint, tr.markers, x0=x0, options=COLD)
+    np.testing.assert_array_equal(res.iterations, ref.iterations)
+    assert_same(res, ref, tol=0.0)
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, "4", True])
+def test_coarse_step_option_is_checked(bad):
+    with pytest.raises(ValueError, match="coarse_step"):
+        SolverOptions(coarse_step=bad).check()
