@@ -14,6 +14,9 @@ Usage::
 
     .venv/bin/python benchmarks/speed_regression.py save /tmp/speedreg     # before
     .venv/bin/python benchmarks/speed_regression.py compare /tmp/speedreg  # after
+    git show REV:solver/solve.py > /tmp/speedreg/solve_before.py
+    .venv/bin/python benchmarks/speed_regression.py compare /tmp/speedreg \
+        --before-solver /tmp/speedreg/solve_before.py     # and old/new times side by side
 
 Exit code 1 when a case differs (other converged frames, or |dU| > ``--tol``).
 """
@@ -89,16 +92,48 @@ def save(folder):
     print(f"saved {len(cases)} cases to {folder}")
 
 
-def compare(folder, tol=1e-6, repeats=3):
+def load_solver(path):
+    """``solve`` of another version of solver/solve.py (e.g. the commit before a change,
+    ``git show REV:solver/solve.py > FILE``), imported inside the package beside the current
+    one so that both are timed in the same process."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("solver._solve_before", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod.solve
+
+
+def side_by_side(case, old_solve, repeats):
+    """Median times (s) of the old and the current solve() on a case, interleaved.
+
+    CPU time of this process (BLAS runs on one thread), not wall time: on a shared,
+    loaded machine it is what the other users' load disturbs least."""
+    mb, joint, markers = case
+    t_old, t_new = [], []
+    for _ in range(repeats):
+        for fn, ts in ((old_solve, t_old), (solve, t_new)):
+            t = time.process_time()
+            fn(mb, joint, markers)
+            ts.append(time.process_time() - t)
+    return float(np.median(t_old)), float(np.median(t_new))
+
+
+def compare(folder, tol=1e-6, repeats=3, before_solver=None):
     folder = Path(folder)
+    old_solve = load_solver(before_solver) if before_solver else None
     with open(folder / "cases.pkl", "rb") as f:
         cases = pickle.load(f)
     before = np.load(folder / "results.npz")
     bad = 0
     print(f"{'case':<44} {'same conv':>9} {'conv':>9} {'max|dU|':>9} {'it before':>9} "
-          f"{'it after':>9} {'us/frame':>9}")
+          f"{'it after':>9} {'us/frame':>9}" + (f" {'us before':>9} {'ratio':>6}"
+                                                if old_solve else ""))
     for name, case in cases.items():
-        res, t = run(case, repeats)
+        res, t = run(case, 1 if old_solve else repeats)
+        if old_solve:
+            t_old, t = side_by_side(case, old_solve, repeats)
         U0, s0, it0 = (before[f"{name}|{k}"] for k in ("U", "status", "iterations"))
         c0, c1 = s0 == 0, res.status == 0
         same = bool(np.array_equal(c0, c1))
@@ -111,7 +146,9 @@ def compare(folder, tol=1e-6, repeats=3):
         print(f"{name:<44} {str(same):>9} {int(c1.sum()):>4}/{c1.size:<4} {dU:9.1e} "
               f"{np.mean(it0[worked0]) if worked0.any() else 0:9.2f} "
               f"{np.mean(res.iterations[worked1]) if worked1.any() else 0:9.2f} "
-              f"{t / frames * 1e6:9.1f}{'' if ok else '   DIFFERS'}")
+              f"{t / frames * 1e6:9.1f}"
+              + (f" {t_old / frames * 1e6:9.1f} {t_old / t:6.2f}" if old_solve else "")
+              + ("" if ok else "   DIFFERS"))
         if not same:
             print(f"    converged before only: {np.flatnonzero(c0 & ~c1)[:10]}, after only: "
                   f"{np.flatnonzero(c1 & ~c0)[:10]}")
@@ -125,11 +162,12 @@ def main(argv=None):
     ap.add_argument("folder")
     ap.add_argument("--tol", type=float, default=1e-6)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--before-solver", help="another solve.py, timed side by side")
     a = ap.parse_args(argv)
     if a.action == "save":
         save(a.folder)
         return 0
-    return 1 if compare(a.folder, a.tol, a.repeats) else 0
+    return 1 if compare(a.folder, a.tol, a.repeats, a.before_solver) else 0
 
 
 if __name__ == "__main__":

@@ -89,8 +89,9 @@ class SolverOptions:
         previous step is below this (m); Gauss-Newton before.
     coarse_step : int
         Without a warm start, every ``coarse_step``-th frame is solved first and the
-        others start from those solutions interpolated in time (:func:`_coarse_then_fine`);
-        0 or 1 starts every frame from its markers. Not a study setting: the results are
+        others start from those solutions interpolated in time (:func:`_coarse_then_fine`;
+        on chunks of at least :data:`COARSE_MIN_PROBLEMS` problems); 0 or 1 starts every
+        frame from its markers. Not a study setting: the results are
         the same either way, only the iterations differ.
     """
 
@@ -624,20 +625,23 @@ class _Newton:
         self.cancel = cancel
         self.soft_curv = hasattr(st.joint, "soft_curvature")
 
-    def run(self, x_start, pos, report, lam0=None, mu0=None):
+    def run(self, x_start, pos, report, lam0=None, mu0=None, curved=None):
         """Iterate the problems ``pos`` (indices into the chunk) from ``x_start``.
 
-        ``lam0`` (and ``mu0``, the soft rows' multipliers) warm-start the multipliers:
-        the constraints' curvature then enters the first step (problems started close
-        to their solution, from their neighbours'); without them the first step is
-        Gauss-Newton. Returns x, lam, status and iteration counts of those problems.
+        ``lam0`` (and ``mu0``, the soft rows' multipliers) warm-start the multipliers of
+        the problems ``curved`` (a mask, default all when lam0 is given): the
+        constraints' curvature then enters their first step (problems started close to
+        their solution, from their neighbours'); the others' first step is Gauss-Newton.
+        Returns x, lam, status and iteration counts of those problems.
         """
         st, opts, joint = self.st, self.opts, self.st.joint
         M, b0, ridge, ri = self.M[pos], self.b0[pos], self.ridge[pos], self.ri[pos]
         n = pos.size
         x = np.array(x_start, dtype=float)
         lam = np.zeros((n, st.nb)) if lam0 is None else np.array(lam0, dtype=float)
-        curved_first = lam0 is not None
+        curved_first = None
+        if lam0 is not None:
+            curved_first = np.ones(n, bool) if curved is None else np.asarray(curved, bool)
         active = np.ones(n, bool)
         done_status = np.full(n, NOT_CONVERGED)
         it_count = np.zeros(n, int)
@@ -659,8 +663,8 @@ class _Newton:
             # it the multipliers are poor estimates that can make G indefinite, so the
             # Gauss-Newton Hessian (markers only) is used there.
             near = (prev_step[a] <= opts.curvature_below)[:, None]
-            if it == 0 and curved_first:
-                near = np.ones_like(near)
+            if it == 0 and curved_first is not None:
+                near = near | curved_first[a, None]
             G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
             if soft_curv and mu is not None and near.any():
                 nr_ = near[:, 0]
@@ -721,6 +725,16 @@ class _Newton:
         return np.where(np.isfinite(out), out, np.inf)
 
 
+#: The coarse pass is used on chunks of at least this many problems. Each pass costs its
+#: iterations' fixed overhead (about 0.3-1 ms an iteration whatever the number of frames,
+#: more with U(x) rows), and a pass lasts as long as its slowest frame: on the ISB trials
+#: (89-145 frames) the two passes took as long as one or longer (CPU ms, cold -> coarse:
+#: hinge 7.7 -> 8.0, parallel 12.1 -> 12.8, elastic 12.9 -> 18.7, coupling 14.8 -> 19.2,
+#: parallel_soft 20.7 -> 18.5), on walk.c3d (221 frames) and the 1000-frame bench trial
+#: they pay (hinge 49.9 -> 22.9 and 56.1 -> 43.8, elastic 56.9 -> 38.4).
+COARSE_MIN_PROBLEMS = 200
+
+
 def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
     """Solve a chunk in two passes: every k-th frame from the marker-based start, then
     the others from their neighbours' solutions interpolated in time.
@@ -777,20 +791,21 @@ def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
         wp = fpos[warm]
         warm[warm] = newton.merit(xw[warm], wp) <= newton.merit(x_cold[wp], wp)
     rest = 1.0 - share
-    cold = np.zeros(P, bool)
-    if warm.any():
-        wp = fpos[warm]
-        x[wp], lam[wp], status[wp], its[wp] = newton.run(
-            xw[warm], wp, lambda it, n: report(rest, share, it, n), lw[warm],
-            None if mw is None else mw[warm])
-        cold[wp[status[wp] != CONVERGED]] = True  # solved again from the marker start
-    cold[fpos[~warm]] = True
-    cp = np.flatnonzero(cold)
+    # One pass for every other frame: from its interpolated start where that is the better
+    # one, from its markers elsewhere (a pass of its own would add its iterations'
+    # fixed cost).
+    xs = np.where(warm[:, None], xw, x_cold[fpos])
+    lw[~warm] = 0.0
+    if mw is not None:
+        mw[~warm] = 0.0
+    x[fpos], lam[fpos], status[fpos], its[fpos] = newton.run(
+        xs, fpos, lambda it, n: report(rest, share, it, n), lw, mw, curved=warm)
+    cp = fpos[warm & (status[fpos] != CONVERGED)]  # solved again from the marker start
     if cp.size:
-        before = its[cp].copy()  # a failed warm attempt's iterations, zero otherwise
+        before = its[cp].copy()
         x[cp], lam[cp], status[cp], its[cp] = newton.run(
             x_cold[cp], cp, lambda it, n: report(rest, share, it, n))
-        its[cp] += before
+        its[cp] += before  # both attempts count
     return x, lam, status, its
 
 
@@ -907,7 +922,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
                               / n_chunks)
                 progress(last[0], f"iteration {it + 1}, {n_active} problems still active")
 
-        if coarse_k > 1:
+        if coarse_k > 1 and ids.size >= COARSE_MIN_PROBLEMS:
             x, lam, done_status, it_count = _coarse_then_fine(newton, x0[ids], ids, frame_of,
                                                               coarse_k, report)
         else:

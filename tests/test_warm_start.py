@@ -11,6 +11,13 @@ from solver.solve import CONVERGED, NO_DATA, SolverOptions, solve
 from solver.synthetic.poses import make_trial
 
 COLD = SolverOptions(coarse_step=0)
+DEFAULT_MIN = S.COARSE_MIN_PROBLEMS
+
+
+@pytest.fixture(autouse=True)
+def small_chunks_too(monkeypatch):
+    """The coarse pass on these short trials (the solver keeps it for long chunks)."""
+    monkeypatch.setattr(S, "COARSE_MIN_PROBLEMS", 2)
 
 
 def sta_case(code="hinge", n=81, seed=4):
@@ -69,10 +76,10 @@ def test_frame_failing_from_the_warm_start_is_solved_from_the_marker_start(monke
     cold = solve(tr.model, joint, tr.markers, options=COLD)
     run = S._Newton.run
 
-    def failing_warm(self, x_start, pos, report, lam0=None, mu0=None):
-        x, lam, status, its = run(self, x_start, pos, report, lam0, mu0)
-        if lam0 is not None:  # the warm pass: pretend every frame failed
-            status = np.full_like(status, S.NOT_CONVERGED)
+    def failing_warm(self, x_start, pos, report, lam0=None, mu0=None, curved=None):
+        x, lam, status, its = run(self, x_start, pos, report, lam0, mu0, curved)
+        if lam0 is not None:  # the warm pass: pretend every warm-started frame failed
+            status = np.where(curved, S.NOT_CONVERGED, status)
         return x, lam, status, its
 
     monkeypatch.setattr(S._Newton, "run", failing_warm)
@@ -110,3 +117,21 @@ def test_given_warm_start_is_used_as_is():
 def test_coarse_step_option_is_checked(bad):
     with pytest.raises(ValueError, match="coarse_step"):
         SolverOptions(coarse_step=bad).check()
+
+
+def test_short_chunks_are_solved_in_one_pass(monkeypatch):
+    """Below COARSE_MIN_PROBLEMS the marker start is used (two passes cost more there)."""
+    monkeypatch.setattr(S, "COARSE_MIN_PROBLEMS", 1000)
+    tr, joint = sta_case("hinge", 41)
+    res, cold = solve(tr.model, joint, tr.markers), solve(tr.model, joint, tr.markers,
+                                                          options=COLD)
+    np.testing.assert_array_equal(res.iterations, cold.iterations)
+
+
+def test_long_trial_uses_the_coarse_pass_by_default(monkeypatch):
+    monkeypatch.setattr(S, "COARSE_MIN_PROBLEMS", DEFAULT_MIN)
+    tr, joint = sta_case("hinge", DEFAULT_MIN + 1)
+    res, cold = solve(tr.model, joint, tr.markers), solve(tr.model, joint, tr.markers,
+                                                          options=COLD)
+    assert_same(res, cold)
+    assert res.iterations.sum() < cold.iterations.sum()
