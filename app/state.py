@@ -67,6 +67,10 @@ class StudyState(QObject):
     """"sensitivity" or "sweep" results are available."""
     sig_auto_w = Signal()
     """The automatic w (``auto_w``) was computed, is being computed or is unavailable."""
+    sig_pooled = Signal()
+    """The pooled view of a multi-trial study (``pooled``) was shown or left."""
+    sig_pick = Signal(str, int)
+    """A point of a pooled cell was clicked: (trial name, comparison frame) to show."""
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -83,6 +87,12 @@ class StudyState(QObject):
         self.basis: dict = {}
         self.sensitivity = None
         self.sweep = None
+        #: The pooled view (:class:`app.pooled.PooledView`) the Bland-Altman grid shows
+        #: instead of the loaded trial, or None.
+        self.pooled = None
+        #: A baseline model's kinematics compared with but not among the runs (a trial of
+        #: a multi-trial study shown with :meth:`show_trial`), else None.
+        self._baseline_U = None
         self.selection = np.zeros(0, dtype=int)
         self.time_index = 0
         self.flexion_positive = False
@@ -136,10 +146,15 @@ class StudyState(QObject):
             return
         self.load(study)
 
-    def _set_loaded(self, study, prepared):
+    def _set_loaded(self, study, prepared, runs=None, baseline_U=None):
         self.study, self.prepared = study, prepared
-        self.runs, self.sensitivity, self.sweep = {}, None, None
+        self.runs, self.sensitivity, self.sweep = dict(runs or {}), None, None
         self.basis = {}
+        self._baseline_U = None if baseline_U is None else np.asarray(baseline_U, float)
+        if self.runs:
+            # The common frames' mask the grid plots, as run_study decided them; the
+            # runs keep the statistics they were scored with.
+            self._update_basis()
         self.selection = np.zeros(0, dtype=int)
         self.time_index = 0
         self._undo.clear()
@@ -153,6 +168,57 @@ class StudyState(QObject):
             if note.startswith("warning"):
                 self.sig_message.emit("warning", note)
         self.compute_auto_w()
+
+    def show_trial(self, study, prepared, runs=None, baseline_U=None, sensitivity=None,
+                   sweep=None):
+        """Show a trial already prepared, with results already solved (a trial of a
+        multi-trial study): every panel resets as after :meth:`load`, then each run
+        arrives as a result; nothing is solved and no running task is cancelled.
+
+        Parameters
+        ----------
+        study : Study
+            The trial's single-trial study (its ``models`` should name the runs).
+        prepared : solver.study.run.Prepared
+        runs : dict code -> ModelRun, optional
+            Scored already (``run.agreement``): they are shown as they are.
+        baseline_U : array (Fc, 6), optional
+            What the runs were compared with when that is a baseline model that is not
+            among ``runs`` (``MultiTrialResults.scores``).
+        sensitivity, sweep : optional
+            The trial's analyses, if any.
+        """
+        runs = dict(runs or {})
+        n = len(prepared.time_compare)
+        bad = [c for c, r in runs.items() if len(r.U) != n]
+        if bad:
+            raise ValueError(f"{study.settings.get('name') or study.path}: the results of "
+                             f"{', '.join(bad)} do not have the prepared trial's {n} frames")
+        self._set_loaded(study, prepared, runs, baseline_U)
+        self.sensitivity, self.sweep = sensitivity, sweep
+        for code in self.models():
+            if code in self.runs:
+                self.sig_result.emit(code)
+        for kind, value in (("sensitivity", sensitivity), ("sweep", sweep)):
+            if value is not None:
+                self.sig_analysis.emit(kind)
+
+    def set_pooled(self, view):
+        """Show a pooled view of a multi-trial study in the Bland-Altman grid (None: the
+        loaded trial again); ``sig_pooled``."""
+        self.pooled = view
+        self.sig_pooled.emit()
+
+    def pick(self, trial, frame):
+        """Ask for a trial and one of its comparison frames to be shown (a click on a
+        point of a pooled cell); the trial list answers ``sig_pick``."""
+        self.sig_pick.emit(str(trial), int(frame))
+
+    def trial_name(self):
+        """The loaded trial's name (the study's ``name``, else its file), "" if none."""
+        if self.study is None:
+            return ""
+        return self.settings.get("name") or str(self.study.resolve("trial") or "")
 
     # --------------------------------------------------------------- settings
     @property
@@ -466,6 +532,8 @@ class StudyState(QObject):
         base = self.settings["baseline"]
         if base in self.runs:
             return self.runs[base].U, f"model:{base}"
+        if self._baseline_U is not None:  # solved with a multi-trial study's trial
+            return self._baseline_U, f"model:{base}"
         return None, f"model:{base}"
 
     def comparison_label(self):

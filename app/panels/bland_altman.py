@@ -19,6 +19,12 @@ When the statistics are scored on common frames (``state.basis``, study field
 ``statistics.frames: "common"``), each column only plots the frames every model solved,
 and its header shows how many frames that model solved but lost to the others
 ("−14 fr.", with a tool tip); states without ``basis`` plot each model's own frames.
+
+A multi-trial study's pooled view (``state.pooled``, an :class:`app.pooled.PooledView`)
+replaces the loaded trial's points with every trial's scored points of a group and
+``pooled_statistics``' numbers; hovering a point names its trial and frame, a click asks
+for that trial and frame (``state.pick``), a drag says which trials the points inside
+come from. The loaded trial's points are the ones highlighted (selection, time).
 """
 
 from __future__ import annotations
@@ -150,9 +156,13 @@ class _Cell:
         for line in self.loa:
             line.setPen(pg.mkPen(colour, width=1, style=Qt.DashLine))
 
-    def set_data(self, frames, x, y, values):
+    def set_data(self, frames, x, y, values, data=None):
+        """Points (x, y) of comparison ``frames`` (-1: not the loaded trial's, never
+        highlighted); ``data``: what a hovered or clicked point carries (default: its
+        frame)."""
         self.frames, self.x, self.y, self.values = frames, x, y, values
-        self.scatter.setData(x=x, y=y, data=frames, brush=self.brush)
+        self.scatter.setData(x=x, y=y, data=frames if data is None else data,
+                             brush=self.brush)
         ok = values is not None and np.isfinite(values["bias"])
         for line, key in ((self.bias, "bias"), (self.loa[0], "loa_low"),
                           (self.loa[1], "loa_high")):
@@ -173,9 +183,10 @@ class _Cell:
             else:
                 self.selected.setData([], [])
         if index is not None:
-            j = np.searchsorted(self.frames, index)
-            if j < len(self.frames) and self.frames[j] == index:
-                self.current.setData([self.x[j]], [self.y[j]])
+            # Not searchsorted: a pooled cell's frames are not sorted.
+            j = np.flatnonzero(self.frames == index)
+            if len(j):
+                self.current.setData(self.x[j[:1]], self.y[j[:1]])
             else:
                 self.current.setData([], [])
 
@@ -195,6 +206,8 @@ class BlandAltmanGrid(QWidget):
         self.cells: dict[tuple[str, str], _Cell] = {}
         self.heads: dict[str, pg.LabelItem] = {}
         self.codes: list[str] = []
+        #: The pooled view shown (``state.pooled`` when the grid was built), or None.
+        self.pooled = None
         self.last_update_ms = float("nan")
         """Duration of the last incremental update (ms), for the redraw budget."""
         self._manual = [False] * 6
@@ -231,7 +244,9 @@ class BlandAltmanGrid(QWidget):
         lay.addWidget(self.scroll, 1)
 
         s = state
-        s.sig_study_loaded.connect(self.rebuild)
+        s.sig_study_loaded.connect(self._on_loaded)
+        if hasattr(s, "sig_pooled"):
+            s.sig_pooled.connect(self.rebuild)
         s.sig_result.connect(self.update_model)
         s.sig_results_cleared.connect(self.clear_results)
         s.sig_selection.connect(self._on_selection)
@@ -242,6 +257,10 @@ class BlandAltmanGrid(QWidget):
     # ------------------------------------------------------------------ build
     def _comparison_name(self):
         """(axis tag "ref" | "lab" | "base", the baseline model's code or None)."""
+        if self.pooled is not None:
+            kinds = {"base" if w.startswith("model:") else ("lab" if w == "lab" else "ref")
+                     for w in self.pooled.compared_with}
+            return (kinds.pop() if len(kinds) == 1 else "cmp"), None
         what = self.state.comparison()[1]
         if what.startswith("model:"):
             return "base", what.split(":", 1)[1]
@@ -249,6 +268,8 @@ class BlandAltmanGrid(QWidget):
 
     def _not_given(self, k):
         """Whether DoF ``k`` has no value at all in the lab's angles (LM, AP, PD)."""
+        if self.pooled is not None:
+            return False  # a pooled cell shows its statistics (n.a. without points)
         U_cmp, what = self.state.comparison()
         return what == "lab" and U_cmp is not None and not np.isfinite(U_cmp[:, k]).any()
 
@@ -258,6 +279,8 @@ class BlandAltmanGrid(QWidget):
         ``state.basis`` (``{"frames", "n_frames", "n_common", "left_out", "mask"}``) may
         be missing (a state that scores each model on its own frames).
         """
+        if self.pooled is not None:
+            return None  # each trial was scored on its own common frames
         b = getattr(self.state, "basis", None)
         if not isinstance(b, dict) or b.get("frames") != "common" or b.get("n_common") is None:
             return None
@@ -274,6 +297,16 @@ class BlandAltmanGrid(QWidget):
 
     def _set_title(self):
         s = self.state
+        if self.pooled is not None:
+            v = self.pooled
+            flex = "flexion +" if s.flexion_positive else "extension +"
+            text = (f"{v.title}: {len(v.trials)} trial{'' if len(v.trials) == 1 else 's'}, "
+                    f"compared with {', '.join(v.compared_with)}: estimate − comparison "
+                    f"against the comparison, each trial on its scored frames (EF {flex}). "
+                    "Hover a point: its trial and frame; click: show that trial")
+            if text != self.title.text():
+                self.title.setText(text)
+            return
         if s.prepared is None:
             self.title.setText("Bland-Altman agreement: open a study")
             return
@@ -330,7 +363,11 @@ class BlandAltmanGrid(QWidget):
         self._manual = [False] * 6
         self._fitted = [False] * 6
         s = self.state
-        self.codes = s.models() if s.prepared is not None else []
+        self.pooled = getattr(s, "pooled", None)
+        if self.pooled is not None:
+            self.codes = list(self.pooled.codes)
+        else:
+            self.codes = s.models() if s.prepared is not None else []
         self._set_title()
         if not self.codes:
             self.view.setMinimumSize(0, 0)
@@ -363,8 +400,9 @@ class BlandAltmanGrid(QWidget):
                 if j == 0:
                     plot.setLabel("left", f"{dof}: est − {tag} ({unit})", **style)
                 plot.setLabel("bottom", f"{tag} {dof} ({unit})", **style)
-                cell = _Cell(plot, code, k, MODEL_COLOURS.get(code, "#444"),
-                             self._tip_for(tag, unit))
+                tip = (self._pooled_tip(code, dof, tag, unit) if self.pooled is not None
+                       else self._tip_for(tag, unit))
+                cell = _Cell(plot, code, k, MODEL_COLOURS.get(code, "#444"), tip)
                 cell.scatter.sigClicked.connect(self._on_points_clicked)
                 cell.not_given = self._not_given(k)
                 vb.sig_rect.connect(self._on_rect)
@@ -392,6 +430,16 @@ class BlandAltmanGrid(QWidget):
                     f"{tag} {x:.2f} {unit}\nest − {tag} {y:+.2f} {unit}\nclick: select")
         return tip
 
+    def _pooled_tip(self, code, dof, tag, unit):
+        """Tool tip of a hovered point of a pooled cell: its trial, frame and values."""
+        view = self.pooled
+
+        def tip(x, y, data):
+            trial, frame = view.point(code, dof, int(data))
+            return (f"trial {trial}, frame {frame}\n{tag} {x:.2f} {unit}\n"
+                    f"est − {tag} {y:+.2f} {unit}\nclick: show this trial and frame")
+        return tip
+
     # ----------------------------------------------------------------- update
     def _waiting_title(self, code, cell=None):
         _, base = self._comparison_name()
@@ -411,8 +459,32 @@ class BlandAltmanGrid(QWidget):
             return f"{line1}<br>{line2} · <i>penalised</i>"
         return f"{line1}<br>{line2}"
 
+    def _fill_pooled(self, code):
+        """Put the pooled view's points and statistics of ``code`` into its column."""
+        s, view = self.state, self.pooled
+        sign = s.display_U(np.ones(6))
+        name = s.trial_name() if hasattr(s, "trial_name") else ""
+        shown = view.trials.index(name) if name in view.trials else -1
+        status = view.dof_status.get(code) or ()
+        for k, dof in enumerate(s.dof_names()):
+            cell, pc = self.cells[(code, dof)], view.cells[(code, dof)]
+            a = pc.values
+            lo, hi = sorted((sign[k] * a["loa_low"], sign[k] * a["loa_high"]))
+            values = {"bias": sign[k] * a["bias"], "loa_low": lo, "loa_high": hi,
+                      "rmse": a["rmse"], "r2": a["r2"], "n": a["n"]}
+            st = status[k] if k < len(status) else "free"
+            cell.set_status(st)
+            # Only the loaded trial's points can be highlighted (selection, time).
+            frames = np.where(pc.trial == shown, pc.frame, -1)
+            cell.set_data(frames, sign[k] * pc.x, sign[k] * pc.y, values,
+                          data=np.arange(len(pc.x)))
+            cell.set_title(self._cell_title(st, values) + f" · n {a['n']}")
+
     def _fill(self, code):
         """Put ``code``'s result into its column (or empty it). No range fitting."""
+        if self.pooled is not None:
+            self._fill_pooled(code)
+            return
         s = self.state
         run = s.runs.get(code)
         U_cmp, _ = s.comparison()
@@ -450,7 +522,7 @@ class BlandAltmanGrid(QWidget):
 
     def update_model(self, code):
         """A model's result arrived: update its column only."""
-        if code not in self.codes:
+        if code not in self.codes or self.pooled is not None:
             return
         timer = QElapsedTimer()
         timer.start()
@@ -463,16 +535,24 @@ class BlandAltmanGrid(QWidget):
         self.last_update_ms = timer.nsecsElapsed() / 1e6
 
     def clear_results(self):
+        if self.pooled is not None:
+            return  # the pooled points are not the loaded trial's results
         self._fitted = [False] * 6
         self._set_title()
         self._set_heads()
         for code in self.codes:
             self._fill(code)
 
+    def _on_loaded(self):
+        if self.pooled is not None and getattr(self.state, "pooled", None) is self.pooled:
+            self._refresh_all()  # another trial loaded: only the highlighted points change
+        else:
+            self.rebuild()
+
     def _refresh_all(self):
         self._set_title()
         self._set_heads()
-        if self.state.prepared is None:
+        if self.state.prepared is None and self.pooled is None:
             return
         for code in self.codes:
             self._fill(code)
@@ -481,7 +561,7 @@ class BlandAltmanGrid(QWidget):
 
     def _on_settings(self, key):
         if key == "models":
-            if self.state.models() != self.codes:
+            if self.pooled is None and self.state.models() != self.codes:
                 self.rebuild()
         elif key == "display":
             self._refresh_all()
@@ -546,6 +626,11 @@ class BlandAltmanGrid(QWidget):
 
     # -------------------------------------------------------------- selection
     def _on_points_clicked(self, scatter, points, ev=None):
+        if self.pooled is not None:
+            cell = next(c for c in self.cells.values() if c.scatter is scatter)
+            self.pick_point(cell.code, self.state.dof_names()[cell.k],
+                            int(points[0].data()) if len(points) else None)
+            return
         frames = [int(p.data()) for p in points]
         add = ev is not None and bool(ev.modifiers() & (Qt.ControlModifier | Qt.ShiftModifier))
         self.select(frames, add=add)
@@ -554,14 +639,13 @@ class BlandAltmanGrid(QWidget):
 
     def _on_rect(self, rect, add):
         view = self.sender()
-        frames = []
         for cell in self.cells.values():
             if cell.plot.vb is view:
-                inside = ((cell.x >= rect.left()) & (cell.x <= rect.right())
-                          & (cell.y >= rect.top()) & (cell.y <= rect.bottom()))
-                frames = cell.frames[inside]
-                break
-        self.select(frames, add=add)
+                self.select_in_rect(cell.code, self.state.dof_names()[cell.k],
+                                    (rect.left(), rect.right()), (rect.top(), rect.bottom()),
+                                    add=add)
+                return
+        self.select([], add=add)
 
     def select(self, frames, add=False):
         """Select comparison frames (the linked views' entry point)."""
@@ -575,7 +659,32 @@ class BlandAltmanGrid(QWidget):
         cell = self.cells[(code, dof)]
         inside = ((cell.x >= min(x_range)) & (cell.x <= max(x_range))
                   & (cell.y >= min(y_range)) & (cell.y <= max(y_range)))
-        self.select(cell.frames[inside], add=add)
+        if self.pooled is not None:
+            self._say_trials(code, dof, np.flatnonzero(inside))
+        frames = cell.frames[inside]
+        self.select(frames[frames >= 0], add=add)
+
+    def pick_point(self, code, dof, i):
+        """A click on point ``i`` of a pooled cell: say which trial and frame it is and
+        ask for them to be shown (``state.pick``). Returns (trial, frame) or None."""
+        if self.pooled is None or i is None:
+            return None
+        trial, frame = self.pooled.point(code, dof, i)
+        self.state.sig_message.emit("info", f"{self.pooled.title}, {MODEL_SHORT.get(code, code)} "
+                                    f"{dof}: trial {trial}, frame {frame}")
+        self.state.pick(trial, frame)
+        return trial, frame
+
+    def _say_trials(self, code, dof, points):
+        """Which trials the given points of a pooled cell come from (status text)."""
+        pc = self.pooled.cells[(code, dof)]
+        if not len(points):
+            return
+        idx, counts = np.unique(pc.trial[points], return_counts=True)
+        parts = ", ".join(f"{self.pooled.trials[int(i)]} ({int(c)})"
+                          for i, c in zip(idx, counts))
+        self.state.sig_message.emit("info", f"{len(points)} point{'s' if len(points) > 1 else ''}"
+                                    f" of {MODEL_SHORT.get(code, code)} {dof} from: {parts}")
 
     def _highlight(self, selection, index):
         for cell in self.cells.values():
@@ -599,6 +708,17 @@ class BlandAltmanGrid(QWidget):
     def n_points(self, code, dof):
         """Number of points drawn in cell (code, dof)."""
         return len(self.cells[(code, dof)].scatter.data)
+
+    def points(self, code, dof):
+        """(x, y) of the points drawn in cell (code, dof), as displayed."""
+        d = self.cells[(code, dof)].scatter.data
+        return np.asarray(d["x"], float), np.asarray(d["y"], float)
+
+    def point_tip(self, code, dof, i):
+        """The tool tip of point ``i`` of cell (code, dof) (what hovering it says)."""
+        cell = self.cells[(code, dof)]
+        d = cell.scatter.data[i]
+        return cell.scatter.opts["tip"](x=d["x"], y=d["y"], data=d["data"])
 
     def selected_points(self, code, dof):
         """Number of highlighted (selected) points in cell (code, dof)."""

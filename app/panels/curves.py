@@ -7,6 +7,8 @@ in the comparison's words: "Reference" (bone poses), "Lab (...)" (the lab's own 
 angles, a lab model: no displacements) or the baseline model. A vertical cursor shows
 the current comparison frame: drag it (or click in a plot) to move the study's time;
 selected frames are marked on every curve. Results update their own curves in place.
+While the Bland-Altman grid shows a multi-trial study's pooled view (``state.pooled``),
+the curves stay those of the loaded trial, and a note above them says which.
 """
 
 from __future__ import annotations
@@ -57,9 +59,16 @@ class KinematicsCurves(QWidget):
         self.legend.setWordWrap(True)
         self.legend.setTextFormat(Qt.RichText)
         self.legend.setStyleSheet("font-size: 8pt; background: white; padding: 2px 4px")
+        # Which trial the curves show while the grid shows a pooled view.
+        self.note = QLabel()
+        self.note.setObjectName("curves_note")
+        self.note.setWordWrap(True)
+        self.note.setStyleSheet("font-size: 8pt; background: #fff6d6; padding: 2px 4px")
+        self.note.hide()
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.setSpacing(0)
+        lay.addWidget(self.note)
         lay.addWidget(self.legend)
         lay.addWidget(self.view, 1)
         self.plots, self.cursors, self.markers = [], [], []
@@ -103,7 +112,11 @@ class KinematicsCurves(QWidget):
         s.sig_selection.connect(lambda frames: self._update_markers())
         s.sig_time.connect(self._on_time)
         s.sig_settings_changed.connect(self._on_settings)
+        if hasattr(s, "sig_pooled"):
+            s.sig_pooled.connect(self._set_note)
+            s.sig_study_loaded.connect(self._set_note)
         self.reset()
+        self._set_note()
 
     # ------------------------------------------------------------------ data
     def _time(self):
@@ -157,6 +170,23 @@ class KinematicsCurves(QWidget):
             return self._reference_name()
         what = self.state.comparison()[1] if self.state.prepared is not None else ""
         return MODEL_SHORT[code] + (" (baseline)" if what == f"model:{code}" else "")
+
+    def _set_note(self):
+        """Say which trial the curves show while the grid shows a pooled view."""
+        view = getattr(self.state, "pooled", None)
+        if view is None:
+            self.note.hide()
+            return
+        name = self.state.trial_name() if self.state.prepared is not None else ""
+        self.note.setText(f"The Bland-Altman grid shows {view.title.lower()}; these curves "
+                          f"show trial {name} (click a point in the grid to show its trial)"
+                          if name else f"The Bland-Altman grid shows {view.title.lower()}; "
+                          "select a trial to see its curves")
+        self.note.show()
+
+    def note_text(self):
+        """The note above the curves ("" when hidden)."""
+        return self.note.text() if not self.note.isHidden() else ""
 
     def _rebuild_legend(self):
         entries = []
