@@ -294,7 +294,7 @@ def _legend_row(w, row, entries, cols):
 def figure_kinematics(res, keep=None):
     """The six DoFs over time: the comparison (black) and every model, with a legend of
     them all in a row under the plots (``keep``: as :func:`figure_bland_altman`, plus
-    ``"legend"``, its names and its rectangle)."""
+    ``"legend"``: its names, its rectangle and its samples' colours)."""
     import pyqtgraph as pg
 
     models = [m for m in res["settings"]["models"] if m in res["comparison"]]
@@ -324,7 +324,8 @@ def figure_kinematics(res, keep=None):
             keep.update(_geometry(w, plots))
             rect = legend.sceneBoundingRect()
             tl, br = w.mapFromScene(rect.topLeft()), w.mapFromScene(rect.bottomRight())
-            keep["legend"] = ([name for _, name in entries], (tl.x(), tl.y(), br.x(), br.y()))
+            keep["legend"] = ([name for _, name in entries], (tl.x(), tl.y(), br.x(), br.y()),
+                              [item.opts["pen"].color().name() for item, _ in entries])
         return img
 
 

@@ -111,13 +111,17 @@ def test_no_envelope_marks_against_a_baseline_model_or_lab_angles(demo_folder):
     html = _html(folder)
     assert "R2017's envelope is not shown" in _text(html) and " *</b>" not in html
     assert "bias -10.2 to 13.2 deg" not in html
+    assert ("these statistics compare with the baseline model None (the study's comparison "
+            "is \"baseline\")") in _text(html)
     _edit(folder, "settings.json", lambda d: d.update(compared_with="lab"))
     _edit(folder, "method.json", lambda d: d.update(comparison={
         "kind": "lab", "label": "Plug-in Gait knee angles", "mapping": "EF = -RKneeAngles[0]"}))
     text = _text(_html(folder))
     assert ("Compared with: Plug-in Gait knee angles (the lab's own knee angles in the "
             "file: rotations only; EF = -RKneeAngles[0])") in text
-    assert "these statistics compare with lab" in text
+    # The comparison in words (issue 14), not its code ("lab", "model:none").
+    assert ("these statistics compare with the lab's own knee angles in the file: "
+            "Plug-in Gait knee angles") in text
 
 
 def test_basis_line_names_the_frames_left_out_per_model(demo_folder):
