@@ -1,8 +1,12 @@
-"""The main window: docks and splitters around the panels, a toolbar, a status area.
+"""The main window: docks around the result tabs, a toolbar, menus, a status area.
 
-Layout: the trial on the left; models, stiffness and teaching on the right; in the
-centre the Bland-Altman grid (with the sensitivity and w-sweep tabs) beside the 3D
-scene over the kinematics curves. Every panel observes the :class:`StudyState`.
+Layout: the centre is the results, in tabs (the Bland-Altman grid, the models x DoFs
+summary, sensitivity, w sweep), so that the grid has the whole centre width: its seven
+model columns fit side by side at 1920 px. Around it, docks tabbed in one column on the
+left: the trial, the knee models (models, stiffness, teaching) and the 3D scene over the
+kinematics curves. Docks can be moved, floated (detached) or hidden (View menu, which
+also maximises the centre and resets the layout); their places and sizes are
+remembered. Every panel observes the :class:`StudyState`.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from .panels.frames import frames_text
 from .state import MODEL_SHORT, StudyState
 
 #: (module, class) of each panel; a panel that cannot be built is shown as a notice.
@@ -40,7 +45,22 @@ PANELS = {
     "scene": ("app.panels.scene3d", "Scene3D"),
     "sensitivity": ("app.panels.sensitivity", "SensitivityPanel"),
     "sweep": ("app.panels.sensitivity", "SweepPanel"),
+    "summary": ("app.panels.summary_table", "SummaryTable"),
 }
+
+#: The centre's tabs, in order: (panel, title).
+CENTRE_TABS = (("bland_altman", "Bland-Altman"), ("summary", "Summary"),
+               ("sensitivity", "Sensitivity"), ("sweep", "w sweep"))
+#: Bounds (px) of the dock column's default width: the trial panel's form needs the
+#: lower one; wider screens give the rest to the centre.
+DOCK_WIDTH = (360, 560)
+#: Version of the saved dock layout (``saveState``): a layout saved by an older window
+#: (docks elsewhere, other docks) is not restored over this one's.
+LAYOUT_VERSION = 2
+#: QSettings key of the flexion display convention ("true": flexion +), asked once.
+FLEXION_KEY = "display/flexion_positive"
+#: Qt platforms without a user to answer a question.
+NON_INTERACTIVE_PLATFORMS = ("offscreen", "minimal")
 
 FILE_FILTER = ("Studies and trials (*.json *.c3d *.C3D *.mat *.xml *.trc);;"
                "Study (*.json);;C3D (*.c3d *.C3D);;ISB STA (*.mat *.xml);;TRC (*.trc);;All (*)")
@@ -55,6 +75,25 @@ def _make_panel(key, state, parent):
         label.setWordWrap(True)
         label.setAlignment(Qt.AlignCenter)
         return label
+
+
+def grid_width_needed(n_models=7):
+    """Centre width (px) at which the Bland-Altman grid shows ``n_models`` columns
+    without scrolling: its minimum cell width, its margins, the tab and scroll frames
+    and a vertical scroll bar."""
+    try:
+        from .panels.bland_altman import CELL_W
+    except Exception:  # noqa: BLE001 - a broken panel is shown as a notice
+        CELL_W = 178
+    return n_models * CELL_W + 20 + 40
+
+
+def _full_tab_titles(tabs):
+    """Tab titles are never elided: scroll buttons when they do not fit."""
+    bar = tabs.tabBar()
+    bar.setElideMode(Qt.ElideNone)
+    bar.setUsesScrollButtons(True)
+    bar.setExpanding(False)
 
 
 def _scrolled(widget):
@@ -96,29 +135,23 @@ class MainWindow(QMainWindow):
         s.sig_result.connect(self._on_result)
         s.sig_settings_changed.connect(self._on_settings)
         self.autosave.sig_state.connect(self._on_autosave_state)
+        self._layout_restored = False
+        self._apply_flexion_setting()
         self._play = QTimer(self)
         self._play.setInterval(33)
         self._play.timeout.connect(self._step_time)
 
     # ------------------------------------------------------------------ layout
     def _build_central(self):
+        # The centre holds the results only: the Bland-Altman grid gets its whole width
+        # (seven models side by side at 1920 px), the 3D view and curves are a dock.
         self.tabs = QTabWidget()
-        for key, title in (("bland_altman", "Bland-Altman"), ("sensitivity", "Sensitivity"),
-                           ("sweep", "w sweep")):
+        self.tabs.setObjectName("centre_tabs")
+        for key, title in CENTRE_TABS:
             self.panels[key] = _make_panel(key, self.state, self)
             self.tabs.addTab(_scrolled(self.panels[key]), title)
-        right = QSplitter(Qt.Vertical)
-        for key in ("scene", "curves"):
-            self.panels[key] = _make_panel(key, self.state, self)
-            right.addWidget(self.panels[key])
-        right.setSizes([450, 500])
-        split = QSplitter(Qt.Horizontal)
-        split.addWidget(self.tabs)
-        split.addWidget(right)
-        split.setStretchFactor(0, 1)
-        split.setStretchFactor(1, 1)
-        self.central_split = split
-        self.setCentralWidget(split)
+        _full_tab_titles(self.tabs)
+        self.setCentralWidget(self.tabs)
 
     def _build_docks(self):
         self.panels["trial"] = _make_panel("trial", self.state, self)
@@ -128,20 +161,67 @@ class MainWindow(QMainWindow):
         trial_split.addWidget(self.panels["trial_list"])
         trial_split.addWidget(self.panels["trial"])
         trial_split.setStretchFactor(1, 1)
-        dock = QDockWidget("Trial", self)
-        dock.setObjectName("dock_trial")
-        dock.setWidget(trial_split)
-        self.addDockWidget(Qt.LeftDockWidgetArea, dock)
         side = QTabWidget()
         for key, title in (("models", "Models"), ("stiffness", "Stiffness"),
                            ("teaching", "Teaching")):
             self.panels[key] = _make_panel(key, self.state, self)
             side.addTab(_scrolled(self.panels[key]), title)
+        _full_tab_titles(side)
         self.side_tabs = side
-        dock = QDockWidget("Knee models", self)
-        dock.setObjectName("dock_models")
-        dock.setWidget(side)
-        self.addDockWidget(Qt.RightDockWidgetArea, dock)
+        view = QSplitter(Qt.Vertical)
+        view.setObjectName("scene_curves_split")
+        for key in ("scene", "curves"):
+            self.panels[key] = _make_panel(key, self.state, self)
+            view.addWidget(self.panels[key])
+        view.setSizes([450, 500])
+        self.view_split = view
+        self.docks = {}
+        for key, title, widget in (("trial", "Trial", trial_split),
+                                   ("models", "Knee models", side),
+                                   ("view", "3D and curves", view)):
+            dock = QDockWidget(title, self)
+            dock.setObjectName(f"dock_{key}")
+            dock.setWidget(widget)
+            self.docks[key] = dock
+        self._place_docks()
+
+    def _place_docks(self):
+        """The default layout: the three docks tabbed in one column on the left."""
+        docks = [self.docks[k] for k in ("trial", "models", "view")]
+        self.setTabPosition(Qt.AllDockWidgetAreas, QTabWidget.North)
+        for dock in docks:
+            dock.setFloating(False)
+            self.addDockWidget(Qt.LeftDockWidgetArea, dock)
+            dock.show()
+        for a, b in zip(docks, docks[1:]):
+            self.tabifyDockWidget(a, b)
+        docks[0].raise_()
+
+    def default_dock_width(self, width=None):
+        """Width (px) of the dock column at a window width: what the Bland-Altman grid's
+        seven columns leave, between :data:`DOCK_WIDTH` bounds."""
+        width = self.width() if width is None else width
+        lo, hi = DOCK_WIDTH
+        return int(min(max(width - grid_width_needed(), lo), hi))
+
+    def reset_layout(self):
+        """Docks back in their default places and sizes (View > Reset layout)."""
+        self.act_maximise.setChecked(False)
+        for dock in self.docks.values():
+            self.removeDockWidget(dock)
+        self._place_docks()
+        self.resizeDocks([self.docks["trial"]], [self.default_dock_width()], Qt.Horizontal)
+
+    def _maximise_centre(self, on):
+        """Hide the docks (the grid takes the window), or show those hidden again."""
+        if on:
+            self._hidden_by_maximise = [d for d in self.docks.values() if d.isVisible()]
+            for dock in self._hidden_by_maximise:
+                dock.hide()
+        else:
+            for dock in getattr(self, "_hidden_by_maximise", []):
+                dock.show()
+            self._hidden_by_maximise = []
 
     def _build_toolbar(self):
         tb = QToolBar("Main", self)
@@ -161,7 +241,9 @@ class MainWindow(QMainWindow):
         self.act_cancel.setEnabled(False)
         self.act_flex = QAction("Flexion +", self, checkable=True,
                                 toggled=self.state.set_flexion_positive)
-        self.act_flex.setToolTip("Display flexion as positive (stored convention: extension +)")
+        self.act_flex.setToolTip("Display flexion as positive (stored convention: extension +); "
+                                 "remembered for the next start")
+        self.act_flex.setChecked(self.state.flexion_positive)
         self.act_play = QAction("Play", self, checkable=True, toggled=self._toggle_play)
         for a in (self.act_open, self.act_run, self.act_cancel):
             tb.addAction(a)
@@ -193,6 +275,27 @@ class MainWindow(QMainWindow):
         study = self.menuBar().addMenu("&Study")
         study.addAction(self.act_run)
         study.addAction(self.act_cancel)
+        view = self.menuBar().addMenu("&View")
+        view.addAction(self.act_flex)
+        view.addSeparator()
+        for dock in self.docks.values():
+            view.addAction(dock.toggleViewAction())
+        self.act_maximise = QAction("Maximise the results (hide the docks)", self,
+                                    checkable=True, shortcut="Ctrl+M",
+                                    toggled=self._maximise_centre)
+        self.act_reset_layout = QAction("Reset layout", self, triggered=self.reset_layout)
+        view.addSeparator()
+        view.addAction(self.act_maximise)
+        view.addAction(self.act_reset_layout)
+        helpm = self.menuBar().addMenu("&Help")
+        self.act_readme = QAction("README: install, commands, conventions", self,
+                                  shortcut=QKeySequence.HelpContents,
+                                  triggered=lambda: self.show_document("README.md"))
+        self.act_architecture = QAction("Method and architecture", self,
+                                        triggered=lambda: self.show_document("ARCHITECTURE.md"))
+        self.act_about = QAction("About KneeMKO", self, triggered=self.show_about)
+        for a in (self.act_readme, self.act_architecture, self.act_about):
+            helpm.addAction(a)
 
     def _build_status(self):
         bar = self.statusBar()
@@ -208,10 +311,13 @@ class MainWindow(QMainWindow):
                  "parallel_soft": "Par17", "coupling": "Coupl", "elastic": "Elastic"}
         names = [(f"solve:{code}", short.get(code, label)) for code, label in MODEL_SHORT.items()]
         names += [("sensitivity", "Sens"), ("sweep", "w sweep")]
+        # As narrow as the longest text allows: the message keeps room at 1366 px.
+        width = max(self.fontMetrics().horizontalAdvance(f"{label} 100%")
+                    for _, label in names) + 12
         for name, label in names:
             pb = QProgressBar()
             pb.setFormat(f"{label} %p%")
-            pb.setFixedWidth(92)
+            pb.setFixedWidth(width)
             pb.setRange(0, 100)
             pb.setValue(0)
             pb.setToolTip(f"progress of {name}")
@@ -532,7 +638,8 @@ class MainWindow(QMainWindow):
         name = s.settings.get("name") or s.prepared.trial.provenance.file
         self.setWindowTitle(f"KneeMKO – {name}")
         off = "" if self.autosave.enabled else " Autosave is off (the disk cannot be written)."
-        self.message.setText(f"Loaded {name}: {n} frames. Press Run to solve the models.{off}")
+        self.message.setText(f"Loaded {name}: {frames_text(s.prepared)}. Press Run to solve "
+                             f"the models.{off}")
 
     def _on_time(self, index):
         if self.state.prepared is None:
@@ -546,10 +653,76 @@ class MainWindow(QMainWindow):
             self.time_slider.blockSignals(False)
 
     def _on_settings(self, key):
-        if key == "display" and self.act_flex.isChecked() != self.state.flexion_positive:
+        if key != "display":
+            return
+        if self.act_flex.isChecked() != self.state.flexion_positive:
             self.act_flex.blockSignals(True)
             self.act_flex.setChecked(self.state.flexion_positive)
             self.act_flex.blockSignals(False)
+        # Any switch (toolbar, View menu, models panel) is the user's choice: kept.
+        self._settings().setValue(FLEXION_KEY, bool(self.state.flexion_positive))
+
+    # ------------------------------------------------------ flexion convention
+    def _apply_flexion_setting(self):
+        """Show flexion as the user chose at an earlier start (nothing when never asked)."""
+        saved = self._settings().value(FLEXION_KEY)
+        if saved is not None:
+            on = str(saved).lower() in ("true", "1")
+            if on != self.state.flexion_positive:
+                self.state.set_flexion_positive(on)  # the toolbar follows (_on_settings)
+
+    def flexion_choice_needed(self):
+        """Whether to ask for the flexion display convention now: never chosen, and an
+        interactive run (not ``--screenshot``, tests, the benchmark, offscreen or minimal
+        Qt, where nobody would answer)."""
+        import os
+        import sys
+
+        from PySide6.QtGui import QGuiApplication
+
+        if self._settings().value(FLEXION_KEY) is not None:
+            return False
+        if QGuiApplication.platformName() in NON_INTERACTIVE_PLATFORMS:
+            return False
+        if os.environ.get("QT_QPA_PLATFORM", "") in NON_INTERACTIVE_PLATFORMS:
+            return False
+        if os.environ.get("PYTEST_CURRENT_TEST") or "--screenshot" in sys.argv:
+            return False
+        return "app.bench_gui" not in sys.modules
+
+    def ask_flexion_convention(self):
+        """The first-start question (window-modal, not blocking): how to show flexion.
+
+        The answer is stored (:data:`FLEXION_KEY`) and applied; closing the dialog
+        without an answer keeps extension + and asks again at the next start.
+        """
+        from .dialogs.flexion_dialog import FlexionDialog
+
+        dialog = FlexionDialog(self.state.flexion_positive, self)
+        dialog.accepted.connect(lambda: self.state.set_flexion_positive(dialog.flexion_positive()))
+        dialog.open()
+        self.flexion_dialog = dialog
+        return dialog
+
+    # -------------------------------------------------------------------- help
+    def show_document(self, name):
+        """Show one of the project's documents (README.md, ARCHITECTURE.md) in a window."""
+        from .dialogs.help_dialog import show_document
+
+        self.help_dialog = show_document(name, self)
+        return self.help_dialog
+
+    def show_about(self):
+        from .dialogs.help_dialog import about_text
+
+        box = QMessageBox(QMessageBox.Information, "About KneeMKO", about_text(),
+                          QMessageBox.Ok, self)
+        box.setTextFormat(Qt.RichText)
+        box.setModal(False)
+        box.setObjectName("about_box")
+        box.show()
+        self.about_box = box
+        return box
 
     def _on_result(self, code):
         pb = self.progress.get(f"solve:{code}")
@@ -590,24 +763,35 @@ class MainWindow(QMainWindow):
 
     def showEvent(self, event):  # noqa: N802
         super().showEvent(event)
-        if not getattr(self, "_split_set", False):
-            # Half for the Bland-Altman grid, half for the 3D scene and the curves.
-            w = max(self.central_split.width(), 800)
-            self.central_split.setSizes([w // 2, w - w // 2])
-            self._split_set = True
+        if not getattr(self, "_docks_sized", False):
+            self._docks_sized = True
+            if not self._layout_restored:
+                self.resizeDocks([self.docks["trial"]], [self.default_dock_width()],
+                                 Qt.Horizontal)
+            if self.flexion_choice_needed():
+                QTimer.singleShot(0, self.ask_flexion_convention)
+
+    def resizeEvent(self, event):  # noqa: N802
+        super().resizeEvent(event)
+        # Before the first show (a screenshot's or a test's resize), follow the size.
+        if not getattr(self, "_docks_sized", False) and not self._layout_restored:
+            self.resizeDocks([self.docks["trial"]], [self.default_dock_width()],
+                             Qt.Horizontal)
 
     def restore_layout(self):
+        """The window's size and docks as the user left them (a layout saved by an older
+        window, :data:`LAYOUT_VERSION`, is ignored)."""
         st = self._settings()
         geo, state = st.value("window/geometry"), st.value("window/state")
         if geo is not None:
             self.restoreGeometry(geo)
         if state is not None:
-            self.restoreState(state)
+            self._layout_restored = bool(self.restoreState(state, LAYOUT_VERSION))
 
     def closeEvent(self, event):  # noqa: N802
         st = self._settings()
         st.setValue("window/geometry", self.saveGeometry())
-        st.setValue("window/state", self.saveState())
+        st.setValue("window/state", self.saveState(LAYOUT_VERSION))
         self.autosave.clean_exit()
         self.state.cancel()
         self.state.runner.wait(2000)

@@ -25,12 +25,14 @@ from PySide6.QtWidgets import (
     QDoubleSpinBox,
     QFileDialog,
     QFormLayout,
+    QFrame,
     QGroupBox,
     QHBoxLayout,
     QHeaderView,
     QLabel,
     QLineEdit,
     QPushButton,
+    QScrollArea,
     QSplitter,
     QTableWidget,
     QTableWidgetItem,
@@ -312,7 +314,7 @@ class MarkerSetDialog(QDialog):
         self.marker_set: MarkerSet | None = None
         self.setWindowTitle("Map markers to segments")
         self.setObjectName("marker_set_dialog")
-        self.resize(1100, 760)
+        self.setSizeGripEnabled(True)
         self._combos: dict[str, QComboBox] = {}
         self._building = True
         labels = list(trial.labels)
@@ -389,9 +391,10 @@ class MarkerSetDialog(QDialog):
         ll.addLayout(row_btns)
         split.addWidget(left)
 
-        # Right: the set's name and side, landmarks, preview.
-        right = QWidget()
-        rl = QVBoxLayout(right)
+        # Right: the set's name and side, landmarks (scrolled: a small screen keeps the
+        # preview), then the preview, in a splitter.
+        settings = QWidget()
+        rl = QVBoxLayout(settings)
         rl.setContentsMargins(0, 0, 0, 0)
         form = QFormLayout()
         self.name_edit = QLineEdit(f"{os.path.splitext(os.path.basename(file))[0]} markers")
@@ -436,6 +439,14 @@ class MarkerSetDialog(QDialog):
             "◆ landmark. Click a marker to select its label.")
         legend.setWordWrap(True)
         rl.addWidget(legend)
+        rl.addStretch(1)
+        settings_area = QScrollArea()
+        settings_area.setWidget(settings)
+        settings_area.setWidgetResizable(True)
+        settings_area.setFrameShape(QFrame.NoFrame)
+        right = QSplitter(Qt.Vertical)
+        right.setChildrenCollapsible(False)
+        right.addWidget(settings_area)
         self.preview = MarkerPreview()
         self.preview.set_points(self._points, labels)
         self.preview.sig_clicked.connect(self.select_label)
@@ -448,8 +459,10 @@ class MarkerSetDialog(QDialog):
         views = QTabWidget()
         views.addTab(self.preview3d, "3D (drag to rotate)")
         views.addTab(self.preview, "Front and side")
-        rl.addWidget(views, 1)
+        right.addWidget(views)
+        right.setStretchFactor(1, 1)
         split.addWidget(right)
+        split.setChildrenCollapsible(False)
         split.setSizes([420, 680])
 
         # Bottom: file, messages, buttons.
@@ -475,6 +488,18 @@ class MarkerSetDialog(QDialog):
 
         self._building = False
         self.guess()
+        self._fit_screen(parent)
+
+    def _fit_screen(self, parent=None):
+        """1100 x 760 where the screen allows, else 92% of its free area (1366 x 768
+        laptops); the dialog stays resizable and its panes scroll."""
+        screen = (parent.screen() if parent is not None else self.screen())
+        free = screen.availableGeometry()
+        w = min(1100, int(0.92 * free.width()))
+        h = min(760, int(0.9 * free.height()))
+        self.setMinimumSize(min(self.minimumSizeHint().width(), w),
+                            min(self.minimumSizeHint().height(), h))
+        self.resize(w, h)
 
     # ------------------------------------------------------------- reading
     def default_path(self):

@@ -259,7 +259,9 @@ class ModelsPanel(QWidget):
         row.addWidget(self.w_slider, 1)
         self.w_field = QLineEdit()
         self.w_field.setObjectName("w_field")
-        self.w_field.setMaximumWidth(80)
+        # Wide enough for "1.00e-11" whole: a narrow dock must not cut it to "e-11".
+        self.w_field.setFixedWidth(self.w_field.fontMetrics().horizontalAdvance("1.00e-11")
+                                   + 22)
         self.w_field.setProperty("help", "w (>= 0), e.g. 1e-8; Enter to apply")
         self.w_field.setToolTip(self.w_field.property("help"))
         self.w_field.editingFinished.connect(self._on_w_text)

@@ -18,13 +18,14 @@ a time change only moves actors.
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 import vtkmodules.vtkRenderingFreeType  # noqa: F401 - text rendering
 import vtkmodules.vtkRenderingOpenGL2  # noqa: F401 - the OpenGL backend
-from PySide6.QtCore import QPointF, QSize, Qt
+from PySide6.QtCore import QPointF, QRect, QSize, Qt
 from PySide6.QtGui import QColor, QImage, QPainter
-from PySide6.QtWidgets import QCheckBox, QComboBox, QHBoxLayout, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QCheckBox, QComboBox, QHBoxLayout, QLabel, QVBoxLayout, QWidget
 from vtkmodules.util.numpy_support import vtk_to_numpy
 from vtkmodules.vtkCommonCore import vtkPoints, vtkUnsignedCharArray
 from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
@@ -219,10 +220,19 @@ class Scene3D(QWidget):
         bar.addWidget(self.combo)
         bar.addWidget(self.follow)
         bar.addStretch(1)
+        # The legend is a strip under the rendered view, never drawn over the bones.
+        self.legend = QLabel(self)
+        self.legend.setObjectName("scene_legend")
+        self.legend.setWordWrap(True)
+        self.legend.setAutoFillBackground(True)
+        self.legend.setStyleSheet("background: #f4f6fa; color: #1a1a26; font-size: 8pt;"
+                                  "padding: 2px 6px;")
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
+        lay.setSpacing(0)
         lay.addLayout(bar)
         lay.addStretch(1)
+        lay.addWidget(self.legend)
 
         self._build_vtk()
         s = state
@@ -256,20 +266,17 @@ class Scene3D(QWidget):
         cam = self.renderer.GetActiveCamera()
         cam.SetViewAngle(VIEW_ANGLE)
 
+        # Time and model: one line in the bottom right corner (the bones are centred,
+        # the model choice is top left).
         self.label = vtkTextActor()
-        self.label.SetPosition(10, 10)
+        self.label.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+        self.label.GetPositionCoordinate().SetValue(0.98, 0.02)
         tp = self.label.GetTextProperty()
-        tp.SetFontSize(15)
+        tp.SetFontSize(13)
         tp.SetColor(*COLOURS["text"])
-        self.renderer.AddViewProp(self.label)
-        self.legend = vtkTextActor()
-        self.legend.SetInput("")
-        tp = self.legend.GetTextProperty()
-        tp.SetFontSize(11)
-        tp.SetColor(*COLOURS["text"])
+        tp.SetJustificationToRight()
         tp.SetVerticalJustificationToBottom()
-        self.legend.SetPosition(10, 32)
-        self.renderer.AddViewProp(self.legend)
+        self.renderer.AddViewProp(self.label)
 
         # Markers: measured (per segment) and the shown model's.
         self._markers = {
@@ -393,20 +400,25 @@ class Scene3D(QWidget):
             actor.SetVisibility(on)
 
     def _update_legend(self):
-        parts = ["markers: thigh magenta,", "shank blue" + (", model black" if self.code else "")]
+        parts = ["markers: thigh magenta, shank blue" + (", model black" if self.code else "")]
         if self.code is not None:
             parts += ["axes: X red, Y green, Z blue", "JCS: e1 violet, e2 teal, e3 grey"]
             if self._ligaments is not None:
                 parts.append("contact spheres and planes, ligaments orange")
-        self.legend.SetInput("\n".join(parts))
+        self.legend.setText(" · ".join(parts))
+
+    def view_rect(self):
+        """The part of the widget the 3D view is painted in: above the legend strip."""
+        bottom = self.legend.geometry().top() if self.legend.isVisible() else self.height()
+        return QRect(0, 0, self.width(), max(bottom, 1))
 
     # --------------------------------------------------------------- rendering
     def render_now(self):
         """Render the scene synchronously and keep the image for painting."""
         if self._closed:
             return
-        dpr = self.devicePixelRatioF()
-        w, h = max(int(self.width() * dpr), 1), max(int(self.height() * dpr), 1)
+        target = self._target_size()
+        w, h = target.width(), target.height()
         if tuple(self._rw.GetSize()) != (w, h):
             self._rw.SetSize(w, h)
         # The view angle spans the narrower side, so a tall dock still holds the leg.
@@ -421,7 +433,7 @@ class Scene3D(QWidget):
         arr = vtk_to_numpy(img.GetPointData().GetScalars()).reshape(ny, nx, -1)[::-1, :, :3]
         arr = np.ascontiguousarray(arr)
         qimg = QImage(arr.data, nx, ny, 3 * nx, QImage.Format_RGB888).copy()
-        qimg.setDevicePixelRatio(dpr)
+        qimg.setDevicePixelRatio(self.devicePixelRatioF())
         self._image = qimg
         self._dirty = False
         self.render_seconds = time.perf_counter() - t0
@@ -435,20 +447,17 @@ class Scene3D(QWidget):
         return self._image
 
     def save_png(self, path, size=None):
-        """Render at ``size`` (w, h pixels; default the widget's), anti-aliased, to a PNG."""
-        old = None
-        if size is not None:
-            old = self.size()
-            self.resize(QSize(*size))
+        """Render at ``size`` (w, h pixels; default the view's), anti-aliased, to a PNG."""
+        self._export_size = QSize(*size) if size is not None else None
         self.renderer.UseFXAAOn()  # ~20 ms a frame in software: for exports only
         try:
             img = self.render_now()
         finally:
             self.renderer.UseFXAAOff()
+            self._export_size = None
         ok = img is not None and img.save(str(path))
-        if old is not None:
-            self.resize(old)
-            self._request_render()
+        if size is not None:
+            self._request_render()  # back to the widget's size at the next paint
         return ok
 
     def _request_render(self):
@@ -464,16 +473,20 @@ class Scene3D(QWidget):
             except Exception as err:  # noqa: BLE001 - a broken GL must not take the app down
                 self._closed = True
                 self._error = str(err)
+        view = self.view_rect()
         if self._image is not None:
-            painter.drawImage(self.rect(), self._image)
+            painter.drawImage(view, self._image)
         else:
-            painter.fillRect(self.rect(), QColor(220, 225, 232))
-            painter.drawText(QPointF(12, self.height() / 2), "3D view unavailable")
+            painter.fillRect(view, QColor(220, 225, 232))
+            painter.drawText(QPointF(12, view.height() / 2), "3D view unavailable")
         painter.end()
 
     def _target_size(self):
+        if getattr(self, "_export_size", None) is not None:
+            return self._export_size
         dpr = self.devicePixelRatioF()
-        return QSize(max(int(self.width() * dpr), 1), max(int(self.height() * dpr), 1))
+        view = self.view_rect()
+        return QSize(max(int(view.width() * dpr), 1), max(int(view.height() * dpr), 1))
 
     def resizeEvent(self, event):  # noqa: N802
         self._dirty = True
@@ -498,6 +511,7 @@ class Scene3D(QWidget):
         self._refresh_combo()
         self._show_model_actors(False)
         self._update_frame()
+        self._axes = camera_axes(p)
         self.reset_camera()
 
     def _on_cleared(self):
@@ -653,25 +667,18 @@ class Scene3D(QWidget):
 
     # ----------------------------------------------------------------- camera
     def reset_camera(self):
-        """Look at the knee from the lateral side, a little from the front and above."""
+        """Look at the knee from the lateral side, a little from the front and above.
+
+        The directions come from the segments in the lab (:func:`camera_axes`): lab
+        frames are not all Y-up (OTTAWA's is Z-up), so the view is never assumed.
+        """
         p = self.state.prepared
         cam = self.renderer.GetActiveCamera()
         if p is None:
             return
-        kin = p.model.kinematics
-        xc = np.atleast_2d(p.x_calibration)
-        xc = xc[np.all(np.isfinite(xc), axis=1)]
-        if len(xc):
-            Rf, _ = kin.femur_frame(xc[0])
-            ant, up, right = Rf[:, 0], Rf[:, 1], Rf[:, 2]
-        else:
-            ant, up, right = np.eye(3)
-        up = _snap_to_axis(up)
-        ant = ant - (ant @ up) * up
-        ant /= max(np.linalg.norm(ant), 1e-12)
-        lateral = right if kin.side == "right" else -right
-        lateral = lateral - (lateral @ up) * up
-        lateral /= max(np.linalg.norm(lateral), 1e-12)
+        if getattr(self, "_axes", None) is None:
+            self._axes = camera_axes(p)
+        up, ant, lateral = self._axes
         view = 0.85 * lateral + 0.45 * ant + 0.25 * up
         view /= np.linalg.norm(view)
         focus = self._focus if self._focus is not None else np.zeros(3)
@@ -750,6 +757,69 @@ def _snap_to_axis(v, tolerance_deg=30.0):
         axis[k] = np.sign(v[k])
         return axis
     return v
+
+
+def _unit(v, fallback):
+    v = np.asarray(v, float)
+    n = np.linalg.norm(v)
+    return v / n if np.isfinite(n) and n > 1e-9 else np.asarray(fallback, float)
+
+
+def camera_axes(prepared, max_frames=200):
+    """(up, anterior, lateral) unit vectors, in the lab, to look at the knee from.
+
+    Up is the leg's long axis, towards the hip: the thigh's and the shank's long axes
+    (femur and tibia Y) averaged over the trial, snapped to the nearest lab axis when
+    within 45 degrees of it (the lab's vertical, whichever it is: OTTAWA's lab is Z-up,
+    others Y-up); a flexed knee's thigh and shank lean opposite ways, so their mean
+    stays near the vertical. Anterior is the femur's X and lateral its Z (-Z for a left
+    knee), made perpendicular to up. The poses are the marker-based rigid fits the
+    solver starts from (:func:`solver.solve.initial_guess`), so the camera is right
+    before any model is solved; without them, up is from the shank markers to the thigh
+    markers.
+
+    Parameters
+    ----------
+    prepared : solver.study.run.Prepared
+    max_frames : int
+        At most this many frames (evenly spaced) are fitted.
+
+    Returns
+    -------
+    tuple of ndarray (3,)
+    """
+    from solver.solve import initial_guess
+
+    model, markers = prepared.model, np.asarray(prepared.markers, float)
+    kin = model.kinematics
+    step = max(1, len(markers) // max_frames)
+    up = ant = right = None
+    if len(markers):
+        with np.errstate(all="ignore"):
+            x0 = initial_guess(model, markers[::step])
+            Rf = np.asarray(kin.femur_frame(x0)[0], float).reshape(-1, 3, 3)
+            Rt = np.asarray(kin.tibia_frame(x0)[0], float).reshape(-1, 3, 3)
+        ok = np.all(np.isfinite(Rf.reshape(len(Rf), 9)), axis=1) & \
+            np.all(np.isfinite(Rt.reshape(len(Rt), 9)), axis=1)
+        if ok.any():
+            ant, right = Rf[ok, :, 0].mean(axis=0), Rf[ok, :, 2].mean(axis=0)
+            up = Rf[ok, :, 1].mean(axis=0) + Rt[ok, :, 1].mean(axis=0)
+    if up is None:
+        seg = np.asarray(model.marker_segment)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a segment without markers
+            up = (np.nanmean(markers[:, seg == 0].reshape(-1, 3), axis=0)
+                  - np.nanmean(markers[:, seg == 1].reshape(-1, 3), axis=0))
+    up = _snap_to_axis(_unit(up, (0.0, 1.0, 0.0)), tolerance_deg=45.0)
+    if ant is None or right is None:
+        # No segment pose: the lab axis most perpendicular to up faces the camera.
+        right = np.eye(3)[int(np.argmin(np.abs(up)))]
+        ant = np.cross(up, right)
+    lateral = np.asarray(right, float) * (1.0 if kin.side == "right" else -1.0)
+    lateral = _unit(lateral - (lateral @ up) * up, np.cross(up, (1.0, 0.0, 0.0)))
+    ant = np.asarray(ant, float)
+    ant = _unit(ant - (ant @ up) * up - (ant @ lateral) * lateral, np.cross(lateral, up))
+    return up, ant, lateral
 
 
 def _ligaments_of(joint, geometry):

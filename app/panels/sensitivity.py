@@ -30,6 +30,7 @@ from PySide6.QtWidgets import (
     QPushButton,
     QSpinBox,
     QSplitter,
+    QStackedWidget,
     QTableWidget,
     QTableWidgetItem,
     QVBoxLayout,
@@ -74,6 +75,11 @@ def _style(plot, title=None, left=None, bottom=None):
     plot.showGrid(x=True, y=True, alpha=0.15)
 
 
+def number_field_width(widget, sample="1.00e-11"):
+    """Width (px) a line edit needs to show ``sample`` whole (no "e-11" cut to its end)."""
+    return widget.fontMetrics().horizontalAdvance(sample) + 22
+
+
 def _progress_bar():
     bar = QProgressBar()
     bar.setRange(0, 1000)
@@ -100,6 +106,24 @@ class _AnalysisPanel(QWidget):
         self.status.setWordWrap(True)
         self.btn_run.clicked.connect(self.run)
         self.btn_cancel.clicked.connect(self.cancel)
+        # Until the analysis has run, a page saying what to do replaces the empty axes.
+        self.pages = QStackedWidget()
+        self.empty_page = QWidget()
+        self.empty_page.setObjectName("empty_page")
+        el = QVBoxLayout(self.empty_page)
+        self.empty_text = QLabel()
+        self.empty_text.setObjectName("empty_text")
+        self.empty_text.setWordWrap(True)
+        self.empty_text.setAlignment(Qt.AlignCenter)
+        self.empty_text.setStyleSheet("color: #333; font-size: 11pt;")
+        self.btn_start = QPushButton("Run")
+        self.btn_start.setObjectName("empty_run")
+        self.btn_start.clicked.connect(self.run)
+        el.addStretch(1)
+        el.addWidget(self.empty_text)
+        el.addWidget(self.btn_start, 0, Qt.AlignHCenter)
+        el.addStretch(1)
+        self.pages.addWidget(self.empty_page)
         state.sig_progress.connect(self._on_progress)
         state.sig_busy.connect(self._on_busy)
         state.sig_study_loaded.connect(self._on_loaded_base)
@@ -126,7 +150,39 @@ class _AnalysisPanel(QWidget):
     def _sync_buttons(self):
         running = self.is_running()
         self.btn_run.setEnabled(self.state.prepared is not None and not running)
+        self.btn_start.setEnabled(self.btn_run.isEnabled())
         self.btn_cancel.setEnabled(running)
+        self._show_page()
+
+    #: What the empty page says: before a study, and before the analysis has run.
+    empty_messages = ("Open a study first.", "Press Run.")
+
+    def _result(self):  # pragma: no cover - overridden
+        return None
+
+    def _set_content(self, widget):
+        """The analysis' plots, shown once it has results."""
+        self.pages.addWidget(widget)
+        self.content_page = widget
+        self._show_page()
+
+    def _show_page(self):
+        """The plots when there are results, else what to do (and the Run button)."""
+        if not hasattr(self, "content_page"):
+            return
+        has = self._result() is not None
+        if not has:
+            loaded = self.state.prepared is not None
+            text = self.empty_messages[1] if loaded else self.empty_messages[0]
+            if loaded and self.is_running():
+                text = "Running… the results appear here when it is done."
+            self.empty_text.setText(text)
+            self.btn_start.setVisible(loaded)
+        self.pages.setCurrentWidget(self.content_page if has else self.empty_page)
+
+    def showing_results(self):
+        """Whether the plots are shown (False: the page saying what to do)."""
+        return self.pages.currentWidget() is getattr(self, "content_page", None)
 
     # ----------------------------------------------------------- reactions
     def _on_progress(self, name, fraction, message):
@@ -168,6 +224,14 @@ class SensitivityPanel(_AnalysisPanel):
     """Corridors of the knee kinematics over perturbed stiffness matrices (METHOD Section 7)."""
 
     task_name = SENSITIVITY
+    empty_messages = (
+        "Open a study first.",
+        "Not run yet. The sensitivity analysis solves the elastic model again with many "
+        "perturbed stiffness matrices (Runs, Seed and Spread above) and shows the "
+        "corridors of the knee kinematics. Press Run.")
+
+    def _result(self):
+        return self.state.sensitivity
 
     def __init__(self, state, parent=None):
         super().__init__(state, parent)
@@ -305,7 +369,8 @@ class SensitivityPanel(_AnalysisPanel):
         lay.addLayout(controls)
         lay.addWidget(self.spread_note)
         lay.addWidget(self.status)
-        lay.addWidget(split, 1)
+        lay.addWidget(self.pages, 1)
+        self._set_content(split)
 
         self._cursor = []
         for p in self.plots:
@@ -454,6 +519,14 @@ class SweepPanel(_AnalysisPanel):
     """Residual, energy and agreement of the elastic knee against w (log axis)."""
 
     task_name = SWEEP
+    empty_messages = (
+        "Open a study first.",
+        "Not run yet. The w sweep solves the elastic model for each value of w in the "
+        "range above and shows the marker residual, the energy and the agreement against "
+        "w. Press Run.")
+
+    def _result(self):
+        return self.state.sweep
 
     def __init__(self, state, parent=None):
         super().__init__(state, parent)
@@ -463,7 +536,8 @@ class SweepPanel(_AnalysisPanel):
             v = QDoubleValidator(0.0, 1e6, 20, edit)
             v.setNotation(QDoubleValidator.ScientificNotation)
             edit.setValidator(v)
-            edit.setMaximumWidth(90)
+            edit.setMinimumWidth(number_field_width(edit))
+            edit.setMaximumWidth(number_field_width(edit) + 30)
         self.n = QSpinBox()
         self.n.setRange(2, 200)
         self.n.setValue(13)
@@ -537,7 +611,8 @@ class SweepPanel(_AnalysisPanel):
         lay.addLayout(controls)
         lay.addWidget(self.help)
         lay.addWidget(self.status)
-        lay.addWidget(self.plots_widget, 1)
+        lay.addWidget(self.pages, 1)
+        self._set_content(self.plots_widget)
         state.sig_settings_changed.connect(self._on_setting)
         state.sig_auto_w.connect(self._show_auto)
         if state.prepared is not None:

@@ -57,6 +57,7 @@ from solver.trials.trial import SEGMENTS
 
 from ..recent import RecentFiles
 from ..state import MODEL_SHORT
+from .frames import frames_text
 
 #: Task names this panel runs on the state's task runner.
 TASK_FULL = "trial:full"
@@ -711,7 +712,12 @@ class TrialPanel(QWidget):
         i["format"].setText(d["format"] or "–")
         i["lab_task"].setText(" / ".join(x for x in (d["lab"], d["task"]) if x) or "–")
         i["side"].setText(d["side"])
-        i["frames"].setText(f"{d['frames']}")
+        # Said as the status bar says it (frames solved, and those compared).
+        i["frames"].setText(frames_text(p) if p is not None and len(p.time_solve) == d["frames"]
+                            else f"{d['frames']}")
+        i["frames"].setToolTip("frames of the trial (solved), and among them the frames "
+                               "with a value of the comparison (the Bland-Altman grid's "
+                               "frames)")
         i["rate"].setText(_fmt_rate(d["rate_hz"]))
         i["duration"].setText(f"{d['duration_s']:.3f} s")
         i["units"].setText(d["units"] or "n/a")

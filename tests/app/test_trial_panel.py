@@ -40,7 +40,8 @@ def _apply_and_wait(qtbot, panel):
 
 def test_demo_information(panel):
     i = panel.info
-    assert i["frames"].text() == "169"
+    # 60 Hz markers, the reference at 30 Hz: the frames solved and those compared.
+    assert i["frames"].text() == "169 frames (85 compared)"
     assert i["rate"].text() == "60 Hz"
     assert i["thigh"].text().startswith("6: TH1, TH2, TH3, TH4, LE, ME")
     assert i["shank"].text().startswith("4: FH, TT, LM, MM")
@@ -70,7 +71,10 @@ def test_crop_to_frames_reloads_and_records_the_conditioning(qtbot, panel):
     assert s.prepared.trial.n_frames == 91
     assert s.settings["conditioning"]["crop"] == [10, 100]
     assert any("cropped to frames 10..100" in c for c in s.prepared.trial.provenance.conditioning)
-    assert panel.info["frames"].text() == "91"
+    from app.panels.frames import frames_text
+
+    assert panel.info["frames"].text().startswith("91 frames (")
+    assert panel.info["frames"].text() == frames_text(s.prepared)  # the status bar's words
     assert "cropped to frames 10..100" in panel.info["conditioning"].text()
     # The controls still speak of the whole trial's frames.
     assert panel.frames_radio.isChecked()
@@ -179,7 +183,7 @@ def test_corrupted_file_shows_its_message_and_keeps_the_trial(qtbot, panel, tmp_
     assert "#b00000" in panel.error_label.styleSheet()
     assert panel.last_error == panel.error_label.text()
     assert s.prepared.trial.n_frames == 169
-    assert panel.info["frames"].text() == "169"
+    assert panel.info["frames"].text() == "169 frames (85 compared)"
     # Unreadable: nothing to map or attach a static to; the controls keep to the demo.
     from app.panels.trial import TASK_PROBE
 
