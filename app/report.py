@@ -37,6 +37,9 @@ IMPOSED_BACKGROUND = "#efefef"
 TRIAL_COLOURS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02",
                  "#a6761d")
 TRIAL_SYMBOLS = ("o", "s", "t", "d", "+", "x", "star")
+#: Models per Bland-Altman figure: more are split over several figures, so that a grid
+#: of seven models stays legible on an A4 page.
+GRID_COLUMNS = 4
 
 
 def _ensure_app():
@@ -249,15 +252,26 @@ def _bland_altman_cells(res):
     return models, cell
 
 
-def figure_bland_altman(res, keep=None):
+def _grid_names(prefix, models):
+    """{figure name: its models}: the grid split in figures of :data:`GRID_COLUMNS`
+    models ("bland_altman", "bland_altman-2", ...)."""
+    chunks = [models[i:i + GRID_COLUMNS] for i in range(0, len(models), GRID_COLUMNS)]
+    return {prefix if k == 0 else f"{prefix}-{k + 1}": c for k, c in enumerate(chunks)}
+
+
+def figure_bland_altman(res, keep=None, models=None):
     """Grid of DoFs x models: difference against the compared value, bias and limits,
     each cell's bias, LoA and RMSE written in it, imposed DoFs greyed.
 
-    ``keep`` (a dict, optional) receives the plot items and the figure's geometry
-    (``_ba_grid``'s dict, ``"size"``), for tests that read the picture's pixels.
+    ``models`` (optional) limits the grid to those models. ``keep`` (a dict, optional)
+    receives each plot's view box in the picture's pixels (``(code, dof) -> (x0, y0,
+    x1, y1)``), for tests that read its colours.
     """
-    models, cell = _bland_altman_cells(res)
-    if models is None:
+    codes, cell = _bland_altman_cells(res)
+    if codes is None:
+        return None
+    models = codes if models is None else [m for m in codes if m in models]
+    if not models:
         return None
     with _layout(260 * len(models) + 90, 190 * 6 + 70) as w:
         plots = _ba_grid(w, models, cell, f"{_short_comparison(res)} value")
@@ -666,6 +680,22 @@ def _img(src, name, image_width):
     return f"<p><img src='{_e(src)}' width='{int(width)}'></p>"
 
 
+def _grid_html(grids, title, image_src, image_width, intro=""):
+    """The figures of a grid split by :func:`_grid_names`, one page each."""
+    out = []
+    for k, (name, models) in enumerate(grids.items()):
+        src = image_src(name)
+        if not src:
+            continue
+        part = "" if len(grids) == 1 else \
+            f" ({k + 1} of {len(grids)}: {', '.join(_label(m) for m in models)})"
+        out.append(f"<h2 style='page-break-before: always'>{_e(title + part)}</h2>")
+        if intro:
+            out.append(intro)
+        out.append(_img(src, name, image_width))
+    return out
+
+
 def report_html(res, image_src, image_width=640):
     """The report as HTML.
 
@@ -770,7 +800,9 @@ def report_html(res, image_src, image_width=640):
                    "the three displacements, mm)</p>")
         out.append(_table(["model", "|bias| rot", "sd rot", "RMSE rot", "|bias| disp",
                            "sd disp", "RMSE disp"], rows))
-    for name, title in (("bland_altman", "Bland-Altman grid"), ("kinematics", "Kinematics"),
+    grids = _grid_names("bland_altman", _bland_altman_cells(res)[0] or [])
+    out += _grid_html(grids, "Bland-Altman grid", image_src, image_width)
+    for name, title in (("kinematics", "Kinematics"),
                         ("sensitivity", "Sensitivity analysis of the stiffness coefficients"),
                         ("sweep", "w sweep")):
         src = image_src(name)
@@ -830,11 +862,11 @@ def trial_style(k):
     return rgb, TRIAL_SYMBOLS[(k // len(TRIAL_COLOURS)) % len(TRIAL_SYMBOLS)]
 
 
-def figure_pooled_bland_altman(mres, keep=None):
+def figure_pooled_bland_altman(mres, keep=None, models=None):
     """The pooled grid: DoFs x models, every trial's scored frames (a colour and symbol
     per trial, named in a legend under the grid), the pooled bias, LoA and RMSE in each
-    cell, imposed DoFs greyed (``keep``: as :func:`figure_bland_altman`)."""
-    models = _pooled_models(mres)
+    cell, imposed DoFs greyed (``models``, ``keep``: as :func:`figure_bland_altman`)."""
+    models = [m for m in _pooled_models(mres) if models is None or m in models]
     if not models:
         return None
     stats = _pooled_all(mres)["statistics"]
@@ -937,7 +969,9 @@ def multi_report_html(mres, image_src, image_width=640):
         A multi-trial results folder read by
         :func:`solver.study.multi_results_reader.read_multi_results`.
     image_src : callable(str) -> str or None
-        The pooled grid's ``src`` (name ``"pooled_bland_altman"``), None to leave it out.
+        The pooled grid's figures' ``src`` (names ``"pooled_bland_altman"``,
+        ``"pooled_bland_altman-2"``... of :data:`GRID_COLUMNS` models each), None to
+        leave one out.
     image_width : int or callable(str) -> int
         As :func:`report_html`'s.
 
@@ -958,9 +992,11 @@ def multi_report_html(mres, image_src, image_width=640):
            "font-size:8pt} th{background:#eee}</style></head><body>"]
     out.append(f"<h1>{_e(title)}</h1>")
     written = _written(mres["marker"]) or "date not recorded"
+    workers = mres.get("workers") or "not recorded"
+    workers = "in one process" if workers == "in-process" else f"on {workers}"
     out.append(f"<p>KneeMKO {_e(__version__)}; a study of {len(mres['trials'])} trials "
-               f"({len(done)} completed); results written {_e(written)}; run on "
-               f"{_e(mres.get('workers') or 'not recorded')}. Compared with: "
+               f"({len(done)} completed); results written {_e(written)}; run "
+               f"{_e(workers)}. Compared with: "
                f"<b>{_e(_comparisons_text(mres))}</b>. Kinematics: "
                f"{_e(mres['pooled'].get('convention') or CONVENTION)}.</p>")
     out.append("<h2>Trials</h2>")
@@ -991,13 +1027,11 @@ def multi_report_html(mres, image_src, image_width=640):
                    f"trials that scored it (difference = estimate - compared value).</p>")
         out += _statistics_html({m: grp["statistics"][m] for m in _pooled_models(mres)},
                                 None, against_reference, status=_pooled_status(mres))
-    src = image_src("pooled_bland_altman")
-    if src:
-        out.append("<h2 style='page-break-before: always'>Pooled Bland-Altman grid</h2>")
-        out.append("<p>Every trial's scored frames, one colour and symbol per trial; the "
-                   "lines and the numbers in each cell are the pooled bias and limits of "
-                   "agreement; imposed DoFs are grey.</p>")
-        out.append(_img(src, "pooled_bland_altman", image_width))
+    out += _grid_html(_grid_names("pooled_bland_altman", _pooled_models(mres)),
+                      "Pooled Bland-Altman grid", image_src, image_width,
+                      "<p>Every trial's scored frames, one colour and symbol per trial; the "
+                      "lines and the numbers in each cell are the pooled bias and limits of "
+                      "agreement; imposed DoFs are grey.</p>")
     out.append("<h2 style='page-break-before: always'>The trials</h2>")
     for t in mres["trials"]:
         out.append(f"<h3>{_e(t['name'])}</h3>")
@@ -1025,8 +1059,11 @@ def multi_report_html(mres, image_src, image_width=640):
 
 
 def _figures(res):
-    return {"bland_altman": figure_bland_altman(res), "kinematics": figure_kinematics(res),
-            "sensitivity": figure_sensitivity(res), "sweep": figure_sweep(res)}
+    codes = _bland_altman_cells(res)[0] or []
+    figs = {name: figure_bland_altman(res, models=chunk)
+            for name, chunk in _grid_names("bland_altman", codes).items()}
+    return {**figs, "kinematics": figure_kinematics(res), "sensitivity": figure_sensitivity(res),
+            "sweep": figure_sweep(res)}
 
 
 def _check_pdf(tmp, out_path, pages):
@@ -1082,8 +1119,9 @@ def write_report(results_folder, out_path):
     _ensure_app()
     if is_multi_results(results_folder):
         mres = read_multi_results(results_folder)
-        img = figure_pooled_bland_altman(mres)
-        figs = {"pooled_bland_altman": img} if img is not None else {}
+        figs = {name: figure_pooled_bland_altman(mres, models=chunk) for name, chunk in
+                _grid_names("pooled_bland_altman", _pooled_models(mres)).items()}
+        figs = {k: v for k, v in figs.items() if v is not None}
         page, name = (lambda src, width: multi_report_html(mres, src, width)), mres["name"]
     else:
         res = read_results(results_folder)

@@ -367,3 +367,18 @@ def test_a_damaged_multi_folder_is_one_message_and_no_report(multi, tmp_path):
     assert err.value.file == str(bad / "table_by_task.csv") and "missing" in str(err.value)
     assert not out.exists()
     assert np.isfinite(read_multi_results(folder)["table"][0]["EF_bias"])
+
+
+def test_wide_grids_are_split_in_figures_of_four_models(single):
+    """Seven models side by side would be unreadable on A4: 4 + 3 models, each a page."""
+    from app.report import _grid_names, report_html
+    from solver.joint_models import MODELS
+
+    codes = list(MODELS)
+    assert len(codes) == 7
+    assert _grid_names("bland_altman", codes) == {"bland_altman": codes[:4],
+                                                   "bland_altman-2": codes[4:]}
+    asked = []
+    page = report_html(read_results(single), lambda n: asked.append(n) or f"fig://{n}")
+    assert [n for n in asked if n.startswith("bland_altman")] == ["bland_altman"]
+    assert "<h2 style='page-break-before: always'>Bland-Altman grid</h2>" in page
