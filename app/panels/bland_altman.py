@@ -300,9 +300,12 @@ class BlandAltmanGrid(QWidget):
         if self.pooled is not None:
             v = self.pooled
             flex = "flexion +" if s.flexion_positive else "extension +"
+            words = {"base" if w.startswith("model:") else w for w in v.compared_with}
+            what = {"base": "baseline", "lab": "lab", "reference": "reference"}.get(
+                next(iter(words)), "comparison") if len(words) == 1 else "comparison"
             text = (f"{v.title}: {len(v.trials)} trial{'' if len(v.trials) == 1 else 's'}, "
-                    f"compared with {', '.join(v.compared_with)}: estimate − comparison "
-                    f"against the comparison, each trial on its scored frames (EF {flex}). "
+                    f"compared with {', '.join(v.compared_with)}: estimate − {what} "
+                    f"against the {what}, each trial on its scored frames (EF {flex}). "
                     "Hover a point: its trial and frame; click: show that trial")
             if text != self.title.text():
                 self.title.setText(text)

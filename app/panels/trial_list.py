@@ -141,6 +141,7 @@ class TrialList(QWidget):
         self._want = None  # the trial asked to be shown
         self._pick = None  # (trial, frame) to show once that trial is shown
         self._plan = None  # the running run: {"names", "here", "tasks", "done"}
+        self._presented = None  # the Study the list put into the state
         self.view_runner = TaskRunner(self, max_threads=1)
         self.view_runner.sig_done.connect(self._on_view_done)
         self.view_runner.sig_failed.connect(self._on_view_failed)
@@ -152,6 +153,7 @@ class TrialList(QWidget):
         r.sig_cancelled.connect(self._on_run_cancelled)
         state.sig_pick.connect(self._on_pick)
         state.sig_settings_changed.connect(self._on_settings)
+        state.sig_study_loaded.connect(self._on_state_loaded)
         self.hide()
 
     # ------------------------------------------------------------------ layout
@@ -681,6 +683,7 @@ class TrialList(QWidget):
             # Copies: the window may score them again (models dropped), the results stay.
             kwargs = {"runs": copy.deepcopy(res.runs), "baseline_U": base,
                       "sensitivity": res.sensitivity, "sweep": res.sweep}
+        self._presented = study
         try:
             self.state.show_trial(study, p, **kwargs)
         except ValueError as err:
@@ -709,6 +712,12 @@ class TrialList(QWidget):
         self.note.setText(f"{view.title}: {len(view.trials)} trials in the Bland-Altman grid; "
                           "click a point to show its trial and frame"
                           + (f" (curves and 3D: {shown})" if shown else ""))
+
+    def _on_state_loaded(self):
+        # Another study was loaded (the trial panel's Open, a recent file, a synthetic
+        # trial): the window no longer shows one of these trials, Run is its own again.
+        if self.active and self.state.study is not self._presented:
+            self._deactivate()
 
     def _on_pick(self, trial, frame):
         if not self.active or ("trial", trial) not in self._rows:

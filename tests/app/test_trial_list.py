@@ -88,6 +88,12 @@ def test_a_single_trial_study_keeps_the_list_hidden(qtbot, window, demo_path, tm
         window.open_path(demo_path)
     assert not tl.active and tl.isHidden()
     assert window.state.trial_name() == "Synthetic stair ascent demo (seed 2016)"
+    # A study loaded past the window's Open (the trial panel's own Open, a recent file)
+    # hides it too.
+    _open(qtbot, window, _study(tmp_path, [_demo("a", [0, 40]), _demo("b", [40, 80])]))
+    with qtbot.waitSignal(window.state.sig_study_loaded, timeout=60000):
+        window.state.load_path(demo_path)
+    assert not tl.active and tl.isHidden()
 
 
 def test_adding_files_a_folder_and_editing_labels_saved_with_the_study(qtbot, window,
@@ -247,7 +253,10 @@ def test_cancel_stops_run_many(qtbot, window, tmp_path, monkeypatch):
     tl = _open(qtbot, window, path)
     tl.set_run_on("process")
     window.act_run.trigger()
-    qtbot.waitUntil(lambda: bool(seen), timeout=60000)
+    # Per-trial progress: the first trial runs, the others wait.
+    qtbot.waitUntil(lambda: tl.status_text("t0").startswith("running "), timeout=60000)
+    assert tl.table.cellWidget(0, 4).format().startswith("running ")
+    assert tl.status_text("t1") == "pending"
     assert window.act_cancel.isEnabled()
     window.act_cancel.trigger()
     qtbot.waitUntil(lambda: bool(outcome), timeout=30000)
@@ -318,3 +327,52 @@ def test_the_pooled_view_screenshot(qtbot, window, ran, tmp_path):
     ba = window.panels["bland_altman"]
     assert ba.n_points("hinge", "EF") > 0
     assert grey.width() > 0
+
+
+def test_isb_trials_and_demo_run_from_the_gui(qtbot, window, shared_data, tmp_path):
+    """The acceptance study: the five shared ISB trials and the demo, run from the list;
+    each trial's statistics are run_many's, the pooled cells numpy's on the concatenated
+    differences of every trial's common frames; Export writes the multi-trial folder."""
+    isb = {"CSUOHIO_running": "running", "NTU_kneeFlex": "knee flexion",
+           "NTU_stepUp": "step-up", "NTU_walking": "walking", "OTTAWA_walking": "walking"}
+    trials = [{"name": k, "trial": str(shared_data / "isb_sta" / f"dataSample_{k}.mat"),
+               "reference": "trial", "labels": {"subject": k.split("_")[0], "task": t}}
+              for k, t in isb.items()]
+    path = _study(tmp_path, trials + [_demo("demo", subject="synthetic", task="stair ascent")])
+    tl = _open(qtbot, window, path)
+    tl.set_run_on("process")
+    _run(qtbot, window)
+    names = list(isb) + ["demo"]
+    assert [tl.status_text(n) for n in names] == ["done"] * 6
+    ref = run_many(load_multi_trial(path), workers=1)
+    ba = window.panels["bland_altman"]
+    diffs = {c: [] for c in MODELS}
+    for name in names:
+        tl.select_trial(name)
+        qtbot.waitUntil(lambda name=name: window.state.trial_name() == name
+                        and bool(window.state.runs), timeout=60000)
+        r = ref.trials[name]
+        mask = np.all(np.isfinite(r.U_reference), axis=1)
+        for c in MODELS:
+            mask &= np.all(np.isfinite(r.runs[c].U), axis=1)
+        for c in MODELS:
+            assert ba.cell_values(c, "EF")["bias"] == pytest.approx(
+                r.runs[c].agreement["EF"].bias, abs=1e-12)
+            d = r.runs[c].U[mask] - r.U_reference[mask]
+            d[:, :3] = wrap_degrees(d[:, :3])
+            diffs[c].append(d)
+    tl.select_pooled()
+    for c in MODELS:
+        d = np.concatenate(diffs[c])
+        for k, dof in enumerate(DOFS):
+            shown = ba.cell_values(c, dof)
+            assert ba.n_points(c, dof) == len(d)
+            assert shown["bias"] == pytest.approx(d[:, k].mean(), abs=1e-12)
+            assert shown["loa_high"] - shown["bias"] == pytest.approx(
+                1.96 * d[:, k].std(ddof=1), abs=1e-12)
+    tl.select_pooled("task", "walking")
+    assert ba.pooled.trials == ["NTU_walking", "OTTAWA_walking"]
+    tl.export_report(str(tmp_path / "acceptance.pdf"))
+    folder = tmp_path / "acceptance_results"
+    assert sorted(os.listdir(folder / "trials")) == sorted(names)
+    assert (folder / "table_by_task.csv").is_file()
