@@ -300,7 +300,7 @@ def _legend_row(w, row, entries, cols):
 
     legend = pg.LegendItem(colCount=max(1, len(entries)), labelTextSize="9pt", frame=False)
     for item, name in entries:
-        legend.addItem(item, name)
+        legend.addItem(item, _e(name))  # a label is rich text: a trial's name is not markup
     w.addItem(legend, row=row, col=0, colspan=cols)
     return legend
 

@@ -382,3 +382,30 @@ def test_wide_grids_are_split_in_figures_of_four_models(single):
     page = report_html(read_results(single), lambda n: asked.append(n) or f"fig://{n}")
     assert [n for n in asked if n.startswith("bland_altman")] == ["bland_altman"]
     assert "<h2 style='page-break-before: always'>Bland-Altman grid</h2>" in page
+
+
+def test_multi_report_escapes_every_value_of_the_folder(multi, tmp_path):
+    from app.report import write_report
+
+    evil = "<script>alert(1)</script>\"onload=alert(2) '"
+    _, folder = multi
+    bad = tmp_path / "evil"
+    shutil.copytree(folder, bad, symlinks=True)
+    index = json.loads((bad / "trials.json").read_text())
+    index["name"] = evil
+    for t in index["trials"]:
+        t["name"], t["labels"] = evil + t["name"], {"subject": evil, "task": evil,
+                                                    "condition": evil}
+    index["trials"][-1]["error"] = evil
+    (bad / "trials.json").write_text(json.dumps(index))
+    with open(bad / "table_by_task.csv", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    for r in rows[1:]:
+        r[0] = evil
+    with open(bad / "table_by_task.csv", "w", encoding="utf-8", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    out = tmp_path / "r.html"
+    write_report(bad, str(out))
+    page = out.read_text(encoding="utf-8").lower()
+    assert "<script" not in page and '"onload=' not in page and "'onload" not in page
+    assert page.count("&lt;script&gt;") >= 10
