@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import os
 import time as _time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -157,6 +157,25 @@ def from_folder(folder, **overrides):
 
 # --- tasks (run on a worker, or here with workers=1) ------------------------------------
 
+#: Problems (runs x frames) of one sensitivity or w-sweep task: about half a second of
+#: solving here, long enough to amortise a task's overhead (a few ms), short enough that a
+#: trial's 511 runs keep several workers busy and a cancel on a cluster waits little. The
+#: split depends on the trial only (never on the workers), so every run gives the same tasks.
+CHUNK_PROBLEMS = 8192
+
+
+def chunk_bounds(n, frames, target=CHUNK_PROBLEMS):
+    """Split ``n`` runs of ``frames`` frames into near-equal slices of ~``target`` problems.
+
+    Returns
+    -------
+    list of (lo, hi)
+        Consecutive, covering ``range(n)``.
+    """
+    k = max(1, min(n, -(-n * max(frames, 1) // target)))
+    return [(i * n // k, (i + 1) * n // k) for i in range(k)]
+
+
 def _prepare_task(study, codes):
     """Prepare a trial and decide which models it can solve (run_study's rule)."""
     from ..trials.validate import solvable_models
@@ -165,7 +184,20 @@ def _prepare_task(study, codes):
     study.settings["models"] = list(codes)
     p = prepare(study)
     ok, skipped, _ = solvable_models(p.trial, codes)
-    return p, [c for c in codes if c in ok], skipped
+    return _contiguous(p), [c for c in codes if c in ok], skipped
+
+
+def _contiguous(p):
+    """The Prepared with its arrays as a worker receives them (pickled: C-contiguous).
+
+    prepare() may give views (the ISB markers are a transposed array); the solver's sums
+    then run in another order, and the elastic model's linear convergence turns that
+    last-bit difference into up to 4e-7 deg at some w. Made contiguous here, a trial
+    solved in this process and one solved on a worker give bitwise the same results.
+    """
+    arrays = {f.name: np.ascontiguousarray(getattr(p, f.name)) for f in fields(p)
+              if isinstance(getattr(p, f.name), np.ndarray)}
+    return replace(p, **arrays)
 
 
 def _model_task(study, code, prepared, extras, progress=None, cancel=None):
@@ -181,6 +213,81 @@ def _model_task(study, code, prepared, extras, progress=None, cancel=None):
                      progress=progress, cancel=cancel)
 
 
+def _sensitivity_settings(study):
+    """The study's :class:`~.sensitivity.SensitivitySettings`, as run_study builds them."""
+    from .sensitivity import SensitivitySettings
+
+    cfg = study.settings["sensitivity"]
+    return SensitivitySettings(runs=int(cfg["runs"]), candidates=int(cfg["candidates"]),
+                               spread=float(cfg["spread"]),
+                               zero_spread=float(cfg["zero_spread"]), seed=int(cfg["seed"]))
+
+
+def _sample_task(study, cancel=None):
+    """The trial's stiffness sample, drawn once for all its sensitivity tasks."""
+    from ..stiffness import StiffnessMatrixError
+    from .sensitivity import sample_stiffness
+
+    file = study.path or "(study settings)"
+    try:
+        return sample_stiffness(study.stiffness(), _sensitivity_settings(study), cancel=cancel)
+    except StiffnessMatrixError as err:  # e.g. too few SPD candidates (run_study's message)
+        raise TrialError(file, "sensitivity", str(err)) from None
+
+
+def _elastic_joint(study, p, w):
+    from ..stiffness import StiffnessMatrixError
+    from .run import joint_for
+
+    try:
+        return joint_for(study, "elastic", p.model.kinematics, p.x_calibration, p.x_motion,
+                         w=w)
+    except StiffnessMatrixError as err:
+        raise TrialError(study.path or "(study settings)", "elastic.stiffness",
+                         str(err)) from None
+
+
+def _sensitivity_task(study, prepared, nominal, sample, lo, hi, progress=None, cancel=None):
+    """Runs ``lo:hi`` of the sample, warm-started from the elastic model's solution
+    (``nominal``: its task's StudyResults), as run_study's batched call solves them."""
+    from ..solve import SolverOptions
+    from .sensitivity import solve_runs
+
+    p = prepared[0]
+    run = nominal.runs["elastic"]
+    joint = _elastic_joint(study, p, run.calibration["w"])
+    return solve_runs(p.model, joint, p.markers, sample.matrices[lo:hi], run.result.x,
+                      options=SolverOptions(**study.settings["solver"]), progress=progress,
+                      cancel=cancel)
+
+
+def _sweep_task(study, prepared, w_values, progress=None, cancel=None):
+    """Some values of the w sweep (sweep_w on them, as run_study calls it)."""
+    from ..solve import SolverOptions
+    from .w_sweep import sweep_w
+
+    p = prepared[0]
+    nominal = _elastic_joint(study, p, 1.0)  # the sweep uses S and U0, not the w
+    return sweep_w(p.model, nominal, p.markers, w_values,
+                   options=SolverOptions(**study.settings["solver"]), progress=progress,
+                   cancel=cancel)
+
+
+def _merge_sweep(parts, p):
+    """One SweepResult of sweeps over consecutive slices of w, scored as run_study does."""
+    from .bland_altman import r2016_summary
+    from .w_sweep import SweepResult
+
+    cat = {k: np.concatenate([getattr(q, k) for q in parts]) for k in (
+        "w", "rms_mm", "energy", "U", "converged_share", "marker_term", "energy_term")}
+    sweep = SweepResult(**cat)
+    if p.U_reference is not None:
+        sweep.agreement = [agreement_table(p.to_compare(sweep.U[k]), p.U_reference)
+                           for k in range(len(sweep.w))]
+        sweep.summary = [r2016_summary(a) for a in sweep.agreement]
+    return sweep
+
+
 def _baseline_code(study, p):
     """The baseline model compared with, or None when the trial has a comparison."""
     s = study.settings
@@ -189,26 +296,67 @@ def _baseline_code(study, p):
     return s["baseline"]
 
 
+@dataclass
+class _Plan:
+    """A prepared trial's tasks: ``models`` (one task each), ``extras`` (the model whose
+    task also runs the sensitivity / w sweep unsplit, or None), ``sensitivity`` (run
+    slices (lo, hi), each a task after the elastic model's) and ``sweep`` (slices of w)."""
+
+    models: list
+    extras: str | None = None
+    sensitivity: list = field(default_factory=list)
+    sweep: list = field(default_factory=list)
+
+    @property
+    def n_tasks(self):
+        return len(self.models) + len(self.sensitivity) + len(self.sweep) + bool(
+            self.sensitivity)  # the sample
+
+
 def _plan(study, prepared):
-    """(model tasks to run, the one carrying the extras) for a prepared trial."""
+    """The tasks of a prepared trial (:class:`_Plan`).
+
+    The sensitivity runs and the w sweep are split (:func:`chunk_bounds`) when the
+    elastic model is among the trial's models (``kneemko run --sensitivity`` adds it):
+    its task gives the w used and the warm start. Otherwise they run unsplit in the
+    first model's task, as run_study runs them.
+    """
+    from .run import check_batch
+
     p, ok, skipped = prepared
     if not ok:
         raise TrialError(study.path or "(study settings)", "models", "none of the models "
                          "asked for can solve this trial: " + "; ".join(
                              f"{c} {why}" for c, why in skipped.items()))
+    check_batch(study, len(p.time_solve))  # the model tasks run without the analyses
     tasks = list(ok)
     base = _baseline_code(study, p)
     if base is not None and base not in tasks:
         tasks.append(base)  # its U is what the others are compared with
     s = study.settings
-    extras = None
-    if s["sensitivity"]["enabled"] or s["w_sweep"]["enabled"]:
-        extras = "elastic" if "elastic" in ok else ok[0]
-    return tasks, extras
+    plan = _Plan(tasks)
+    if not (s["sensitivity"]["enabled"] or s["w_sweep"]["enabled"]):
+        return plan
+    if "elastic" not in ok:
+        plan.extras = ok[0]
+        return plan
+    F = len(p.time_solve)
+    if s["sensitivity"]["enabled"]:
+        plan.sensitivity = chunk_bounds(int(s["sensitivity"]["runs"]), F)
+    if s["w_sweep"]["enabled"]:
+        from .w_sweep import log_range
+
+        cfg = s["w_sweep"]
+        w = log_range(float(cfg["lo"]), float(cfg["hi"]), int(cfg["n"]))
+        plan.sweep = [w[lo:hi] for lo, hi in chunk_bounds(len(w), F)]
+    return plan
 
 
-def _assemble(study, prepared, by_code):
+def _assemble(study, prepared, by_code, sens=None, sweep=None):
     """A trial's StudyResults from its per-model results, scored as run_study scores.
+
+    ``sens``: (sample, [(U, converged) of each slice]) and ``sweep``: [SweepResult of each
+    slice of w], when the plan split them.
 
     Returns
     -------
@@ -234,6 +382,17 @@ def _assemble(study, prepared, by_code):
         run.compare(U_cmp, compared_with, frames)
     extra = next((r for r in by_code.values() if r.sensitivity is not None
                   or r.sweep is not None or "elastic" in r.method), None)
+    sensitivity = extra.sensitivity if extra else None
+    sweep_res = extra.sweep if extra else None
+    if sens:
+        from .sensitivity import combine_runs
+
+        sample, parts = sens
+        # The nominal solution is the elastic model's: run_sensitivity solves it again.
+        sensitivity = combine_runs(parts, runs["elastic"].result.U, sample,
+                                   _sensitivity_settings(study))
+    if sweep:
+        sweep_res = _merge_sweep(sweep, p)
     method = method_record(study, p, runs)
     w_note = []
     if extra is not None and "elastic" in extra.method:
@@ -250,10 +409,9 @@ def _assemble(study, prepared, by_code):
     res = StudyResults(
         name=s["name"] or study.path, settings=study.to_dict(), trial_info=first.trial_info,
         time=p.time_compare, U_reference=p.U_reference, compared_with=compared_with,
-        runs=runs, sensitivity=extra.sensitivity if extra else None,
-        sweep=extra.sweep if extra else None, notes=notes, time_solve=p.time_solve,
-        date=_time.strftime("%Y-%m-%d %H:%M:%S"), basis=basis, method=method,
-        comparison_label=label)
+        runs=runs, sensitivity=sensitivity, sweep=sweep_res, notes=notes,
+        time_solve=p.time_solve, date=_time.strftime("%Y-%m-%d %H:%M:%S"), basis=basis,
+        method=method, comparison_label=label)
     scores = {}
     for c, run in runs.items():
         if run.agreement is None:
@@ -268,6 +426,15 @@ def _message(err):
     if isinstance(err, ValueError):
         return str(err)
     return f"{type(err).__name__}: {err}"
+
+
+def _task_name(kind, arg):
+    """How progress names a task: the model, or the runs / values of w it solves."""
+    if kind == "sensitivity":
+        return f"sensitivity runs {arg[0] + 1}-{arg[1]}"
+    if kind == "sweep":
+        return f"w sweep, {len(arg[0])} values"
+    return arg if kind == "model" else kind
 
 
 # --- running ----------------------------------------------------------------------------
@@ -287,6 +454,8 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
     scheduler : str, optional
         Address of an existing dask scheduler (``workers`` is then ignored).
     progress : callable(fraction, message), optional
+        The message names the trial and the task ("NAME: hinge", "NAME: sensitivity runs
+        1-64"); with ``workers=1`` also the solver's progress inside the task.
     cancel : callable() -> bool, optional
         Polled between tasks (and inside them with ``workers=1``); raises
         :class:`~solver.solve.SolveCancelled`, nothing returned.
@@ -299,6 +468,9 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
 
     Notes
     -----
+    The tasks of a trial are its preparation, one per model and, when the elastic model
+    is among them, slices of its sensitivity runs and w sweep (:func:`chunk_bounds`:
+    the same slices whatever the workers, so every run gives bitwise the same results).
     Local workers are new processes (spawned): a script calling this with
     ``workers > 1`` needs the usual ``if __name__ == "__main__":`` guard.
     """
@@ -333,20 +505,48 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
 
 
 def _run_here(jobs, out, progress, cancel):
-    """Every task in this process, trial after trial."""
+    """Every task in this process, trial after trial, in the order a cluster gets them."""
     n = max(1, len(jobs))
     for k, (name, st, codes) in enumerate(jobs):
+        step = [0, 1 + len(codes)]  # tasks done, tasks of this trial (known once planned)
+
+        def prog(label, k=k, name=name, step=step):
+            def report(f, msg):
+                if progress:
+                    progress((k + min((step[0] + f) / step[1], 1.0)) / n,
+                             f"{name}: {label}: {msg}")
+            return report
+
+        def done(step=step):
+            step[0] += 1
+
         try:
             prep = _prepare_task(st, codes)
-            tasks, extras = _plan(st, prep)
-            by_code, m = {}, len(tasks)
-            for j, code in enumerate(tasks):
-                def prog(f, msg, j=j, code=code, k=k, name=name, m=m):
-                    if progress:
-                        progress((k + (j + f) / m) / n, f"{name}: {code}: {msg}")
-                by_code[code] = _model_task(copy_study(st), code, prep, code == extras,
-                                            prog, cancel)
-            out.trials[name], out.scores[name] = _assemble(st, prep, by_code)
+            done()
+            plan = _plan(st, prep)
+            step[1] = 1 + plan.n_tasks
+            by_code = {}
+            for code in plan.models:
+                by_code[code] = _model_task(copy_study(st), code, prep, code == plan.extras,
+                                            prog(code), cancel)
+                done()
+            sens = None
+            if plan.sensitivity:
+                sample = _sample_task(st, cancel)
+                done()
+                parts = []
+                for lo, hi in plan.sensitivity:
+                    parts.append(_sensitivity_task(st, prep, by_code["elastic"], sample, lo,
+                                                   hi, prog(_task_name("sensitivity",
+                                                                       (lo, hi))), cancel))
+                    done()
+                sens = (sample, parts)
+            sweep = []
+            for j, w in enumerate(plan.sweep):
+                sweep.append(_sweep_task(st, prep, w, prog(_task_name("sweep", (w, j))),
+                                         cancel))
+                done()
+            out.trials[name], out.scores[name] = _assemble(st, prep, by_code, sens, sweep)
         except SolveCancelled:
             raise
         except Exception as err:  # noqa: BLE001 (one trial's failure is its entry)
@@ -358,8 +558,6 @@ def copy_study(study):
     import copy
 
     return copy.deepcopy(study)
-
-
 def _client(workers, scheduler):
     """A dask Client (and the cluster it owns, or None)."""
     try:
@@ -396,19 +594,37 @@ def _client(workers, scheduler):
     return client, cluster
 
 
+#: dask priorities (higher first): a trial's preparation, then its elastic model (the
+#: sensitivity tasks wait for it), then the sensitivity and sweep slices, then the rest.
+_PRIORITY = {"prepare": 3, "elastic": 2, "sensitivity": 1, "sweep": 1, "sample": 1}
+
+
 def _run_dask(jobs, out, workers, scheduler, progress, cancel):
-    """Prepare tasks, then model tasks as each trial is prepared, on a dask cluster."""
+    """Prepare tasks, then each trial's tasks (:func:`_plan`) as it is prepared, on a
+    dask cluster; a trial is assembled here when its last task is done."""
+    import itertools
+    import uuid
+
     from distributed import as_completed
 
     client, cluster = _client(workers, scheduler)
+    token = uuid.uuid4().hex[:8]  # keys unique to this run on a shared scheduler
+    serial = itertools.count()
     try:
-        pending = {}  # future -> (kind, trial name, model)
-        state = {}  # name -> {"study", "prep", "tasks", "extras", "done": {code: res}}
+        pending = {}  # future -> (kind, trial name, argument)
+        state = {}  # name -> {"study", "prep", "plan", "left", "done", "sens", "sweep", ...}
+
+        def submit(fn, *args, kind, name, arg, priority=0):
+            key = f"{kind}-{name}-{next(serial)}-{token}"
+            f = client.submit(fn, *args, key=key, retries=TASK_RETRIES, pure=False,
+                              priority=priority)
+            pending[f] = (kind, name, arg)
+            return f
+
         for name, st, codes in jobs:
-            f = client.submit(_prepare_task, st, codes, key=f"prepare-{name}-{id(st)}",
-                              retries=TASK_RETRIES, pure=False)
-            pending[f] = ("prepare", name, None)
-            state[name] = {"study": st, "done": {}}
+            submit(_prepare_task, st, codes, kind="prepare", name=name, arg=None,
+                   priority=_PRIORITY["prepare"])
+            state[name] = {"name": name, "study": st, "done": {}, "left": None}
         # Expected tasks (a prepare and a model each), corrected as trials are planned.
         total = [sum(1 + len(codes) for _, _, codes in jobs)]
         finished, shown = [0], [0.0]
@@ -425,50 +641,76 @@ def _run_dask(jobs, out, workers, scheduler, progress, cancel):
                 _time.sleep(0.05)
                 continue
             for f in batch:
-                kind, name, code = pending.pop(f)
+                kind, name, arg = pending.pop(f)
                 finished[0] += 1
                 t = state[name]
                 if name in out.errors:
                     continue
                 try:
                     value = f.result()
-                except Exception as err:  # noqa: BLE001 (a lost or failed task)
+                    if kind == "prepare":
+                        new = _submit_trial(submit, t, f, value)
+                        ac.update(new)
+                        total[0] += len(new) - len(next(c for n, _, c in jobs if n == name))
+                    else:
+                        _task_done(t, kind, arg, value)
+                    if t["left"] == 0:
+                        out.trials[name], out.scores[name] = _assemble(
+                            t["study"], t["prep"], t["done"],
+                            (t["sample"], t["sens"]) if t["plan"].sensitivity else None,
+                            t["sweep"])
+                except Exception as err:  # noqa: BLE001 (a lost or failed task, a bad trial)
                     out.errors[name] = _message(err)
                     client.cancel([g for g, v in pending.items() if v[1] == name])
                     continue
-                if kind == "prepare":
-                    try:
-                        tasks, extras = _plan(t["study"], value)
-                    except TrialError as err:
-                        out.errors[name] = _message(err)
-                        continue
-                    t["prep"], t["tasks"] = value, tasks
-                    # The prepare future itself (not scattered data): if the worker holding
-                    # the prepared trial dies, dask recomputes it from its lineage.
-                    for c in tasks:
-                        g = client.submit(_model_task, copy_study(t["study"]), c, f,
-                                          c == extras, key=f"{c}-{name}-{id(t)}",
-                                          retries=TASK_RETRIES, pure=False)
-                        pending[g] = ("model", name, c)
-                        ac.add(g)
-                    total[0] += len(tasks) - len(next(c for n, _, c in jobs if n == name))
-                else:
-                    t["done"][code] = value
-                    if len(t["done"]) == len(t["tasks"]):
-                        try:
-                            out.trials[name], out.scores[name] = _assemble(
-                                t["study"], t["prep"], t["done"])
-                        except Exception as err:  # noqa: BLE001
-                            out.errors[name] = _message(err)
                 if progress:
                     shown[0] = max(shown[0], min(finished[0] / total[0], 0.99))
-                    progress(shown[0], f"{name}: {code or kind}")
-        where = scheduler or f"{workers} local workers"
-        out.workers = where
+                    progress(shown[0], f"{name}: {_task_name(kind, arg)}")
+        out.workers = scheduler or f"{workers} local workers"
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _submit_trial(submit, t, prep_future, prepared):
+    """Plan a prepared trial and submit its tasks; returns their futures."""
+    st = t["study"]
+    plan = _plan(st, prepared)
+    t.update(prep=prepared, plan=plan, left=plan.n_tasks, sample=None,
+             sens=[None] * len(plan.sensitivity), sweep=[None] * len(plan.sweep))
+    new = {}
+    # The prepare future itself (not scattered data): if the worker holding the prepared
+    # trial dies, dask recomputes it from its lineage.
+    for c in plan.models:
+        new[c] = submit(_model_task, copy_study(st), c, prep_future, c == plan.extras,
+                        kind="model", name=t["name"], arg=c,
+                        priority=_PRIORITY.get(c, 0))
+    if plan.sensitivity:
+        sample = submit(_sample_task, st, kind="sample", name=t["name"], arg=None,
+                        priority=_PRIORITY["sample"])
+        new["sample"] = sample
+        for j, (lo, hi) in enumerate(plan.sensitivity):
+            new[("sens", j)] = submit(_sensitivity_task, st, prep_future, new["elastic"],
+                                      sample, lo, hi, kind="sensitivity", name=t["name"],
+                                      arg=(lo, hi, j), priority=_PRIORITY["sensitivity"])
+    for j, w in enumerate(plan.sweep):
+        new[("sweep", j)] = submit(_sweep_task, st, prep_future, w, kind="sweep",
+                                   name=t["name"], arg=(w, j), priority=_PRIORITY["sweep"])
+    return list(new.values())
+
+
+def _task_done(t, kind, arg, value):
+    """Keep a finished task's value in its trial's state."""
+    t["left"] -= 1
+    if kind == "model":
+        t["done"][arg] = value
+    elif kind == "sample":
+        t["sample"] = value
+    elif kind == "sensitivity":
+        t["sens"][arg[2]] = value
+    else:
+        t["sweep"][arg[1]] = value
 
 
 # --- pooled statistics ------------------------------------------------------------------

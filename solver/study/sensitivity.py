@@ -188,6 +188,11 @@ def run_sensitivity(mb, nominal: Elastic, markers, settings=None, x_nominal=None
     Returns
     -------
     SensitivityResult
+
+    See Also
+    --------
+    solve_runs, combine_runs : the same analysis in slices of the sample (what
+        :mod:`.multi_trial` distributes); the merged result is this one's.
     """
     settings = settings or SensitivitySettings()
     S = nominal.stiffness if isinstance(nominal.stiffness, StiffnessMatrix) else \
@@ -195,9 +200,63 @@ def run_sensitivity(mb, nominal: Elastic, markers, settings=None, x_nominal=None
     sample = sample_stiffness(S, settings, cancel=cancel)
     base = solve(mb, nominal, markers, options=options, cancel=cancel)
     x0 = base.x if x_nominal is None else x_nominal
-    batch = Elastic(stiffness=sample.matrices, w=nominal.w[0], U0=nominal.U0[0])
+    U, converged = solve_runs(mb, nominal, markers, sample.matrices, x0, options=options,
+                              progress=progress, cancel=cancel)
+    return combine_runs([(U, converged)], base.U, sample, settings)
+
+
+def solve_runs(mb, nominal: Elastic, markers, matrices, x0, options=None, progress=None,
+               cancel=None):
+    """Solve every frame with each of some stiffness matrices (a slice of a sample).
+
+    Parameters
+    ----------
+    mb : MultibodyModel
+    nominal : Elastic
+        Gives w and U0 (its own stiffness is replaced by ``matrices``).
+    markers : array (F, m, 3)
+    matrices : array (n, 6, 6)
+        E.g. ``sample.matrices[lo:hi]`` of :func:`sample_stiffness`.
+    x0 : array (F, 24)
+        Warm start (the nominal solution).
+    options, progress, cancel : as for :func:`solver.solve.solve`
+
+    Returns
+    -------
+    U : array (n, F, 6)
+        NaN where a run's frame did not converge.
+    converged : bool array (n, F)
+    """
+    matrices = np.asarray(matrices, float)
+    batch = Elastic(stiffness=matrices, w=nominal.w[0], U0=nominal.U0[0])
     res = solve(mb, batch, markers, x0=x0, options=options, progress=progress, cancel=cancel)
-    U = np.where((res.status == CONVERGED)[..., None], res.U, np.nan)
+    n, F = len(matrices), np.asarray(markers).shape[0]
+    ok = (res.status == CONVERGED).reshape(n, F)  # one matrix: solve drops the run axis
+    return np.where(ok[..., None], res.U.reshape(n, F, 6), np.nan), ok
+
+
+def combine_runs(parts, U_nominal, sample, settings):
+    """The :class:`SensitivityResult` of slices of a sample solved by :func:`solve_runs`.
+
+    Parameters
+    ----------
+    parts : list of (U, converged)
+        In the sample's order, covering it.
+    U_nominal : array (F, 6)
+    sample : StiffnessSample
+    settings : SensitivitySettings
+
+    Returns
+    -------
+    SensitivityResult
+        Equal to :func:`run_sensitivity`'s when every run of each slice is solved as in
+        one batched call.
+    """
+    U = np.concatenate([p[0] for p in parts], axis=0)
+    converged = np.concatenate([p[1] for p in parts], axis=0)
+    if len(U) != len(sample.matrices):
+        raise ValueError(f"sensitivity: {len(U)} runs solved for a sample of "
+                         f"{len(sample.matrices)}")
     import warnings
 
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
@@ -205,5 +264,5 @@ def run_sensitivity(mb, nominal: Elastic, markers, settings=None, x_nominal=None
         warnings.simplefilter("ignore", RuntimeWarning)
         mean = np.nanmean(U, axis=0)
         sd = np.nanstd(U, axis=0, ddof=1)
-    return SensitivityResult(U, base.U, mean, sd, float(np.mean(res.status == CONVERGED)),
-                             sample, settings)
+    return SensitivityResult(U, U_nominal, mean, sd, float(np.mean(converged)), sample,
+                             settings)
