@@ -229,35 +229,28 @@ class KneeKinematics:
         G[..., 2, 3, :] += (-R22[..., None] / s3) * f2
         G[..., 2, 5, :] += (R20[..., None] / s3) * f2
 
-        # Displacements: gradients w.r.t. (a, b, c, p), then c = b x a pushed onto a and b.
-        def grads(ga, gb, gc, gp):
-            ga = ga + _cross(gc, b)
-            gb = gb + _cross(a, gc)
-            return ga, gb, gp
-
+        # Displacements: gradients w.r.t. (a, b, c, p), then c = b x a pushed onto a and b
+        # (for the three at once: each cross product costs ~15 us whatever the batch, and
+        # the last active frames of an iteration are few).
         D = den[..., None]
-        # den = (a x c) . b
-        den_a, den_b, den_c = _cross(c, b), axc, _cross(b, a)
-        z = np.zeros_like(a)
-        # d1 = ((c x b) . p) / den
+        # den = (a x c) . b: its gradients w.r.t. a, b, c are c x b, a x c, b x a.
+        den_a, den_b, den_c = cxb, axc, c
+        # d1 = ((c x b) . p) / den, d3 = ((a x c) . p) / den, d2 = (c . p) |c| / den
+        cp_, bp_, pa_ = _cross(np.stack([c, b, p]), np.stack([p, p, a]))  # c x p, b x p, p x a
         N1 = dot(cxb, p)[..., None]
-        n1_c, n1_b, n1_p = _cross(b, p), _cross(p, c), cxb
-        ga, gb, gp = grads((-N1 / D) * den_a / D, (n1_b - N1 / D * den_b) / D,
-                           (n1_c - N1 / D * den_c) / D, n1_p / D)
-        G[..., 3, 2, :], G[..., 3, 4, :], G[..., 3, 6, :] = ga, gb, gp
-        # d3 = ((a x c) . p) / den
         N3 = dot(axc, p)[..., None]
-        n3_a, n3_c, n3_p = _cross(c, p), _cross(p, a), axc
-        ga, gb, gp = grads((n3_a - N3 / D * den_a) / D, (z - N3 / D * den_b) / D,
-                           (n3_c - N3 / D * den_c) / D, n3_p / D)
-        G[..., 5, 2, :], G[..., 5, 4, :], G[..., 5, 6, :] = ga, gb, gp
-        # d2 = (c . p) |c| / den
         N2 = dot(c, p)[..., None]
         m = cn[..., None]
         s = N2 * m / D
-        gc = (m * p + N2 * c / m) / D - s * den_c / D
-        ga, gb, gp = grads(-s * den_a / D, -s * den_b / D, gc, m * c / D)
-        G[..., 4, 2, :], G[..., 4, 4, :], G[..., 4, 6, :] = ga, gb, gp
+        ga = np.stack([(-N1 / D) * den_a / D, (cp_ - N3 / D * den_a) / D, -s * den_a / D])
+        gb = np.stack([(-cp_ - N1 / D * den_b) / D, (-N3 / D * den_b) / D, -s * den_b / D])
+        gc = np.stack([(bp_ - N1 / D * den_c) / D, (pa_ - N3 / D * den_c) / D,
+                       (m * p + N2 * c / m) / D - s * den_c / D])
+        ga = ga + _cross(gc, b)
+        gb = gb + _cross(a, gc)
+        gp = (cxb / D, axc / D, m * c / D)
+        for i, row in enumerate((3, 5, 4)):  # d1, d3, d2
+            G[..., row, 2, :], G[..., row, 4, :], G[..., row, 6, :] = ga[i], gb[i], gp[i]
 
         G *= (np.array([RAD2DEG] * 3 + [M2MM] * 3) * self.signs)[:, None, None]
         J = np.swapaxes(np.swapaxes(G, -1, -2) @ self.linear_map, -1, -2)

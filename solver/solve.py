@@ -278,6 +278,10 @@ def _start_on_path(mb, joint, x0):
     return out
 
 
+#: Problems below which :meth:`_Structure.rows` fills the Jacobian by one scatter.
+SCATTER_MAX = 200
+
+
 class _Structure:
     """Constant pieces of the problem for one (multi-body model, joint model) pair."""
 
@@ -305,6 +309,12 @@ class _Structure:
         self.jac_terms = [(j, k, float(self.alpha[j, k]), float(self.delta[j, k]))
                           for j in range(self.nb) for k in range(8)
                           if self.alpha[j, k] != 0.0 or self.delta[j, k] != 0.0]
+        # The same terms as index and coefficient arrays: one scatter fills them all
+        # (a Python loop over them cost ~1 us a term whatever the number of frames).
+        jk = np.array([(j, k) for j, k, _, _ in self.jac_terms], int).reshape(-1, 2)
+        self.jac_j, self.jac_k = jk[:, 0], jk[:, 1]
+        self.jac_ca = self.alpha[self.jac_j, self.jac_k][None, :, None]
+        self.jac_cd = self.delta[self.jac_j, self.jac_k][None, :, None]
 
     def rows(self, x, run):
         """Every row at x (P, 24).
@@ -333,14 +343,23 @@ class _Structure:
         nr = self.nb + self.nl + ng + ns
         # One buffer for the transposed Jacobian, filled block by block.
         At = np.zeros((P, 8, 3, nr))
-        # Gradient of (alpha.X).(delta.X): alpha (x) (delta X) + delta (x) (alpha X).
-        for j, k, ca, cd in self.jac_terms:
-            if ca and cd:
-                At[:, k, :, j] = ca * dX[:, j] + cd * aX[:, j]
-            elif ca:
-                At[:, k, :, j] = ca * dX[:, j]
-            else:
-                At[:, k, :, j] = cd * aX[:, j]
+        # Gradient of (alpha.X).(delta.X): alpha (x) (delta X) + delta (x) (alpha X), from
+        # the nonzero terms. Few problems (the last active frames): one scatter (the
+        # advanced indices (k, j) around a slice put the term axis first); many: a loop
+        # over the terms, whose slices are cheaper than the scatter there (13 against
+        # 52 us for 8 hinge problems, 1120 against 810 us for 1000, measured).
+        if P < SCATTER_MAX:
+            jj = self.jac_j
+            At[:, self.jac_k, :, jj] = np.swapaxes(
+                self.jac_ca * dX[:, jj] + self.jac_cd * aX[:, jj], 0, 1)
+        else:
+            for j, k, ca, cd in self.jac_terms:
+                if ca and cd:
+                    At[:, k, :, j] = ca * dX[:, j] + cd * aX[:, j]
+                elif ca:
+                    At[:, k, :, j] = ca * dX[:, j]
+                else:
+                    At[:, k, :, j] = cd * aX[:, j]
         At = At.reshape(P, 24, nr)
         vals = [vb]
         viol = [np.abs(vb) / self.scale]
@@ -551,6 +570,12 @@ def _weak_segments(M, ratio=1e-8):
     return weak[:P] | weak[P:]
 
 
+#: Below this batch size LU (one call) is cheaper than the Cholesky path, whose 2n
+#: substitution steps cost ~3 us each whatever the batch: 7 against 116 us for one 17x17
+#: system, 274 against 285 us for 128, 531 against 461 for 256 (measured).
+SPD_MIN_BATCH = 192
+
+
 def _spd_solve(S, b, state):
     """Solve S x = b for a batch (P, n, n) by Cholesky, or by LU if some S is not SPD.
 
@@ -560,7 +585,7 @@ def _spd_solve(S, b, state):
     failure (an indefinite Lagrangian Hessian near the solution), so the rest of the
     chunk goes straight to LU instead of failing again.
     """
-    if not state.get("cholesky", True):
+    if not state.get("cholesky", True) or S.shape[0] < SPD_MIN_BATCH:
         return np.linalg.solve(S, b[..., None])[..., 0]
     try:
         L = np.linalg.cholesky(S)
