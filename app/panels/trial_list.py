@@ -66,6 +66,11 @@ RUN_ON = (("process", "this process"), ("local", "local workers"),
           ("cluster", "cluster at"))
 ADDRESS_SCHEMES = ("tcp", "tls")
 TRIAL_FILTER = "Trials (*.c3d *.C3D *.mat *.xml *.trc);;All (*)"
+#: Settings the window edits (``sig_settings_changed`` key -> the setting): shared by
+#: every trial, so an edit made while one trial is shown is the study's.
+SHARED_EDITS = {"models": ("models",), "elastic.w": ("elastic", "w"),
+                "elastic.U0": ("elastic", "U0"), "stiffness": ("elastic", "stiffness"),
+                "parallel": ("parallel",)}
 
 
 def check_address(text):
@@ -726,20 +731,31 @@ class TrialList(QWidget):
         self.select_trial(trial)
 
     def _on_settings(self, key):
-        # The models chosen in the window are the study's: every trial runs them.
-        if (key == "models" and self.active and self.state.study is not None
-                and self._want is not None and not self._busy_quiet()):
-            models = self.state.models()
-            if models and models != self.shared.get("models"):
-                self.shared["models"] = list(models)
-                try:
-                    self.entries = trial_entries({**self.shared, "trials": self.raw},
-                                                 self.folder, self.path or "")
-                except TrialError as err:
-                    self._message("error", str(err))
-
-    def _busy_quiet(self):
-        return self.state.runner.is_running(RUN_TASK)
+        """A setting edited in the window while one of these trials is shown is the
+        study's (every trial shares it): the next run and Save use it."""
+        where = SHARED_EDITS.get(key)
+        if (where is None or not self.active or self.state.study is None
+                or self.state.study is not self._presented):
+            return
+        value = self.state.settings
+        for k in where:
+            value = value[k]
+        shared = copy.deepcopy(self.shared)
+        target = shared
+        for k in where[:-1]:
+            target = target.setdefault(k, {})
+        if target.get(where[-1]) == value:
+            return
+        target[where[-1]] = copy.deepcopy(value)
+        try:
+            entries = trial_entries({**shared, "trials": self.raw}, self.folder,
+                                    self.path or "")
+        except TrialError as err:
+            self._message("error", str(err))
+            return
+        for old, new in zip(self.entries, entries):
+            new.labels = old.labels
+        self.shared, self.entries = shared, entries
 
     # ------------------------------------------------------------------ running
     def run_all(self):

@@ -376,3 +376,21 @@ def test_isb_trials_and_demo_run_from_the_gui(qtbot, window, shared_data, tmp_pa
     folder = tmp_path / "acceptance_results"
     assert sorted(os.listdir(folder / "trials")) == sorted(names)
     assert (folder / "table_by_task.csv").is_file()
+
+
+def test_settings_edited_in_the_window_are_the_studys(qtbot, window, tmp_path):
+    """w, the models... edited while a trial is shown apply to every trial: the next run
+    and Save study use them (each trial's entry keeps its own files)."""
+    path = _study(tmp_path, [_demo("a", [0, 40]), _demo("b", [40, 80])])
+    tl = _open(qtbot, window, path)
+    s = window.state
+    s.set_w(2e-7)
+    s.set_models(["none", "spherical"])
+    assert [e.study.settings["elastic"]["w"] for e in tl.entries] == [2e-7, 2e-7]
+    assert [e.study.settings["models"] for e in tl.entries] == [["none", "spherical"]] * 2
+    assert tl.save_study() == path  # its own file, which it read
+    doc = json.loads(open(path).read())
+    assert doc["elastic"]["w"] == 2e-7 and doc["models"] == ["none", "spherical"]
+    assert [t["crop"] for t in doc["trials"]] == [[0, 40], [40, 80]]
+    assert [e.study.settings["conditioning"]["crop"] for e in load_multi_trial(path)] == \
+        [[0, 40], [40, 80]]
