@@ -157,7 +157,8 @@ def cell_text(st, status):
         The cell's agreement (bias, loa_low, loa_high, rmse, r2; None or "not
         available" where undefined).
     status : str
-        "free", "imposed" or "penalised": an imposed DoF's text is greyed and says so.
+        "free", "imposed" or "penalised": an imposed DoF's text is greyed and says so;
+        "not given": the comparison has no value of this DoF (a lab model's angles).
     """
     def num(v):  # as the window's cells: no "-0.00"
         text = _fmt(v)
@@ -166,6 +167,9 @@ def cell_text(st, status):
     line1 = f"bias {num(st.get('bias'))}  LoA [{num(st.get('loa_low'))}, " \
             f"{num(st.get('loa_high'))}]"
     line2 = f"RMSE {num(st.get('rmse'))}"
+    if status == "not given":  # the lab's own angles carry no displacements
+        return (f"<span style='color:{_imposed_colour()}'><i>not given by the "
+                f"comparison</i></span>")
     if status == "imposed":
         return (f"<span style='color:{_imposed_colour()}'>{line1}<br>{line2} · "
                 f"<b>imposed</b></span>")
@@ -243,12 +247,14 @@ def _bland_altman_cells(res):
         return None, None
     scored = _scored_frames(res, models, ref)
     stats = res["statistics"]["statistics"]
+    given = np.any(np.isfinite(ref), axis=0)
 
     def cell(code, r):
         est = res["comparison"][code][1][:, r]
         ok = np.isfinite(est) & np.isfinite(ref[:, r]) & scored
         series = [(ref[ok, r], est[ok] - ref[ok, r], _colour(code), "o", _label(code))]
-        return series, stats[code][DOF_NAMES[r]], dof_status(res, code, DOF_NAMES[r])
+        status = dof_status(res, code, DOF_NAMES[r]) if given[r] else "not given"
+        return series, stats[code][DOF_NAMES[r]], status
     return models, cell
 
 

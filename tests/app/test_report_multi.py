@@ -261,6 +261,7 @@ def test_cells_write_bias_loa_and_rmse_and_say_imposed():
 
     assert f"color:{IMPOSED_COLOUR}" in imposed and "imposed" in imposed
     assert "&lt;b&gt;" in cell_text({**st, "bias": "<b>"}, "free")  # escaped
+    assert "not given by the comparison" in cell_text(st, "not given")  # lab angles: no LM
 
 
 def test_kinematics_legend_names_every_curve_and_lies_under_the_plots(single, qapp):
