@@ -23,6 +23,7 @@ from PySide6.QtWidgets import (
     QMainWindow,
     QMessageBox,
     QProgressBar,
+    QSizePolicy,
     QSlider,
     QSplitter,
     QTabWidget,
@@ -119,7 +120,7 @@ class MainWindow(QMainWindow):
         #: Asked for a file a study names but that moved: (setting, path) -> new path/None.
         self.locate_file = self._locate_dialog
         self.setWindowTitle("KneeMKO")
-        self.resize(1600, 1000)
+        self.resize(self.default_size())
         self.setAcceptDrops(True)
         self.panels = {}
         self._build_central()
@@ -190,12 +191,25 @@ class MainWindow(QMainWindow):
         docks = [self.docks[k] for k in ("trial", "models", "view")]
         self.setTabPosition(Qt.AllDockWidgetAreas, QTabWidget.North)
         for dock in docks:
-            dock.setFloating(False)
             self.addDockWidget(Qt.LeftDockWidgetArea, dock)
+            dock.setFloating(False)  # a detached dock comes back (Reset layout)
             dock.show()
         for a, b in zip(docks, docks[1:]):
             self.tabifyDockWidget(a, b)
         docks[0].raise_()
+
+    def default_size(self):
+        """The window's size before any is remembered: 1600 x 1000 (tests, offscreen
+        screenshots), on a screen its free area (a 1366 x 768 laptop's, a 1920 x 1080
+        desktop's, where the grid then shows all seven models)."""
+        from PySide6.QtCore import QSize
+        from PySide6.QtGui import QGuiApplication
+
+        size = QSize(1600, 1000)
+        screen = QGuiApplication.primaryScreen()
+        if screen is None or QGuiApplication.platformName() in NON_INTERACTIVE_PLATFORMS:
+            return size
+        return screen.availableGeometry().size()
 
     def default_dock_width(self, width=None):
         """Width (px) of the dock column at a window width: what the Bland-Altman grid's
@@ -300,6 +314,9 @@ class MainWindow(QMainWindow):
     def _build_status(self):
         bar = self.statusBar()
         self.message = QLabel("Open a trial or a study (File > Open, or drop a file here).")
+        # A long message is cut at the window's edge, never widens the window.
+        self.message.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
+        self.message.setMinimumWidth(120)
         bar.addWidget(self.message, 1)
         box = QWidget()
         lay = QHBoxLayout(box)
@@ -311,13 +328,12 @@ class MainWindow(QMainWindow):
                  "parallel_soft": "Par17", "coupling": "Coupl", "elastic": "Elastic"}
         names = [(f"solve:{code}", short.get(code, label)) for code, label in MODEL_SHORT.items()]
         names += [("sensitivity", "Sens"), ("sweep", "w sweep")]
-        # As narrow as the longest text allows: the message keeps room at 1366 px.
-        width = max(self.fontMetrics().horizontalAdvance(f"{label} 100%")
-                    for _, label in names) + 12
+        lay.setSpacing(2)
         for name, label in names:
             pb = QProgressBar()
             pb.setFormat(f"{label} %p%")
-            pb.setFixedWidth(width)
+            # As narrow as its text allows: the message keeps room at 1366 px.
+            pb.setFixedWidth(pb.fontMetrics().horizontalAdvance(f"{label} 100%") + 10)
             pb.setRange(0, 100)
             pb.setValue(0)
             pb.setToolTip(f"progress of {name}")

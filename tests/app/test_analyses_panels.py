@@ -188,3 +188,26 @@ def test_sweep_refuses_a_bad_range(qtbot, state, sweep_panel):
         qtbot.mouseClick(p.btn_run, Qt.LeftButton)
     assert blocker.args[0] == "warning"
     assert not state.runner.is_running("sweep")
+
+
+def test_before_a_run_each_tab_says_what_to_do_and_offers_run(qtbot, state, demo_path,
+                                                               sensitivity_panel, sweep_panel):
+    for p in (sensitivity_panel, sweep_panel):
+        assert not p.showing_results()
+        assert p.empty_text.isVisible() and "Press Run" in p.empty_text.text()
+        assert "Not run yet" in p.empty_text.text()
+        assert p.btn_start.isVisible() and p.btn_start.isEnabled()
+        assert not p.content_page.isVisible()  # no empty axes
+    p = sweep_panel
+    p.n.setValue(3)
+    with qtbot.waitSignal(state.sig_analysis, timeout=60000,
+                          check_params_cb=lambda name: name == "sweep"):
+        qtbot.mouseClick(p.btn_start, Qt.LeftButton)  # the centred Run button
+        assert "Running" in p.empty_text.text() and not p.btn_start.isEnabled()
+    assert p.showing_results() and p.plots_widget.isVisible()
+    assert len(state.sweep.w) == 3
+    assert not sensitivity_panel.showing_results()  # still not run
+    # Another study: nothing to show again.
+    with qtbot.waitSignal(state.sig_study_loaded, timeout=60000):
+        state.load_path(demo_path)
+    assert not p.showing_results() and p.empty_text.isVisible()

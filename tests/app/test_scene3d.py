@@ -245,3 +245,70 @@ def test_frames_selected_elsewhere_are_marked_in_the_3d_view(qtbot, solved):
     assert pts.GetNumberOfPoints() == 4 and scene.actors["selection"].GetVisibility()
     solved.select_frames([])
     assert not scene.actors["selection"].GetVisibility()
+
+
+# ----------------------------------------------------------------------------- the camera
+def _rotated(prepared, R):
+    """The prepared trial with its markers in a lab turned by R (the model unchanged)."""
+    import dataclasses
+
+    return dataclasses.replace(prepared, markers=prepared.markers @ np.asarray(R).T)
+
+
+#: Takes the demo lab's Z (its vertical) to Y: a Y-up lab.
+Z_TO_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def test_camera_up_is_the_labs_vertical_whether_z_up_or_y_up(qtbot, state):
+    from app.panels.scene3d import Scene3D, camera_axes
+
+    p = state.prepared
+    up, ant, lateral = camera_axes(p)
+    np.testing.assert_allclose(up, [0, 0, 1], atol=1e-12)  # the demo's lab is Z-up
+    assert abs(up @ ant) < 1e-9 and abs(up @ lateral) < 1e-9 and abs(ant @ lateral) < 1e-9
+    up_y, ant_y, lat_y = camera_axes(_rotated(p, Z_TO_Y))
+    np.testing.assert_allclose(up_y, [0, 1, 0], atol=1e-12)
+    # The view turns with the lab: the same side of the knee is seen.
+    np.testing.assert_allclose(lat_y, Z_TO_Y @ lateral, atol=1e-6)
+    np.testing.assert_allclose(ant_y, Z_TO_Y @ ant, atol=1e-6)
+    for prepared, vertical in ((p, [0, 0, 1]), (_rotated(p, Z_TO_Y), [0, 1, 0])):
+        state.prepared = prepared
+        panel = Scene3D(state)
+        qtbot.addWidget(panel)
+        try:
+            cam = panel.renderer.GetActiveCamera()
+            assert np.array(cam.GetViewUp()) @ vertical > 0.95
+            # Seen from the lateral side, a little from the front: not from above.
+            d = np.array(cam.GetPosition()) - np.array(cam.GetFocalPoint())
+            d /= np.linalg.norm(d)
+            assert abs(d @ vertical) < 0.35 and d @ panel._axes[2] > 0.7
+        finally:
+            panel.shutdown()
+    state.prepared = p
+
+
+def test_camera_of_a_z_up_isb_lab_ottawa(shared_data):
+    from app.panels.scene3d import camera_axes
+    from solver.study.run import prepare
+    from solver.study.study_file import Study
+
+    p = prepare(Study.for_trial(str(shared_data / "isb_sta" / "dataSample_OTTAWA_walking.mat")))
+    up, ant, lateral = camera_axes(p)
+    np.testing.assert_allclose(up, [0, 0, 1], atol=1e-12)  # the leg stands, not lies down
+    # The thigh markers are above the shank markers along the view's up.
+    seg = p.model.marker_segment
+    rise = np.nanmean(p.markers[:, seg == 0], axis=(0, 1)) - np.nanmean(p.markers[:, seg == 1],
+                                                                        axis=(0, 1))
+    assert rise @ up > 0.25
+
+
+def test_the_legend_is_under_the_view_not_over_the_bones(qtbot, scene):
+    scene.show_model("parallel")
+    qtbot.wait(10)
+    view = scene.view_rect()
+    legend = scene.legend.geometry()
+    assert scene.legend.isVisible() and "ligaments orange" in scene.legend.text()
+    assert not view.intersects(legend) and legend.top() >= view.bottom()
+    img = scene.image()
+    assert img.height() == round(view.height() * scene.devicePixelRatioF())
+    assert view.height() >= 0.7 * scene.height()
