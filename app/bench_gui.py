@@ -1,60 +1,199 @@
 """GUI timings for ``kneemko bench`` (measured, never asserted in tests).
 
-Run as ``python -m app.bench_gui`` in a fresh process (so start-up is real); prints
-one JSON object: start-up to the demo loaded, elastic re-solve plus redraw after a w
-change, and Cancel to idle during a sensitivity run. The window autosaves into a
-temporary session folder of its own, removed at the end: the user's autosaves (and a
-crashed window's work waiting there to be recovered) are never touched.
+``python -m app.bench_gui`` starts the application :data:`START_RUNS` times, each in a
+fresh process started the way ``kneemko`` starts it (:func:`app.main.start_window`:
+the demo prepared while the window is built), and prints one JSON object with the
+medians: start to the demo loaded (from the moment the process was spawned to the
+window painted with the demo), and, in the last process, the elastic re-solve plus
+redraw after a change of w (median of :data:`W_VALUES`) and Cancel to idle during a
+sensitivity run. Each start is split into its phases (imports, each panel built, the
+demo's preparation in its worker, the first paint) and each re-solve into its parts
+(the coalescing timer and the worker's start, solve(), delivery to the GUI thread,
+agreement, the panels' handlers of the result, painting).
+
+Each process autosaves into a temporary session folder of its own and keeps its Qt
+settings (recent files, window layout) in a temporary folder, both removed at the end:
+the user's autosaves (and a crashed window's work waiting there to be recovered) and
+settings are never touched.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import sys
 import time
 
 T0 = time.perf_counter()
+#: Environment of a measuring child: "start" (start only) or "full".
+ENV_MODE = "KNEEMKO_BENCH_GUI"
+#: Environment: ``time.time()`` when the parent spawned the child.
+ENV_SPAWNED = "KNEEMKO_BENCH_GUI_SPAWNED"
+START_RUNS = 3
+#: w values of the re-solves (each a change from the one before).
+W_VALUES = (2e-8, 5e-9, 1e-8, 3e-8, 1e-8, 2e-8, 5e-9, 3e-8, 1.5e-8)
+START_GOAL_S = 3.0
+RESOLVE_GOAL_MS = 100.0
+CANCEL_GOAL_S = 0.5
+
+
+def _median(values):
+    v = sorted(values)
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
+class _Clock:
+    """Seconds since the process was spawned (its parent's time), else since import."""
+
+    def __init__(self):
+        spawned = os.environ.get(ENV_SPAWNED)
+        now = time.perf_counter()
+        since = time.time() - float(spawned) if spawned else now - T0
+        # perf_counter is steadier than time.time(); ``since`` ties it to the spawn.
+        self.zero = now - since
+        self.marks = [("python started, bench imported", self.now())]
+
+    def now(self):
+        return time.perf_counter() - self.zero
+
+    def mark(self, name):
+        self.marks.append((name, self.now()))
+
+    def phases(self):
+        """Durations (s) between consecutive marks, by the name of the later one."""
+        out, prev = {}, 0.0
+        for name, t in self.marks:
+            out[name] = out.get(name, 0.0) + t - prev
+            prev = t
+        return out
 
 
 def main():
+    """One measurement in this process; prints its JSON object."""
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="kneemko-bench-session-") as folder:
-        _bench(folder)
+        # Qt settings (recent files, last folder, layout) stay out of the user's.
+        os.environ["XDG_CONFIG_HOME"] = os.path.join(folder, "config")
+        if os.environ.get(ENV_MODE) == "start":
+            _bench(folder, full=False)
+        else:
+            _bench(folder)
 
 
-def _bench(session_folder):
+def _wait(signal, timeout=120.0, condition=None, already=None):
+    """Run the event loop until ``signal`` (with ``condition(*args)``) or ``already()``."""
+    from PySide6.QtCore import QEventLoop, QTimer
+
+    if already is not None and already():
+        return True
+    loop = QEventLoop()
+    done = {"hit": False}
+
+    def hit(*args):
+        if condition is None or condition(*args):
+            done["hit"] = True
+            loop.quit()
+
+    signal.connect(hit)
+    QTimer.singleShot(int(timeout * 1000), loop.quit)
+    loop.exec()
+    signal.disconnect(hit)
+    return done["hit"]
+
+
+def _instrument(clock, parts):
+    """Wrap the steps a start and a re-solve go through, to time them (this process only).
+
+    ``parts`` collects (name, start, end) tuples in ``clock``'s time; solve() and the
+    preparation run in worker threads (perf_counter is process-wide).
+    """
+    import app.state as state_module
+    import solver.solve as solve_module
+
+    def timed(name, fn):
+        def wrapper(*args, **kwargs):
+            t = clock.now()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                parts.append((name, t, clock.now()))
+        return wrapper
+
+    state_module.prepare = timed("prepare", state_module.prepare)
+    # run_models imports solve() from solver.solve when called: the wrapper is used.
+    solve_module.solve = timed("solve", solve_module.solve)
+    cls = state_module.StudyState
+    # Before any StudyState exists: its connections bind these wrappers.
+    cls._on_done = timed("on_done", cls._on_done)
+    cls._agree = timed("agree", cls._agree)
+
+
+def _bench(session_folder, full=True):
+    clock = _Clock()
+    parts = []
     from .environment import demo_study_path, headless_environment
 
     headless_environment()
-    from PySide6.QtCore import QEventLoop, QTimer
-    from PySide6.QtWidgets import QApplication
+    from PySide6.QtCore import QSettings
+    from PySide6.QtWidgets import QApplication  # noqa: F401 - timed apart
 
-    from .main_window import MainWindow
+    for fmt in (QSettings.NativeFormat, QSettings.IniFormat):  # not the user's settings
+        QSettings.setPath(fmt, QSettings.UserScope, os.path.join(session_folder, "config"))
+    clock.mark("Qt imported")
+    import app.state  # noqa: F401 - solver, scipy: timed apart
 
-    app = QApplication.instance() or QApplication(["kneemko-bench"])
-    win = MainWindow(session_folder=session_folder)
+    clock.mark("solver and state imported")
+    _instrument(clock, parts)
+    from .main import start_window
+
+    def step(name):
+        clock.mark(name)
+        if name == "main window imported":
+            import app.main_window as mw
+
+            make = mw._make_panel
+
+            def make_panel(key, *args, **kwargs):
+                panel = make(key, *args, **kwargs)
+                clock.mark(f"panel {key}")
+                return panel
+
+            mw._make_panel = make_panel
+
+    app, win, early = start_window(demo_study_path(), session_folder=session_folder,
+                                   on_step=step)
+    win.autosave.start()  # as kneemko does: its session lock and first save are part of it
     win.show()
+    clock.mark("window shown")
     s = win.state
+    if not early:
+        win.open_path(demo_study_path())
+    if not _wait(s.sig_study_loaded, already=lambda: s.prepared is not None):
+        raise RuntimeError("the demo study did not load within 120 s")
+    done = [p for p in parts if p[0] == "on_done"]
+    if done:  # the loop ran the window's first events, then the prepared study came
+        clock.marks.append(("events before the prepared demo came", done[0][1]))
+        clock.marks.append(("panels filled with the demo", done[0][2]))
+    clock.mark("rest of that event loop iteration")
+    app.processEvents()  # the first paint of the loaded window
+    clock.mark("first paint")
+    t_loaded = clock.now()
+    clock.marks.sort(key=lambda m: m[1])
+    prep = [p for p in parts if p[0] == "prepare"]
+    out = {"start_to_demo_loaded_s": t_loaded, "start_phases_s": clock.phases(),
+           "prepare_s": prep[0][2] - prep[0][1] if prep else None,
+           "prepare_started_s": prep[0][1] if prep else None,
+           "process_spawn_counted": bool(os.environ.get(ENV_SPAWNED))}
+    if full:
+        out.update(_resolve_and_cancel(app, win, clock, parts))
+    win.close()
+    print(json.dumps(out))
 
-    def wait(signal, timeout=120.0, condition=None):
-        loop = QEventLoop()
-        done = {"args": None}
 
-        def hit(*args):
-            if condition is None or condition(*args):
-                done["args"] = args
-                loop.quit()
-
-        signal.connect(hit)
-        QTimer.singleShot(int(timeout * 1000), loop.quit)
-        loop.exec()
-        signal.disconnect(hit)
-        return done["args"]
-
-    win.open_path(demo_study_path())
-    wait(s.sig_study_loaded)
-    app.processEvents()
-    t_loaded = time.perf_counter() - T0
+def _resolve_and_cancel(app, win, clock, parts):
+    s = win.state
     pending = set(s.models())
 
     def all_solved(code):
@@ -64,16 +203,28 @@ def _bench(session_folder):
         return not pending
 
     s.run_models()
-    wait(s.sig_result, timeout=300.0, condition=all_solved)
+    _wait(s.sig_result, timeout=300.0, condition=all_solved)
     app.processEvents()
-    times = []
-    for w in (2e-8, 5e-9, 1e-8, 3e-8, 1e-8):
-        t = time.perf_counter()
+    rows = []
+    for w in W_VALUES:
+        del parts[:]
+        t = clock.now()
         s.set_w(w, record=False)
-        wait(s.sig_result, condition=lambda code: code == "elastic")
+        _wait(s.sig_result, condition=lambda code: code == "elastic")
+        t_handled = clock.now()
         app.processEvents()  # the panels redraw
         win.repaint()
-        times.append(time.perf_counter() - t)
+        t_end = clock.now()
+        solve = [p for p in parts if p[0] == "solve"]
+        done = [p for p in parts if p[0] == "on_done"]
+        agree = sum(p[2] - p[1] for p in parts if p[0] == "agree")
+        row = {"total": t_end - t, "paint": t_end - t_handled}
+        if solve and done:
+            (_, s0, s1), (_, d0, d1) = solve[-1], done[-1]
+            row.update({"timer_and_worker_start": s0 - t, "solve": s1 - s0,
+                        "to_gui_thread": d0 - s1, "agreement": agree,
+                        "result_handlers": d1 - d0 - agree, "after_handlers": t_handled - d1})
+        rows.append({k: v * 1e3 for k, v in row.items()})
     s.run_sensitivity(runs=511)
     time.sleep(1.0)
     app.processEvents()
@@ -83,14 +234,79 @@ def _bench(session_folder):
     t_gui_idle = time.perf_counter() - t
     s.runner.wait(30000)
     t_thread_stop = time.perf_counter() - t
-    win.close()
-    print(json.dumps({
-        "start_to_demo_loaded_s": t_loaded, "start_goal_s": 3.0,
-        "elastic_resolve_redraw_ms": sorted(times)[len(times) // 2] * 1e3,
-        "elastic_goal_ms": 150.0,
-        "cancel_to_gui_idle_s": t_gui_idle, "cancel_to_worker_stopped_s": t_thread_stop,
-        "cancel_goal_s": 0.5}))
+    keys = [k for k in rows[0] if all(k in r for r in rows)]
+    return {"elastic_resolve_redraw_ms": _median([r["total"] for r in rows]),
+            "elastic_resolve_runs_ms": [r["total"] for r in rows],
+            "elastic_resolve_parts_ms": {k: _median([r[k] for r in rows]) for k in keys},
+            "cancel_to_gui_idle_s": t_gui_idle, "cancel_to_worker_stopped_s": t_thread_stop}
+
+
+def run(runs=START_RUNS, timeout=600.0):
+    """Start ``runs`` fresh processes (the last also times re-solves and Cancel).
+
+    Returns
+    -------
+    dict
+        The medians and each run's numbers, or ``{"skipped": why}``.
+    """
+    import subprocess
+
+    results = []
+    for i in range(runs):
+        env = dict(os.environ)
+        if not env.get("DISPLAY"):
+            env.setdefault("QT_QPA_PLATFORM", "offscreen")
+        env[ENV_MODE] = "full" if i == runs - 1 else "start"
+        env[ENV_SPAWNED] = repr(time.time())
+        proc = subprocess.run([sys.executable, "-m", "app.bench_gui"], capture_output=True,
+                              text=True, env=env, timeout=timeout)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+        if proc.returncode != 0 or not lines:
+            return {"skipped": f"GUI bench failed: {proc.stderr.strip()[-300:]}"}
+        results.append(json.loads(lines[-1]))
+    full = results[-1]
+    starts = [r["start_to_demo_loaded_s"] for r in results]
+    names = list(full["start_phases_s"])
+    return {
+        "start_to_demo_loaded_s": _median(starts), "start_runs_s": starts,
+        "start_goal_s": START_GOAL_S,
+        "start_phases_s": {n: _median([r["start_phases_s"].get(n, 0.0) for r in results])
+                           for n in names},
+        "prepare_s": _median([r["prepare_s"] for r in results if r["prepare_s"] is not None]
+                             or [float("nan")]),
+        "elastic_resolve_redraw_ms": full["elastic_resolve_redraw_ms"],
+        "elastic_resolve_runs_ms": full["elastic_resolve_runs_ms"],
+        "elastic_resolve_parts_ms": full["elastic_resolve_parts_ms"],
+        "elastic_goal_ms": RESOLVE_GOAL_MS,
+        "cancel_to_gui_idle_s": full["cancel_to_gui_idle_s"],
+        "cancel_to_worker_stopped_s": full["cancel_to_worker_stopped_s"],
+        "cancel_goal_s": CANCEL_GOAL_S,
+    }
+
+
+def _print_summary(r, out=sys.stderr):
+    """A readable account on stderr (stdout keeps the one JSON line)."""
+    if "skipped" in r:
+        print(r["skipped"], file=out)
+        return
+    print(f"start to demo loaded: median {r['start_to_demo_loaded_s']:.2f} s of "
+          + ", ".join(f"{v:.2f}" for v in r["start_runs_s"]) + f" (goal < {START_GOAL_S} s)",
+          file=out)
+    for name, v in r["start_phases_s"].items():
+        print(f"  {name:<40} {v * 1e3:7.0f} ms", file=out)
+    print(f"  (the demo's preparation in its worker: {r['prepare_s'] * 1e3:.0f} ms)", file=out)
+    print(f"elastic re-solve + redraw after a w change: median "
+          f"{r['elastic_resolve_redraw_ms']:.0f} ms of "
+          + ", ".join(f"{v:.0f}" for v in r["elastic_resolve_runs_ms"])
+          + f" (goal < {RESOLVE_GOAL_MS:.0f} ms)", file=out)
+    for name, v in r["elastic_resolve_parts_ms"].items():
+        print(f"  {name:<40} {v:7.1f} ms", file=out)
 
 
 if __name__ == "__main__":
-    main()
+    if os.environ.get(ENV_MODE):
+        main()
+    else:
+        result = run()
+        _print_summary(result)
+        print(json.dumps(result))

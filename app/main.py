@@ -37,20 +37,13 @@ def _parser():
 def run_gui(argv):
     """Open the main window; returns the exit code."""
     args = _parser().parse_args(argv)
-    headless_environment()
-    from PySide6.QtCore import QTimer
-    from PySide6.QtWidgets import QApplication
-
-    from .main_window import MainWindow
-
-    app = QApplication.instance() or QApplication([sys.argv[0]])
-    app.setApplicationName("KneeMKO")
-    app.setOrganizationName("KneeMKO")
-    win = MainWindow()
     path = args.file or demo_study_path()
-    if not os.path.exists(path):
+    if not os.path.exists(path):  # before any window: a mistyped name costs nothing
         print(f"kneemko: {path}: file not found", file=sys.stderr)
         return 1
+    # The demo is prepared while the window is built (not for --screenshot, which
+    # opens the file itself once it listens for the result).
+    app, win, early = start_window(path if args.file is None and not args.screenshot else None)
     recovered = None if args.screenshot else _recovery(win, args.recover)
     if not win.autosave.start():
         print(f"kneemko: {win.autosave.error}", file=sys.stderr)
@@ -63,11 +56,93 @@ def run_gui(argv):
     if not args.screenshot:
         if recovered is not None:
             win.autosave.source = recovered.path or None
-            win.state.load(recovered)
-        else:
+            win.state.load(recovered)  # the demo's preparation, if still running, stops
+        elif not early:
             win.open_path(path)
         return app.exec()
+    from PySide6.QtCore import QTimer
+
     return _screenshot(app, win, path, args.screenshot, args.run, args.timeout, QTimer)
+
+
+def start_window(early=None, session_folder=None, on_step=None):
+    """The application and its main window, not shown yet.
+
+    Parameters
+    ----------
+    early : str, optional
+        The bundled demo study (or any study every file of which is present): it is read
+        at once and prepared in a worker while the window and its panels are built (the
+        trial's C3D files are read in child processes: that time overlaps the imports of
+        the panels), so that it is on screen as soon as the window is. A study that
+        cannot be read this way is left for ``MainWindow.open_path``.
+    session_folder : str, optional
+        Where the window autosaves (``MainWindow``'s default: the user's).
+    on_step : callable(str), optional
+        Told each step as it ends (``app.bench_gui`` times them).
+
+    Returns
+    -------
+    app : QApplication
+    win : MainWindow
+    early : bool
+        Whether ``early`` is being prepared (else nothing is opened yet).
+    """
+    step = on_step or (lambda name: None)
+    headless_environment()
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance() or QApplication([sys.argv[0]])
+    app.setApplicationName("KneeMKO")
+    app.setOrganizationName("KneeMKO")
+    step("QApplication created")
+    state = _early_state(early) if early else None
+    step("study read, its preparation started")
+    from .main_window import MainWindow
+
+    step("main window imported")
+    win = MainWindow(state=state, session_folder=session_folder)
+    if state is not None:
+        state.setParent(win)
+        _opened_early(win, early)
+        if state.runner.is_running():
+            state.sig_busy.emit(True)  # said before the window listened: Cancel enabled
+    step("window built")
+    return app, win, state is not None
+
+
+def _early_state(path):
+    """A StudyState already preparing the study at ``path``, or None to open it later."""
+    from solver.study.study_file import Study
+
+    from .session import missing_files
+    from .state import StudyState
+
+    try:
+        study = Study.load(path)
+    except (ValueError, OSError):  # several trials, a bad file: open_path says why
+        return None
+    if missing_files(study):
+        return None  # a moved file: open_path asks where it is
+    state = StudyState()
+    state.load(study)
+    return state
+
+
+def _opened_early(win, path):
+    """What ``MainWindow.open_path`` does beside loading, for a study loaded early."""
+    try:
+        from PySide6.QtCore import QSettings
+
+        from .recent import add_recent
+
+        folder = os.path.dirname(os.path.abspath(path))
+        QSettings("KneeMKO", "KneeMKO").setValue("last_folder", folder)
+        add_recent(path)
+    except Exception:  # noqa: BLE001 - recent files are a convenience
+        pass
+    win.autosave.source = os.path.abspath(path)
+    win.message.setText(f"Loading {path}…")
 
 
 def _clean_temporary_folders(win):
