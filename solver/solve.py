@@ -29,6 +29,7 @@ the SVD, so trials with 3-marker or near-coplanar segments have no per-frame SVD
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -650,13 +651,21 @@ class _Newton:
         self.cancel = cancel
         self.soft_curv = hasattr(st.joint, "soft_curvature")
 
-    def run(self, x_start, pos, report, lam0=None, mu0=None, curved=None):
+    def run(self, x_start, pos, report, lam0=None, mu0=None, curved=None, pending=None,
+            admit=None):
         """Iterate the problems ``pos`` (indices into the chunk) from ``x_start``.
 
         ``lam0`` (and ``mu0``, the soft rows' multipliers) warm-start the multipliers of
         the problems ``curved`` (a mask, default all when lam0 is given): the
         constraints' curvature then enters their first step (problems started close to
         their solution, from their neighbours'); the others' first step is Gauss-Newton.
+
+        ``pending`` (a mask) holds problems back: after every iteration
+        ``admit(state)`` may start some of them (or start again a finished one),
+        returning ``(i, x, lam, mu, curved)`` (positions into ``pos``, starts, multipliers
+        or None, curvature flags) or None. Each start has ``max_iterations`` of its own;
+        the iterations of every start of a problem are added up.
+
         Returns x, lam, status and iteration counts of those problems.
         """
         st, opts, joint = self.st, self.opts, self.st.joint
@@ -664,18 +673,24 @@ class _Newton:
         n = pos.size
         x = np.array(x_start, dtype=float)
         lam = np.zeros((n, st.nb)) if lam0 is None else np.array(lam0, dtype=float)
-        curved_first = None
+        curved_first = np.zeros(n, bool)
         if lam0 is not None:
-            curved_first = np.ones(n, bool) if curved is None else np.asarray(curved, bool)
-        active = np.ones(n, bool)
+            curved_first[:] = True if curved is None else np.asarray(curved, bool)
+        pending = np.zeros(n, bool) if pending is None else np.array(pending, bool)
+        active = ~pending
         done_status = np.full(n, NOT_CONVERGED)
         it_count = np.zeros(n, int)
+        it_start = np.zeros(n, int)  # it_count when the current start was made
         prev_step = np.full(n, np.inf)
         max_step = joint.trust_radius or opts.max_step
         lin_state = {"cholesky": True}
         soft_curv = self.soft_curv
         mu = None if mu0 is None else np.array(mu0, dtype=float)
-        for it in range(opts.max_iterations):
+        state = SimpleNamespace(x=x, lam=lam, status=done_status, active=active,
+                                pending=pending, iterations=it_count, step=prev_step)
+        # Each start has its own iterations: frames start after their bracketing ones
+        # and may start once more (_coarse_then_fine).
+        for it in range(3 * opts.max_iterations + 3):
             if self.cancel is not None and self.cancel():
                 raise SolveCancelled("solve cancelled")
             a = np.flatnonzero(active)
@@ -687,9 +702,8 @@ class _Newton:
             # Exact Lagrangian Hessian near the solution (quadratic convergence); far from
             # it the multipliers are poor estimates that can make G indefinite, so the
             # Gauss-Newton Hessian (markers only) is used there.
-            near = (prev_step[a] <= opts.curvature_below)[:, None]
-            if it == 0 and curved_first is not None:
-                near = near | curved_first[a, None]
+            near = ((prev_step[a] <= opts.curvature_below)
+                    | (curved_first[a] & (it_count[a] == it_start[a])))[:, None]
             G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
             if soft_curv and mu is not None and near.any():
                 nr_ = near[:, 0]
@@ -729,7 +743,22 @@ class _Newton:
             done_status[a[sing]] = SINGULAR
             done_status[a[~finite]] = DIVERGED
             done_status[a[conv & finite & ~sing]] = CONVERGED
-            active[a[sing | ~finite | conv]] = False
+            spent = it_count[a] - it_start[a] >= opts.max_iterations
+            active[a[sing | ~finite | conv | spent]] = False
+            if admit is not None:
+                self.mu = mu
+                new = admit(state)
+                if new is not None:
+                    i, xi, li, mi, ci = new
+                    x[i], lam[i] = xi, (0.0 if li is None else li)
+                    if soft_curv and mu is not None:
+                        mu[i] = 0.0 if mi is None else mi
+                    curved_first[i] = ci
+                    done_status[i] = NOT_CONVERGED
+                    prev_step[i] = np.inf
+                    it_start[i] = it_count[i]
+                    pending[i] = False
+                    active[i] = True
             report(it, int(active.sum()))
         self.mu = mu
         return x, lam, done_status, it_count
@@ -758,24 +787,30 @@ class _Newton:
 #: parallel_soft 20.7 -> 18.5), on walk.c3d (221 frames) and the 1000-frame bench trial
 #: they pay (hinge 49.9 -> 22.9 and 56.1 -> 43.8, elastic 56.9 -> 38.4).
 COARSE_MIN_PROBLEMS = 200
+#: A running frame whose last step is below this (m) can start its neighbours.
+ADMIT_STEP = 1e-5
 
 
 def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
-    """Solve a chunk in two passes: every k-th frame from the marker-based start, then
-    the others from their neighbours' solutions interpolated in time.
+    """Solve a chunk with a coarse pass: every k-th frame from the marker-based start, the
+    others from their neighbours' solutions interpolated in time, pipelined in one loop.
 
     Why (measured on the shared ISB trials and walk.c3d, issue 12): a start interpolated
     from solutions k = 4 frames apart converges in about 3 iterations where the marker
-    start needs 4 (hinge, spherical) to 7-8 (parallel mechanisms); with the coarse
-    frames' 4-8 that is about 3.3-4 per frame instead of 4-8. k = 2 halves the gain of
-    the second pass, k = 8 starts too far on fast motions (walk.c3d, running). A block
-    sweep warm-started from the previous block's last frame was measured too: starts one
-    frame apart gain less (3.5-4.3 iterations) than interpolation between solutions
-    bracketing the frame.
+    start needs 4 (hinge, spherical) to 7-8 (parallel mechanisms, whose starts can be far
+    from the solution and take trust-region-cut steps); with the coarse frames' 4-8 that
+    is about 3.3-4 per frame instead of 4-8. k = 3 and 6 gave about the same, k = 2 halves
+    the second pass's share, k = 8 starts too far on fast motions (walk.c3d, running). A
+    sweep warm-started from the previous frame's solution gains less (3.5-4.3): a start
+    interpolated between solutions that bracket the frame is closer.
+
+    Pipelined: a frame starts as soon as both of its bracketing frames are done, in the
+    same iteration loop as the frames still running, so the two passes do not add their
+    iterations' fixed cost (about 0.3-1 ms an iteration whatever the number of frames).
 
     The coarse frames are each run of consecutive problems' first and last and every
-    k-th between, so that every other frame lies between two solved frames of its own run
-    (a gap of unsolvable frames, a crop, another parameter set ends a run). A frame whose
+    k-th between, so that every other frame lies between two frames of its own run (a
+    gap of unsolvable frames, a crop, another parameter set ends a run). A frame whose
     bracketing frames did not converge, or whose interpolated start has a worse merit
     (:meth:`_Newton.merit`) than its marker-based start, starts from the latter; a frame
     that fails from the interpolated start is solved again from the marker-based start
@@ -790,48 +825,50 @@ def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
     last[:-1] = brk[1:]
     coarse = ((np.arange(P) - run_start) % k == 0) | last
     cpos = np.flatnonzero(coarse)
-    x = np.empty_like(x_cold)
-    lam = np.zeros((P, newton.st.nb))
-    status = np.full(P, NOT_CONVERGED)
-    its = np.zeros(P, int)
-    share = cpos.size / P
-    x[cpos], lam[cpos], status[cpos], its[cpos] = newton.run(
-        x_cold[cpos], cpos, lambda it, n: report(share, 0.0, it, n))
-    mu_c = newton.mu
-    fpos = np.flatnonzero(~coarse)
-    if fpos.size == 0:
-        return x, lam, status, its
-    # Bracketing coarse frames (same run: its first and last frames are coarse).
-    j = np.searchsorted(cpos, fpos)
-    left, right = cpos[j - 1], cpos[j]
-    t = ((fpos - left) / (right - left))[:, None]
-    warm = (status[left] == CONVERGED) & (status[right] == CONVERGED)
-    xw = (1 - t) * x[left] + t * x[right]
-    lw = (1 - t) * lam[left] + t * lam[right]
-    mw = None
-    if mu_c is not None:
-        cidx = np.searchsorted(cpos, left), np.searchsorted(cpos, right)
-        mw = (1 - t) * mu_c[cidx[0]] + t * mu_c[cidx[1]]
-    if warm.any():
-        wp = fpos[warm]
-        warm[warm] = newton.merit(xw[warm], wp) <= newton.merit(x_cold[wp], wp)
-    rest = 1.0 - share
-    # One pass for every other frame: from its interpolated start where that is the better
-    # one, from its markers elsewhere (a pass of its own would add its iterations'
-    # fixed cost).
-    xs = np.where(warm[:, None], xw, x_cold[fpos])
-    lw[~warm] = 0.0
-    if mw is not None:
-        mw[~warm] = 0.0
-    x[fpos], lam[fpos], status[fpos], its[fpos] = newton.run(
-        xs, fpos, lambda it, n: report(rest, share, it, n), lw, mw, curved=warm)
-    cp = fpos[warm & (status[fpos] != CONVERGED)]  # solved again from the marker start
-    if cp.size:
-        before = its[cp].copy()
-        x[cp], lam[cp], status[cp], its[cp] = newton.run(
-            x_cold[cp], cp, lambda it, n: report(rest, share, it, n))
-        its[cp] += before  # both attempts count
-    return x, lam, status, its
+    # Bracketing coarse frames of every frame (itself for a coarse one).
+    j = np.clip(np.searchsorted(cpos, np.arange(P)), 1, max(cpos.size - 1, 1))
+    left = np.where(coarse, np.arange(P), cpos[j - 1])
+    right = np.where(coarse, np.arange(P), cpos[np.minimum(j, cpos.size - 1)])
+    t = np.where(coarse, 0.0, (np.arange(P) - left) / np.maximum(right - left, 1))[:, None]
+    warm_started = np.zeros(P, bool)
+    retried = np.zeros(P, bool)
+
+    def admit(s):
+        done = ~s.active & ~s.pending
+        # A bracketing frame is good once converged or close (its last step below
+        # ADMIT_STEP): waiting for the slowest frames' last steps would add iterations.
+        good = (done & (s.status == CONVERGED)) | (s.active & (s.step <= ADMIT_STEP))
+        usable = good | done
+        ready = np.flatnonzero(s.pending & usable[left] & usable[right])
+        redo = np.flatnonzero(warm_started & ~retried & done & (s.status != CONVERGED))
+        if ready.size == 0 and redo.size == 0:
+            return None
+        xs, ls = x_cold[ready].copy(), np.zeros((ready.size, s.lam.shape[1]))
+        mu = newton.mu
+        ms = None if mu is None else np.zeros((ready.size, mu.shape[1]))
+        lr, rr, tr = left[ready], right[ready], t[ready]
+        warm = good[lr] & good[rr]
+        if warm.any():
+            xw = (1 - tr[warm]) * s.x[lr[warm]] + tr[warm] * s.x[rr[warm]]
+            better = newton.merit(xw, ready[warm]) <= newton.merit(xs[warm], ready[warm])
+            warm[warm] = better
+            w = np.flatnonzero(warm)
+            xs[w] = xw[better]
+            ls[w] = (1 - tr[w]) * s.lam[lr[w]] + tr[w] * s.lam[rr[w]]
+            if ms is not None:
+                ms[w] = (1 - tr[w]) * mu[lr[w]] + tr[w] * mu[rr[w]]
+        warm_started[ready[warm]] = True
+        retried[redo] = True
+        i = np.concatenate([ready, redo])
+        xs = np.concatenate([xs, x_cold[redo]])
+        ls = np.concatenate([ls, np.zeros((redo.size, ls.shape[1]))])
+        if ms is not None:
+            ms = np.concatenate([ms, np.zeros((redo.size, ms.shape[1]))])
+        curved = np.concatenate([warm, np.zeros(redo.size, bool)])
+        return i, xs, ls, ms, curved
+
+    return newton.run(x_cold, np.arange(P), lambda it, n: report(1.0, 0.0, it, n),
+                      pending=~coarse, admit=admit)
 
 
 # ------------------------------------------------------------------------ main entry

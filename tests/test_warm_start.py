@@ -76,13 +76,24 @@ def test_frame_failing_from_the_warm_start_is_solved_from_the_marker_start(monke
     cold = solve(tr.model, joint, tr.markers, options=COLD)
     run = S._Newton.run
 
-    def failing_warm(self, x_start, pos, report, lam0=None, mu0=None, curved=None):
-        x, lam, status, its = run(self, x_start, pos, report, lam0, mu0, curved)
-        if lam0 is not None:  # the warm pass: pretend every warm-started frame failed
-            status = np.where(curved, S.NOT_CONVERGED, status)
-        return x, lam, status, its
+    def patched(self, *args, admit=None, **kw):
+        if admit is None:
+            return run(self, *args, **kw)
+        warm = set()
 
-    monkeypatch.setattr(S._Newton, "run", failing_warm)
+        def failing(s):  # every warm-started frame's first attempt is made to fail
+            done = ~s.active & ~s.pending
+            for i in [i for i in warm if done[i]]:
+                s.status[i] = S.NOT_CONVERGED
+                warm.discard(i)
+            new = admit(s)
+            if new is not None:
+                warm.update(new[0][new[4]].tolist())
+            return new
+
+        return run(self, *args, admit=failing, **kw)
+
+    monkeypatch.setattr(S._Newton, "run", patched)
     res = solve(tr.model, joint, tr.markers)
     assert_same(res, cold)
     fine = np.arange(41) % 4 != 0
@@ -119,8 +130,8 @@ def test_coarse_step_option_is_checked(bad):
         SolverOptions(coarse_step=bad).check()
 
 
-def test_short_chunks_are_solved_in_one_pass(monkeypatch):
-    """Below COARSE_MIN_PROBLEMS the marker start is used (two passes cost more there)."""
+def test_short_chunks_start_from_their_markers(monkeypatch):
+    """Below COARSE_MIN_PROBLEMS every frame starts from its markers."""
     monkeypatch.setattr(S, "COARSE_MIN_PROBLEMS", 1000)
     tr, joint = sta_case("hinge", 41)
     res, cold = solve(tr.model, joint, tr.markers), solve(tr.model, joint, tr.markers,
