@@ -587,8 +587,16 @@ def _client(workers, scheduler):
 
             logging.getLogger("distributed").setLevel(logging.CRITICAL)
 
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    import dask
+
+    # dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which turns off
+    # glibc's adaptive thresholds: every large numpy temporary is then mmapped and its
+    # pages faulted in again (measured: +50% CPU, all system time, on the solver). Local
+    # workers keep glibc's default (the variable left out); README says how for others.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_":
+                          None}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
     client = Client(cluster)
     client.register_plugin(_Quiet(), name="kneemko-quiet")
     return client, cluster
