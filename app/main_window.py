@@ -54,7 +54,7 @@ CENTRE_TABS = (("bland_altman", "Bland-Altman"), ("summary", "Summary"),
                ("sensitivity", "Sensitivity"), ("sweep", "w sweep"))
 #: Bounds (px) of the dock column's default width: the trial panel's form needs the
 #: lower one; wider screens give the rest to the centre.
-DOCK_WIDTH = (360, 560)
+DOCK_WIDTH = (390, 560)
 #: Version of the saved dock layout (``saveState``): a layout saved by an older window
 #: (docks elsewhere, other docks) is not restored over this one's.
 LAYOUT_VERSION = 2
@@ -704,7 +704,8 @@ class MainWindow(QMainWindow):
             return False
         if os.environ.get("PYTEST_CURRENT_TEST") or "--screenshot" in sys.argv:
             return False
-        return "app.bench_gui" not in sys.modules
+        main = getattr(sys.modules.get("__main__"), "__spec__", None)
+        return getattr(main, "name", "") != "app.bench_gui"  # python -m app.bench_gui
 
     def ask_flexion_convention(self):
         """The first-start question (window-modal, not blocking): how to show flexion.

@@ -495,11 +495,7 @@ class MarkerSetDialog(QDialog):
         laptops); the dialog stays resizable and its panes scroll."""
         screen = (parent.screen() if parent is not None else self.screen())
         free = screen.availableGeometry()
-        w = min(1100, int(0.92 * free.width()))
-        h = min(760, int(0.9 * free.height()))
-        self.setMinimumSize(min(self.minimumSizeHint().width(), w),
-                            min(self.minimumSizeHint().height(), h))
-        self.resize(w, h)
+        self.resize(min(1100, int(0.92 * free.width())), min(760, int(0.9 * free.height())))
 
     # ------------------------------------------------------------- reading
     def default_path(self):

@@ -29,7 +29,7 @@ from ..colours import MODEL_COLOURS
 from ..state import MODEL_SHORT
 
 IMPOSED_FG = QColor("#8a8a8a")
-IMPOSED_BG = QColor("#efefef")
+IMPOSED_BG = QColor("#e4e4e4")
 #: The two statistics per DoF, in column order: (key, header).
 STATS = (("rmse", "RMSE"), ("bias", "bias"))
 
@@ -85,8 +85,9 @@ class SummaryTable(QWidget):
         lay = QVBoxLayout(self)
         lay.setContentsMargins(4, 4, 4, 4)
         lay.addWidget(self.title)
-        lay.addWidget(self.table, 1)
+        lay.addWidget(self.table)
         lay.addWidget(self.note)
+        lay.addStretch(1)
         s = state
         s.sig_study_loaded.connect(self.rebuild)
         s.sig_result.connect(self.update_model)
@@ -108,6 +109,17 @@ class SummaryTable(QWidget):
             head.setFont(f)
             self.table.setVerticalHeaderItem(r, head)
         self.refresh()
+        self._fit_height()
+
+    def _fit_height(self):
+        """As tall as its rows: the note follows the table, no empty grid below."""
+        t = self.table
+        t.resizeRowsToContents()
+        h = t.horizontalHeader().sizeHint().height() + 2 * t.frameWidth() + 2
+        h += sum(t.rowHeight(r) for r in range(t.rowCount()))
+        if t.horizontalScrollBar().isVisible():
+            h += t.horizontalScrollBar().height()
+        t.setFixedHeight(h)
 
     def refresh(self):
         """Every row again from the state (results cleared, display convention)."""

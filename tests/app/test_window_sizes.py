@@ -212,22 +212,30 @@ def test_the_w_fields_show_their_whole_value_in_a_narrow_panel(qtbot, state, lar
     assert models.w_field.text() == "1.50e-11"
 
 
-def test_the_marker_set_dialog_fits_the_screen(qtbot, state):
+@pytest.mark.parametrize("font", ["default", "large"])
+def test_the_marker_set_dialog_fits_a_laptop_screen(qtbot, state, request, font):
     from PySide6.QtWidgets import QDialogButtonBox
 
     from app.dialogs.marker_set_dialog import MarkerSetDialog
 
+    if font == "large":
+        request.getfixturevalue("large_font")
     dialog = MarkerSetDialog(state.prepared.trial)
     qtbot.addWidget(dialog)
     dialog.show()
     qtbot.waitExposed(dialog)
+    # A 1366 x 768 laptop's free area (a task bar, a title bar): the dialog can be that
+    # small, its settings pane scrolling above the preview.
+    need = dialog.minimumSizeHint()
+    assert need.width() <= 1366 and need.height() <= 768 - 40 - 30, need
     free = dialog.screen().availableGeometry()
-    assert dialog.width() <= max(free.width(), 1100) and dialog.height() <= free.height()
-    assert dialog.width() <= 1100 and dialog.height() <= 760
-    # Resizable down to a laptop's height, its panes scrolling.
-    assert dialog.minimumSizeHint().height() <= 700 and dialog.minimumSizeHint().width() <= 1250
+    assert dialog.height() <= max(min(760, free.height()), need.height())
+    assert dialog.width() <= max(min(1100, free.width()), need.width())
+    dialog.resize(need.width(), need.height())
+    QApplication.processEvents()
     save = dialog.buttons.button(QDialogButtonBox.Save)
     assert dialog.rect().contains(_rect_in(save, dialog))
+    assert dialog.preview3d.height() >= 150  # the preview keeps a usable height
 
 
 def test_frame_counts_agree_between_the_status_bar_and_the_trial_panel(qtbot, window,
