@@ -126,12 +126,13 @@ def compare(folder, tol=1e-6, repeats=3, before_solver=None):
     with open(folder / "cases.pkl", "rb") as f:
         cases = pickle.load(f)
     before = np.load(folder / "results.npz")
-    bad = 0
+    bad, rows = 0, []
     print(f"{'case':<44} {'same conv':>9} {'conv':>9} {'max|dU|':>9} {'it before':>9} "
           f"{'it after':>9} {'us/frame':>9}" + (f" {'us before':>9} {'ratio':>6}"
                                                 if old_solve else ""))
     for name, case in cases.items():
         res, t = run(case, 1 if old_solve else repeats)
+        t_old = None
         if old_solve:
             t_old, t = side_by_side(case, old_solve, repeats)
         U0, s0, it0 = (before[f"{name}|{k}"] for k in ("U", "status", "iterations"))
@@ -152,8 +153,32 @@ def compare(folder, tol=1e-6, repeats=3, before_solver=None):
         if not same:
             print(f"    converged before only: {np.flatnonzero(c0 & ~c1)[:10]}, after only: "
                   f"{np.flatnonzero(c1 & ~c0)[:10]}")
+        rows.append((name, t / frames * 1e6, None if t_old is None else t_old / frames * 1e6,
+                     np.mean(it0[worked0]) if worked0.any() else 0.0,
+                     np.mean(res.iterations[worked1]) if worked1.any() else 0.0))
     print(f"{len(cases) - bad}/{len(cases)} cases unchanged (tolerance {tol:g} deg/mm)")
+    summary(rows)
     return bad
+
+
+def summary(rows):
+    """Per model over the ISB trials (.mat/.xml cases): median us/frame, worst trial over
+    the median, mean iterations; before and after when both were timed."""
+    print(f"\nISB trials, per model: median us/frame [worst/median] iterations, "
+          f"{'before -> ' if rows and rows[0][2] is not None else ''}after")
+    for code in MODELS:
+        sel = [r for r in rows if r[0].split(":")[1] == code
+               and r[0].split(":")[0].endswith((".mat", ".xml"))]
+        if not sel:
+            continue
+        cells = []
+        for col, itcol in ((2, 3), (1, 4)):
+            us = np.array([r[col] for r in sel if r[col] is not None])
+            if us.size:
+                med = float(np.median(us))
+                its = np.mean([r[itcol] for r in sel])
+                cells.append(f"{med:7.1f} [x{us.max() / med:.2f}] {its:5.2f}")
+        print(f"  {code:<14} " + "  ->  ".join(cells))
 
 
 def main(argv=None):

@@ -789,6 +789,8 @@ class _Newton:
 COARSE_MIN_PROBLEMS = 200
 #: A running frame whose last step is below this (m) can start its neighbours.
 ADMIT_STEP = 1e-5
+#: Frames start from their neighbours only where one of those took this many iterations.
+WARM_AFTER = 4
 
 
 def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
@@ -847,7 +849,11 @@ def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
         mu = newton.mu
         ms = None if mu is None else np.zeros((ready.size, mu.shape[1]))
         lr, rr, tr = left[ready], right[ready], t[ready]
-        warm = good[lr] & good[rr]
+        # Where both bracketing frames converged from their markers in fewer than
+        # WARM_AFTER iterations, the marker start is as good (iid noise, no artefact:
+        # the synthetic trials) and the merit is not worth computing.
+        slow = s.active | (s.iterations >= WARM_AFTER)
+        warm = good[lr] & good[rr] & (slow[lr] | slow[rr])
         if warm.any():
             xw = (1 - tr[warm]) * s.x[lr[warm]] + tr[warm] * s.x[rr[warm]]
             better = newton.merit(xw, ready[warm]) <= newton.merit(xs[warm], ready[warm])

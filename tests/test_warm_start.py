@@ -57,10 +57,15 @@ def test_gaps_and_crops_keep_every_frame():
     assert res.iterations[:45].sum() < cold.iterations[:45].sum()
 
 
-def test_discontinuous_trial_falls_back_to_the_marker_start():
+def test_discontinuous_trial_falls_back_to_the_marker_start(monkeypatch):
     """Frames of two unrelated motions interleaved: interpolating between solutions two
     frames apart gives a start far from the frame; its merit is worse than the marker
     start's, which is used instead (same iterations as without the coarse pass)."""
+    monkeypatch.setattr(S, "WARM_AFTER", 0)  # every frame's merit is compared
+    merits = []
+    merit = S._Newton.merit
+    monkeypatch.setattr(S._Newton, "merit",
+                        lambda self, x, pos: merits.append(pos.size) or merit(self, x, pos))
     a, joint = sta_case("hinge", 41, seed=4)
     b = make_trial("none", 41, seed=9)
     m = a.markers.copy()
@@ -69,6 +74,18 @@ def test_discontinuous_trial_falls_back_to_the_marker_start():
     assert_same(res, cold)
     odd = np.arange(41) % 2 == 1
     np.testing.assert_array_equal(res.iterations[odd], cold.iterations[odd])
+    assert sum(merits) >= 2 * odd.sum()  # warm and marker starts of every odd frame
+
+
+def test_frames_whose_neighbours_converged_fast_start_from_their_markers():
+    """Marker noise without artefact (a synthetic trial of the model itself): the marker
+    starts converge in about 3 iterations, and no frame is warm-started."""
+    tr = make_trial("parallel", 41, seed=3, noise_mm=2.0)
+    res = solve(tr.model, tr.joint, tr.markers)
+    cold = solve(tr.model, tr.joint, tr.markers, options=COLD)
+    assert np.all(cold.iterations < S.WARM_AFTER)
+    np.testing.assert_array_equal(res.iterations, cold.iterations)
+    assert_same(res, cold, tol=0.0)
 
 
 def test_frame_failing_from_the_warm_start_is_solved_from_the_marker_start(monkeypatch):
