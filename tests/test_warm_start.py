@@ -77,11 +77,16 @@ def test_discontinuous_trial_falls_back_to_the_marker_start(monkeypatch):
     assert sum(merits) >= 2 * odd.sum()  # warm and marker starts of every odd frame
 
 
-def test_frames_whose_neighbours_converged_fast_start_from_their_markers():
+def test_frames_whose_neighbours_converged_fast_start_from_their_markers(monkeypatch):
     """Marker noise without artefact (a synthetic trial of the model itself): the marker
-    starts converge in about 3 iterations, and no frame is warm-started."""
+    starts converge in 3 iterations, and no frame is warm-started (no merit computed)."""
+    merits = []
+    merit = S._Newton.merit
+    monkeypatch.setattr(S._Newton, "merit",
+                        lambda self, x, pos: merits.append(pos.size) or merit(self, x, pos))
     tr = make_trial("parallel", 41, seed=3, noise_mm=2.0)
     res = solve(tr.model, tr.joint, tr.markers)
+    assert merits == []
     cold = solve(tr.model, tr.joint, tr.markers, options=COLD)
     assert np.all(cold.iterations < S.WARM_AFTER)
     np.testing.assert_array_equal(res.iterations, cold.iterations)
