@@ -440,3 +440,38 @@ def test_diagnostics(code):
     kt = known_answer_trial(code)
     clean = solve(kt.model, kt.joint, kt.markers)
     assert np.all(clean.converged) and np.all(clean.rms_mm <= 1e-6)
+
+
+# ------------------------------------------------- small-batch paths (issue 12)
+def test_rows_jacobian_same_by_scatter_and_by_loop(monkeypatch):
+    """rows() fills the bilinear rows' Jacobian by one scatter for few problems and by a
+    loop over the terms for many: the same numbers."""
+    import solver.solve as S
+
+    tr = trial("parallel", 12, seed=3, noise_mm=2.0)
+    st = S._Structure(tr.model, tr.joint)
+    x = S.initial_guess(tr.model, tr.markers)
+    run = np.zeros(len(x), int)
+    monkeypatch.setattr(S, "SCATTER_MAX", 10**6)
+    by_scatter = st.rows(x, run)[1]
+    monkeypatch.setattr(S, "SCATTER_MAX", 0)
+    by_loop = st.rows(x, run)[1]
+    np.testing.assert_array_equal(by_scatter, by_loop)
+    assert np.count_nonzero(by_loop[:, :, :st.nb]) > 0
+
+
+def test_schur_solve_small_and_large_batches_agree(monkeypatch):
+    """Small batches of the Schur complement go to LU, large ones to Cholesky: the same
+    solutions to rounding."""
+    import solver.solve as S
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(300, 17, 17))
+    Sm = A @ np.swapaxes(A, 1, 2) + 17 * np.eye(17)
+    b = rng.normal(size=(300, 17))
+    large = S._spd_solve(Sm, b, {})
+    small = np.concatenate([S._spd_solve(Sm[i:i + 10], b[i:i + 10], {})
+                            for i in range(0, 300, 10)])
+    assert S.SPD_MIN_BATCH > 10 and S.SPD_MIN_BATCH <= 300
+    np.testing.assert_allclose(small, large, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("pij,pj->pi", Sm, small), b, atol=1e-10)
