@@ -16,7 +16,9 @@ the same on the shared C3D trials with 3-marker (walk.c3d, Plug-in Gait) and
 near-coplanar 4-marker clusters (Walking_Hybrid_1_1.c3d with its static), when present.
 Frames that reach the SVD are counted (rank test at the solution + dense steps).
 
-Usage: ``.venv/bin/python benchmarks/cliffs.py [--frames N] [--repeats R] [--models a,b]``
+Times are CPU times of the process (the machine is shared). Usage:
+``.venv/bin/python benchmarks/cliffs.py [--frames N] [--repeats R] [--models a,b]
+[--synthetic-only]``
 """
 
 from __future__ import annotations
@@ -75,13 +77,16 @@ class Counter:
 
 
 def timed(counter, mb, joint, markers, repeats):
-    """Median us/frame of solve(), frames sent to the SVD per solve, the result."""
+    """Median us/frame of solve(), frames sent to the SVD per solve, the result.
+
+    CPU time of this process (BLAS runs on one thread), not wall time: on a shared,
+    loaded machine it is what the other users' load disturbs least."""
     times = []
     for _ in range(repeats):
         counter.frames = 0
-        t = time.perf_counter()
+        t = time.process_time()
         res = S.solve(mb, joint, markers)
-        times.append(time.perf_counter() - t)
+        times.append(time.process_time() - t)
     return float(np.median(times)) / markers.shape[0] * 1e6, counter.frames, res
 
 
@@ -110,6 +115,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--models", default=",".join(MODELS))
+    ap.add_argument("--synthetic-only", action="store_true", help="skip the shared C3D trials")
     args = ap.parse_args(argv)
     models = args.models.split(",")
     counter = Counter()
@@ -140,7 +146,7 @@ def main(argv=None):
           f"near-coplanar {block_ratio(mb):.1e})")
     from solver.study.run import joint_for
 
-    for name, p, study in real_trials():
+    for name, p, study in ([] if args.synthetic_only else real_trials()):
         F = p.markers.shape[0]
         print(f"\n{name}, {F} frames: us/frame BEFORE -> AFTER [SVD frames per solve]")
         for code in models:

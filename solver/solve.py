@@ -23,7 +23,8 @@ Every structured step is verified against the full KKT equations; a problem whos
 solved with the dense KKT matrix instead, with a rank test that flags under-determined
 frames. A batched Cholesky certificate (:func:`_certified_nonsingular`) proves most
 of those matrices far from singular, which are then solved by LU; only the rest go to
-the SVD, so trials with 3-marker or near-coplanar segments have no per-frame SVD.
+the SVD, so trials with 3-marker or near-coplanar segments have no per-frame SVD
+(without joint rows, model None, each segment's block is certified on its own).
 """
 
 from __future__ import annotations
@@ -409,7 +410,9 @@ def _scaled_kkt(G, At, Winv):
     values (this runs on every converged frame of a weak segment).
     """
     P, nr = At.shape[0], At.shape[2]
-    n = 24 + nr
+    k = G.shape[1]  # 3-vectors: 8 (both segments), or 4 (one segment's block)
+    nx = 3 * k
+    n = nx + nr
     absA = np.abs(At)
     rmax = np.concatenate([np.maximum(np.repeat(np.max(np.abs(G), axis=2), 3, axis=1),
                                       np.max(absA, axis=2)), np.max(absA, axis=1)], axis=1)
@@ -421,13 +424,13 @@ def _scaled_kkt(G, At, Winv):
     d = 1.0 / np.sqrt(np.maximum(rmax, 1e-300))
     # Each block is scaled as (d_i K_ij) d_j, the order of the assembled matrix's scaling.
     K = np.zeros((P, n, n))
-    H = K[:, :24, :24].reshape(P, 8, 3, 8, 3)  # a view: G (x) I3 is written into it
-    d3 = d[:, :24].reshape(P, 8, 3)
+    H = K[:, :nx, :nx].reshape(P, k, 3, k, 3)  # a view: G (x) I3 is written into it
+    d3 = d[:, :nx].reshape(P, k, 3)
     for c in range(3):
         H[:, :, c, :, c] = G * d3[:, :, c, None] * d3[:, None, :, c]
-    As = At * d[:, :24, None] * d[:, None, 24:]
-    K[:, :24, 24:] = As
-    K[:, 24:, :24] = np.swapaxes(At, 1, 2) * d[:, 24:, None] * d[:, None, :24]
+    As = At * d[:, :nx, None] * d[:, None, nx:]
+    K[:, :nx, nx:] = As
+    K[:, nx:, :nx] = np.swapaxes(At, 1, 2) * d[:, nx:, None] * d[:, None, :nx]
     if C is not None:
         dn = d[:, n - ns:]
         K[:, n - ns:, n - ns:] = -C * dn[:, :, None] * dn[:, None, :]
@@ -507,7 +510,36 @@ def _kkt_singular(G, At, Winv):
     return _svd_singular(np.linalg.svd(_scaled_kkt(G, At, Winv)[0], compute_uv=False))
 
 
-def _rank_check(G, At, Winv, block=64):
+def _certified_by_segment(G, At):
+    """Problems whose KKT matrix, block diagonal by segment (no joint rows: model None),
+    provably passes the rank test, from a certificate of each segment's block.
+
+    The scaled KKT matrix is then block diagonal (each row's maximum lies in its own
+    block), with blocks of 12 coordinates + 6 rigid rows: a certificate of each costs a
+    quarter of one of the 36 x 36 matrix. Its singular values are the union of the
+    blocks', so with ``f_b = ||K_b||_F`` and the certificate's bound
+    ``sigma_min(K_b) >= 0.88 sqrt(tau_b) f_b`` (:func:`_certified_nonsingular`), the
+    matrix passes the rank test when ``min_b 0.88 sqrt(tau_b) f_b`` exceeds
+    ``RANK_TOL sqrt(f_1^2 + f_2^2) >= RANK_TOL sigma_max``; a margin of 1e4 is kept, as
+    the single-matrix certificate keeps one of 1e5. Problems not certified so go to the
+    full matrix's test.
+    """
+    P = G.shape[0]
+    ok = np.ones(P, bool)
+    bound, f2 = np.full(P, np.inf), np.zeros(P)
+    for seg in (0, 1):
+        Ks, _ = _scaled_kkt(G[:, 4 * seg:4 * seg + 4, 4 * seg:4 * seg + 4],
+                            At[:, 12 * seg:12 * seg + 12, 6 * seg:6 * seg + 6], None)
+        n = Ks.shape[1]
+        tau = 5.0 * (n + 1) ** 2 * (np.finfo(float).eps / 2)
+        f = np.sqrt(np.sum(Ks * Ks, axis=(1, 2)))
+        ok &= _certified_nonsingular(Ks)
+        bound = np.minimum(bound, 0.88 * np.sqrt(tau) * f)
+        f2 += f * f
+    return ok & (bound > 1e4 * RANK_TOL * np.sqrt(f2))
+
+
+def _rank_check(G, At, Winv, block=64, separable=False):
     """The rank test at the solution: the certificate first, the SVD on the rest.
 
     Blocks of 64 problems keep the matrices in cache (the certificate took 17 instead
@@ -516,6 +548,14 @@ def _rank_check(G, At, Winv, block=64):
     rest = np.ones(P, bool)
     for i in range(0, P, block):
         j = slice(i, i + block)
+        if separable:
+            rest[j] = ~_certified_by_segment(G[j], At[j])
+            if not rest[j].any():
+                continue
+            k = np.arange(P)[j][rest[j]]
+            Ks, _ = _scaled_kkt(G[k], At[k], None)
+            rest[k] = ~_certified_nonsingular(Ks)
+            continue
         Ks, _ = _scaled_kkt(G[j], At[j], None if Winv is None else Winv[j])
         rest[j] = ~_certified_nonsingular(Ks)
     sing = np.zeros(P, bool)
@@ -1012,7 +1052,9 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
             with np.errstate(all="ignore"):
                 _, At, Winv, _, _ = st.rows(x[b], ri[b])
                 G = M[b] + (lam[b] @ st.csym_flat).reshape(-1, 8, 8)
-                sing = _rank_check(G, At, Winv)
+                # Without joint rows the KKT matrix is block diagonal by segment.
+                sing = _rank_check(G, At, Winv, separable=not st.has_joint_rows and Winv is None
+                                   and At.shape[2] == 12)
             done_status[b[sing]] = SINGULAR
         ok = done_status == CONVERGED
         xs = np.where(ok[:, None], x, np.nan)

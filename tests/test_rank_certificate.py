@@ -181,3 +181,41 @@ def test_near_coplanar_cluster_does_not_take_the_svd_per_frame(code, monkeypatch
     np.testing.assert_array_equal(new.iterations, old.iterations)
     assert np.all(new.converged)
     np.testing.assert_allclose(new.U, old.U, rtol=0, atol=1e-8)
+
+
+# ------------------------------------- model None: a certificate per segment (issue 12)
+@pytest.mark.parametrize("case", ["collinear", "two markers, model None"])
+def test_segment_certificate_never_accepts_a_singular_kkt(case):
+    G, At, Winv = singular_cases()[case]
+    assert Winv is None and At.shape[2] == 12
+    assert not S._certified_by_segment(G, At).any()
+    assert np.all(S._rank_check(G, At, Winv, separable=True))
+
+
+def test_segment_certificate_decides_as_the_full_matrix_test():
+    """Near-coplanar shank, model None: every frame certified by its two segment blocks,
+    the decisions those of the full matrix's certificate and SVD."""
+    tr = make_trial("none", 200, seed=3, noise_mm=2.0)
+    mb = near_coplanar(tr)
+    assert block_ratio(mb) < 1e-8
+    m = mb.markers_from_x(tr.x_true)
+    G, At, Winv = kkt_at(mb, tr.joint, tr.x_true, m)
+    assert np.all(S._certified_by_segment(G, At))
+    Ks, _ = S._scaled_kkt(G, At, None)
+    s = np.linalg.svd(Ks, compute_uv=False)
+    assert not np.any(S._svd_singular(s))
+    np.testing.assert_array_equal(S._rank_check(G, At, Winv, separable=True),
+                                  S._rank_check(G, At, Winv))
+
+
+def test_segment_blocks_of_the_scaled_kkt_are_the_full_matrix_blocks():
+    """The per-segment blocks scale as in the assembled matrix (row maxima stay in their
+    block), which the certificate's proof uses."""
+    tr = make_trial("none", 5, seed=3, noise_mm=2.0)
+    G, At, _ = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers)
+    K, _ = S._scaled_kkt(G, At, None)
+    thigh = np.r_[0:12, 24:30]
+    Kt, _ = S._scaled_kkt(G[:, :4, :4], At[:, :12, :6], None)
+    np.testing.assert_array_equal(K[:, thigh][:, :, thigh], Kt)
+    shank = np.r_[12:24, 30:36]
+    assert np.all(K[:, thigh][:, :, shank] == 0.0)
