@@ -25,6 +25,12 @@ frames. A batched Cholesky certificate (:func:`_certified_nonsingular`) proves m
 of those matrices far from singular, which are then solved by LU; only the rest go to
 the SVD, so trials with 3-marker or near-coplanar segments have no per-frame SVD
 (without joint rows, model None, each segment's block is certified on its own).
+
+Without a warm start, a long chunk (:data:`COARSE_MIN_PROBLEMS`) is solved with a
+coarse pass (:func:`_coarse_then_fine`): every 4th frame from its markers, the others
+from those solutions interpolated in time, in one pipelined loop; the same solutions in
+fewer iterations on real trials (soft tissue artefact moves the marker starts away from
+the joint's manifold smoothly in time).
 """
 
 from __future__ import annotations
