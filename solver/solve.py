@@ -732,8 +732,10 @@ class _Newton:
         lin_state = {"cholesky": True}
         soft_curv = self.soft_curv
         mu = None if mu0 is None else np.array(mu0, dtype=float)
+        first_step = np.full(n, np.nan)  # the first step of each start
         state = SimpleNamespace(x=x, lam=lam, status=done_status, active=active,
-                                pending=pending, iterations=it_count, step=prev_step)
+                                pending=pending, iterations=it_count, step=prev_step,
+                                first_step=first_step)
         # Each start has its own iterations: frames start after their bracketing ones
         # and may start once more (_coarse_then_fine).
         for it in range(3 * opts.max_iterations + 3):
@@ -785,6 +787,8 @@ class _Newton:
             remaining = np.where(np.isfinite(prev_step[a]) & (rate < 0.5),
                                  step * rate / (1.0 - rate), np.inf)
             prev_step[a] = step
+            fresh = it_count[a] == it_start[a] + 1
+            first_step[a[fresh]] = step[fresh]
             conv = (step <= opts.step_tolerance) | (remaining <= opts.step_tolerance)
             done_status[a[sing]] = SINGULAR
             done_status[a[~finite]] = DIVERGED
@@ -802,6 +806,7 @@ class _Newton:
                     curved_first[i] = ci
                     done_status[i] = NOT_CONVERGED
                     prev_step[i] = np.inf
+                    first_step[i] = np.nan
                     it_start[i] = it_count[i]
                     pending[i] = False
                     active[i] = True
@@ -833,10 +838,15 @@ class _Newton:
 #: parallel_soft 20.7 -> 18.5), on walk.c3d (221 frames) and the 1000-frame bench trial
 #: they pay (hinge 49.9 -> 22.9 and 56.1 -> 43.8, elastic 56.9 -> 38.4).
 COARSE_MIN_PROBLEMS = 200
+#: Whether joints with soft rows through U(x) (elastic) get the coarse pass (see _solve).
+COARSE_SOFT_THROUGH_U = False
 #: A running frame whose last step is below this (m) can start its neighbours.
 ADMIT_STEP = 1e-5
-#: Frames start from their neighbours only where one of those took this many iterations.
-WARM_AFTER = 4
+#: Frames start from their neighbours only where one of those took a first step (m) of
+#: at least this. Measured (first step from the markers -> iterations): below 1 cm, 3
+#: iterations on the bench's synthetic trials (iid marker noise), which no start can
+#: improve; above, 3.9-4 there, 4.1-7.3 on walk.c3d and the ISB trials.
+WARM_STEP = 1e-2
 
 
 def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
@@ -855,6 +865,10 @@ def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
     Pipelined: a frame starts as soon as both of its bracketing frames are done, in the
     same iteration loop as the frames still running, so the two passes do not add their
     iterations' fixed cost (about 0.3-1 ms an iteration whatever the number of frames).
+
+    Where both bracketing frames' first steps from their markers were shorter than
+    :data:`WARM_STEP`, the frame starts from its markers after the first iteration,
+    without waiting: such a start converges in 3 iterations, which no start improves.
 
     The coarse frames are each run of consecutive problems' first and last and every
     k-th between, so that every other frame lies between two frames of its own run (a
@@ -887,7 +901,11 @@ def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
         # ADMIT_STEP): waiting for the slowest frames' last steps would add iterations.
         good = (done & (s.status == CONVERGED)) | (s.active & (s.step <= ADMIT_STEP))
         usable = good | done
-        ready = np.flatnonzero(s.pending & usable[left] & usable[right])
+        # Where both bracketing frames' first steps were short, the marker start is close
+        # (marker noise, no artefact): start from it at once, without waiting.
+        fast = s.first_step < WARM_STEP  # False while unknown (NaN)
+        near_start = fast[left] & fast[right]
+        ready = np.flatnonzero(s.pending & ((usable[left] & usable[right]) | near_start))
         redo = np.flatnonzero(warm_started & ~retried & done & (s.status != CONVERGED))
         if ready.size == 0 and redo.size == 0:
             return None
@@ -895,11 +913,7 @@ def _coarse_then_fine(newton, x_cold, ids, frame_of, k, report):
         mu = newton.mu
         ms = None if mu is None else np.zeros((ready.size, mu.shape[1]))
         lr, rr, tr = left[ready], right[ready], t[ready]
-        # Where both bracketing frames converged from their markers in fewer than
-        # WARM_AFTER iterations, the marker start is as good (iid noise, no artefact:
-        # the synthetic trials) and the merit is not worth computing.
-        slow = s.active | (s.iterations >= WARM_AFTER)
-        warm = good[lr] & good[rr] & (slow[lr] | slow[rr])
+        warm = good[lr] & good[rr] & ~near_start[ready]
         if warm.any():
             xw = (1 - tr[warm]) * s.x[lr[warm]] + tr[warm] * s.x[rr[warm]]
             better = newton.merit(xw, ready[warm]) <= newton.merit(xs[warm], ready[warm])
@@ -1016,7 +1030,13 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
         UNDERDETERMINED
 
     n_chunks = max(1, -(-todo.size // opts.chunk_size))
-    coarse_k = opts.coarse_step if (x0_given is False and st.has_joint_rows) else 0
+    # Not for soft rows through U(x) (elastic): their linear convergence gains little
+    # from a close start (8.55 -> 8.06 iterations on OTTAWA_walking, 16.8 -> 16.4 on
+    # Walking_Hybrid_1_1.c3d) and their merit costs U's Jacobian (0.78-0.92x the time on
+    # the synthetic trial and Walking_Hybrid_1_1.c3d; 1.5x on walk.c3d).
+    soft_through_U = bool(joint.n_soft) and joint.needs_kinematics()
+    coarse_k = opts.coarse_step if (not x0_given and st.has_joint_rows
+                                    and (COARSE_SOFT_THROUGH_U or not soft_through_U)) else 0
     for c in range(n_chunks):
         ids = todo[c * opts.chunk_size:(c + 1) * opts.chunk_size]
         if ids.size == 0:

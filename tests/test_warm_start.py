@@ -61,7 +61,7 @@ def test_discontinuous_trial_falls_back_to_the_marker_start(monkeypatch):
     """Frames of two unrelated motions interleaved: interpolating between solutions two
     frames apart gives a start far from the frame; its merit is worse than the marker
     start's, which is used instead (same iterations as without the coarse pass)."""
-    monkeypatch.setattr(S, "WARM_AFTER", 0)  # every frame's merit is compared
+    monkeypatch.setattr(S, "WARM_STEP", 0.0)  # every frame's merit is compared
     merits = []
     merit = S._Newton.merit
     monkeypatch.setattr(S._Newton, "merit",
@@ -88,7 +88,7 @@ def test_frames_whose_neighbours_converged_fast_start_from_their_markers(monkeyp
     res = solve(tr.model, tr.joint, tr.markers)
     assert merits == []
     cold = solve(tr.model, tr.joint, tr.markers, options=COLD)
-    assert np.all(cold.iterations < S.WARM_AFTER)
+    assert np.all(cold.iterations == 3)
     np.testing.assert_array_equal(res.iterations, cold.iterations)
     assert_same(res, cold, tol=0.0)
 
@@ -125,9 +125,11 @@ def test_frame_failing_from_the_warm_start_is_solved_from_the_marker_start(monke
     assert np.mean(res.iterations[fine] > cold.iterations[fine]) > 0.8
 
 
-def test_parameter_sets_are_separate_runs():
+def test_parameter_sets_are_separate_runs(monkeypatch):
     """With several parameter sets (a sensitivity batch) and no warm start, frames are
-    interpolated only within their own set."""
+    interpolated only within their own set (the elastic model, whose soft rows go through
+    U, has no coarse pass by default: forced here)."""
+    monkeypatch.setattr(S, "COARSE_SOFT_THROUGH_U", True)
     tr, _ = sta_case("hinge", 33)
     joint = Elastic(w=np.array([1e-9, 1e-8, 1e-7]))
     res, cold = solve(tr.model, joint, tr.markers), solve(tr.model, joint, tr.markers,
@@ -168,3 +170,13 @@ def test_long_trial_uses_the_coarse_pass_by_default(monkeypatch):
                                                           options=COLD)
     assert_same(res, cold)
     assert res.iterations.sum() < cold.iterations.sum()
+
+
+def test_elastic_model_starts_from_its_markers():
+    """Soft rows through U (elastic): no coarse pass (it cost more than it saved)."""
+    tr, _ = sta_case("hinge", 41)
+    joint = Elastic()
+    res, cold = solve(tr.model, joint, tr.markers), solve(tr.model, joint, tr.markers,
+                                                          options=COLD)
+    np.testing.assert_array_equal(res.iterations, cold.iterations)
+    assert_same(res, cold, tol=0.0)
