@@ -715,8 +715,11 @@ class _Newton:
         Returns x, lam, status and iteration counts of those problems.
         """
         st, opts, joint = self.st, self.opts, self.st.joint
-        M, b0, ridge, ri = self.M[pos], self.b0[pos], self.ridge[pos], self.ri[pos]
         n = pos.size
+        if n == self.M.shape[0]:  # the whole chunk, in order (pos is arange): no copies
+            M, b0, ridge, ri = self.M, self.b0, self.ridge, self.ri
+        else:
+            M, b0, ridge, ri = self.M[pos], self.b0[pos], self.ridge[pos], self.ri[pos]
         x = np.array(x_start, dtype=float)
         lam = np.zeros((n, st.nb)) if lam0 is None else np.array(lam0, dtype=float)
         curved_first = np.zeros(n, bool)
