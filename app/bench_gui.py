@@ -182,7 +182,8 @@ def _bench(session_folder, full=True):
     t_loaded = clock.now()
     clock.marks.sort(key=lambda m: m[1])
     prep = [p for p in parts if p[0] == "prepare"]
-    out = {"start_to_demo_loaded_s": t_loaded, "start_phases_s": clock.phases(),
+    out = {"start_to_demo_loaded_s": t_loaded, "start_cpu_s": time.process_time(),
+           "start_phases_s": clock.phases(),
            "prepare_s": prep[0][2] - prep[0][1] if prep else None,
            "prepare_started_s": prep[0][1] if prep else None,
            "process_spawn_counted": bool(os.environ.get(ENV_SPAWNED))}
@@ -212,13 +213,18 @@ def _resolve_and_cancel(app, win, clock, parts):
         s.set_w(w, record=False)
         _wait(s.sig_result, condition=lambda code: code == "elastic")
         t_handled = clock.now()
-        app.processEvents()  # the panels redraw
-        win.repaint()
+        app.processEvents()  # the panels paint what changed: the user sees the result
+        app.processEvents()  # (and whatever that painting posted)
         t_end = clock.now()
+        # Not part of the re-solve: every widget painted again, changed or not (the
+        # bench before issue 12 counted it).
+        win.repaint()
+        t_forced = clock.now() - t_end
         solve = [p for p in parts if p[0] == "solve"]
         done = [p for p in parts if p[0] == "on_done"]
         agree = sum(p[2] - p[1] for p in parts if p[0] == "agree")
-        row = {"total": t_end - t, "paint": t_end - t_handled}
+        row = {"total": t_end - t, "paint": t_end - t_handled,
+               "forced_full_repaint_not_counted": t_forced}
         if solve and done:
             (_, s0, s1), (_, d0, d1) = solve[-1], done[-1]
             row.update({"timer_and_worker_start": s0 - t, "solve": s1 - s0,
@@ -270,6 +276,9 @@ def run(runs=START_RUNS, timeout=600.0):
     return {
         "start_to_demo_loaded_s": _median(starts), "start_runs_s": starts,
         "start_goal_s": START_GOAL_S,
+        # CPU of the process (every thread) to the demo loaded: what load cannot inflate
+        # much, to compare two versions on a busy machine.
+        "start_cpu_s": _median([r.get("start_cpu_s", float("nan")) for r in results]),
         "start_phases_s": {n: _median([r["start_phases_s"].get(n, 0.0) for r in results])
                            for n in names},
         "prepare_s": _median([r["prepare_s"] for r in results if r["prepare_s"] is not None]
@@ -290,8 +299,8 @@ def _print_summary(r, out=sys.stderr):
         print(r["skipped"], file=out)
         return
     print(f"start to demo loaded: median {r['start_to_demo_loaded_s']:.2f} s of "
-          + ", ".join(f"{v:.2f}" for v in r["start_runs_s"]) + f" (goal < {START_GOAL_S} s)",
-          file=out)
+          + ", ".join(f"{v:.2f}" for v in r["start_runs_s"]) + f" (goal < {START_GOAL_S} s; "
+          f"CPU {r['start_cpu_s']:.2f} s)", file=out)
     for name, v in r["start_phases_s"].items():
         print(f"  {name:<40} {v * 1e3:7.0f} ms", file=out)
     print(f"  (the demo's preparation in its worker: {r['prepare_s'] * 1e3:.0f} ms)", file=out)

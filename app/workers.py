@@ -11,6 +11,7 @@ are dropped (each start gets a new generation number).
 from __future__ import annotations
 
 import threading
+import time
 import traceback
 
 from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
@@ -28,22 +29,39 @@ class _Signals(QObject):
 
 
 class _Task(QRunnable):
-    def __init__(self, name, generation, fn, signals):
+    def __init__(self, name, generation, fn, signals, progress_interval=None):
         super().__init__()
         self.name, self.generation, self.fn, self.signals = name, generation, fn, signals
         self.stop = threading.Event()
+        self.interval = progress_interval
         self.setAutoDelete(True)
 
     def run(self):
         from solver.solve import SolveCancelled
         from solver.trials import TrialError
 
+        last = {"t": None, "held": None}
+
+        def emit(fraction, message):
+            self.signals.sig_progress.emit(self.name, float(fraction), str(message))
+
         def progress(fraction, message=""):
-            if not self.stop.is_set():
-                self.signals.sig_progress.emit(self.name, float(fraction), str(message))
+            if self.stop.is_set():
+                return
+            if self.interval:
+                # Each report wakes the GUI thread, which then takes the GIL from this
+                # worker: a short solve reports a few times, not at every iteration.
+                now = time.monotonic()
+                if last["t"] is not None and now - last["t"] < self.interval:
+                    last["held"] = (fraction, message)
+                    return
+                last["t"], last["held"] = now, None
+            emit(fraction, message)
 
         try:
             result = self.fn(progress, self.stop.is_set)
+            if last["held"] is not None and not self.stop.is_set():
+                emit(*last["held"])  # the bars end where the task ended
         except SolveCancelled:
             self.signals.sig_cancelled.emit(self.name, self.generation)
             return
@@ -93,11 +111,16 @@ class TaskRunner(QObject):
         self._generation = 0
 
     # ---------------------------------------------------------------- control
-    def start(self, name, fn):
-        """Start ``fn(progress, cancel)`` as task ``name`` (cancelling a running one)."""
+    def start(self, name, fn, progress_interval=None):
+        """Start ``fn(progress, cancel)`` as task ``name`` (cancelling a running one).
+
+        ``progress_interval`` (s): report progress at most that often (the last report
+        is always delivered, before the result); for tasks whose reports are only a
+        fraction, such as a solve's iterations, not for those whose every message counts.
+        """
         self.cancel(name)
         self._generation += 1
-        task = _Task(name, self._generation, fn, self._signals)
+        task = _Task(name, self._generation, fn, self._signals, progress_interval)
         self._tasks[name] = task
         self.pool.start(task)
         return self._generation

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -141,3 +142,36 @@ def test_start_window_leaves_a_study_it_cannot_read_to_open_path(qtbot, tmp_path
     _, win, early = start_window(str(bad))
     qtbot.addWidget(win)
     assert not early and win.state.study is None and not win.state.runner.is_running()
+
+
+def _progress_seen(qtbot, interval):
+    from app.workers import TaskRunner
+
+    runner = TaskRunner()
+    seen = []
+    runner.sig_progress.connect(lambda name, f, m: seen.append((f, m)))
+
+    took = []
+
+    def task(progress, cancel):
+        t = time.monotonic()
+        for i in range(1, 201):  # 200 reports in about 0.1 s, as a short solve's iterations
+            progress(i / 200, f"iteration {i}")
+            time.sleep(0.0005)
+        took.append(time.monotonic() - t)
+        return "done"
+
+    with qtbot.waitSignal(runner.sig_done, timeout=10000) as done:
+        runner.start("solve:x", task, progress_interval=interval)
+    assert done.args == ["solve:x", "done"]
+    return seen, took[0]
+
+
+def test_a_progress_interval_thins_the_reports_and_keeps_the_last(qtbot):
+    # Each report wakes the GUI thread (which then takes the GIL from the solver):
+    # before, a re-solve sent every iteration's report.
+    every, _ = _progress_seen(qtbot, None)
+    assert len(every) == 200
+    thin, took = _progress_seen(qtbot, 0.05)
+    assert 2 <= len(thin) <= took / 0.05 + 2  # one per interval, and the last
+    assert thin[0] == (1 / 200, "iteration 1") and thin[-1] == (1.0, "iteration 200")
