@@ -332,3 +332,86 @@ def test_run_sensitivity_option_runs_it_per_trial(shared_data, tmp_path):
         assert read_results(out / "trials" / stem)["settings"]["models"] == ["none", "elastic"]
     rc, _, err = _run_cli(["run", files[0], "--sensitivity", "0", "--out", str(tmp_path / "x")])
     assert rc == 1 and "sensitivity.runs" in err and not os.path.exists(tmp_path / "x")
+
+
+# --- the results folder: failures and partly failed runs -------------------------------
+
+@pytest.fixture(scope="module")
+def demo_two():
+    """Two completed trials of the demo (model none), for the writers."""
+    doc = {"format": FORMAT, "models": ["none"],
+           "trials": [_demo_entry(), _demo_entry(name="short", crop=[0, 80])]}
+    return run_many(trial_entries(doc, DEMO_DIR, "s.json"), workers=1)
+
+
+def _listing(folder):
+    """Every entry under a folder with its content (files) or None (folders)."""
+    out = {}
+    for root, dirs, files in os.walk(folder):
+        for d in dirs:
+            out[os.path.relpath(os.path.join(root, d), folder)] = None
+        for f in files:
+            p = os.path.join(root, f)
+            out[os.path.relpath(p, folder)] = open(p, "rb").read()
+    return out
+
+
+def _partly_failed(res, failed="short"):
+    import copy
+
+    part = copy.copy(res)
+    part.trials = {n: r for n, r in res.trials.items() if n != failed}
+    part.scores = {n: s for n, s in res.scores.items() if n != failed}
+    part.errors = {failed: "failed on purpose"}
+    return part
+
+
+@pytest.mark.parametrize("where", ["replace", "refill"])
+def test_a_partly_failed_run_leaves_no_stale_trial_folder(demo_two, tmp_path, monkeypatch,
+                                                          where):
+    """Re-running into an earlier results folder (renamed away, or the current folder,
+    which stays) with one trial failed now: its old sub-folder does not linger."""
+    from solver.study.results import check_results_folder, write_multi_results
+
+    out = tmp_path / "r"
+    write_multi_results(demo_two, out)
+    assert sorted(os.listdir(out / "trials")) == ["demo", "short"]
+    if where == "refill":
+        monkeypatch.chdir(out)
+    assert check_results_folder(out) == where
+    write_multi_results(_partly_failed(demo_two), out)
+    assert sorted(os.listdir(out / "trials")) == ["demo"]
+    assert set(read_marker(out)["files"]) | {".kneemko-results"} == set(os.listdir(out))
+    index = json.loads((out / "trials.json").read_text())["trials"]
+    assert [(t["name"], t["status"]) for t in index] == [("demo", "ok"), ("short", "failed")]
+    assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]  # no temporary left
+
+
+@pytest.mark.parametrize("where", ["fill", "refill"])
+def test_a_write_failing_midway_changes_nothing(demo_two, tmp_path, monkeypatch, where):
+    """The last step of the move into place fails (the new trials/ already moved in): the
+    folder is as before (empty, or the previous results), no trials/ left behind."""
+    import solver.study.results as results_mod
+    from solver.study.results import write_multi_results
+
+    out = tmp_path / "r"
+    out.mkdir()
+    if where == "refill":
+        write_multi_results(_partly_failed(demo_two), out)
+        monkeypatch.chdir(out)
+    before = _listing(out)
+    real_rmdir, failed = os.rmdir, []
+
+    def rmdir(path, *a, **k):
+        # Every file is in place; removing the emptied temporary folder fails (once).
+        if not failed and os.path.basename(path).startswith(".kneemko-results"):
+            failed.append(path)
+            raise OSError(5, "Input/output error")
+        return real_rmdir(path, *a, **k)
+
+    monkeypatch.setattr(results_mod.os, "rmdir", rmdir)
+    with pytest.raises(TrialError, match="nothing was changed"):
+        write_multi_results(demo_two, out)
+    monkeypatch.undo()
+    assert _listing(out) == before
+    assert not [n for n in os.listdir(tmp_path) if n != "r"]

@@ -425,7 +425,7 @@ def _refill(tmp, real):
     except BaseException:
         try:
             for n in moved_in:
-                os.unlink(os.path.join(real, n))
+                _remove_moved(os.path.join(real, n))
             for n in moved_aside:
                 os.rename(os.path.join(aside, n), os.path.join(real, n))
             atomic_write_text(marker_path, old_text)
@@ -434,6 +434,15 @@ def _refill(tmp, real):
             pass  # the old files stay in the folder set aside rather than be lost
         raise
     shutil.rmtree(aside, ignore_errors=True)
+
+
+def _remove_moved(path):
+    """Undo the move of one new entry into a results folder: a file, or a folder
+    (a multi-trial study's ``trials/``, which ``os.unlink`` cannot remove)."""
+    if os.path.isdir(path) and not os.path.islink(path):
+        shutil.rmtree(path)
+    else:
+        os.unlink(path)
 
 
 def _fill(tmp, real):
@@ -448,7 +457,7 @@ def _fill(tmp, real):
     except BaseException:
         for n in moved:
             try:
-                os.unlink(os.path.join(real, n))
+                _remove_moved(os.path.join(real, n))
             except OSError:
                 pass
         raise
