@@ -307,6 +307,7 @@ def _run_multi(args, inputs, configure):
     import json
     import os
 
+    from solver.files import safe_file_name
     from solver.solve import SolveCancelled
     from solver.study.multi_trial import run_many, task_table
     from solver.study.results import check_results_folder, write_multi_results
@@ -350,6 +351,13 @@ def _run_multi(args, inputs, configure):
                              "labels": res.labels[n], "statistics": r.statistics(),
                              "converged_share": {c: float(run.result.converged.mean())
                                                  for c, run in r.runs.items()}}
+                if r.sensitivity is not None:  # as sensitivity.json says it
+                    trials[n]["sensitivity"] = {
+                        "runs": len(r.sensitivity.U_runs),
+                        "converged_share": r.sensitivity.converged_share,
+                        "max_sd": r.sensitivity.max_sd(),
+                        "results": os.path.join(folder, "trials", safe_file_name(n, "trial"),
+                                                "sensitivity.json")}
             else:
                 trials[n] = {"labels": res.labels[n], "error": res.errors[n]}
         print(json.dumps({"trials": trials,
@@ -363,7 +371,9 @@ def _run_multi(args, inputs, configure):
     else:
         print(f"results written to {folder}")
         for n in res.order:
-            print(f"  {n}: " + ("ok" if n in res.trials else f"FAILED: {res.errors[n]}"))
+            sens = n in res.trials and res.trials[n].sensitivity
+            print(f"  {n}: " + ("ok" if n in res.trials else f"FAILED: {res.errors[n]}")
+                  + (f" ({len(sens.U_runs)} sensitivity runs)" if sens else ""))
         for code, cells in pooled["statistics"].items():
             ef = cells["EF"]
             print(f"  pooled {code:<14} EF bias {ef['bias']:.2f} deg, 1.96 sd "

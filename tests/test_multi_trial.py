@@ -415,3 +415,106 @@ def test_a_write_failing_midway_changes_nothing(demo_two, tmp_path, monkeypatch,
     monkeypatch.undo()
     assert _listing(out) == before
     assert not [n for n in os.listdir(tmp_path) if n != "r"]
+
+
+# --- sensitivity runs and the w sweep as tasks ------------------------------------------
+
+def _with_analyses(entries, runs=150, n_w=120):
+    for e in entries:
+        s = e.study.settings
+        s["models"] = ["none", "elastic"]
+        s["sensitivity"].update(enabled=True, runs=runs, candidates=3000)
+        s["w_sweep"].update(enabled=True, n=n_w)
+    return entries
+
+
+def test_sensitivity_and_sweep_tasks_equal_serial_and_the_single_trial_run(shared_data):
+    """A trial's runs and values of w are split into several tasks; 2 workers give
+    bitwise the serial run's results, and both the single-trial analysis's (sensitivity
+    to 1e-9; the sweep's slices are solved in other solver batches: within the solver's
+    tolerance, 1e-6); progress names the trial and each task."""
+    from solver.study.multi_trial import chunk_bounds
+
+    files = [str(shared_data / "isb_sta" / f"{s}.mat") for s in ISB[3:]]
+    messages = []
+    one = run_many(_with_analyses(from_files(files)), workers=1)
+    two = run_many(_with_analyses(from_files(files)), workers=2,
+                   progress=lambda f, m: messages.append(m))
+    assert not one.errors and not two.errors
+    for e in _with_analyses(from_files(files)):
+        a, b = one.trials[e.name], two.trials[e.name]
+        frames = len(a.time_solve)
+        assert len(chunk_bounds(150, frames)) >= 2 and len(chunk_bounds(120, frames)) >= 2
+        for x in (lambda r: r.sensitivity.U_runs, lambda r: r.sensitivity.mean,
+                  lambda r: r.sensitivity.sd, lambda r: r.sensitivity.U_nominal,
+                  lambda r: r.sweep.U, lambda r: r.sweep.rms_mm, lambda r: r.sweep.marker_term,
+                  lambda r: r.runs["elastic"].U):
+            assert np.array_equal(x(a), x(b), equal_nan=True)
+        single = run_study(e.study)
+        assert a.sensitivity.U_runs.shape == (150, frames, 6)
+        np.testing.assert_array_equal(a.sensitivity.sample.matrices,
+                                      single.sensitivity.sample.matrices)  # drawn once
+        for x in (lambda r: r.sensitivity.U_runs, lambda r: r.sensitivity.sd,
+                  lambda r: r.sensitivity.U_nominal):
+            np.testing.assert_allclose(x(a), x(single), rtol=0, atol=1e-9, equal_nan=True)
+        assert a.sensitivity.converged_share == single.sensitivity.converged_share
+        np.testing.assert_array_equal(a.sweep.w, single.sweep.w)
+        np.testing.assert_allclose(a.sweep.U, single.sweep.U, rtol=0, atol=1e-6,
+                                   equal_nan=True)
+        assert [s["rotations"]["mean_rmse"] for s in a.sweep.summary] == pytest.approx(
+            [s["rotations"]["mean_rmse"] for s in single.sweep.summary], abs=1e-6)
+        assert json.dumps(a.statistics()) == json.dumps(single.statistics())
+        for what in ("sensitivity runs 1-", "w sweep", "elastic", "none"):
+            assert any(m.startswith(f"{e.name}: {what}") for m in messages), (what, messages)
+
+
+def _workers_alive():
+    import psutil
+
+    alive = []
+    for p in psutil.Process().children(recursive=True):
+        try:  # spawned worker processes (not multiprocessing's resource tracker)
+            if p.status() != psutil.STATUS_ZOMBIE and "spawn_main" in " ".join(p.cmdline()):
+                alive.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+def test_interrupt_and_cancel_stop_a_distributed_run_and_write_nothing(shared_data, tmp_path,
+                                                                       monkeypatch):
+    """Ctrl-C (KeyboardInterrupt) during the sensitivity tasks of a 2-worker run: the
+    command stops at once, says nothing was written and writes nothing; the workers are
+    gone. A cancel callback stops run_many as promptly (SolveCancelled)."""
+    import kneemko.cli as cli
+    from solver.solve import SolveCancelled
+
+    files = [str(shared_data / "isb_sta" / f"{s}.mat") for s in ISB[3:]]
+    when = []
+
+    def interrupt(self, fraction, message):
+        if "sensitivity runs" in message:
+            when.append(time.monotonic())
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli._ProgressBar, "__call__", interrupt)
+    out = tmp_path / "r"
+    rc, text, err = _run_cli(["run", *files, "--models", "none", "--sensitivity", "400",
+                              "--candidates", "5000", "--workers", "2", "--out", str(out)])
+    stopped = time.monotonic()
+    assert when, "no sensitivity task was reported"
+    assert rc == 130 and "nothing was written" in err and "Traceback" not in err
+    assert text == "" and not os.path.exists(out) and os.listdir(tmp_path) == []
+    assert stopped - when[0] < 15
+    deadline = time.monotonic() + 10
+    while _workers_alive() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _workers_alive()
+    monkeypatch.undo()
+    seen = []
+    with pytest.raises(SolveCancelled):
+        run_many(_with_analyses(from_files(files), runs=400), workers=2,
+                 cancel=lambda: bool(seen),
+                 progress=lambda f, m: "sensitivity runs" in m and seen.append(
+                     time.monotonic()))
+    assert seen and time.monotonic() - seen[0] < 15
