@@ -518,3 +518,155 @@ def test_interrupt_and_cancel_stop_a_distributed_run_and_write_nothing(shared_da
                  progress=lambda f, m: "sensitivity runs" in m and seen.append(
                      time.monotonic()))
     assert seen and time.monotonic() - seen[0] < 15
+
+
+# --- trials nobody here tried: other tasks and labs, several formats -------------------
+
+def _isb_content(gt, side):
+    """An ISB STA tree of a synthetic trial (markers in the bone frames, no landmarks)."""
+    tr, ref = gt.trial, gt.trial.reference
+    trial = {}
+    for seg in ("thigh", "shank"):
+        R, t = ref.rotation[seg], ref.origin[seg]
+        node = {"warning": "none", "gRa": R.reshape(-1, 9), "gta": t * 1000.0, "mrk": {}}
+        labels = [lab for lab in tr.labels if tr.segment_of[lab] == seg]
+        for k, lab in enumerate(labels):
+            m = tr.markers[:, tr.labels.index(lab)]
+            node["mrk"][f"M{k + 1:02d}"] = np.einsum("fji,fj->fi", R, m - t) * 1000.0
+        trial[f"{'L' if side == 'left' else 'R'}_{seg}"] = node
+    return {"info": {"Motor_task_description": gt.settings.task, "sampling_frequency":
+                     "100 Hz", "Reference_data_source": "synthetic"},
+            "subj01": {"trial01": trial}}
+
+
+def _write_trc(path, labels, markers_m, rate):
+    rows = ["PathFileType\t4\t(X/Y/Z)\t" + os.path.basename(path),
+            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits",
+            f"{rate}\t{rate}\t{len(markers_m)}\t{len(labels)}\tmm",
+            "Frame#\tTime\t" + "\t\t\t".join(labels),
+            "\t\t" + "\t".join(f"X{k + 1}\tY{k + 1}\tZ{k + 1}" for k in range(len(labels)))]
+    for f, frame in enumerate(markers_m * 1000.0):
+        cells = ["" if not np.isfinite(v) else repr(float(v)) for v in frame.ravel()]
+        rows.append(f"{f + 1}\t{f / rate!r}\t" + "\t".join(cells))
+    path.write_text("\n".join(rows) + "\n")
+
+
+@pytest.fixture(scope="module")
+def other_labs(tmp_path_factory):
+    """A folder of synthetic trials of tasks and layouts the shared data lack: ISB .mat
+    (hopping) and .xml only (sit-to-stand, left knee), C3D with statics and reference
+    poses of two subjects (stair ascent, cutting), TRC with its static (running)."""
+    import scipy.io
+    from fuzz_corpus import _xml_of
+
+    from solver.synthetic.generator import _poses, generate_trial
+    from solver.trials.c3d import write_c3d
+    from solver.trials.poses_csv import write_poses_csv
+
+    d = tmp_path_factory.mktemp("other_labs")
+    hop = generate_trial(task="hopping", seed=3)
+    scipy.io.savemat(d / "LABX_hopping.mat", {"LABX_hopping": _isb_content(hop, "right")})
+    sit = generate_trial(task="sit_to_stand", seed=4, side="left")
+    (d / "LABY_sitToStand.xml").write_text('<?xml version="1.0" encoding="utf-8"?>\n' + "".join(
+        _xml_of("data", _isb_content(sit, "left"), [])), encoding="utf-8")
+    for subject, task, seed in (("S01", "stair_ascent", 5), ("S02", "cutting", 6)):
+        gt = generate_trial(task=task, seed=seed)
+        tr = gt.trial
+        write_c3d(d / f"{subject}_{task}.c3d", tr.labels, tr.markers, tr.rate)
+        write_c3d(d / f"{subject}_static.c3d", tr.static.labels, tr.static.markers, tr.rate)
+        write_poses_csv(d / f"{subject}_{task}_reference_poses.csv", tr.reference, unit="mm")
+        n = tr.static.n_frames
+        write_poses_csv(d / f"{subject}_static_reference_poses.csv", _poses(
+            gt.kinematics, np.repeat(np.atleast_2d(gt.x_static), n, 0), tr.static.time,
+            "static"), unit="mm")
+    run = generate_trial(task="running", seed=8, rate=200.0)
+    _write_trc(d / "S03_running.trc", run.trial.labels, run.trial.markers, 200.0)
+    _write_trc(d / "S03_running_static.trc", run.trial.static.labels,
+               run.trial.static.markers, 200.0)
+    return d
+
+
+def test_folder_pairs_statics_and_references_by_name(other_labs, tmp_path):
+    from solver.study.multi_trial import folder_pairs
+
+    d = str(other_labs)
+    pairs = {os.path.basename(p["trial"]): p for p in folder_pairs(d)}
+    assert list(pairs) == ["LABX_hopping.mat", "LABY_sitToStand.xml", "S01_stair_ascent.c3d",
+                           "S02_cutting.c3d", "S03_running.trc"]
+    assert pairs["LABX_hopping.mat"] == {"trial": os.path.join(d, "LABX_hopping.mat"),
+                                         "static": None, "reference": None,
+                                         "static_reference": None}
+    for subject, task in (("S01", "stair_ascent"), ("S02", "cutting")):
+        p = pairs[f"{subject}_{task}.c3d"]
+        assert p["static"] == os.path.join(d, f"{subject}_static.c3d")
+        assert p["reference"] == os.path.join(d, f"{subject}_{task}_reference_poses.csv")
+        assert p["static_reference"] == os.path.join(d, f"{subject}_static_reference_poses.csv")
+    assert pairs["S03_running.trc"]["static"] == os.path.join(d, "S03_running_static.trc")
+    assert pairs["S03_running.trc"]["reference"] is None
+    # A trial no static is named for, or two equally: one message naming the trial.
+    for n in ("walk.c3d", "S0_static.c3d"):
+        (tmp_path / n).write_bytes(b"")
+    (tmp_path / "S1_static.c3d").write_bytes(b"")
+    with pytest.raises(TrialError) as e:
+        folder_pairs(tmp_path)
+    assert e.value.field == "static" and e.value.file.endswith("walk.c3d")
+    (tmp_path / "walk.c3d").unlink()
+    (tmp_path / "S0_walk.c3d").write_bytes(b"")
+    (tmp_path / "S0_Static.trc").write_bytes(b"")
+    with pytest.raises(TrialError, match="equally"):
+        folder_pairs(tmp_path)
+
+
+def test_a_study_of_trials_nobody_here_tried(other_labs, tmp_path):
+    """kneemko run FOLDER solves every trial of every format; a study file over the same
+    files labels them by subject and task, and the pooled groups follow the labels."""
+    d = str(other_labs)
+    out = tmp_path / "r"
+    rc, text, err = _run_cli(["run", d, "--models", "none,hinge", "--workers", "1", "--json",
+                              "--out", str(out)])
+    assert rc == 0, err
+    got = json.loads(text)
+    assert list(got["trials"]) == ["LABX_hopping", "LABY_sitToStand", "S01_stair_ascent",
+                                   "S02_cutting", "S03_running"]
+    kinds = {n: t["compared_with"] for n, t in got["trials"].items()}
+    assert kinds == {"LABX_hopping": "reference", "LABY_sitToStand": "reference",
+                     "S01_stair_ascent": "reference", "S02_cutting": "reference",
+                     "S03_running": "model:none"}  # no reference: the baseline model
+    for n, t in got["trials"].items():
+        assert min(t["converged_share"].values()) > 0.95, (n, t["converged_share"])
+        if kinds[n] == "reference":  # synthetic artefact: a few degrees, not tens
+            assert abs(t["statistics"]["hinge"]["EF"]["bias"]) < 10, n
+    method = json.loads((out / "trials" / "S01_stair_ascent" / "method.json").read_text())
+    assert method["route"] == "static"
+    sit = read_results(out / "trials" / "LABY_sitToStand")["settings"]["settings"]
+    assert sit["trial"].endswith("LABY_sitToStand.xml") and sit["static"] is None
+    labels = {"LABX_hopping.mat": ("LABX", "hopping"), "LABY_sitToStand.xml": ("LABY", "sit"),
+              "S01_stair_ascent.c3d": ("S01", "stairs"), "S02_cutting.c3d": ("S02", "cutting"),
+              "S03_running.trc": ("S03", "running")}
+    trials = []
+    for f, (subject, task) in labels.items():
+        stem = os.path.splitext(f)[0]
+        e = {"name": stem, "trial": os.path.join(d, f),
+             "labels": {"subject": subject, "task": task}}
+        if f.endswith(".mat") or f.endswith(".xml"):
+            e["reference"] = "trial"
+        else:
+            sub = stem.split("_")[0]
+            e["static"] = os.path.join(d, f"{sub}_running_static.trc" if sub == "S03"
+                                       else f"{sub}_static.c3d")
+            if sub != "S03":
+                e["reference"] = os.path.join(d, f"{stem}_reference_poses.csv")
+                e["static_reference"] = os.path.join(d, f"{sub}_static_reference_poses.csv")
+        trials.append(e)
+    study = tmp_path / "study.json"
+    study.write_text(json.dumps({"format": FORMAT, "name": "other labs",
+                                 "models": ["none", "hinge"], "trials": trials}))
+    res = run_many(load_multi_trial(study), workers=1)
+    assert not res.errors
+    for n in res.trials:  # the same trials as the folder's, labelled
+        assert json.dumps(res.trials[n].statistics()) == json.dumps(
+            got["trials"][n]["statistics"]), n
+    by_subject = res.pooled("subject")
+    assert sorted(by_subject) == ["LABX", "LABY", "S01", "S02", "S03"]
+    assert by_subject["S03"]["compared_with"] == ["model:none"]
+    assert set(res.pooled("task")) == {"hopping", "sit", "stairs", "cutting", "running"}

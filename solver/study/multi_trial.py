@@ -128,8 +128,92 @@ def folder_trials(folder):
     static : str or None
     """
     folder = os.path.abspath(os.fspath(folder))
-    names = sorted(n for n in os.listdir(folder) if n.lower().endswith(TRIAL_EXTENSIONS)
-                   and os.path.isfile(os.path.join(folder, n)))
+    names = sorted(n for n in os.listdir(folder) if os.path.isfile(os.path.join(folder, n)))
+    trials, statics = _trials_and_statics(folder, names)
+    if len(statics) > 1:
+        raise TrialError(folder, "", f"{len(statics)} static trials ({', '.join(statics)}): "
+                         "pair them with their trials in a study file (\"trials\")")
+    return trials, (os.path.join(folder, statics[0]) if statics else None)
+
+
+#: The name ending of a trial's reference bone poses in a folder (``kneemko run FOLDER``).
+REFERENCE_SUFFIX = "_reference_poses.csv"
+
+
+def folder_pairs(folder):
+    """The trials of a folder with their statics and reference poses, by file name.
+
+    - trials: as :func:`folder_trials` finds them (``.xml`` beside its ``.mat`` left
+      out, names containing "static" are statics);
+    - statics (C3D/TRC trials only): one static serves every trial; with several, a
+      trial's static is the one whose name before "static" (``S01_`` of
+      ``S01_static.c3d``, separators dropped) is the longest that starts the trial's
+      name followed by a separator, or is its name (``S01_walk.c3d``,
+      ``S01_walk_static.c3d`` for ``S01_walk.c3d``); a trial that none or two
+      equally match is refused;
+    - reference poses: ``NAME_reference_poses.csv`` beside ``NAME.c3d`` (or .trc) is
+      its reference; ``STATIC_reference_poses.csv`` beside a static its static reference.
+
+    Returns
+    -------
+    list of dict
+        ``{"trial", "static", "reference", "static_reference"}`` (paths or None), sorted
+        by trial name.
+
+    Raises
+    ------
+    TrialError
+        Naming the folder (no trial) or the trial whose static is ambiguous.
+    """
+    folder = os.path.abspath(os.fspath(folder))
+    names = sorted(n for n in os.listdir(folder) if os.path.isfile(os.path.join(folder, n)))
+    trials, _ = _trials_and_statics(folder, names)
+    statics = [n for n in names if n.lower().endswith(TRIAL_EXTENSIONS)
+               and "static" in n.lower()]
+
+    def beside(stem):
+        ref = stem + REFERENCE_SUFFIX
+        return os.path.join(folder, ref) if ref in names else None
+
+    out = []
+    for t in trials:
+        base = os.path.basename(t)
+        pair = {"trial": t, "static": None, "reference": None, "static_reference": None}
+        if base.lower().endswith((".c3d", ".trc")):
+            pair["reference"] = beside(os.path.splitext(base)[0])
+            static = statics[0] if len(statics) == 1 else _static_for(folder, base, statics)
+            if static is not None:
+                pair["static"] = os.path.join(folder, static)
+                pair["static_reference"] = beside(os.path.splitext(static)[0])
+        out.append(pair)
+    return out
+
+
+def _static_for(folder, trial, statics):
+    """The static of ``trial`` among several: the longest prefix before "static"."""
+    if not statics:
+        return None
+    fits = {}
+    stem = os.path.splitext(trial)[0].lower()
+    for st in statics:
+        prefix = st[:st.lower().index("static")].lower().rstrip("_-. ")
+        # "S01" names S01_walk and S01 itself, not S010_walk; "" names every trial.
+        if not prefix or stem == prefix or (stem.startswith(prefix)
+                                            and stem[len(prefix)] in "_-. "):
+            fits.setdefault(len(prefix), []).append(st)
+    best = fits.get(max(fits)) if fits else None
+    if not best or len(best) > 1:
+        raise TrialError(os.path.join(folder, trial), "static",
+                         f"{len(statics)} static trials in the folder "
+                         f"({', '.join(statics)}) and " + ("none" if not best else
+                                                          " and ".join(best) + " equally")
+                         + " named as this trial's (e.g. S01_static.c3d for S01_walk.c3d); "
+                         "rename them or pair them in a study file (\"trials\")")
+    return best[0]
+
+
+def _trials_and_statics(folder, names):
+    names = [n for n in names if n.lower().endswith(TRIAL_EXTENSIONS)]
     stems = {os.path.splitext(n)[0] for n in names if n.lower().endswith(".mat")}
     names = [n for n in names if not (n.lower().endswith(".xml")
                                       and os.path.splitext(n)[0] in stems)]
@@ -138,20 +222,17 @@ def folder_trials(folder):
     if not trials:
         raise TrialError(folder, "", f"no trial file ({', '.join(TRIAL_EXTENSIONS)}) in "
                          "this folder")
-    if len(statics) > 1:
-        raise TrialError(folder, "", f"{len(statics)} static trials ({', '.join(statics)}): "
-                         "pair them with their trials in a study file (\"trials\")")
-    return trials, (os.path.join(folder, statics[0]) if statics else None)
+    return trials, statics
 
 
 def from_folder(folder, **overrides):
-    """The trials of a folder (:func:`folder_trials`) as :func:`from_files` makes them."""
-    trials, static = folder_trials(folder)
-    entries = from_files(trials, **overrides)
-    if static is not None:
-        for e in entries:
-            if e.study.settings["trial"].lower().endswith((".c3d", ".trc")):
-                e.study.settings["static"] = static
+    """The trials of a folder (:func:`folder_pairs`) as :func:`from_files` makes them."""
+    pairs = folder_pairs(folder)
+    entries = from_files([p["trial"] for p in pairs], **overrides)
+    for e, p in zip(entries, pairs):
+        for key in ("static", "reference", "static_reference"):
+            if p[key] is not None:
+                e.study.settings[key] = p[key]
     return entries
 
 
@@ -796,4 +877,5 @@ def task_table(results):
 
 
 __all__ = ["MultiTrialResults", "load_multi_trial", "from_files", "from_folder",
-           "folder_trials", "run_many", "pooled_statistics", "task_table", "R2017_ENVELOPE"]
+           "folder_trials", "folder_pairs", "chunk_bounds", "run_many", "pooled_statistics",
+           "task_table", "R2017_ENVELOPE"]
