@@ -9,7 +9,11 @@ redraw after a change of w (median of :data:`W_VALUES`) and Cancel to idle durin
 sensitivity run. Each start is split into its phases (imports, each panel built, the
 demo's preparation in its worker, the first paint) and each re-solve into its parts
 (the coalescing timer and the worker's start, solve(), delivery to the GUI thread,
-agreement, the panels' handlers of the result, painting).
+agreement, the panels' handlers of the result, painting what changed). A re-solve ends
+when the changed panels have painted; a forced repaint of the whole window after it
+(which the bench before issue 12 counted) is reported apart. ``start_cpu_s``, the
+process's CPU time to the demo loaded, compares two versions on a busy machine better
+than the wall times do.
 
 Each process autosaves into a temporary session folder of its own and keeps its Qt
 settings (recent files, window layout) in a temporary folder, both removed at the end:

@@ -124,6 +124,14 @@ def _early_state(path):
         return None
     if missing_files(study):
         return None  # a moved file: open_path asks where it is
+    # What the preparation imports on first use is imported here, in this thread: two
+    # threads importing the same modules at once could meet in an import cycle while
+    # this one imports the panels.
+    import queue  # noqa: F401
+
+    import solver.trials.c3d  # noqa: F401
+    import solver.trials.reference  # noqa: F401
+
     state = StudyState()
     state.load(study)
     return state
