@@ -284,6 +284,7 @@ def main(argv=None):
     except ImportError:
         print(INSTALL.format(exe=sys.executable))
         return 0
+    osim.Logger.removeFileSink()  # OpenSim would write opensim.log into the current folder
     osim.Logger.setLevelString("warn")  # not a line per model loaded
     if args.keep:
         folder = Path(args.keep)
