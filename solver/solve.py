@@ -684,6 +684,49 @@ def _kkt_step(G, g, At, Winv, r, state):
     return dx, nu, bad
 
 
+#: Whether linearly converging problems (rows through U(x)) have their steps extrapolated.
+EXTRAPOLATE = True
+#: The extrapolation needs the last two steps (nearly) parallel or opposite ...
+EXTRAPOLATE_COS = 0.99
+#: ... and their ratio steady: within this fraction of the previous ratio.
+EXTRAPOLATE_STEADY = 0.2
+
+
+def _extrapolate(dx, a, last_dx, last_rate, allowed):
+    """Aitken's extrapolation of linearly converging Newton steps, in place of their sum.
+
+    Where the curvature of rows through U(x) is dropped (Gauss-Newton), the steps of a
+    problem near its solution shrink geometrically, ``dx_k+1 ~ rho dx_k``, along one slow
+    direction (measured on OTTAWA_walking, elastic: rho = -0.2543 over ten steps,
+    the dominant eigenvalue of the dropped curvature relative to the Gauss-Newton
+    Hessian); the steps still to come then sum to ``dx rho / (1 - rho)``, so the step
+    ``dx / (1 - rho)`` lands on the solution along that direction. Taken only where the
+    last two steps are parallel or opposite (:data:`EXTRAPOLATE_COS`) with a steady
+    ratio (:data:`EXTRAPOLATE_STEADY`, |rho| < 0.9) and the step is not cut by the trust
+    region; the next Newton step corrects what the extrapolation misses, so the solution
+    is the same, reached in fewer iterations.
+
+    ``last_dx`` and ``last_rate`` (per problem of the run) are updated for the problems
+    ``a``; returns the step to take and, per problem, the ratio |rho| it assumed (0 where
+    not extrapolated): after an extrapolation the next step is no measure of the
+    contraction (the slow direction is gone from it, not from the error), so the
+    convergence test assumes this ratio instead.
+    """
+    d0 = last_dx[a]
+    with np.errstate(all="ignore"):
+        n0, n1 = np.linalg.norm(d0, axis=1), np.linalg.norm(dx, axis=1)
+        cos = np.sum(d0 * dx, axis=1) / (n0 * n1)
+        rate = np.sign(cos) * n1 / n0
+        ok = (allowed & (np.abs(cos) > EXTRAPOLATE_COS) & (np.abs(rate) < 0.9)
+              & (np.abs(rate - last_rate[a]) < EXTRAPOLATE_STEADY * np.abs(rate)))
+    last_dx[a] = dx
+    last_rate[a] = rate
+    if ok.any():
+        dx = dx.copy()
+        dx[ok] /= (1.0 - rate[ok])[:, None]
+    return dx, np.where(ok, np.abs(rate), 0.0)
+
+
 class _Newton:
     """The Newton iterations of one chunk's problems, on any subset of them.
 
@@ -696,6 +739,10 @@ class _Newton:
         self.wsum = wsum
         self.cancel = cancel
         self.soft_curv = hasattr(st.joint, "soft_curvature")
+        # Rows through U(x) (coupling, elastic) enter by Gauss-Newton: their curvature is
+        # dropped and such problems converge linearly (elastic: a rate of about -0.25 on
+        # the ISB trials), hence the extrapolation of their steps (:func:`_extrapolate`).
+        self.linear = EXTRAPOLATE and st.joint.needs_kinematics()
 
     def run(self, x_start, pos, report, lam0=None, mu0=None, curved=None, pending=None,
             admit=None):
@@ -736,6 +783,10 @@ class _Newton:
         soft_curv = self.soft_curv
         mu = None if mu0 is None else np.array(mu0, dtype=float)
         first_step = np.full(n, np.nan)  # the first step of each start
+        # The previous Newton step of each problem and its ratio to the one before.
+        last_dx = np.full((n, 24), np.nan) if self.linear else None
+        last_rate = np.full(n, np.nan)
+        assumed = np.zeros(n)  # the contraction an extrapolation assumed (0: none)
         state = SimpleNamespace(x=x, lam=lam, status=done_status, active=active,
                                 pending=pending, iterations=it_count, step=prev_step,
                                 first_step=first_step)
@@ -775,6 +826,8 @@ class _Newton:
                 # close to the joint's manifold.
                 dx[big] *= (max_step / step[big])[:, None]
                 step[big] = max_step
+            if last_dx is not None:
+                dx, rho = _extrapolate(dx, a, last_dx, last_rate, near[:, 0] & ~big)
             x[a] = xa + dx
             lam[a] = nu[:, :st.nb]
             if soft_curv:
@@ -786,7 +839,9 @@ class _Newton:
             # Remaining error estimated from the contraction rate of the last two steps,
             # so a frame need not take one more step just to see it is tiny.
             with np.errstate(invalid="ignore"):
-                rate = np.minimum(step / prev_step[a], 0.99)
+                rate = np.minimum(np.maximum(step / prev_step[a], assumed[a]), 0.99)
+            if last_dx is not None:
+                assumed[a] = rho
             remaining = np.where(np.isfinite(prev_step[a]) & (rate < 0.5),
                                  step * rate / (1.0 - rate), np.inf)
             prev_step[a] = step
@@ -810,6 +865,8 @@ class _Newton:
                     done_status[i] = NOT_CONVERGED
                     prev_step[i] = np.inf
                     first_step[i] = np.nan
+                    if last_dx is not None:
+                        last_dx[i] = np.nan
                     it_start[i] = it_count[i]
                     pending[i] = False
                     active[i] = True
