@@ -270,19 +270,22 @@ def _turn_to_knee(mb, markers, x0, seg):
 
 
 def _start_on_path(mb, joint, x0):
-    """Move the shank of a marker-based start onto the joint's one-DoF path.
+    """Move the shank of a marker-based start to the kinematics the joint model starts
+    from (:meth:`KneeModel.start_kinematics`: a mechanism's one-DoF assembly path, the
+    coupling curves), the thigh kept; unchanged where the model has none.
 
     For mechanisms with nearby assembly branches, a start that already satisfies the
-    constraints on the calibrated branch keeps Newton there. The thigh and the
-    flexion angle are kept from the marker-based start.
+    constraints on the calibrated branch keeps Newton there.
     """
     ok = np.all(np.isfinite(x0), axis=1)
+    if not ok.any():
+        return x0
+    kin = mb.kinematics
+    U = joint.start_kinematics(kin.U(x0[ok]))
+    if U is None:
+        return x0
     out = x0.copy()
-    if ok.any():
-        kin = mb.kinematics
-        U = kin.U(x0[ok])
-        U[:, 1:] = joint.path(U[:, 0])
-        out[ok] = kin.x_from_U(x0[ok, :12], U)
+    out[ok] = kin.x_from_U(x0[ok, :12], U)
     return out
 
 
@@ -1058,10 +1061,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
     frame_ok = solvable(counts[:, 0], counts[:, 1], joint.relative_dofs)
 
     def marker_start():
-        start = initial_guess(mb, markers)
-        if hasattr(joint, "path") and getattr(joint, "path_table", None) is not None:
-            start = _start_on_path(mb, joint, start)
-        return start
+        return _start_on_path(mb, joint, initial_guess(mb, markers))
 
     x0_given = x0 is not None
     x0 = marker_start() if x0 is None else x0

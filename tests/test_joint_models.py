@@ -619,3 +619,85 @@ def test_parallel_calibration_refuses_a_pose_where_it_cannot_assemble():
     kin = tr.model.kinematics
     with pytest.raises(ValueError, match="no finite calibration pose"):
         make_model("parallel").calibrate(kin, np.full((2, 24), np.nan))
+
+
+# ------------------------------------------------------------ the solver's start
+def marker_start(tr):
+    from solver.solve import initial_guess
+
+    return initial_guess(tr.model, tr.markers)
+
+
+@pytest.mark.parametrize("code", ["none", "spherical", "hinge", "elastic"])
+def test_models_without_a_start_keep_the_marker_start(code):
+    from solver.solve import _start_on_path
+
+    tr = trial(code)
+    x0 = marker_start(tr)
+    assert tr.joint.start_kinematics(tr.model.kinematics.U(x0)) is None
+    np.testing.assert_array_equal(_start_on_path(tr.model, tr.joint, x0), x0)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_coupling_starts_on_its_curves(side):
+    """The coupling model's start satisfies its five rows at the marker start's flexion
+    (the marker start itself does not), the thigh kept."""
+    from solver.solve import _start_on_path
+
+    tr = make_trial("none", N_FRAMES, side=side, seed=4)
+    kin = tr.model.kinematics
+    joint = make_model("coupling").calibrate(kin, tr.x_true[:1])
+    x0 = marker_start(tr)
+    xs = _start_on_path(tr.model, joint, x0)
+    np.testing.assert_array_equal(xs[:, :12], x0[:, :12])
+    np.testing.assert_allclose(kin.U(xs)[:, 0], kin.U(x0)[:, 0], atol=1e-9)
+    assert np.max(np.abs(joint.general_rows(kin, x0)[0])) > 1e-3
+    np.testing.assert_allclose(joint.general_rows(kin, xs)[0], 0.0, atol=1e-10)
+
+
+def test_parallel_soft_starts_on_the_path_with_the_marker_rotation():
+    """Hard mechanism: the marker start's flexion on the assembly path. Soft ligaments:
+    the same, but the internal rotation of the marker start (a turn about the tibial
+    axis, which keeps the contacts closed)."""
+    from solver.solve import _start_on_path
+
+    tr = make_trial("none", N_FRAMES, seed=4)
+    kin = tr.model.kinematics
+    x0 = marker_start(tr)
+    U0 = kin.U(x0)
+    for code in ("parallel", "parallel_soft"):
+        joint = make_model(code).calibrate(kin, tr.x_true[:1])
+        U = kin.U(_start_on_path(tr.model, joint, x0))
+        np.testing.assert_allclose(U[:, 0], U0[:, 0], atol=1e-9)
+        expected = joint.path(U0[:, 0])
+        if code == "parallel_soft":
+            expected[:, 1] = U0[:, 2]
+        np.testing.assert_allclose(U[:, 1:], expected, atol=1e-9)
+    assert np.max(np.abs(U0[:, 2] - joint.path(U0[:, 0])[:, 1])) > 1.0  # not the path's
+    # The turn keeps both contacts (nearly) closed: within 1 mm.
+    rows = joint.bilinear_rows(kin)
+    xs = _start_on_path(tr.model, joint, x0)
+    assert np.max(np.abs(bilinear_values(rows, xs) / rows.scale)) < 1e-3
+
+
+@pytest.mark.parametrize("code", ["coupling", "parallel_soft"])
+def test_new_starts_same_solutions(code):
+    """From the new start (curves, path with the marker rotation) and from the previous
+    one (marker start, path), every frame converges to the same kinematics."""
+    from solver.joint_models.parallel import ParallelMechanism
+    from solver.solve import SolverOptions, _start_on_path, solve
+
+    tr = make_trial("none", 30, seed=4)
+    kin = tr.model.kinematics
+    joint = make_model(code).calibrate(kin, tr.x_true[:1])
+    x0 = marker_start(tr)
+    old = x0 if code == "coupling" else kin.x_from_U(
+        x0[:, :12], ParallelMechanism.start_kinematics(joint, kin.U(x0)))
+    cold = SolverOptions(coarse_step=0)
+    res = solve(tr.model, joint, tr.markers, options=cold)
+    ref = solve(tr.model, joint, tr.markers, x0=old, options=cold)
+    np.testing.assert_allclose(solve(tr.model, joint, tr.markers,
+                                     x0=_start_on_path(tr.model, joint, x0), options=cold).U,
+                               res.U, atol=1e-9)
+    assert np.all(res.converged) and np.all(ref.converged)
+    assert np.max(np.abs(res.U - ref.U)) <= 1e-6

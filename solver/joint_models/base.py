@@ -115,6 +115,22 @@ class KneeModel:
         """Whether general or soft rows need U(x) and dU/dx (computed once by the solver)."""
         return False
 
+    def start_kinematics(self, U):
+        """Knee kinematics to start the solver from, given those of the marker-based start.
+
+        Parameters
+        ----------
+        U : array (P, 6)
+            Kinematics (deg, mm) of the marker-based start (a rigid fit per segment).
+
+        Returns
+        -------
+        array (P, 6) or None
+            The solver places the shank at these kinematics relative to the start's thigh;
+            None (the default) keeps the marker-based start.
+        """
+        return None
+
     def imposed_dofs(self):
         """Names of the DoFs the model imposes (hard)."""
         return [n for n, s in zip(DOF_NAMES, self.dof_status) if s == IMPOSED]

@@ -130,6 +130,14 @@ class CouplingCurves(KneeModel):
     def needs_kinematics(self):
         return True
 
+    def start_kinematics(self, U):
+        """The marker start's flexion with the curves' secondary DoFs: a start satisfying
+        the five rows (0.13-0.5 fewer iterations on the shared ISB trials, walk.c3d and the
+        bench's synthetic trial than the marker start, same solutions; issue 12)."""
+        out = np.array(U, float)
+        out[:, 1:] = self.secondary(out[:, 0])
+        return out
+
     def general_rows(self, kinematics, x, U=None, J=None):
         """Values (rad, m) and, when J is given or computed here, the Jacobian; with U
         given and J None, only the values (the Jacobian entry is None)."""

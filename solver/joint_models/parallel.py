@@ -432,6 +432,17 @@ class ParallelMechanism(KneeModel):
         th = np.asarray(theta1, float)
         return np.stack([np.interp(th, t[:, 0], t[:, k]) for k in range(1, 6)], axis=-1)
 
+    def start_kinematics(self, U):
+        """The marker start's flexion on the calibrated assembly path (:meth:`path`): a
+        start on the calibrated branch keeps Newton there (the marker start converges on
+        other solutions, 16-34 deg or mm away, on the shared ISB trials). None before
+        calibration."""
+        if self.path_table is None:
+            return None
+        out = np.array(U, float)
+        out[:, 1:] = self.path(out[:, 0])
+        return out
+
     def _check(self):
         if self.radii is None or self.lengths is None:
             raise ValueError(f"the {self.label} model must be calibrated before solving")
@@ -510,6 +521,24 @@ class ParallelMechanismSoft(ParallelMechanism):
         Winv = np.diag(1.0 / wk)
         energy = 0.5 * (e**2) @ wk
         return e, Jac, np.broadcast_to(Winv, (x.shape[0],) + Winv.shape), energy
+
+    def start_kinematics(self, U):
+        """The assembly path's start (:meth:`ParallelMechanism.start_kinematics`) with the
+        marker start's internal rotation.
+
+        With soft ligaments the solution leaves the rigid-ligament path, most in internal
+        rotation (NTU_kneeFlex, low flexion: -5 deg against the path's -17), which the
+        markers see; a turn about the tibial axis, normal to the plateaus, keeps the
+        contacts closed. Measured (mean iterations, the path's start -> this one; same
+        solutions): CSUOHIO_running 5.57 -> 4.31, NTU_kneeFlex 8.39 -> 6.33, NTU_walking
+        5.20 -> 3.62, OTTAWA_walking 6.33 -> 4.58, synthetic 3.29 -> 3.17; NTU_stepUp 5.52
+        -> 6.27 (its markers' rotation is further off). Keeping more of the marker start
+        (AP, LM) was worse, and all of it converges on other solutions.
+        """
+        out = ParallelMechanism.start_kinematics(self, U)
+        if out is not None:
+            out[:, 2] = np.asarray(U, float)[:, 2]
+        return out
 
     def soft_curvature(self, kinematics, x, mu):
         """Kronecker part of the soft term's curvature, sum_k mu_k / l_k alpha_k alpha_k^T
