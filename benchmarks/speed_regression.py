@@ -106,18 +106,23 @@ def load_solver(path):
 
 
 def side_by_side(case, old_solve, repeats):
-    """Median times (s) of the old and the current solve() on a case, interleaved.
+    """Median times (s) of the old and the current solve() on a case, interleaved, and
+    the old solve's mean iterations (over the frames it worked on).
 
     CPU time of this process (BLAS runs on one thread), not wall time: on a shared,
     loaded machine it is what the other users' load disturbs least."""
     mb, joint, markers = case
     t_old, t_new = [], []
+    it_old = 0.0
     for _ in range(repeats):
         for fn, ts in ((old_solve, t_old), (solve, t_new)):
             t = time.process_time()
-            fn(mb, joint, markers)
+            res = fn(mb, joint, markers)
             ts.append(time.process_time() - t)
-    return float(np.median(t_old)), float(np.median(t_new))
+            if fn is old_solve:
+                worked = res.iterations > 0
+                it_old = float(np.mean(res.iterations[worked])) if worked.any() else 0.0
+    return float(np.median(t_old)), float(np.median(t_new)), it_old
 
 
 def compare(folder, tol=1e-6, repeats=3, before_solver=None):
@@ -128,13 +133,13 @@ def compare(folder, tol=1e-6, repeats=3, before_solver=None):
     before = np.load(folder / "results.npz")
     bad, rows = 0, []
     print(f"{'case':<44} {'same conv':>9} {'conv':>9} {'max|dU|':>9} {'it before':>9} "
-          f"{'it after':>9} {'us/frame':>9}" + (f" {'us before':>9} {'ratio':>6}"
+          f"{'it after':>9} {'us/frame':>9}" + (f" {'us before':>9} {'ratio':>6} {'it old':>6}"
                                                 if old_solve else ""))
     for name, case in cases.items():
         res, t = run(case, 1 if old_solve else repeats)
-        t_old = None
+        t_old = it_old = None
         if old_solve:
-            t_old, t = side_by_side(case, old_solve, repeats)
+            t_old, t, it_old = side_by_side(case, old_solve, repeats)
         U0, s0, it0 = (before[f"{name}|{k}"] for k in ("U", "status", "iterations"))
         c0, c1 = s0 == 0, res.status == 0
         same = bool(np.array_equal(c0, c1))
@@ -148,14 +153,17 @@ def compare(folder, tol=1e-6, repeats=3, before_solver=None):
               f"{np.mean(it0[worked0]) if worked0.any() else 0:9.2f} "
               f"{np.mean(res.iterations[worked1]) if worked1.any() else 0:9.2f} "
               f"{t / frames * 1e6:9.1f}"
-              + (f" {t_old / frames * 1e6:9.1f} {t_old / t:6.2f}" if old_solve else "")
+              + (f" {t_old / frames * 1e6:9.1f} {t_old / t:6.2f} {it_old:6.2f}" if old_solve
+                 else "")
               + ("" if ok else "   DIFFERS"))
         if not same:
             print(f"    converged before only: {np.flatnonzero(c0 & ~c1)[:10]}, after only: "
                   f"{np.flatnonzero(c1 & ~c0)[:10]}")
+        # Iterations before: the old solver's when it was timed, else the saved results'.
+        it_before = it_old if it_old is not None else (np.mean(it0[worked0]) if worked0.any()
+                                                       else 0.0)
         rows.append((name, t / frames * 1e6, None if t_old is None else t_old / frames * 1e6,
-                     np.mean(it0[worked0]) if worked0.any() else 0.0,
-                     np.mean(res.iterations[worked1]) if worked1.any() else 0.0))
+                     it_before, np.mean(res.iterations[worked1]) if worked1.any() else 0.0))
     print(f"{len(cases) - bad}/{len(cases)} cases unchanged (tolerance {tol:g} deg/mm)")
     summary(rows)
     return bad
@@ -163,7 +171,8 @@ def compare(folder, tol=1e-6, repeats=3, before_solver=None):
 
 def summary(rows):
     """Per model over the ISB trials (.mat/.xml cases): median us/frame, worst trial over
-    the median, mean iterations; before and after when both were timed."""
+    the median, mean iterations; before and after when both were timed (then the
+    iterations before are the old solver's); then walk.c3d and the synthetic trial."""
     print(f"\nISB trials, per model: median us/frame [worst/median] iterations, "
           f"{'before -> ' if rows and rows[0][2] is not None else ''}after")
     for code in MODELS:
@@ -179,6 +188,16 @@ def summary(rows):
                 its = np.mean([r[itcol] for r in sel])
                 cells.append(f"{med:7.1f} [x{us.max() / med:.2f}] {its:5.2f}")
         print(f"  {code:<14} " + "  ->  ".join(cells))
+    for trial in ("walk.c3d", "synthetic"):
+        sel = [r for r in rows if r[0].split(":")[0] == trial]
+        if not sel:
+            continue
+        print(f"\n{trial}, per model: us/frame iterations, "
+              f"{'before -> ' if sel[0][2] is not None else ''}after")
+        for r in sel:
+            cells = [f"{r[col]:7.1f} {r[itcol]:5.2f}" for col, itcol in ((2, 3), (1, 4))
+                     if r[col] is not None]
+            print(f"  {r[0].split(':')[1]:<14} " + "  ->  ".join(cells))
 
 
 def main(argv=None):
