@@ -716,12 +716,15 @@ def _extrapolate(dx, a, last_dx, last_rate, allowed):
     convergence test assumes this ratio instead.
     """
     d0 = last_dx[a]
-    with np.errstate(all="ignore"):
-        n0, n1 = np.linalg.norm(d0, axis=1), np.linalg.norm(dx, axis=1)
-        cos = np.sum(d0 * dx, axis=1) / (n0 * n1)
-        rate = np.sign(cos) * n1 / n0
-        ok = (allowed & (np.abs(cos) > EXTRAPOLATE_COS) & (np.abs(rate) < 0.9)
-              & (np.abs(rate - last_rate[a]) < EXTRAPOLATE_STEADY * np.abs(rate)))
+    # Signed ratio of the projection of dx on the last step (with cos^2 = dd^2 / (n0 n1):
+    # the ratio of the lengths, signed, where the two are parallel or opposite).
+    dd = np.einsum("pi,pi->p", d0, dx)
+    n0 = np.einsum("pi,pi->p", d0, d0)
+    n1 = np.einsum("pi,pi->p", dx, dx)
+    ok = allowed & (n0 > 0.0) & (dd * dd > EXTRAPOLATE_COS**2 * n0 * n1)
+    rate = np.full(a.size, np.nan)
+    np.divide(dd, n0, out=rate, where=n0 > 0.0)
+    ok &= (np.abs(rate) < 0.9) & (np.abs(rate - last_rate[a]) < EXTRAPOLATE_STEADY * np.abs(rate))
     last_dx[a] = dx
     last_rate[a] = rate
     if ok.any():
