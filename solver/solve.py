@@ -16,7 +16,10 @@ multipliers by a Schur complement (at most 18 unknowns). Soft terms (elastic kne
 R2017 ligaments) enter as compliant constraints: ``mu = W (J dx + e)`` adds rows
 ``J dx - W^-1 mu = -e`` to the same Schur complement, which keeps the Hessian
 Kronecker. Coupling curves (through U(x)) and soft terms use Gauss-Newton, i.e.
-their own curvature is dropped; convergence is checked, not assumed.
+their own curvature is dropped; convergence is checked, not assumed. Rows through U(x)
+then converge linearly, and their steps are extrapolated where one slow direction
+dominates (:func:`_extrapolate`). Each joint model says where its frames start
+(:meth:`KneeModel.start_kinematics`: a mechanism's assembly path, the coupling curves).
 
 Every structured step is verified against the full KKT equations; a problem whose
 8x8 block is singular (a segment with fewer than four markers, first iteration) is
