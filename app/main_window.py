@@ -137,6 +137,9 @@ class MainWindow(QMainWindow):
         s.sig_settings_changed.connect(self._on_settings)
         self.autosave.sig_state.connect(self._on_autosave_state)
         self._layout_restored = False
+        #: Whether a user is there to answer the first-start question: None = guess
+        #: (:meth:`flexion_choice_needed`); a caller that knows sets it.
+        self.interactive = None
         self._apply_flexion_setting()
         self._play = QTimer(self)
         self._play.setInterval(33)
@@ -698,6 +701,8 @@ class MainWindow(QMainWindow):
 
         if self._settings().value(FLEXION_KEY) is not None:
             return False
+        if self.interactive is not None:  # said by the caller (kneemko --screenshot)
+            return bool(self.interactive)
         if QGuiApplication.platformName() in NON_INTERACTIVE_PLATFORMS:
             return False
         if os.environ.get("QT_QPA_PLATFORM", "") in NON_INTERACTIVE_PLATFORMS:

@@ -46,6 +46,9 @@ def test_never_asked_offscreen_in_tests_or_screenshots(qtbot, no_choice, monkeyp
     monkeypatch.setattr(sys, "argv", ["kneemko", "--screenshot", "x.png"])
     assert not w.flexion_choice_needed()
     monkeypatch.setattr(sys, "argv", ["kneemko"])
+    w.interactive = False  # a caller that knows nobody is there
+    assert not w.flexion_choice_needed()
+    w.interactive = None
     QSettings("KneeMKO", "KneeMKO").setValue(no_choice, False)
     assert not w.flexion_choice_needed()  # answered once: never again
 
