@@ -690,6 +690,41 @@ def _kkt_step(G, g, At, Winv, r, state):
     return dx, nu, bad
 
 
+#: Factor by which a problem's trust radius grows after a cut step the model predicted
+#: (:func:`_grow_radius`); 1 keeps it fixed.
+TRUST_GROWTH = 2.0
+
+
+def _grow_radius(step, cut_from, radius, base, cap):
+    """Trust radii after a cut step: grown where the step proved the model right.
+
+    A step cut from length L (max-norm) to the radius r leaves, if the Newton model is
+    right along it, a next step of length L - r. Where the next uncut step is within 10%
+    of r of that prediction, the radius grows by :data:`TRUST_GROWTH` (up to ``cap``, the
+    solver's ``max_step``); where it is not, it goes back to ``base`` (the joint model's
+    radius). Why (measured, issue 12): on NTU_kneeFlex the parallel mechanisms' frames
+    far from their path start take 6 steps cut to 2 cm whose uncut lengths fall by
+    exactly 2 cm each time (11.1, 9.1, 7.1, 5.1, 3.2 cm): a straight line the fixed
+    radius walks at its slowest.
+
+    Parameters
+    ----------
+    step : (k,) the new uncut steps (max-norm)
+    cut_from : (k,) the previous steps' uncut lengths, NaN where they were not cut
+    radius : (k,) the radii the previous steps were cut to
+    base, cap : float
+
+    Returns
+    -------
+    (k,) the radii for the new steps
+    """
+    was_cut = np.isfinite(cut_from)
+    with np.errstate(invalid="ignore"):
+        right = was_cut & (np.abs(step - (cut_from - radius)) <= 0.1 * radius)
+    return np.where(right, np.minimum(radius * TRUST_GROWTH, cap),
+                    np.where(was_cut, base, radius))
+
+
 #: Whether linearly converging problems (rows through U(x)) have their steps extrapolated.
 EXTRAPOLATE = True
 #: The extrapolation needs the last two steps (nearly) parallel or opposite ...
@@ -788,6 +823,10 @@ class _Newton:
         it_start = np.zeros(n, int)  # it_count when the current start was made
         prev_step = np.full(n, np.inf)
         max_step = joint.trust_radius or opts.max_step
+        # Each problem's trust radius, grown while cut steps prove the model right
+        # (:func:`_grow_radius`), and its last cut step's uncut length (NaN: not cut).
+        radius = np.full(n, max_step)
+        cut_from = np.full(n, np.nan)
         lin_state = {"cholesky": True}
         soft_curv = self.soft_curv
         mu = None if mu0 is None else np.array(mu0, dtype=float)
@@ -828,13 +867,18 @@ class _Newton:
                 dx[b], nu[b], sing[b] = _dense_step(G[b], g[b], At[b],
                                                     None if Winv is None else Winv[b], r[b])
             step = np.max(np.abs(dx), axis=1)
-            big = step > max_step
+            ra = radius[a]
+            if TRUST_GROWTH > 1.0 and np.isfinite(cut_from[a]).any():
+                ra = _grow_radius(step, cut_from[a], ra, max_step, opts.max_step)
+                radius[a] = ra
+            big = step > ra
+            cut_from[a] = np.where(big, step, np.nan)
             if big.any():
-                # Trust region: a long step is cut to max_step along its direction. Starts
+                # Trust region: a long step is cut to the radius along its direction. Starts
                 # satisfy the constraints (marker fit or joint path), so the cut steps stay
                 # close to the joint's manifold.
-                dx[big] *= (max_step / step[big])[:, None]
-                step[big] = max_step
+                dx[big] *= (ra[big] / step[big])[:, None]
+                step[big] = ra[big]
             if last_dx is not None:
                 dx, rho = _extrapolate(dx, a, last_dx, last_rate, near[:, 0] & ~big)
             x[a] = xa + dx
@@ -873,6 +917,7 @@ class _Newton:
                     curved_first[i] = ci
                     done_status[i] = NOT_CONVERGED
                     prev_step[i] = np.inf
+                    radius[i], cut_from[i] = max_step, np.nan
                     first_step[i] = np.nan
                     if last_dx is not None:
                         last_dx[i] = np.nan

@@ -475,3 +475,35 @@ def test_schur_solve_small_and_large_batches_agree(monkeypatch):
     assert S.SPD_MIN_BATCH > 10 and S.SPD_MIN_BATCH <= 300
     np.testing.assert_allclose(small, large, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(np.einsum("pij,pj->pi", Sm, small), b, atol=1e-10)
+
+
+# ------------------------------------------------------- trust radius (issue 12)
+def test_trust_radius_grows_where_the_cut_step_was_predicted():
+    """A step cut from L to r predicts a next step of L - r: where it is (within 10% of
+    r) the radius doubles up to the cap; where not, it is back to the base; where the
+    previous step was not cut, it is kept."""
+    import solver.solve as S
+
+    base, cap = 0.02, 0.1
+    cut_from = np.array([0.11, 0.11, 0.11, np.nan, 0.09])
+    radius = np.array([0.02, 0.02, 0.02, 0.04, 0.08])
+    step = np.array([0.09, 0.087, 0.05, 0.5, 0.012])
+    out = S._grow_radius(step, cut_from, radius, base, cap)
+    np.testing.assert_allclose(out, [0.04, 0.02, 0.02, 0.04, 0.1])
+
+
+def test_parallel_frames_far_from_their_start_take_fewer_cut_steps(monkeypatch):
+    """Markers of a freely moving knee solved with the parallel mechanism: starts on its
+    path far from the solution take steps cut to the model's 2 cm. With the radius grown
+    while the model predicts them, the same solutions in fewer iterations."""
+    import solver.solve as S
+
+    tr = make_trial("none", 40, seed=4)
+    joint = make_model("parallel").calibrate(tr.model.kinematics, tr.x_true[:1])
+    res = solve(tr.model, joint, tr.markers)
+    monkeypatch.setattr(S, "TRUST_GROWTH", 1.0)  # the fixed radius
+    ref = solve(tr.model, joint, tr.markers)
+    assert np.all(res.converged) and np.all(ref.converged)
+    assert np.max(np.abs(res.U - ref.U)) <= 1e-6
+    assert res.iterations.mean() <= ref.iterations.mean() - 0.4
+    assert np.all(res.iterations <= ref.iterations)
