@@ -529,11 +529,12 @@ class ParallelMechanismSoft(ParallelMechanism):
         With soft ligaments the solution leaves the rigid-ligament path, most in internal
         rotation (NTU_kneeFlex, low flexion: -5 deg against the path's -17), which the
         markers see; a turn about the tibial axis, normal to the plateaus, keeps the
-        contacts closed. Measured (mean iterations, the path's start -> this one; same
-        solutions): CSUOHIO_running 5.57 -> 4.31, NTU_kneeFlex 8.39 -> 6.33, NTU_walking
-        5.20 -> 3.62, OTTAWA_walking 6.33 -> 4.58, synthetic 3.29 -> 3.17; NTU_stepUp 5.52
-        -> 6.27 (its markers' rotation is further off). Keeping more of the marker start
-        (AP, LM) was worse, and all of it converges on other solutions.
+        contacts closed. Measured (mean iterations, the path's start -> this one, with the
+        solver's growing trust radius; same solutions): CSUOHIO_running 5.00 -> 4.30,
+        NTU_kneeFlex 6.66 -> 5.53, NTU_walking 4.78 -> 3.62, OTTAWA_walking 5.33 -> 4.49,
+        walk.c3d 4.16 -> 4.10, synthetic 3.31 -> 3.19; NTU_stepUp 5.13 -> 5.32 (its markers'
+        rotation is further off). Keeping more of the marker start (AP, LM) was worse, and
+        all of it converges on other solutions (16-34 deg or mm away).
         """
         out = ParallelMechanism.start_kinematics(self, U)
         if out is not None:
