@@ -14,10 +14,15 @@ folder (:func:`from_folder`). :func:`run_many` runs it:
   files under the same paths).
 
 Each trial is prepared once (a task), then each model is a task solving that one model
-(:func:`~solver.study.run.run_study` with ``models=[code]``); the elastic model's task
-(else the first model's) also runs the study's sensitivity analysis and w sweep. When the
-models of a trial are done they are scored on their common frames exactly as
-``run_study`` scores them, so a trial's statistics equal the single-trial run's. A trial
+(:func:`~solver.study.run.run_study` with ``models=[code]``). The sensitivity runs are
+slices of one stiffness sample (drawn once, a task), each slice a task warm-started from
+the elastic model's solution, and a long w sweep is split the same way
+(:func:`chunk_bounds`: about :data:`CHUNK_PROBLEMS` runs x frames a task, the same slices
+whatever the workers); merged they are the single-trial analysis (to 1e-9; the w sweep to
+the solver's tolerance, 1e-6). Without the elastic model among the trial's models, the
+first model's task runs them unsplit, as run_study does. When the tasks of a trial are
+done its models are scored on their common frames exactly as ``run_study`` scores them,
+so a trial's statistics equal the single-trial run's. A trial
 that fails (bad file, nothing solvable, a task lost more often than dask retries) gets an
 entry with its message; the others complete. dask reschedules the tasks of a lost
 worker on the others.
