@@ -359,18 +359,32 @@ class BlandAltmanGrid(QWidget):
                 head.setToolTip(tip)
 
     def rebuild(self):
-        """Build the grid for the chosen models (study loaded, models changed)."""
+        """Build the grid for the chosen models (study loaded, models changed).
+
+        When the columns and the axes' names stay the same (another trial of a
+        multi-trial study, a pooled view and back) the plots are kept and only filled
+        again: building 42 plots takes seconds on a loaded machine.
+        """
+        s = self.state
+        pooled = getattr(s, "pooled", None)
+        if pooled is not None:
+            codes = list(pooled.codes)
+        else:
+            codes = s.models() if s.prepared is not None else []
+        self.pooled = pooled
+        tag, _ = self._comparison_name()
+        layout = (tuple(codes), tag, tuple(self._not_given(k) for k in range(6))
+                  if codes and (pooled is not None or s.prepared is not None) else ())
+        if self.cells and codes and layout == getattr(self, "_layout", None):
+            self._refill(tag)
+            return
+        self._layout = layout
         self.view.clear()
         self.cells.clear()
         self.heads.clear()
         self._manual = [False] * 6
         self._fitted = [False] * 6
-        s = self.state
-        self.pooled = getattr(s, "pooled", None)
-        if self.pooled is not None:
-            self.codes = list(self.pooled.codes)
-        else:
-            self.codes = s.models() if s.prepared is not None else []
+        self.codes = codes
         self._set_title()
         if not self.codes:
             self.view.setMinimumSize(0, 0)
@@ -423,6 +437,25 @@ class BlandAltmanGrid(QWidget):
         for code in self.codes:
             self._fill(code)
         self._fit_rows()
+        self._highlight(self.state.selection, self.state.time_index)
+
+    def _refill(self, tag):
+        """The same plots, new content: tips, titles, points, axes fitted again."""
+        self._manual = [False] * 6
+        self._fitted = [False] * 6
+        self._set_title()
+        self._set_heads()
+        for (code, dof), cell in self.cells.items():
+            unit = DOF_UNITS[cell.k]
+            cell.scatter.opts["tip"] = (self._pooled_tip(code, dof, tag, unit)
+                                        if self.pooled is not None
+                                        else self._tip_for(tag, unit))
+            cell.selected.setData([], [])
+            cell.current.setData([], [])
+            cell.set_title(self._waiting_title(code, cell))
+        for code in self.codes:
+            self._fill(code)
+        self._fit_rows(force=True)
         self._highlight(self.state.selection, self.state.time_index)
 
     def _tip_for(self, tag, unit):

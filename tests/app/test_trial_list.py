@@ -296,18 +296,18 @@ def test_scheduler_setting_checked_remembered_and_a_dead_cluster_is_one_message(
 
 
 class socket_closed_port:
-    """A local TCP port with nothing listening (bound, then released)."""
+    """A local TCP port bound but not listening, held for the test: connections are
+    refused, and no other process (another test's dask cluster) can take the port."""
 
     def __enter__(self):
         import socket
 
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        self.port = s.getsockname()[1]
-        s.close()
-        return self.port
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        return self.sock.getsockname()[1]
 
     def __exit__(self, *exc):
+        self.sock.close()
         return False
 
 
