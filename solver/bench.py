@@ -266,9 +266,12 @@ def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frame
             if "skipped" in g:
                 out(f"GUI bench skipped: {g['skipped']}")
             else:
-                out(f"GUI: start to demo loaded {g['start_to_demo_loaded_s']:.2f} s (goal < 3 s); "
-                    f"elastic re-solve + redraw after a w change "
-                    f"{g['elastic_resolve_redraw_ms']:.0f} ms (goal < 150 ms); Cancel to idle "
+                out(f"GUI: start to demo loaded {g['start_to_demo_loaded_s']:.2f} s (median of "
+                    f"{len(g.get('start_runs_s', [0]))} fresh processes; goal < "
+                    f"{g.get('start_goal_s', 3):g} s); elastic re-solve + redraw after a w "
+                    f"change {g['elastic_resolve_redraw_ms']:.0f} ms (median of "
+                    f"{len(g.get('elastic_resolve_runs_ms', [0]))}; goal < "
+                    f"{g.get('elastic_goal_ms', 100):g} ms); Cancel to idle "
                     f"during a sensitivity run {g['cancel_to_gui_idle_s'] * 1e3:.0f} ms (GUI), "
                     f"{g['cancel_to_worker_stopped_s'] * 1e3:.0f} ms (worker stopped; goal "
                     "< 0.5 s)")

@@ -10,8 +10,6 @@ import numbers
 from dataclasses import replace
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.signal import butter, sosfiltfilt
 
 from .trial import Provenance, ReferencePoses, Trial, TrialError
 
@@ -105,6 +103,8 @@ def fill_gaps(trial: Trial, max_gap):
             if e - s <= max_gap and s > 0 and e < trial.n_frames:
                 fill[s:e] = True
         if fill.any():
+            from scipy.interpolate import CubicSpline  # here: 0.5 s of the GUI's start
+
             spline = CubicSpline(trial.time[valid], m[valid, j], axis=0)
             m[fill, j] = spline(trial.time[frames[fill]])
             filled[lab] = int(fill.sum())
@@ -133,6 +133,8 @@ def lowpass(trial: Trial, cutoff_hz, order=4):
         raise TrialError(trial.provenance.file, "cut-off",
                          f"expected {rate / 20000:.4g} <= cut-off < {rate / 2:.4g} Hz (from "
                          f"1/20000 to half the {rate:.4g} Hz rate), got {cutoff_hz}")
+    from scipy.signal import butter, sosfiltfilt  # here: 0.4 s of the GUI's start
+
     sos = butter(order, cutoff_hz, fs=rate, output="sos")
     pad = 3 * (2 * len(sos) + 1)
     m = trial.markers.copy()
