@@ -10,11 +10,71 @@ are dropped (each start gets a new generation number).
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 import traceback
 
-from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
+from PySide6.QtCore import QObject, QRunnable, QThreadPool, QTimer, Signal
+
+
+class _GuiThreadGC(QObject):
+    """Automatic garbage collection off while worker threads run Python; the GUI thread
+    collects instead (a timer), as the collector's thresholds decide.
+
+    A collection started by an allocation in a worker would destroy there the Qt objects
+    the panels left for the collector (a rebuilt grid's items), and PySide's deletion of
+    such objects can deadlock with the GUI thread (seen in a test run: a worker in
+    ``~QObject`` waiting for the GIL, the GUI thread holding the GIL and waiting for that
+    object's mutex).
+    """
+
+    INTERVAL_MS = 250
+    sig_release = Signal()
+    """Emitted by a worker when its task is done; the GUI thread releases."""
+
+    def __init__(self):
+        super().__init__()
+        self.sig_release.connect(self.release)
+        self.holds = 0
+        self.was_enabled = False
+        self.timer = QTimer(self)
+        self.timer.setInterval(self.INTERVAL_MS)
+        self.timer.timeout.connect(self.collect)
+
+    def hold(self):
+        """A task starts (GUI thread)."""
+        self.holds += 1
+        if self.holds == 1:
+            self.was_enabled = gc.isenabled()
+            gc.disable()
+            self.timer.start()
+
+    def release(self):
+        """A task's thread is done with it (GUI thread)."""
+        self.holds = max(0, self.holds - 1)
+        if self.holds == 0:
+            self.timer.stop()
+            if self.was_enabled:
+                gc.enable()
+
+    @staticmethod
+    def collect():
+        counts, limits = gc.get_count(), gc.get_threshold()
+        for gen in (2, 1, 0):
+            if limits[gen] and counts[gen] > limits[gen]:
+                gc.collect(gen)
+                return
+
+
+_GC = []
+
+
+def _gui_gc():
+    """The process's :class:`_GuiThreadGC` (made on first use, on the GUI thread)."""
+    if not _GC:
+        _GC.append(_GuiThreadGC())
+    return _GC[0]
 
 
 class _Signals(QObject):
@@ -37,6 +97,12 @@ class _Task(QRunnable):
         self.setAutoDelete(True)
 
     def run(self):
+        try:
+            self._run()
+        finally:
+            _gui_gc().sig_release.emit()  # queued: the GUI thread releases
+
+    def _run(self):
         from solver.solve import SolveCancelled
         from solver.trials import TrialError
 
@@ -107,6 +173,7 @@ class TaskRunner(QObject):
         self._signals.sig_done.connect(self._on_done)
         self._signals.sig_failed.connect(self._on_failed)
         self._signals.sig_cancelled.connect(self._on_cancelled)
+        _gui_gc()  # made here, on the GUI thread
         self._tasks = {}  # name -> _Task (current generation)
         self._generation = 0
 
@@ -122,6 +189,7 @@ class TaskRunner(QObject):
         self._generation += 1
         task = _Task(name, self._generation, fn, self._signals, progress_interval)
         self._tasks[name] = task
+        _gui_gc().hold()
         self.pool.start(task)
         return self._generation
 

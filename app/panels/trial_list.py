@@ -308,8 +308,7 @@ class TrialList(QWidget):
         from solver.study.study_file import MAX_FILE_BYTES, is_multi_trial
 
         path = os.fspath(path)
-        if os.path.isdir(path):
-            self._deactivate()
+        if os.path.isdir(path):  # its trials as a new study (a refused folder: a message)
             return self.add_folder(path, new=True)
         if not path.lower().endswith(".json"):
             self._deactivate()
@@ -664,6 +663,7 @@ class TrialList(QWidget):
             self._present(name)
 
     def _on_view_failed(self, task, message):
+        # The window keeps showing the trial it showed; the list says why not this one.
         self.note.setText(f"{self._want} cannot be shown: {message.splitlines()[0]}")
         self.note.setToolTip(message)
 

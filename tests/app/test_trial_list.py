@@ -135,6 +135,11 @@ def test_adding_files_a_folder_and_editing_labels_saved_with_the_study(qtbot, wi
     assert again[1].labels == {"subject": None, "task": "walking", "condition": None}
     # The window's Save study cannot write the shown trial over a study file: it asks.
     assert window.autosave.source is None
+    # A folder opened (dropped) on the window is a new study of its trials.
+    window.open_path(str(folder))
+    assert tl.active and tl.trial_names() == ["s1", "w1"] and tl.path is None
+    # s1.c3d is empty: it cannot be shown, and the list says why.
+    qtbot.waitUntil(lambda: "s1 cannot be shown" in tl.note.text(), timeout=60000)
 
 
 def test_run_from_the_list_shows_each_trials_statistics_and_the_failure(qtbot, window, ran,
@@ -394,3 +399,22 @@ def test_settings_edited_in_the_window_are_the_studys(qtbot, window, tmp_path):
     assert [t["crop"] for t in doc["trials"]] == [[0, 40], [40, 80]]
     assert [e.study.settings["conditioning"]["crop"] for e in load_multi_trial(path)] == \
         [[0, 40], [40, 80]]
+
+
+def test_garbage_is_collected_on_the_gui_thread_while_tasks_run(qtbot):
+    """A worker must not run Python's collector (it would destroy the panels' leftover Qt
+    objects off the GUI thread: a deadlock was seen); it is back on when tasks end."""
+    import gc
+    import time
+
+    from app.workers import TaskRunner
+
+    assert gc.isenabled()
+    runner = TaskRunner()
+    got = []
+    runner.sig_done.connect(lambda name, value: got.append(value))
+    runner.start("a", lambda progress, cancel: (time.sleep(0.2), gc.isenabled())[1])
+    runner.start("b", lambda progress, cancel: gc.isenabled())
+    qtbot.waitUntil(lambda: len(got) == 2, timeout=10000)
+    assert got == [False, False]
+    qtbot.waitUntil(gc.isenabled, timeout=10000)
