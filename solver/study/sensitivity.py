@@ -29,7 +29,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import norm, qmc
 
 from ..joint_models.elastic import Elastic
 from ..kinematics import DOF_NAMES
@@ -96,6 +95,8 @@ def coefficient_sd(S: StiffnessMatrix, spread, zero_spread):
 def sample_stiffness(S: StiffnessMatrix, settings: SensitivitySettings, chunk=20000,
                      cancel=None):
     """Draw the SPD stiffness matrices of the analysis (seeded, reproducible)."""
+    from scipy.stats import norm, qmc  # here, not at import: 1 s of the GUI's start
+
     settings.check()
     S.check_spd()
     nominal = np.array([S.values[i, j] for i, j in COEFFICIENTS])
