@@ -465,8 +465,8 @@ def _fill(tmp, real):
 
 def _write_all(r, d):
     meta = {"name": r.name, "version": r.version, "date": r.date, "convention": CONVENTION,
-            "compared_with": r.compared_with, "notes": r.notes, "settings": r.settings,
-            "models": list(r.runs)}
+            "compared_with": r.compared_with, "comparison_label": r.comparison_label,
+            "notes": r.notes, "settings": r.settings, "models": list(r.runs)}
     _write(d, "settings.json", json.dumps(meta, indent=1) + "\n")
     _write(d, "trial.json", json.dumps(r.trial_info, indent=1, default=str) + "\n")
     head = ["time_s"] + [f"{n}_{u}" for n, u in zip(DOF_NAMES, DOF_UNITS)]
