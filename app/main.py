@@ -48,6 +48,7 @@ def run_gui(argv):
     if not win.autosave.start():
         print(f"kneemko: {win.autosave.error}", file=sys.stderr)
     _clean_temporary_folders(win)
+    win.interactive = None if not args.screenshot else False  # nobody answers a question
     if args.screenshot:
         win.resize(1920, 1200)  # a fixed size: documentation images look the same
     else:
