@@ -285,6 +285,16 @@ class MainWindow(QMainWindow):
         menu.addAction(self.act_save_as)
         menu.addAction(self.act_export)
         menu.addSeparator()
+        trials = self._trial_list()
+        if trials is not None:
+            # A multi-trial study is started here too (its list is hidden until then).
+            self.act_new_files = QAction("New multi-trial study from files…", self,
+                                         triggered=lambda: trials.add_files(new=True))
+            self.act_new_folder = QAction("New multi-trial study from a folder…", self,
+                                          triggered=lambda: trials.add_folder(new=True))
+            menu.addAction(self.act_new_files)
+            menu.addAction(self.act_new_folder)
+            menu.addSeparator()
         menu.addAction(QAction("Quit", self, shortcut=QKeySequence.Quit, triggered=self.close))
         edit = self.menuBar().addMenu("&Edit")
         edit.addAction(self.act_undo)
@@ -438,6 +448,10 @@ class MainWindow(QMainWindow):
 
         from .dialogs.synthetic_dialog import is_session_path
 
+        trials = self._trial_list()
+        if trials is not None and trials.active:
+            # The multi-trial study, never the shown trial's single-trial study over it.
+            return trials.save_study(path=path, ask=ask)
         s = self.state
         if s.study is None:
             return None

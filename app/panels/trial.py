@@ -1103,7 +1103,12 @@ class TrialPanel(QWidget):
             self.open_path(path)
 
     def open_path(self, path):
-        """Open a study or trial file through the state."""
+        """Open a study or trial file through the state (a multi-trial study or a folder
+        goes to the window's trial list, as the window's own Open sends it)."""
+        find = getattr(self.window(), "_trial_list", None)
+        trials = find() if callable(find) else None
+        if trials is not None and trials.open_study(path):
+            return
         self._pending, self._derived, self._build_note = None, False, ""
         self._subject_dirty, self._subject_bad, self._subject_note = False, None, ""
         self._show_subject_message("")

@@ -443,10 +443,11 @@ class TrialList(QWidget):
                             os.path.dirname(os.path.abspath(paths[0])))
 
     def add_folder(self, folder=None, new=False):
-        """Add a folder's trials as ``kneemko run FOLDER`` takes them (one file named
-        *static* is the static of its C3D/TRC trials; an ISB .xml beside its .mat is
-        the same trial); returns whether added."""
-        from solver.study.multi_trial import folder_trials
+        """Add a folder's trials as ``kneemko run FOLDER`` takes them
+        (:func:`~solver.study.multi_trial.folder_pairs`: statics and reference poses paired
+        with trials by file name; an ISB .xml beside its .mat is the same trial); returns
+        whether added."""
+        from solver.study.multi_trial import folder_pairs
 
         if self._busy():
             return False
@@ -456,13 +457,19 @@ class TrialList(QWidget):
         if not folder:
             return False
         try:
-            trials, static = folder_trials(folder)
+            pairs = folder_pairs(folder)
         except (TrialError, OSError) as err:
             self._message("error", str(err) if isinstance(err, TrialError) else
                           f"{folder}: the folder cannot be read ({err.strerror or err})")
             return True if new else False
-        ok = self._extend([self._raw_for(t, static) for t in trials], new,
-                          os.path.abspath(folder))
+        raws = []
+        for pair in pairs:
+            raw = self._raw_for(pair["trial"], pair["static"])
+            for key in ("reference", "static_reference"):
+                if pair[key] is not None:
+                    raw[key] = os.path.abspath(pair[key])
+            raws.append(raw)
+        ok = self._extend(raws, new, os.path.abspath(folder))
         return ok or new
 
     def remove_selected(self):

@@ -418,3 +418,47 @@ def test_garbage_is_collected_on_the_gui_thread_while_tasks_run(qtbot):
     qtbot.waitUntil(lambda: len(got) == 2, timeout=10000)
     assert got == [False, False]
     qtbot.waitUntil(gc.isenabled, timeout=10000)
+
+
+def test_window_save_writes_the_multi_trial_study_never_the_shown_trial(qtbot, window,
+                                                                        tmp_path):
+    """Save study while a multi-trial study is open saves its trials (it wrote the shown
+    trial's single-trial study over the multi-trial file before)."""
+    path = _study(tmp_path, [_demo("a", [0, 40], subject="S1"), _demo("b", [40, 90])])
+    before = json.loads(open(path).read())
+    tl = _open(qtbot, window, path)
+    tl.set_label("b", "subject", "S2")
+    assert window.save_study() == path  # Ctrl+S: the file it came from
+    doc = json.loads(open(path).read())
+    assert [t["name"] for t in doc["trials"]] == ["a", "b"]
+    assert doc["trials"][1]["labels"]["subject"] == "S2"
+    assert {k: v for k, v in doc.items() if k != "trials"}.items() >= {
+        "name": before["name"], "models": MODELS}.items()
+    out = tmp_path / "copy.json"
+    assert window.save_study(path=str(out)) == str(out)
+    assert len(trial_entries(json.loads(out.read_text()), str(tmp_path), str(out))) == 2
+
+
+def test_trial_panel_open_and_the_file_menu_reach_the_list(qtbot, window, tmp_path):
+    """A multi-trial study opened from the trial panel (its Open, a recent file) opens in
+    the list, not refused; the File menu starts a multi-trial study from a folder, whose
+    statics and references are paired by name as kneemko run FOLDER pairs them."""
+    path = _study(tmp_path, [_demo("a", [0, 40]), _demo("b", [40, 90])])
+    tl = window.panels["trial_list"]
+    window.panels["trial"].open_path(path)
+    assert tl.active and tl.trial_names() == ["a", "b"]
+    qtbot.waitUntil(lambda: window.state.trial_name() == "a", timeout=60000)
+    folder = tmp_path / "lab"
+    folder.mkdir()
+    for n in ("S01_walk.c3d", "S02_walk.c3d", "S01_static.c3d", "S02_static.c3d",
+              "S02_walk_reference_poses.csv"):
+        (folder / n).write_bytes(b"")
+    assert "New multi-trial study from a folder…" in [
+        a.text() for a in window.menuBar().actions()[0].menu().actions()]
+    tl.add_folder(str(folder), new=True)
+    assert tl.trial_names() == ["S01_walk", "S02_walk"]
+    s1, s2 = (e.study for e in tl.entries)
+    assert s1.resolve("static") == str(folder / "S01_static.c3d")
+    assert s2.resolve("static") == str(folder / "S02_static.c3d")
+    assert s2.resolve("reference") == str(folder / "S02_walk_reference_poses.csv")
+    assert s1.settings.get("reference") is None
