@@ -9,6 +9,8 @@ MODEL_COLOURS = {"none": "#1f77b4", "spherical": "#ff7f0e", "hinge": "#2ca02c",
                  "elastic": "#e377c2"}
 #: The comparison (reference bone poses, the lab's angles or a baseline model).
 REFERENCE_COLOUR = "#000000"
+#: Points, lines and text of a DoF the model imposes (not estimated).
+IMPOSED_COLOUR = "#9a9a9a"
 
 
 def model_rgb(code):

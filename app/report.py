@@ -30,7 +30,7 @@ MODEL_LABELS = {"none": "None", "spherical": "Spherical", "hinge": "Hinge",
                 "parallel": "Parallel (R2016)", "parallel_soft": "Parallel (R2017)",
                 "coupling": "Coupling", "elastic": "Elastic"}
 #: Background of a Bland-Altman cell whose DoF the model imposes (its points and lines
-#: take the window's grey, ``app.panels.bland_altman.IMPOSED_COLOUR``).
+#: take the window's grey, ``app.colours.IMPOSED_COLOUR``).
 IMPOSED_BACKGROUND = "#efefef"
 #: Colours and symbols of the trials in the pooled grid (cycled; colour-blind safe
 #: Dark2 without its grey, which marks imposed DoFs).
@@ -100,8 +100,8 @@ def _colour(code):
 
 
 def _imposed_colour():
-    """The window's grey for imposed DoFs (one source: the Bland-Altman panel)."""
-    from app.panels.bland_altman import IMPOSED_COLOUR
+    """The window's grey for imposed DoFs (one source: app/colours.py)."""
+    from app.colours import IMPOSED_COLOUR
 
     return IMPOSED_COLOUR
 

@@ -115,6 +115,12 @@ class StudyState(QObject):
         self._auto_timer.setSingleShot(True)
         self._auto_timer.setInterval(AUTO_W_DELAY_MS)
         self._auto_timer.timeout.connect(self.compute_auto_w)
+        # At a load the automatic w starts once the window has painted the new study:
+        # its worker would otherwise take the GIL from the first paint.
+        self._auto_after_load = QTimer(self)
+        self._auto_after_load.setSingleShot(True)
+        self._auto_after_load.setInterval(0)
+        self._auto_after_load.timeout.connect(self.compute_auto_w)
 
     # ----------------------------------------------------------------- loading
     def load(self, study: Study):
@@ -167,7 +173,7 @@ class StudyState(QObject):
         for note in prepared.notes:
             if note.startswith("warning"):
                 self.sig_message.emit("warning", note)
-        self.compute_auto_w()
+        self._auto_after_load.start()
 
     def show_trial(self, study, prepared, runs=None, baseline_U=None, sensitivity=None,
                    sweep=None):
@@ -389,7 +395,10 @@ class StudyState(QObject):
             except StiffnessMatrixError as err:
                 self.sig_message.emit("warning", str(err))
                 return
-            self._elastic_timer.start()
+            if self.runner.is_running("solve:elastic") or self._elastic_timer.isActive():
+                self._elastic_timer.start()  # a drag: the edits meanwhile, solved once
+            else:
+                self.run_models(["elastic"])  # at once: nothing to coalesce with
 
     # ---------------------------------------------------------------- auto w
     def _auto_inputs(self):
@@ -429,9 +438,9 @@ class StudyState(QObject):
         runner keeps only the latest task's).
         """
         from solver.solve import SolverOptions
-        from solver.study.auto_w import auto_weight
 
         self._auto_timer.stop()
+        self._auto_after_load.stop()
         if self.prepared is None:
             return
         try:
@@ -454,8 +463,15 @@ class StudyState(QObject):
             self.sig_auto_w.emit()
             return
         p = self.prepared
-        self.runner.start(AUTO_W, lambda progress, cancel: (key, auto_weight(
-            p.model, joint, p.markers, options=opts, cancel=cancel, progress=progress)))
+
+        def task(progress, cancel):
+            # Imported in the worker: scipy.optimize would hold the GUI thread at a load.
+            from solver.study.auto_w import auto_weight
+
+            return key, auto_weight(p.model, joint, p.markers, options=opts, cancel=cancel,
+                                    progress=progress)
+
+        self.runner.start(AUTO_W, task)
         self.auto_w, self.auto_w_pending, self.auto_w_error = None, True, ""
         self._auto_key = key
         self.sig_auto_w.emit()
@@ -503,12 +519,14 @@ class StudyState(QObject):
                             progress=progress, cancel=cancel)
                 return joint, res
 
-            self.runner.start(f"solve:{code}", task)
+            # A re-solve of the elastic knee takes tens of ms: 20 reports a second at most.
+            self.runner.start(f"solve:{code}", task, progress_interval=0.05)
 
     def cancel(self):
         """Stop every running task, and those about to start (a re-solve or an automatic
         w waiting for edits to settle)."""
         self._elastic_timer.stop()
+        self._auto_after_load.stop()
         if self._auto_timer.isActive():
             self._auto_timer.stop()
             self.auto_w_pending, self._auto_key = False, None

@@ -45,12 +45,12 @@ from PySide6.QtWidgets import (
 
 from solver.kinematics import DOF_UNITS
 
+from ..colours import IMPOSED_COLOUR
 from ..state import MODEL_SHORT
 from .curves import MODEL_COLOURS, SELECTION_BRUSH, SELECTION_PEN
 
 #: Minimum size of one cell (px); a scroll bar appears when the grid does not fit.
 CELL_W, CELL_H = 178, 138
-IMPOSED_COLOUR = "#9a9a9a"
 TICK_FONT_PT = 7
 
 
@@ -391,6 +391,24 @@ class BlandAltmanGrid(QWidget):
             return
         names, units = s.dof_names(), DOF_UNITS
         tag, _ = self._comparison_name()
+        # One layout pass for the whole grid: pyqtgraph activates the layout after every
+        # item added, which for 42 plots is quadratic (40% of a demo load, measured).
+        grid = self.view.ci.layout
+        grid.activate = lambda: None  # this instance only; restored below
+        try:
+            self._add_cells(names, units, tag)
+        finally:
+            del grid.activate
+            grid.activate()
+        self.view.ci.layout.setRowFixedHeight(0, 18)
+        self.view.setMinimumSize(len(self.codes) * CELL_W + 20, 6 * CELL_H + 24)
+        for code in self.codes:
+            self._fill(code)
+        self._fit_rows()
+        self._highlight(self.state.selection, self.state.time_index)
+
+    def _add_cells(self, names, units, tag):
+        """The column heads and the 6 x models plots of :meth:`rebuild`."""
         for j, code in enumerate(self.codes):
             text, tip = self._head_text(code)
             head = pg.LabelItem(text, size="9pt", color=MODEL_COLOURS.get(code, "k"))
@@ -432,12 +450,6 @@ class BlandAltmanGrid(QWidget):
                     plot.setYLink(master)
                 self.cells[(code, dof)] = cell
                 cell.set_title(self._waiting_title(code, cell))
-        self.view.ci.layout.setRowFixedHeight(0, 18)
-        self.view.setMinimumSize(len(self.codes) * CELL_W + 20, 6 * CELL_H + 24)
-        for code in self.codes:
-            self._fill(code)
-        self._fit_rows()
-        self._highlight(self.state.selection, self.state.time_index)
 
     def _refill(self, tag):
         """The same plots, new content: tips, titles, points, axes fitted again."""

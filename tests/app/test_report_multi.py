@@ -189,7 +189,7 @@ def test_multi_pdf_report_with_the_pooled_grid(multi, tmp_path):
 
 
 def test_pooled_grid_colours_each_trial_and_greys_imposed_dofs(multi, qapp):
-    from app.panels.bland_altman import IMPOSED_COLOUR
+    from app.colours import IMPOSED_COLOUR
     from app.report import (
         IMPOSED_BACKGROUND,
         TRIAL_COLOURS,
@@ -227,7 +227,7 @@ def single(multi):
 def test_report_colours_are_the_windows_and_imposed_dofs_are_grey(single, qapp):
     import app.colours
     import app.report
-    from app.panels.bland_altman import IMPOSED_COLOUR
+    from app.colours import IMPOSED_COLOUR
     from app.report import IMPOSED_BACKGROUND, figure_bland_altman
 
     assert app.report.MODEL_COLOURS is app.colours.MODEL_COLOURS  # no table of its own
@@ -257,7 +257,7 @@ def test_cells_write_bias_loa_and_rmse_and_say_imposed():
     assert "bias 0.00" in free and "LoA [-1.23, 2.00]" in free and "RMSE 0.50" in free
     assert "imposed" not in free
     imposed = cell_text(st, "imposed")
-    from app.panels.bland_altman import IMPOSED_COLOUR
+    from app.colours import IMPOSED_COLOUR
 
     assert f"color:{IMPOSED_COLOUR}" in imposed and "imposed" in imposed
     assert "&lt;b&gt;" in cell_text({**st, "bias": "<b>"}, "free")  # escaped

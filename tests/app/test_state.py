@@ -101,7 +101,7 @@ def test_settings_made_invalid_after_loading_are_refused_before_any_work(state):
     messages = []
     s.sig_message.connect(lambda level, text: messages.append((level, text)))
     started = []
-    s.runner.start = lambda name, fn: started.append(name)  # nothing may reach the pool
+    s.runner.start = lambda name, fn, **kw: started.append(name)  # nothing may reach the pool
     s.study.settings["solver"]["max_iterations"] = 0
     s.run_models()
     assert started == [] and messages[-1][0] == "error"
