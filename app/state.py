@@ -67,6 +67,9 @@ class StudyState(QObject):
     """"sensitivity" or "sweep" results are available."""
     sig_auto_w = Signal()
     """The automatic w (``auto_w``) was computed, is being computed or is unavailable."""
+    sig_stale = Signal(str)
+    """A model's shown results no longer match the settings, or match them again: the
+    model code; :attr:`stale` says why (absent: up to date)."""
     sig_pooled = Signal()
     """The pooled view of a multi-trial study (``pooled``) was shown or left."""
     sig_pick = Signal(str, int)
@@ -83,6 +86,10 @@ class StudyState(QObject):
         self.study: Study | None = None
         self.prepared = None
         self.runs: dict[str, ModelRun] = {}
+        #: Model code -> why its shown results no longer match the settings (a run that
+        #: could not be redone: a stiffness matrix that is not SPD, options used at the
+        #: next run). Cleared by the model's next result.
+        self.stale: dict[str, str] = {}
         #: Which frames the runs' statistics cover (:meth:`_update_basis`): {} until a run.
         self.basis: dict = {}
         self.sensitivity = None
@@ -155,6 +162,7 @@ class StudyState(QObject):
     def _set_loaded(self, study, prepared, runs=None, baseline_U=None):
         self.study, self.prepared = study, prepared
         self.runs, self.sensitivity, self.sweep = dict(runs or {}), None, None
+        self.stale = {}
         self.basis = {}
         self._baseline_U = None if baseline_U is None else np.asarray(baseline_U, float)
         if self.runs:
@@ -244,6 +252,7 @@ class StudyState(QObject):
         dropped = [code for code in self.runs if code not in codes]
         for code in dropped:
             del self.runs[code]
+            self.stale.pop(code, None)
         # A model left: the others may gain frames; score them again.
         rescored = bool(dropped) and self.prepared is not None and self._update_basis()
         if rescored:
@@ -375,6 +384,8 @@ class StudyState(QObject):
                 p["calibration"] = rule(calibration)
             except Invalid:
                 raise ValueError(f"the calibration pose must be {rule.expected}") from None
+        for code in ("parallel", "parallel_soft"):
+            self.mark_stale(code, "solved with the previous mechanism options: press Run")
         self.sig_settings_changed.emit("parallel")
 
     def set_flexion_positive(self, on):
@@ -388,17 +399,36 @@ class StudyState(QObject):
             U[..., 0] *= -1.0
         return U
 
+    def mark_stale(self, code, why):
+        """Say that ``code``'s shown results no longer match the settings (``why``, one
+        short sentence); ``sig_stale``. Nothing happens for a model without results."""
+        if code in self.runs and self.stale.get(code) != why:
+            self.stale[code] = why
+            self.sig_stale.emit(code)
+
+    def _fresh(self, code):
+        if self.stale.pop(code, None) is not None:
+            self.sig_stale.emit(code)
+
     def _elastic_changed(self):
-        if self.live_elastic and self.prepared is not None and "elastic" in self.models():
-            try:
-                self.stiffness().check_spd()
-            except StiffnessMatrixError as err:
-                self.sig_message.emit("warning", str(err))
-                return
-            if self.runner.is_running("solve:elastic") or self._elastic_timer.isActive():
-                self._elastic_timer.start()  # a drag: the edits meanwhile, solved once
-            else:
-                self.run_models(["elastic"])  # at once: nothing to coalesce with
+        if self.prepared is None or "elastic" not in self.models():
+            return
+        try:
+            self.stiffness().check_spd()
+        except StiffnessMatrixError as err:
+            self.sig_message.emit("warning", str(err))
+            # The elastic results shown are those of the last SPD matrix: say so.
+            self.mark_stale("elastic", "solved with the previous stiffness matrix (the "
+                                       "edited one is not SPD)")
+            return
+        if not self.live_elastic:
+            self.mark_stale("elastic", "w, U0 or the stiffness changed since this run: "
+                                       "press Run")
+            return
+        if self.runner.is_running("solve:elastic") or self._elastic_timer.isActive():
+            self._elastic_timer.start()  # a drag: the edits meanwhile, solved once
+        else:
+            self.run_models(["elastic"])  # at once: nothing to coalesce with
 
     # ---------------------------------------------------------------- auto w
     def _auto_inputs(self):
@@ -707,6 +737,7 @@ class StudyState(QObject):
                            calibration=calibration_record(code, joint))
             run.joint = joint
             self.runs[code] = run
+            self._fresh(code)
             # On common frames a model that solved fewer frames changes every model's
             # (a re-solve of the elastic knee while w is dragged usually does not), and
             # a new baseline result changes what every model is compared with.

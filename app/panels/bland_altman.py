@@ -252,6 +252,8 @@ class BlandAltmanGrid(QWidget):
         s.sig_selection.connect(self._on_selection)
         s.sig_time.connect(self._on_time)
         s.sig_settings_changed.connect(self._on_settings)
+        if hasattr(s, "sig_stale"):
+            s.sig_stale.connect(self._on_stale)
         self.rebuild()
 
     # ------------------------------------------------------------------ build
@@ -338,6 +340,11 @@ class BlandAltmanGrid(QWidget):
     def _head_text(self, code):
         """Column header (HTML) and tool tip: the frames this model lost to the basis."""
         short = MODEL_SHORT.get(code, code)
+        stale = getattr(self.state, "stale", {}).get(code) if self.pooled is None else None
+        if stale:
+            # Results that no longer match the settings: said in the header, cells faded.
+            return (f"<b>{short}</b> <span style='color:#b00000'>stale</span>",
+                    f"{short}: these results are stale: {stale}")
         b = self._basis()
         lost = b.get("left_out", {}).get(code) if b is not None else None
         if lost is None:
@@ -406,6 +413,8 @@ class BlandAltmanGrid(QWidget):
             self._fill(code)
         self._fit_rows()
         self._highlight(self.state.selection, self.state.time_index)
+        for code in self.codes:
+            self._on_stale(code)
 
     def _add_cells(self, names, units, tag):
         """The column heads and the 6 x models plots of :meth:`rebuild`."""
@@ -469,6 +478,9 @@ class BlandAltmanGrid(QWidget):
             self._fill(code)
         self._fit_rows(force=True)
         self._highlight(self.state.selection, self.state.time_index)
+        stale = {} if self.pooled is not None else getattr(self.state, "stale", {})
+        for (code, _), cell in self.cells.items():
+            cell.plot.setOpacity(self.STALE_OPACITY if stale.get(code) else 1.0)
 
     def _tip_for(self, tag, unit):
         """Tool tip of a hovered point: its frame, time and values."""
@@ -568,6 +580,27 @@ class BlandAltmanGrid(QWidget):
             cell.set_data(frames, x, y, values)
             cell.set_title(self._cell_title(status, values))
 
+    #: Opacity of the cells of a model whose results are stale.
+    STALE_OPACITY = 0.35
+
+    def _on_stale(self, code):
+        """A model's results became stale or current again: its header and cells say so."""
+        if code not in self.codes or self.pooled is not None:
+            return
+        self._set_heads()
+        stale = bool(getattr(self.state, "stale", {}).get(code))
+        for dof in self.state.dof_names():
+            cell = self.cells.get((code, dof))
+            if cell is not None:
+                cell.plot.setOpacity(self.STALE_OPACITY if stale else 1.0)
+
+    def is_stale_shown(self, code):
+        """Whether ``code``'s column is shown as stale (header and faded cells)."""
+        cells = [c for (m, _), c in self.cells.items() if m == code]
+        head = self.heads.get(code)
+        return bool(cells) and head is not None and "stale" in head.text and all(
+            c.plot.opacity() < 1.0 for c in cells)
+
     def update_model(self, code):
         """A model's result arrived: update its column only."""
         if code not in self.codes or self.pooled is not None:
@@ -606,6 +639,9 @@ class BlandAltmanGrid(QWidget):
             self._fill(code)
         self._fit_rows(force=True)
         self._highlight(self.state.selection, self.state.time_index)
+        stale = {} if self.pooled is not None else getattr(self.state, "stale", {})
+        for (code, _), cell in self.cells.items():
+            cell.plot.setOpacity(self.STALE_OPACITY if stale.get(code) else 1.0)
 
     def _on_settings(self, key):
         if key == "models":

@@ -30,6 +30,8 @@ from ..state import MODEL_SHORT
 
 IMPOSED_FG = QColor("#8a8a8a")
 IMPOSED_BG = QColor("#e4e4e4")
+#: Text of a model whose results are stale (they no longer match the settings).
+STALE_FG = QColor("#b0b0b0")
 #: The two statistics per DoF, in column order: (key, header).
 STATS = (("rmse", "RMSE"), ("bias", "bias"))
 
@@ -93,6 +95,8 @@ class SummaryTable(QWidget):
         s.sig_result.connect(self.update_model)
         s.sig_results_cleared.connect(self.refresh)
         s.sig_settings_changed.connect(self._on_settings)
+        if hasattr(s, "sig_stale"):
+            s.sig_stale.connect(self.update_model)
         self.rebuild()
 
     # ------------------------------------------------------------------ build
@@ -156,6 +160,13 @@ class SummaryTable(QWidget):
                 item.setTextAlignment(Qt.AlignCenter)
                 self.table.setItem(r, c, item)
             return
+        # Results that no longer match the settings: the row says so, its values faded.
+        stale = getattr(s, "stale", {}).get(code)
+        head = self.table.verticalHeaderItem(r)
+        if head is not None:
+            short = MODEL_SHORT.get(code, code)
+            head.setText(f"{short} (stale)" if stale else short)
+            head.setToolTip(f"stale: {stale}" if stale else "")
         # The grid's sign: the bias is shown in the display convention.
         sign = s.display_U(np.ones(len(names)))
         for k, dof in enumerate(names):
@@ -177,6 +188,9 @@ class SummaryTable(QWidget):
                     tip += " (imposed by the model: not estimated)"
                 elif status == "penalised":
                     tip += " (penalised by the model)"
+                if stale:
+                    item.setForeground(QBrush(STALE_FG))
+                    tip = f"STALE ({stale}): {tip}"
                 item.setToolTip(tip)
                 self.table.setItem(r, 2 * k + j, item)
 
