@@ -1,0 +1,1 @@
+"""Teaching material that is data, not Qt: guided experiments (:mod:`.scenarios`)."""
