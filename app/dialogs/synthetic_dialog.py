@@ -56,8 +56,16 @@ TRUTH_TEXT = {
     "coupling": ("Coupling curves", "Exactly Walker's polynomials."),
     "parallel": ("Parallel mechanism (R2016)",
                  "The R2016 mechanism calibrated in the static pose."),
-    "elastic": ("Elastic", "Secondary DoFs at the elastic model's U0."),
+    "elastic": ("Elastic", "Secondary DoFs at the elastic model's default U0: the elastic "
+                "model recovers the truth only while its U0 equals the truth's secondary "
+                "DoFs (the default study's does)."),
 }
+#: The dialog's promise, tested by tests/test_synthetic_truth.py. The C3D files store
+#: markers as 32-bit floats (about 3e-5 mm at 1 m from the origin), which alone leaves
+#: an RMSE of a few 1e-6 to 1e-5 deg/mm: the promise is made to that precision.
+RECOVERY_TEXT = ("With STA 0, noise 0 and reference error 0, MKO with the {model} model "
+                 "recovers the truth: RMSE below 1e-4 deg/mm on every DoF (the C3D files' "
+                 "32-bit precision; exactly in memory).")
 #: Slider steps per unit of sta_scale.
 STA_STEPS = 100
 
@@ -184,6 +192,32 @@ class SyntheticTrialDialog(QDialog):
         self.noise.setSuffix(" mm")
         self.noise.setValue(DEMO_SETTINGS["noise_mm"])
         self.noise.setToolTip("Standard deviation of white noise on every marker coordinate")
+        # The reference the models are compared with: the truth plus a random error per
+        # frame (0 and 0: the truth itself, so a matching model's RMSE shows recovery).
+        e_mm, e_deg = DEMO_SETTINGS["reference_error"]
+        self.ref_mm = QDoubleSpinBox()
+        self.ref_mm.setRange(0.0, 10.0)
+        self.ref_mm.setSingleStep(0.1)
+        self.ref_mm.setDecimals(2)
+        self.ref_mm.setSuffix(" mm")
+        self.ref_mm.setValue(e_mm)
+        self.ref_deg = QDoubleSpinBox()
+        self.ref_deg.setRange(0.0, 10.0)
+        self.ref_deg.setSingleStep(0.1)
+        self.ref_deg.setDecimals(2)
+        self.ref_deg.setSuffix(" deg")
+        self.ref_deg.setValue(e_deg)
+        for w in (self.ref_mm, self.ref_deg):
+            w.setToolTip("Standard deviation of the reference bone poses' random error per "
+                         "frame (fluoroscopy-like: 0.5 mm, 0.6 deg); 0 and 0: a perfect "
+                         "reference, the truth itself")
+            w.valueChanged.connect(self._knee_text)
+        ref_row = QWidget()
+        rl = QHBoxLayout(ref_row)
+        rl.setContentsMargins(0, 0, 0, 0)
+        rl.addWidget(self.ref_mm)
+        rl.addWidget(self.ref_deg)
+        rl.addStretch(1)
         self.seed = QSpinBox()
         self.seed.setRange(0, 2**31 - 1)
         self.seed.setValue(DEMO_SETTINGS["seed"])
@@ -197,18 +231,21 @@ class SyntheticTrialDialog(QDialog):
         self.knee_note.setWordWrap(True)
         self.knee_note.setStyleSheet("color: #444; font-size: 9pt;")
         self.knee.currentIndexChanged.connect(self._knee_text)
-        self._knee_text()
         self.cycles = QSpinBox()
         self.cycles.setRange(1, 20)
         self.cycles.setValue(1)
         self.cycles.setToolTip("Cycles of the task (each template is one periodic cycle)")
         self.run_after = QCheckBox("solve the chosen models after loading")
         self.run_after.setChecked(True)
+        self.sta.valueChanged.connect(self._knee_text)
+        self.noise.valueChanged.connect(self._knee_text)
+        self._knee_text()
 
         form = QFormLayout()
         form.addRow("Task", self.task)
         form.addRow("STA amplitude", sta_row)
         form.addRow("Marker noise", self.noise)
+        form.addRow("Reference error", ref_row)
         form.addRow("Seed", self.seed)
         form.addRow("Truth's knee", self.knee)
         form.addRow("", self.knee_note)
@@ -249,14 +286,25 @@ class SyntheticTrialDialog(QDialog):
         """The generator settings chosen (keyword arguments of ``make_demo``)."""
         return dict(task=self.task.currentData(), sta_scale=self.sta_scale(),
                     noise_mm=float(self.noise.value()), seed=int(self.seed.value()),
-                    knee_model=self.knee.currentData(), n_cycles=int(self.cycles.value()))
+                    knee_model=self.knee.currentData(), n_cycles=int(self.cycles.value()),
+                    reference_error=(float(self.ref_mm.value()),
+                                     float(self.ref_deg.value())))
+
+    def exact(self):
+        """Whether the settings promise recovery: no artefact, no noise, perfect reference."""
+        return (self.sta.value() == 0 and self.noise.value() == 0
+                and self.ref_mm.value() == 0 and self.ref_deg.value() == 0)
 
     def _knee_text(self):
         code = self.knee.currentData()
         note = TRUTH_TEXT.get(code, ("", ""))[1]
         if code != "none":
-            note += (" With no artefact (STA 0) and no noise, MKO with this model recovers "
-                     "the truth exactly.")
+            note += " " + RECOVERY_TEXT.format(model=TRUTH_TEXT[code][0])
+            if not self.exact():
+                note += " Now: " + ", ".join(w for w, on in (
+                    ("STA is on", self.sta.value() != 0), ("noise is on", self.noise.value() != 0),
+                    ("the reference has an error", self.ref_mm.value() != 0
+                     or self.ref_deg.value() != 0)) if on) + ", so no model is exact."
         self.knee_note.setText(note)
 
     def _sta_text(self):
@@ -275,7 +323,7 @@ class SyntheticTrialDialog(QDialog):
 
         def task(progress, cancel):
             progress(0.0, "generating")
-            paths = make_demo(folder, **settings)
+            paths = make_demo(folder, truth=True, **settings)
             return str(paths["study.json"])
 
         self.folder = folder

@@ -99,6 +99,12 @@ class Prepared:
     #: What U_reference is: {"kind": "reference" | "lab" | None, "label", "mapping"}.
     comparison: dict = field(default_factory=lambda: {"kind": None, "label": "",
                                                       "mapping": ""})
+    #: A synthetic trial's truth (study setting "truth", static route):
+    #: {"time" (Ft,), "x" (Ft, 24) the model's segments at the true poses, "U" (Ft, 6),
+    #: "file"}; drawn beside the reference, never scored. None without one.
+    truth: dict | None = None
+    #: The true kinematics at the comparison times (Fc, 6; NaN outside the truth's times).
+    U_truth: np.ndarray | None = None
 
     def to_compare(self, U):
         """Kinematics at the solve times -> at the comparison times."""
@@ -294,8 +300,34 @@ def prepare(study: Study) -> Prepared:
     if s["parallel"]["calibration"] == "range" and {"parallel", "parallel_soft"} & set(
             s["models"]):
         x_motion = marker_only_poses(model, markers)
+    truth = _truth(study, trial, model, x_cal)
+    U_truth = None if truth is None else interpolate_to(truth["time"], truth["U"], t_cmp)
     return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes,
-                    x_motion=x_motion, knee_centre=centre, comparison=comparison)
+                    x_motion=x_motion, knee_centre=centre, comparison=comparison,
+                    truth=truth, U_truth=U_truth)
+
+
+def _truth(study, trial, model, x_cal):
+    """The study's true bone poses carrying the model's segments (static route), or None.
+
+    The segments are placed in the bone frames as for the reference (the static trial's
+    reference poses), so the truth and the reference differ only by the reference error.
+    """
+    from ..trials.reference import segment_in_bone_frames, x_from_bone_frames
+
+    if not study.settings.get("truth"):
+        return None
+    file = study.path or "(study settings)"
+    if not study.settings["static_reference"] or trial.static is None:
+        raise TrialError(file, "truth", "the true poses are drawn on the static route only: "
+                         "they need a static trial and its reference poses "
+                         "(static_reference)")
+    poses = read_poses_csv(study.resolve("truth"))
+    sref = read_poses_csv(study.resolve("static_reference"))
+    local = segment_in_bone_frames(x_cal, sref, trial.static.time)
+    x = x_from_bone_frames(poses, local)
+    return {"time": np.asarray(poses.time, float), "x": x, "U": model.kinematics.U(x),
+            "file": study.resolve("truth")}
 
 
 def marker_only_poses(model, markers):

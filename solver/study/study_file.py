@@ -9,6 +9,8 @@ Paths are relative to the study file. Layout (every key optional but ``trial``):
       "static": "static.c3d",                 # calibration trial (static route)
       "reference": "reference_poses.csv",     # or "trial": the trial carries it (ISB)
       "static_reference": "static_poses.csv", # reference poses during the static trial
+      "truth": null,                          # a synthetic trial's true bone poses (pose
+                                              # CSV, static route): drawn, never scored
       "marker_set": "markerset.json",         # or "preset:r2016_10_markers"; null: auto
       "side": null,                           # "right" / "left"; null: from the file
       "subject": {"knee_width_mm": null, "ankle_width_mm": null, "leg_length_mm": null,
@@ -132,7 +134,7 @@ def default_settings():
     return {
         "format": FORMAT, "version": 1, "name": "",
         "trial": None, "static": None, "reference": None, "static_reference": None,
-        "marker_set": None, "side": None, "rate": None,
+        "truth": None, "marker_set": None, "side": None, "rate": None,
         "subject": {k: None for k in SUBJECT_KEYS},
         "conditioning": {"crop": None, "between_events": None, "fill_gaps": None,
                          "lowpass_hz": None},
@@ -193,6 +195,8 @@ SCHEMA = {
     "static": (Nullable(_PATH), "a file path, or none"),
     "reference": (Nullable(_PATH), "a pose CSV path, \"trial\" (the trial carries it), or none"),
     "static_reference": (Nullable(_PATH), "a pose CSV path, or none"),
+    "truth": (Nullable(_PATH), "a pose CSV path (a synthetic trial's true bone poses), or "
+                               "none"),
     "marker_set": (Nullable(_PATH), "a marker-set path, \"preset:NAME\", or none (auto)"),
     "side": (Choice(None, "right", "left"), "null: from the file"),
     **{f"subject.{k}": (Nullable(Real(lo, hi, unit="mm")),
@@ -415,7 +419,8 @@ class Study:
         path = os.fspath(path)
         d = self.to_dict()
         new_folder = os.path.dirname(os.path.abspath(path))
-        for key in ("trial", "static", "reference", "static_reference", "marker_set"):
+        for key in ("trial", "static", "reference", "static_reference", "truth",
+                    "marker_set"):
             p = self.resolve(key)
             if p and p != "trial" and not str(p).startswith("preset:"):
                 d[key] = os.path.relpath(p, new_folder)

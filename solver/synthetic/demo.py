@@ -53,6 +53,11 @@ DEMO_SETTINGS = dict(task="stair_ascent", seed=2016, n_cycles=2, rate=60.0, side
 DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "static_reference_poses.csv",
               "study.json", "markerset.json",
               "README.md")
+#: The true bone poses at the marker times, written with ``truth=True`` (study setting
+#: "truth"; drawn beside the reference, never scored).
+TRUTH_FILE = "truth_poses.csv"
+#: Every file name make_demo may write (what the folder check protects).
+ALL_FILES = DEMO_FILES + (TRUTH_FILE,)
 #: The marker file of a folder ``kneemko demo`` wrote (not one of :data:`DEMO_FILES`:
 #: it holds a date, and the bundled demo has none).
 DEMO_MARKER = ".kneemko-demo"
@@ -186,7 +191,7 @@ def check_demo_folder(out_dir):
     if not out.is_dir():
         return
     before = _written_before(out)
-    theirs = [n for n in DEMO_FILES if os.path.lexists(out / n)
+    theirs = [n for n in ALL_FILES if os.path.lexists(out / n)
               and (not (out / n).is_file() or _sha256(out / n) not in before.get(n, ()))]
     if theirs:
         raise TrialError(out, "--out", f"{', '.join(theirs)} already "
@@ -196,7 +201,30 @@ def check_demo_folder(out_dir):
                          "move them")
 
 
-def make_demo(out_dir, **overrides):
+def study_name(settings):
+    """The study's name: the bundled demo's, or one describing the generator settings.
+
+    Parameters
+    ----------
+    settings : dict
+        Generator settings (:data:`DEMO_SETTINGS` with overrides).
+
+    Returns
+    -------
+    str
+        e.g. "Synthetic stair ascent, hinge truth, STA 1.0, noise 0.5 mm, ref. error 0"
+    """
+    s = {**DEMO_SETTINGS, **settings}
+    if {k: s[k] for k in DEMO_SETTINGS} == DEMO_SETTINGS:
+        return f"Synthetic {s['task'].replace('_', ' ')} demo (seed {s['seed']})"
+    e_mm, e_deg = s["reference_error"]
+    ref = "0" if e_mm == 0 and e_deg == 0 else f"{e_mm:g} mm / {e_deg:g} deg"
+    return (f"Synthetic {s['task'].replace('_', ' ')}, {s['knee_model']} truth, STA "
+            f"{float(s['sta_scale']):.1f}, noise {float(s['noise_mm']):g} mm, ref. error {ref}"
+            f", seed {s['seed']}")
+
+
+def make_demo(out_dir, truth=False, **overrides):
     """Write the demo study into ``out_dir`` (created if needed), never over a user's files.
 
     Parameters
@@ -204,8 +232,14 @@ def make_demo(out_dir, **overrides):
     out_dir : str or path
         A new or empty folder, or one holding a demo KneeMKO wrote (module docstring);
         other files in it are left alone.
+    truth : bool
+        Also write :data:`TRUTH_FILE`, the true bone poses at the marker times, named by
+        the study's "truth" setting (the synthetic-trial dialog does; the bundled demo
+        does not).
     **overrides
-        Generator settings replacing :data:`DEMO_SETTINGS` (tests use a shorter trial).
+        Generator settings replacing :data:`DEMO_SETTINGS` (tests use a shorter trial),
+        e.g. ``reference_error=(0, 0)`` for a perfect reference. The study's name
+        describes them (:func:`study_name`).
 
     Returns
     -------
@@ -227,8 +261,9 @@ def make_demo(out_dir, **overrides):
     remove_stale_temporaries(out)
     tmp = Path(make_temporary_folder(out, "kneemko-demo"))
     try:
-        _write_demo(tmp, gt, settings)
-        new = {n: _sha256(tmp / n) for n in DEMO_FILES}
+        _write_demo(tmp, gt, settings, truth)
+        names = ALL_FILES if truth else DEMO_FILES
+        new = {n: _sha256(tmp / n) for n in names}
         check_demo_folder(out)  # again: files may have appeared while generating
         before = _written_before(out)
 
@@ -245,15 +280,18 @@ def make_demo(out_dir, **overrides):
         # (an interrupted swap is then no reason to refuse the next run).
         atomic_write_text(out / DEMO_MARKER, marker(
             {n: sorted(set(before.get(n, [])) | {h}) for n, h in new.items()}))
-        for n in DEMO_FILES:
+        for n in names:
             os.replace(tmp / n, out / n)
-        atomic_write_text(out / DEMO_MARKER, marker({n: [h] for n, h in new.items()}))
+        # A truth file of an earlier run stays KneeMKO's (the next run may replace it).
+        kept = {n: before[n] for n in ALL_FILES if n not in new and n in before}
+        atomic_write_text(out / DEMO_MARKER, marker({**kept, **{n: [h] for n, h in
+                                                                 new.items()}}))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return {name: out / name for name in DEMO_FILES}
+    return {name: out / name for name in names}
 
 
-def _write_demo(out, gt, settings):
+def _write_demo(out, gt, settings, truth=False):
     """Write every file of :data:`DEMO_FILES` into the folder ``out``."""
     from ..trials.c3d import write_c3d
     from ..trials.poses_csv import write_poses_csv
@@ -281,13 +319,17 @@ def _write_demo(out, gt, settings):
     write_poses_csv(paths["static_reference_poses.csv"], static_poses, unit="mm",
                     comment="KneeMKO synthetic demo: bone poses during the static trial "
                             "(exact), same frames as reference_poses.csv")
-    study = {"format": "kneemko-study", "version": 1,
-             "name": f"Synthetic {settings['task'].replace('_', ' ')} demo (seed "
-                     f"{settings['seed']})",
+    study = {"format": "kneemko-study", "version": 1, "name": study_name(settings),
              "trial": "dynamic.c3d", "static": "static.c3d",
              "reference": "reference_poses.csv",
              "static_reference": "static_reference_poses.csv",
              "marker_set": "markerset.json"}
+    if truth:
+        write_poses_csv(out / TRUTH_FILE, gt.true_poses, unit="mm",
+                        comment="KneeMKO synthetic trial: the TRUE bone poses at the marker "
+                                "times (no reference error), same frames as "
+                                "reference_poses.csv")
+        study["truth"] = TRUTH_FILE
     paths["study.json"].write_text(json.dumps(study, indent=2) + "\n", encoding="utf-8")
     preset = resource_path("presets", "marker_sets", f"{MARKER_SETS[settings['marker_set']]}.json")
     shutil.copyfile(preset, paths["markerset.json"])

@@ -1,0 +1,106 @@
+"""Synthetic trials whose truth is visible (issue 15 part A), solver side.
+
+- the synthetic-trial dialog's promise, through the dialog's route (make_demo ->
+  Study.load -> prepare -> run_study): STA 0, noise 0, reference error 0 and the
+  matching model recover the truth on every DoF;
+- the truth file make_demo writes, the study's "truth" setting and Prepared.U_truth;
+- the study's name describes its settings.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from solver.study.run import prepare, run_study
+from solver.study.study_file import Study
+from solver.synthetic.demo import DEMO_SETTINGS, TRUTH_FILE, make_demo, study_name
+from solver.synthetic.generator import KNEE_MODELS, generate_trial
+from solver.trials.trial import interpolate_to
+
+#: The C3D files hold 32-bit floats (~3e-5 mm at 1 m): measured RMSE 3e-6 to 1.4e-5
+#: deg/mm on the exact trials; the reference error alone used to give 0.9 deg / 0.74 mm.
+C3D_PRECISION = 1e-4
+#: The model solved for each truth ("none": realistic knee, only the unconstrained model).
+MATCHING = {"none": "none", "spherical": "spherical", "hinge": "hinge",
+            "coupling": "coupling", "parallel": "parallel", "elastic": "elastic"}
+EXACT = dict(sta_scale=0.0, noise_mm=0.0, reference_error=(0.0, 0.0), n_cycles=1)
+
+
+@pytest.mark.parametrize("knee", KNEE_MODELS)
+def test_exact_trial_is_recovered_by_the_matching_model(tmp_path, knee):
+    paths = make_demo(tmp_path / "s", truth=True, knee_model=knee, **EXACT)
+    study = Study.load(paths["study.json"])
+    p = prepare(study)
+    code = MATCHING[knee]
+    res = run_study(study, models=[code], prepared=p)
+    rmse = np.array([a.rmse for a in res.runs[code].agreement.values()])
+    assert np.all(rmse <= C3D_PRECISION), (knee, rmse)
+    # The comparison is the truth itself: a perfect reference.
+    np.testing.assert_allclose(p.U_reference, p.U_truth, atol=1e-9)
+
+
+def test_hinge_truth_was_missed_because_of_the_reference_error(tmp_path):
+    # The dialog's old comparison: the same trial with the fluoroscopy-like reference.
+    paths = make_demo(tmp_path / "s", knee_model="hinge", sta_scale=0.0, noise_mm=0.0,
+                      n_cycles=1)
+    study = Study.load(paths["study.json"])
+    res = run_study(study, models=["hinge"])
+    rmse = np.array([a.rmse for a in res.runs["hinge"].agreement.values()])
+    assert rmse.max() > 0.1  # tenths of a degree / mm: the reference's error, not MKO's
+
+
+def test_truth_file_and_prepared_truth(tmp_path):
+    # Noise 0: the model's segments (from the static markers) are the true ones.
+    gt_settings = {**DEMO_SETTINGS, "knee_model": "none", "n_cycles": 1, "noise_mm": 0.0}
+    paths = make_demo(tmp_path / "s", truth=True, knee_model="none", n_cycles=1,
+                      noise_mm=0.0)
+    assert TRUTH_FILE in paths and paths[TRUTH_FILE].is_file()
+    doc = json.loads(paths["study.json"].read_text())
+    assert doc["truth"] == TRUTH_FILE
+    p = prepare(Study.load(paths["study.json"]))
+    gt = generate_trial(**gt_settings)
+    # The truth at the marker times is the generator's, to the CSV's repr precision.
+    np.testing.assert_allclose(p.truth["time"], gt.trial.time, atol=1e-12)
+    np.testing.assert_allclose(p.truth["U"], gt.U_true, atol=C3D_PRECISION)
+    np.testing.assert_allclose(p.truth["x"], gt.x_true, atol=1e-7)  # m
+    # At the comparison times (the 30 Hz reference): the truth before the reference error.
+    np.testing.assert_allclose(p.U_truth, gt.U_reference_true, atol=C3D_PRECISION)
+    assert np.abs(p.U_reference - p.U_truth).max() > 0.1  # the reference has its error
+
+
+def test_bundled_settings_write_no_truth_and_keep_the_demo_name(tmp_path):
+    paths = make_demo(tmp_path / "s", n_cycles=DEMO_SETTINGS["n_cycles"])
+    assert TRUTH_FILE not in paths and not (tmp_path / "s" / TRUTH_FILE).exists()
+    doc = json.loads(paths["study.json"].read_text())
+    assert "truth" not in doc and doc["name"] == "Synthetic stair ascent demo (seed 2016)"
+    assert prepare(Study.load(paths["study.json"])).truth is None
+
+
+def test_study_name_describes_the_settings():
+    name = study_name({**DEMO_SETTINGS, "knee_model": "hinge", "noise_mm": 0.0,
+                       "reference_error": (0.0, 0.0)})
+    assert name.startswith("Synthetic stair ascent, hinge truth, STA 1.0, noise 0 mm, "
+                           "ref. error 0")
+    assert "0.5 mm / 0.6 deg" in study_name({**DEMO_SETTINGS, "sta_scale": 2.0})
+
+
+def test_a_truth_file_of_an_earlier_run_may_be_replaced(tmp_path):
+    out = tmp_path / "s"
+    make_demo(out, truth=True, **EXACT)
+    make_demo(out, **EXACT)  # no truth this time: the old truth file stays KneeMKO's
+    make_demo(out, truth=True, **EXACT)
+    (out / TRUTH_FILE).write_text("mine")
+    from solver.trials.trial import TrialError
+
+    with pytest.raises(TrialError, match=TRUTH_FILE):
+        make_demo(out, truth=True, **EXACT)
+
+
+def test_truth_interpolates_to_the_comparison_times(tmp_path):
+    paths = make_demo(tmp_path / "s", truth=True, **EXACT)
+    p = prepare(Study.load(paths["study.json"]))
+    np.testing.assert_allclose(
+        p.U_truth, interpolate_to(p.truth["time"], p.truth["U"], p.time_compare), atol=0)
