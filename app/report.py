@@ -1123,19 +1123,27 @@ def write_report(results_folder, out_path):
     if ext not in (".html", ".pdf"):
         raise TrialError(out_path, "", "the report must end in .pdf or .html")
     _ensure_app()
-    if is_multi_results(results_folder):
-        mres = read_multi_results(results_folder)
-        figs = {name: figure_pooled_bland_altman(mres, models=chunk) for name, chunk in
-                _grid_names("pooled_bland_altman", _pooled_models(mres)).items()}
-        figs = {k: v for k, v in figs.items() if v is not None}
-        page, name = (lambda src, width: multi_report_html(mres, src, width)), mres["name"]
-    else:
-        res = read_results(results_folder)
-        res["marker"] = read_marker(results_folder)  # when the folder was written
-        figs = {k: v for k, v in _figures(res).items() if v is not None}
-        page = lambda src, width: report_html(res, src, width)  # noqa: E731
-        name = res["settings"].get("name", "")
-    _write_page(out_path, ext, page, figs, name)
+    try:
+        if is_multi_results(results_folder):
+            mres = read_multi_results(results_folder)
+            figs = {name: figure_pooled_bland_altman(mres, models=chunk) for name, chunk in
+                    _grid_names("pooled_bland_altman", _pooled_models(mres)).items()}
+            figs = {k: v for k, v in figs.items() if v is not None}
+            page = lambda src, width: multi_report_html(mres, src, width)  # noqa: E731
+            name = mres["name"]
+        else:
+            res = read_results(results_folder)
+            res["marker"] = read_marker(results_folder)  # when the folder was written
+            figs = {k: v for k, v in _figures(res).items() if v is not None}
+            page = lambda src, width: report_html(res, src, width)  # noqa: E731
+            name = res["settings"].get("name", "")
+        _write_page(out_path, ext, page, figs, name)
+    except (KeyError, IndexError, TypeError, AttributeError) as err:
+        # A file of the folder edited or damaged past what its reader checks: one message
+        # naming the folder, never a traceback; no report is written.
+        raise TrialError(os.fspath(results_folder), "", f"the results folder is damaged or "
+                         f"was not written by this version of KneeMKO ({type(err).__name__}: "
+                         f"{err}); no report was written") from None
     return out_path
 
 

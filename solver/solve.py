@@ -1163,8 +1163,9 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
 
         def report(share, done, it, n_active, c=c, last=last):
             if progress is not None:
-                last[0] = max(last[0], (c + done + share * (it + 1) / opts.max_iterations)
-                              / n_chunks)
+                # A coarse pass may take more than max_iterations: never past its share.
+                part = share * min((it + 1) / opts.max_iterations, 1.0)
+                last[0] = max(last[0], min((c + done + part) / n_chunks, 1.0))
                 progress(last[0], f"iteration {it + 1}, {n_active} problems still active")
 
         if coarse_k > 1 and ids.size >= COARSE_MIN_PROBLEMS:

@@ -252,8 +252,9 @@ def test_a_killed_worker_is_replaced_and_the_study_completes(shared_data):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as watcher:
         box, killed = {}, []
+        # A daemon: a run that stalls fails this test, it cannot keep CI from exiting.
         th = threading.Thread(target=lambda: box.setdefault("r", run_many(
-            entries, models=MODELS, scheduler=cluster.scheduler_address)))
+            entries, models=MODELS, scheduler=cluster.scheduler_address)), daemon=True)
         th.start()
         deadline = time.monotonic() + 60
         while not killed and time.monotonic() < deadline and th.is_alive():
@@ -270,6 +271,7 @@ def test_a_killed_worker_is_replaced_and_the_study_completes(shared_data):
             time.sleep(0.01)
         th.join(120)
     assert killed, "no worker was busy: nothing was killed"
+    assert not th.is_alive(), "the study did not complete within 120 s of the kill"
     res = box["r"]
     assert not res.errors and list(res.trials) == list(serial.trials)
     for n in serial.trials:

@@ -309,6 +309,8 @@ class TrialList(QWidget):
 
         path = os.fspath(path)
         if os.path.isdir(path):  # its trials as a new study (a refused folder: a message)
+            if self._busy():
+                return True  # refused while the trials run: their results are this study's
             return self.add_folder(path, new=True)
         if not path.lower().endswith(".json"):
             self._deactivate()
@@ -321,6 +323,9 @@ class TrialList(QWidget):
         if not is_multi_trial(doc):
             self._deactivate()
             return False
+        if self._busy():
+            # Another study opened while the trials run would be given their results.
+            return True
         path = os.path.abspath(path)
         folder = os.path.dirname(path)
         try:
@@ -657,8 +662,11 @@ class TrialList(QWidget):
         self.note.setText(f"preparing {name}…")
 
         def task(progress, cancel):
+            from solver.solve import SolveCancelled
             from solver.study.run import prepare
 
+            if cancel():  # another trial was chosen meanwhile: only the last one counts
+                raise SolveCancelled()
             return name, prepare(study)
 
         self.view_runner.start(VIEW_TASK, task)

@@ -368,6 +368,19 @@ def test_a_damaged_multi_folder_is_one_message_and_no_report(multi, tmp_path):
     assert err.value.file == str(bad / "table_by_task.csv") and "missing" in str(err.value)
     assert not out.exists()
     assert np.isfinite(read_multi_results(folder)["table"][0]["EF_bias"])
+    # Pooled statistics emptied or of the wrong type (a KeyError and a TypeError in the
+    # report before): one message naming the folder, no report, no traceback.
+    shutil.copy(folder / "table_by_task.csv", bad / "table_by_task.csv")
+    pooled = json.loads((folder / "pooled_statistics.json").read_text())
+    for damage in ({}, "x"):
+        doc = json.loads(json.dumps(pooled))
+        doc["pooled"]["all"]["statistics"] = {m: damage for m in
+                                              doc["pooled"]["all"]["statistics"]}
+        (bad / "pooled_statistics.json").write_text(json.dumps(doc))
+        with pytest.raises(TrialError) as err:
+            write_report(bad, str(out))
+        assert err.value.file == str(bad) and "damaged" in str(err.value)
+        assert not out.exists()
 
 
 def test_wide_grids_are_split_in_figures_of_four_models(single):

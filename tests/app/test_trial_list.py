@@ -462,3 +462,26 @@ def test_trial_panel_open_and_the_file_menu_reach_the_list(qtbot, window, tmp_pa
     assert s2.resolve("static") == str(folder / "S02_static.c3d")
     assert s2.resolve("reference") == str(folder / "S02_walk_reference_poses.csv")
     assert s1.settings.get("reference") is None
+
+
+def test_another_study_is_not_opened_while_the_trials_run(qtbot, window, tmp_path,
+                                                          monkeypatch, messages):
+    """Opened during a run, study B would have been given study A's results when the run
+    ended (the review found it): while the trials run, opening another multi-trial study
+    or a folder is refused with one message and the list keeps its study."""
+    a = _study(tmp_path, [_demo("a", [0, 40])], name="a.json")
+    b = _study(tmp_path, [_demo("b1", [0, 40]), _demo("b2", [40, 90])], name="b.json")
+    tl = _open(qtbot, window, a)
+    from app.panels.trial_list import RUN_TASK
+
+    running = window.state.runner.is_running
+    monkeypatch.setattr(window.state.runner, "is_running",
+                        lambda name: name == RUN_TASK or running(name))
+    window.open_path(b)
+    assert tl.path == a and tl.trial_names() == ["a"]
+    folder = tmp_path / "lab"
+    folder.mkdir()
+    (folder / "w.c3d").write_bytes(b"")
+    window.open_path(str(folder))
+    assert tl.path == a and tl.trial_names() == ["a"]
+    assert any("the trials are running" in text for _, text in messages)
