@@ -579,8 +579,10 @@ class TrialList(QWidget):
         bar.setFormat(text)
         colour = {"failed": "#c62828", "done": "#2e7d32", "cancelled": "#9e9e9e"}.get(
             s["kind"], "#1f5fbf")
-        bar.setStyleSheet(f"QProgressBar::chunk {{ background: {colour}; }}"
-                          "QProgressBar { text-align: center; }")
+        sheet = (f"QProgressBar::chunk {{ background: {colour}; }}"
+                 "QProgressBar { text-align: center; }")
+        if bar.styleSheet() != sheet:  # restyling costs: only when the status kind changes
+            bar.setStyleSheet(sheet)
         if s["kind"] == "failed":
             bar.setValue(100)
         tip = s["message"] or text
