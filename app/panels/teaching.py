@@ -6,7 +6,8 @@ imposes or penalises (read from the model's ``dof_status``) and where it comes f
 (``model.source``). The numbers quoted (Walker's coefficients, the R2017 ligament
 weights, R2016's w and U0) are read from the solver and its presets, so the text and
 the computation cannot drift apart. "Generate a synthetic trial…" opens
-:class:`app.dialogs.synthetic_dialog.SyntheticTrialDialog`.
+:class:`app.dialogs.synthetic_dialog.SyntheticTrialDialog`. The "Guided experiments"
+tab runs the shipped scenarios step by step (:mod:`app.panels.scenarios`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QPushButton,
     QSplitter,
+    QTabWidget,
     QTextBrowser,
     QVBoxLayout,
     QWidget,
@@ -186,7 +188,8 @@ def explanation_html(code):
 
 
 class TeachingPanel(QWidget):
-    """Explanations of the knee models and the synthetic-trial generator."""
+    """Explanations of the knee models, guided experiments and the synthetic-trial
+    generator."""
 
     def __init__(self, state, parent=None):
         super().__init__(parent)
@@ -218,8 +221,14 @@ class TeachingPanel(QWidget):
         row = QHBoxLayout()
         row.addWidget(self.btn_generate)
         row.addStretch(1)
+        from .scenarios import ScenarioView
+
+        self.experiments = ScenarioView(state)
+        self.tabs = QTabWidget()
+        self.tabs.addTab(split, "Models")
+        self.tabs.addTab(self.experiments, "Guided experiments")
         lay = QVBoxLayout(self)
-        lay.addWidget(split, 1)
+        lay.addWidget(self.tabs, 1)
         lay.addLayout(row)
         lay.addWidget(hint)
         self.dialog = None

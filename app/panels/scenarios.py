@@ -1,0 +1,370 @@
+"""Guided experiments in the teaching tab: run a scenario's steps on the study state.
+
+A scenario (:mod:`solver.teaching.scenarios`) is a synthetic trial plus settings;
+:class:`ScenarioRunner` drives the :class:`~app.state.StudyState` through its public
+API (``load_path``, ``set_models``, ``set_w``, ``set_stiffness``, ``set_parallel``,
+``run_models``): a step whose synthetic settings differ from the trial loaded generates
+a new one with :func:`solver.synthetic.demo.make_demo` in a session folder of the
+synthetic-trial dialog (:func:`app.dialogs.synthetic_dialog.session_dir`), otherwise it
+applies the settings and solves again. When every model of the step is solved the
+RMSE of each model and DoF is kept in ``stats`` and the scenario's promises are
+checked. :class:`ScenarioView` is the widget: list, goal, Set up, the step's "look"
+and question, Show the answer, Previous and Next.
+"""
+
+from __future__ import annotations
+
+import html
+
+from PySide6.QtCore import QObject, Qt, Signal
+from PySide6.QtWidgets import (
+    QFileDialog,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSplitter,
+    QTextBrowser,
+    QVBoxLayout,
+    QWidget,
+)
+
+from solver.kinematics import DOF_NAMES
+from solver.teaching.scenarios import check_promises, promise_text, settings_at
+
+#: Name of the generation task in the state's runner.
+TASK_NAME = "scenario"
+
+
+class ScenarioRunner(QObject):
+    """Apply a scenario's steps to a study state and measure each step's results."""
+
+    sig_step = Signal(int)
+    """A step (0: the setup) was applied; its models are being solved."""
+    sig_solved = Signal(int)
+    """Every model of the step is solved (or failed): ``stats[step]`` is filled."""
+    sig_status = Signal(str)
+    """What is happening, in words."""
+
+    def __init__(self, state, parent=None):
+        super().__init__(parent)
+        self.state = state
+        self.scenario = None
+        self.step = 0
+        #: {step: {model: {dof: rmse}}} of the steps solved so far.
+        self.stats: dict = {}
+        #: {step: {model: message}} of the models that could not be solved.
+        self.failures: dict = {}
+        self.folder = None
+        self._synthetic = None  # the synthetic settings of the study loaded
+        self._study = None  # ... and that study (another one loaded meanwhile: regenerate)
+        self._base = None  # (S, w, parallel calibration) of the study as loaded
+        self._waiting_load = False
+        self._pending: set = set()
+        self._old: dict = {}
+        state.runner.sig_done.connect(self._on_done)
+        state.runner.sig_failed.connect(self._on_failed)
+        state.sig_study_loaded.connect(self._on_loaded)
+        state.sig_result.connect(self._on_result)
+
+    def start(self, scenario):
+        """Set up ``scenario`` (a validated dict): generate its trial, apply, solve."""
+        self.scenario = scenario
+        self.stats, self.failures = {}, {}
+        self._synthetic = None  # always a fresh trial: the setup is one click from scratch
+        self.go(0)
+
+    def n_steps(self):
+        return 0 if self.scenario is None else len(self.scenario["steps"])
+
+    def go(self, step):
+        """Apply step ``step`` (0..n: setup merged with steps 1..step) and solve."""
+        if self.scenario is None:
+            return
+        step = max(0, min(int(step), self.n_steps()))
+        self.step = step
+        settings = settings_at(self.scenario, step)
+        synthetic = settings["synthetic"]
+        st = self.state
+        if synthetic != self._synthetic or st.study is not self._study or st.prepared is None:
+            self._generate(synthetic)
+        else:
+            self._apply(settings)
+        self.sig_step.emit(step)
+
+    def _generate(self, synthetic):
+        from solver.synthetic.demo import make_demo
+
+        from ..dialogs.synthetic_dialog import session_dir
+
+        folder = session_dir()
+        keywords = dict(synthetic)
+
+        def task(progress, cancel):
+            progress(0.0, "generating the scenario's trial")
+            return keywords, str(make_demo(folder, **keywords)["study.json"])
+
+        self.folder = folder
+        self._pending = set()
+        self.sig_status.emit("Generating the synthetic trial…")
+        self.state.sig_busy.emit(True)
+        self.state.runner.start(TASK_NAME, task)
+
+    def _on_done(self, name, result):
+        if name != TASK_NAME:
+            return
+        self._synthetic, path = result
+        self._waiting_load = True
+        self.sig_status.emit("Loading the trial…")
+        self.state.load_path(path)
+
+    def _on_failed(self, name, message):
+        if name == TASK_NAME:
+            self._waiting_load = False
+            self.sig_status.emit(f"Could not generate the trial: {message.splitlines()[0]}")
+        elif name.startswith("solve:") and name[6:] in self._pending:
+            self.failures.setdefault(self.step, {})[name[6:]] = message.splitlines()[0]
+            self._pending.discard(name[6:])
+            self._maybe_solved()
+
+    def _on_loaded(self):
+        if not self._waiting_load:
+            return
+        self._waiting_load = False
+        st = self.state
+        self._study = st.study
+        self._base = (st.stiffness(), st.settings["elastic"]["w"],
+                      st.settings["parallel"]["calibration"])
+        self._apply(settings_at(self.scenario, self.step))
+
+    def _apply(self, settings):
+        st = self.state
+        S, w, calibration = self._base
+        for i, j, value in settings.get("stiffness", {}).get("set", []):
+            S = S.with_value(DOF_NAMES.index(i), DOF_NAMES.index(j), value)
+        live, st.live_elastic = st.live_elastic, False  # one solve below, not one per setting
+        try:
+            st.set_models(settings["models"])
+            w = settings.get("elastic", {}).get("w", w)
+            if isinstance(w, float) and w != st.settings["elastic"]["w"]:
+                st.set_w(w, record=False)
+            if S.to_dict() != st.settings["elastic"]["stiffness"]:
+                st.set_stiffness(S, record=False)
+            st.set_parallel(calibration=settings.get("parallel", {}).get("calibration",
+                                                                         calibration))
+        finally:
+            st.live_elastic = live
+        self._old = {c: st.runs.get(c) for c in st.models()}
+        self._pending = set(st.models())
+        self.sig_status.emit(f"Solving {', '.join(st.models())}…")
+        st.run_models()
+        # A model refused at once (a stiffness matrix it cannot use) started no task.
+        for code in list(self._pending):
+            if not st.runner.is_running(f"solve:{code}"):
+                self.failures.setdefault(self.step, {})[code] = "not solved (see messages)"
+                self._pending.discard(code)
+        self._maybe_solved()
+
+    def _on_result(self, code):
+        # A result re-scored from the step before is not this step's.
+        run = self.state.runs.get(code)
+        if code in self._pending and run is not None and run is not self._old.get(code):
+            self._pending.discard(code)
+            self._maybe_solved()
+
+    def _maybe_solved(self):
+        if self._pending or self.scenario is None:
+            return
+        st = self.state
+        stats = {}
+        for code in st.models():
+            run = st.runs.get(code)
+            if run is not None and run.agreement:
+                stats[code] = {d: float(a.rmse) for d, a in run.agreement.items()}
+        self.stats[self.step] = stats
+        self.sig_status.emit("Solved.")
+        self.sig_solved.emit(self.step)
+
+    def promises(self):
+        """(promise, holds, measured) of the promises whose steps were all solved."""
+        if self.scenario is None:
+            return []
+        last = self.n_steps()
+        out = []
+        for p, ok, text in check_promises(self.scenario, self.stats):
+            steps = [p.get("step", last)] if ("rmse_max" in p or "rmse_min" in p) \
+                else range(last + 1)
+            if all(k in self.stats for k in steps):
+                out.append((p, ok, text))
+        return out
+
+
+class ScenarioView(QWidget):
+    """The guided experiments: a scenario list and the current step."""
+
+    def __init__(self, state, parent=None):
+        super().__init__(parent)
+        from solver.teaching.scenarios import shipped
+
+        self.state = state
+        self.runner = ScenarioRunner(state, self)
+        self.scenarios = {}
+        self.list = QListWidget()
+        self.list.setMaximumWidth(220)
+        for name, sc in shipped().items():
+            self._add(name, sc)
+        self.goal = QTextBrowser()
+        self.btn_setup = QPushButton("Set up")
+        self.btn_setup.setToolTip("Generate the scenario's synthetic trial, choose its "
+                                  "models and settings, and solve")
+        self.btn_open = QPushButton("Open a scenario file…")
+        self.step_label = QLabel()
+        self.step_text = QLabel()
+        self.answer = QLabel()
+        for lab in (self.step_text, self.answer):
+            lab.setWordWrap(True)
+            lab.setTextFormat(Qt.RichText)
+        self.btn_answer = QPushButton("Show the answer")
+        self.btn_prev = QPushButton("◀ Previous step")
+        self.btn_next = QPushButton("Next step ▶")
+        self.status = QLabel()
+        self.status.setWordWrap(True)
+        self.status.setStyleSheet("color: #444;")
+        self.checks = QLabel()
+        self.checks.setWordWrap(True)
+
+        top = QHBoxLayout()
+        top.addWidget(self.btn_setup)
+        top.addWidget(self.btn_open)
+        top.addStretch(1)
+        nav = QHBoxLayout()
+        nav.addWidget(self.btn_prev)
+        nav.addWidget(self.step_label, 1, Qt.AlignCenter)
+        nav.addWidget(self.btn_next)
+        right = QWidget()
+        rl = QVBoxLayout(right)
+        rl.setContentsMargins(0, 0, 0, 0)
+        rl.addWidget(self.goal, 1)
+        rl.addLayout(top)
+        rl.addLayout(nav)
+        rl.addWidget(self.step_text)
+        rl.addWidget(self.btn_answer, 0, Qt.AlignLeft)
+        rl.addWidget(self.answer)
+        rl.addWidget(self.status)
+        rl.addWidget(self.checks)
+        split = QSplitter(Qt.Horizontal)
+        split.addWidget(self.list)
+        split.addWidget(right)
+        split.setStretchFactor(1, 1)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.addWidget(split)
+
+        self.list.currentRowChanged.connect(self._selected)
+        self.btn_setup.clicked.connect(self.set_up)
+        self.btn_open.clicked.connect(self.open_file)
+        self.btn_answer.clicked.connect(self.show_answer)
+        self.btn_prev.clicked.connect(lambda: self.runner.go(self.runner.step - 1))
+        self.btn_next.clicked.connect(lambda: self.runner.go(self.runner.step + 1))
+        self.runner.sig_step.connect(self._show_step)
+        self.runner.sig_status.connect(self.status.setText)
+        self.runner.sig_solved.connect(self._solved)
+        self.list.setCurrentRow(0)
+
+    def _add(self, name, sc):
+        self.scenarios[name] = sc
+        item = QListWidgetItem(sc["title"])
+        item.setData(Qt.UserRole, name)
+        item.setToolTip(sc["goal"])
+        self.list.addItem(item)
+        return item
+
+    def names(self):
+        return [self.list.item(i).data(Qt.UserRole) for i in range(self.list.count())]
+
+    def current(self):
+        item = self.list.currentItem()
+        return None if item is None else self.scenarios[item.data(Qt.UserRole)]
+
+    def select(self, name):
+        self.list.setCurrentRow(self.names().index(name))
+
+    def _selected(self, row):
+        sc = self.current()
+        if sc is None:
+            return
+        promises = "".join(f"<li>{html.escape(promise_text(p))}</li>" for p in sc["expect"])
+        self.goal.setHtml(f"<h3>{html.escape(sc['title'])}</h3><p>{html.escape(sc['goal'])}"
+                          f"</p><p><b>Steps:</b> {len(sc['steps'])}. Press <b>Set up</b> to "
+                          "generate its trial and solve.</p>"
+                          + (f"<p><b>It shows:</b></p><ul>{promises}</ul>" if promises else ""))
+        running = self.runner.scenario is sc
+        for w in (self.btn_prev, self.btn_next, self.btn_answer):
+            w.setEnabled(running)
+        if not running:
+            self.step_label.setText("")
+            self.step_text.setText("")
+            self.answer.setText("")
+            self.checks.setText("")
+
+    def set_up(self):
+        """One click: generate the selected scenario's trial, set its models, w, S, solve."""
+        sc = self.current()
+        if sc is not None:
+            self.runner.start(sc)
+            self._selected(self.list.currentRow())
+
+    def open_file(self, path=None):
+        """Add a scenario file (a teacher's) to the list and select it."""
+        from solver.teaching.scenarios import load_scenario
+        from solver.trials.trial import TrialError
+
+        if not path:
+            path, _ = QFileDialog.getOpenFileName(self, "Open a scenario", "",
+                                                  "Scenarios (*.json)")
+            if not path:
+                return None
+        try:
+            sc = load_scenario(path)
+        except TrialError as err:
+            self.status.setText(str(err))
+            return None
+        item = self._add(str(path), sc)
+        self.list.setCurrentItem(item)
+        return sc
+
+    def _show_step(self, step):
+        sc = self.runner.scenario
+        n = len(sc["steps"])
+        self.step_label.setText("Setup" if step == 0 else f"Step {step} of {n}")
+        self.btn_prev.setEnabled(step > 0)
+        self.btn_next.setEnabled(step < n)
+        # The setup shows the first step's look and question: what to notice first.
+        s = sc["steps"][max(step - 1, 0)] if step else None
+        if s is None:
+            self.step_text.setText("<i>The setup is solving; press Next to start.</i>")
+            self.btn_answer.setEnabled(False)
+        else:
+            self.step_text.setText(f"<b>Look:</b> {html.escape(s['look'])}<br><b>Question:"
+                                   f"</b> {html.escape(s['question'])}")
+            self.btn_answer.setEnabled(bool(s["answer"]))
+        self.answer.setText("")
+
+    def show_answer(self):
+        step = self.runner.step
+        if self.runner.scenario is None or step == 0:
+            return
+        text = self.runner.scenario["steps"][step - 1]["answer"]
+        self.answer.setText(f"<b>Answer:</b> {html.escape(text)}")
+
+    def _solved(self, step):
+        lines = []
+        for _, ok, text in self.runner.promises():
+            mark = "<span style='color:#2c7a2c;'>✓</span>" if ok else \
+                "<span style='color:#b03030;'>✗</span>"
+            lines.append(f"{mark} {html.escape(text)}")
+        fails = self.runner.failures.get(step, {})
+        lines += [f"<span style='color:#b03030;'>{html.escape(c)}: {html.escape(m)}</span>"
+                  for c, m in fails.items()]
+        self.checks.setText("<br>".join(lines))

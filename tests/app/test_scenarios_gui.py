@@ -1,0 +1,113 @@
+"""Guided experiments in the teaching tab: each shipped scenario run end to end, headless,
+and its promises checked against the state's statistics."""
+
+import html
+import json
+
+import pytest
+from PySide6.QtCore import Qt
+
+from solver.teaching.scenarios import shipped
+
+SCENARIOS = sorted(shipped())
+
+
+@pytest.fixture
+def panel(qtbot):
+    from app.panels.teaching import TeachingPanel
+    from app.state import StudyState
+
+    state = StudyState()
+    p = TeachingPanel(state)
+    qtbot.addWidget(p)
+    p.show()
+    yield p
+    state.cancel()
+    state.runner.wait(5000)
+
+
+def _wait_solved(qtbot, view, step):
+    with qtbot.waitSignal(view.runner.sig_solved, timeout=120000,
+                          check_params_cb=lambda s: s == step):
+        pass
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_each_shipped_scenario_runs_and_keeps_its_promises(qtbot, panel, name):
+    view = panel.experiments
+    state = view.state
+    sc = view.scenarios[name]
+    view.select(name)
+    assert sc["title"] in view.goal.toPlainText()
+    assert not view.btn_next.isEnabled()  # nothing set up yet
+    with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
+        qtbot.mouseClick(view.btn_setup, Qt.LeftButton)
+    # one click: the scenario's synthetic trial, its models, solved
+    assert state.prepared is not None
+    assert state.models() == [m for m in state.known_models() if m in sc["setup"]["models"]]
+    assert set(view.runner.stats[0]) == set(state.models())
+    setup = sc["setup"]["synthetic"]
+    readme = (view.runner.folder + "/README.md")
+    text = open(readme, encoding="utf-8").read()
+    assert f"| knee_model | {setup['knee_model']} |" in text
+    for k in range(1, len(sc["steps"]) + 1):
+        assert view.btn_next.isEnabled()
+        with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
+            qtbot.mouseClick(view.btn_next, Qt.LeftButton)
+        step = sc["steps"][k - 1]
+        assert view.step_label.text() == f"Step {k} of {len(sc['steps'])}"
+        assert html.escape(step["look"]) in view.step_text.text()
+        assert view.answer.text() == ""
+        qtbot.mouseClick(view.btn_answer, Qt.LeftButton)
+        assert html.escape(step["answer"]) in view.answer.text()
+        # each step's settings are in the state
+        w = step["do"].get("elastic", {}).get("w")
+        if w is not None:
+            assert state.settings["elastic"]["w"] == w
+        cal = step["do"].get("parallel", {}).get("calibration")
+        if cal is not None:
+            assert state.settings["parallel"]["calibration"] == cal
+    assert not view.btn_next.isEnabled()
+    assert not view.runner.failures
+    results = view.runner.promises()
+    assert len(results) == len(sc["expect"])
+    bad = [text for _, ok, text in results if not ok]
+    assert not bad, bad
+    assert view.checks.text().count("✓") == len(sc["expect"])
+
+
+def test_previous_step_gives_back_its_settings_and_numbers(qtbot, panel):
+    view = panel.experiments
+    state = view.state
+    view.select("4_absurd_stiffness.json")
+    with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
+        view.set_up()
+    first = view.runner.stats[0]["elastic"]["LM"]
+    S0 = state.stiffness().values.copy()
+    with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
+        qtbot.mouseClick(view.btn_next, Qt.LeftButton)
+    assert state.stiffness().values[3, 3] == 1e6
+    study = state.study
+    with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
+        qtbot.mouseClick(view.btn_prev, Qt.LeftButton)
+    assert state.study is study  # no new trial: only S changed
+    assert (state.stiffness().values == S0).all()
+    assert view.runner.stats[0]["elastic"]["LM"] == pytest.approx(first, rel=1e-6)
+    assert view.step_label.text() == "Setup" and not view.btn_prev.isEnabled()
+
+
+def test_a_teachers_file_is_listed_and_a_bad_one_named(qtbot, panel, tmp_path):
+    view = panel.experiments
+    doc = json.loads(json.dumps(shipped()["2_sta_step_by_step.json"]))
+    doc["title"] = "My lecture"
+    good = tmp_path / "lecture.json"
+    good.write_text(json.dumps(doc), encoding="utf-8")
+    n = view.list.count()
+    assert view.open_file(str(good))["title"] == "My lecture"
+    assert view.list.count() == n + 1 and view.current()["title"] == "My lecture"
+    doc["steps"][0]["do"] = {"synthetic": {"sta_scale": "high"}}
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc), encoding="utf-8")
+    assert view.open_file(str(bad)) is None
+    assert view.list.count() == n + 1
+    assert view.status.text().startswith(f"{bad} [steps.1.do.synthetic.sta_scale]")
