@@ -1,6 +1,7 @@
 """Kinematics curves: the six knee DoFs against time, reference and every model.
 
-Six stacked plots share the time axis; the reference is black, each model has its
+Six stacked plots share the time axis; the reference is black, a synthetic trial's truth
+dashed green (``prepared.U_truth``, never scored), each model has its
 colour (also used by the Bland-Altman grid), DoFs a model imposes are dashed, gaps
 stay gaps (``connect='finite'``). The legend names what the models are compared with
 in the comparison's words: "Reference" (bone poses), "Lab (...)" (the lab's own knee
@@ -27,6 +28,24 @@ from ..state import MODEL_ORDER, MODEL_SHORT
 #: Highlight of the selected frames (linked views).
 SELECTION_PEN = pg.mkPen("#000000", width=1)
 SELECTION_BRUSH = pg.mkBrush("#ffc400")
+#: A synthetic trial's truth (``prepared.U_truth``): dashed green, beside the reference.
+TRUTH_COLOUR = "#1a9e33"
+#: Curves that are not models (kept when results are cleared).
+FIXED = ("reference", "truth")
+
+
+def _pen(code, colour, dashed=False):
+    """The pen of a curve: the reference thick, the truth dashed green, models thin."""
+    if code == "truth":
+        return pg.mkPen(TRUTH_COLOUR, width=2.0, style=Qt.DashLine)
+    width = 2.2 if code == "reference" else 1.4
+    return pg.mkPen(colour, width=width, style=Qt.DashLine if dashed else Qt.SolidLine)
+
+
+def _colour(code):
+    if code == "truth":
+        return TRUTH_COLOUR
+    return REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS.get(code, "#444")
 
 
 class KinematicsCurves(QWidget):
@@ -134,12 +153,10 @@ class KinematicsCurves(QWidget):
         """The six curve items of ``code`` (created once, then updated with setData)."""
         items = self.curves.get(code)
         if items is None:
-            colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS.get(code, "#444")
-            width = 2.2 if code == "reference" else 1.4
             items = []
             for plot in self.plots:
-                item = pg.PlotDataItem(pen=pg.mkPen(colour, width=width), connect="finite")
-                item.setZValue(-1 if code == "reference" else 1)
+                item = pg.PlotDataItem(pen=_pen(code, _colour(code)), connect="finite")
+                item.setZValue(-1 if code == "reference" else (0 if code == "truth" else 1))
                 plot.addItem(item)
                 items.append(item)
             self.curves[code] = items
@@ -168,6 +185,8 @@ class KinematicsCurves(QWidget):
         """A legend entry's name; the baseline model says it is the comparison."""
         if code == "reference":
             return self._reference_name()
+        if code == "truth":
+            return "Truth (synthetic)"
         what = self.state.comparison()[1] if self.state.prepared is not None else ""
         return MODEL_SHORT[code] + (" (baseline)" if what == f"model:{code}" else "")
 
@@ -190,10 +209,10 @@ class KinematicsCurves(QWidget):
 
     def _rebuild_legend(self):
         entries = []
-        for code in ["reference", *MODEL_ORDER]:
+        for code in [*FIXED, *MODEL_ORDER]:
             if code in self.curves:
-                colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS[code]
-                entries.append(f"<span style='color:{colour}'>&#9473;&#9473;</span>&nbsp;"
+                line = "- - -" if code == "truth" else "&#9473;&#9473;"
+                entries.append(f"<span style='color:{_colour(code)}'>{line}</span>&nbsp;"
                                f"{self._name(code)}")
         if entries:
             entries.append("<span style='color:#666'>- - - imposed DoF</span>")
@@ -205,8 +224,9 @@ class KinematicsCurves(QWidget):
         self.legend.setVisible(bool(entries))
 
     def legend_names(self):
-        """Codes in the legend, in order ("reference" for the black curve)."""
-        return [code for code in ["reference", *MODEL_ORDER] if code in self.curves]
+        """Codes in the legend, in order ("reference" for the black curve, "truth" for a
+        synthetic trial's dashed green one)."""
+        return [code for code in [*FIXED, *MODEL_ORDER] if code in self.curves]
 
     def legend_entries(self):
         """The names the legend shows, in order (e.g. "Lab (...)", "None (baseline)")."""
@@ -215,12 +235,9 @@ class KinematicsCurves(QWidget):
     def _set_curves(self, code, U, status=None):
         t = self._time()
         Ud = self.state.display_U(U)
-        colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS.get(code, "#444")
         for k, item in enumerate(self._ensure(code)):
             dashed = status is not None and status[k] == "imposed"
-            width = 2.2 if code == "reference" else 1.4
-            style = Qt.DashLine if dashed else Qt.SolidLine
-            item.setPen(pg.mkPen(colour, width=width, style=style))
+            item.setPen(_pen(code, _colour(code), dashed))
             item.setData(t, Ud[:, k], connect="finite")
 
     def reset(self):
@@ -232,6 +249,8 @@ class KinematicsCurves(QWidget):
             return
         if p.U_reference is not None:
             self._set_curves("reference", p.U_reference)
+        if getattr(p, "U_truth", None) is not None:
+            self._set_curves("truth", p.U_truth)
         for code in self.state.models():
             if code in self.state.runs:
                 self._set_curves(code, self.state.runs[code].U, self.state.runs[code].dof_status)
@@ -254,7 +273,7 @@ class KinematicsCurves(QWidget):
 
     def clear_results(self):
         for code in list(self.curves):
-            if code != "reference":
+            if code not in FIXED:
                 self._remove(code)
         self._update_markers()
 
@@ -265,7 +284,7 @@ class KinematicsCurves(QWidget):
         elif key == "models":
             chosen = set(self.state.models())
             for code in list(self.curves):
-                if code != "reference" and code not in chosen:
+                if code not in FIXED and code not in chosen:
                     self._remove(code)
             self._update_markers()
 
@@ -274,6 +293,8 @@ class KinematicsCurves(QWidget):
         s, out = self.state, []
         if s.prepared is not None and s.prepared.U_reference is not None:
             out.append(("reference", s.display_U(s.prepared.U_reference)))
+        if s.prepared is not None and getattr(s.prepared, "U_truth", None) is not None:
+            out.append(("truth", s.display_U(s.prepared.U_truth)))
         for code in s.models():
             if code in s.runs and code in self.curves:
                 out.append((code, s.display_U(s.runs[code].U)))
@@ -295,8 +316,7 @@ class KinematicsCurves(QWidget):
                 ok = np.isfinite(y)
                 xs.append(t[sel][ok])
                 ys.append(y[ok])
-                colour = REFERENCE_COLOUR if code == "reference" else MODEL_COLOURS[code]
-                brushes += [pg.mkBrush(colour)] * int(ok.sum())
+                brushes += [pg.mkBrush(_colour(code))] * int(ok.sum())
             marker.setData(np.concatenate(xs), np.concatenate(ys), brush=brushes,
                            pen=SELECTION_PEN)
 
@@ -335,7 +355,7 @@ class KinematicsCurves(QWidget):
 
     # ------------------------------------------------------------- for tests
     def curve_data(self, code):
-        """(t, U) as plotted for ``code`` (a model code or "reference"); U is (F, 6)."""
+        """(t, U) as plotted for ``code`` (a model code, "reference" or "truth"); U is (F, 6)."""
         items = self.curves.get(code)
         if items is None:
             return None

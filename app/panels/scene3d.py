@@ -62,8 +62,11 @@ COLOURS = {
     "contact_sphere": (0.35, 0.60, 0.95),
     "contact_plane": (0.15, 0.65, 0.30),
     "text": (0.10, 0.10, 0.15),
+    "truth": (0.10, 0.65, 0.20),
 }
 BONE_OPACITY = 0.55
+#: Ghost bones at a synthetic trial's true poses: green, see-through.
+GHOST_OPACITY = 0.25
 MARKER_RADIUS = 0.008  # m, measured skin markers
 MODEL_MARKER_RADIUS = 0.0045
 AXIS_LENGTH = 0.07  # segment frames
@@ -304,6 +307,7 @@ class Scene3D(QWidget):
                            width=5.0)
         self.actors["jcs"] = self._jcs.actor
         self._bones = {}
+        self._ghost = None
         self._show_model_actors(False)
         self._update_legend()
 
@@ -335,6 +339,53 @@ class Scene3D(QWidget):
             self.renderer.AddActor(actor)
             self._bones[seg] = (actor, matrix, pd)
             self.actors[seg] = actor
+        self._build_ghosts()
+
+    def _build_ghosts(self):
+        """Semi-transparent bones at the truth's poses (a synthetic study's "truth")."""
+        for name in ("ghost_femur", "ghost_tibia"):
+            actor = self.actors.pop(name, None)
+            if actor is not None:
+                self.renderer.RemoveActor(actor)
+        self._ghost = None
+        p = self.state.prepared
+        truth = getattr(p, "truth", None)
+        if truth is None:
+            return
+        kin = p.model.kinematics
+        Rf, of = kin.femur_frame(truth["x"])
+        Rt, ot = kin.tibia_frame(truth["x"])
+        self._ghost = {"index": _nearest_indices(truth["time"], p.time_solve),
+                       "femur": (Rf, of), "tibia": (Rt, ot), "matrices": {}}
+        for seg in ("femur", "tibia"):
+            if seg not in self._bones:
+                continue
+            mapper = vtkPolyDataMapper()
+            mapper.SetInputData(self._bones[seg][2])  # the same mesh as the model's bone
+            actor = vtkActor()
+            actor.SetMapper(mapper)
+            prop = actor.GetProperty()
+            prop.SetColor(*COLOURS["truth"])
+            prop.SetOpacity(GHOST_OPACITY)
+            prop.BackfaceCullingOn()
+            matrix = _matrix4(np.eye(3), np.zeros(3))
+            actor.SetUserMatrix(matrix)
+            self.renderer.AddActor(actor)
+            self._ghost["matrices"][seg] = matrix
+            self.actors[f"ghost_{seg}"] = actor
+
+    def _update_ghosts(self, k):
+        """Place the ghost bones at the truth's pose nearest to solve frame ``k``."""
+        g = self._ghost
+        if g is None:
+            return
+        j = int(g["index"][k])
+        for seg, matrix in g["matrices"].items():
+            R, o = g[seg]
+            ok = bool(np.all(np.isfinite(R[j])) and np.all(np.isfinite(o[j])))
+            if ok:
+                _set_matrix(matrix, R[j], o[j])
+            self.actors[f"ghost_{seg}"].SetVisibility(ok)
 
     def _clear_mechanism(self):
         for actor in self._mechanism_actors:
@@ -405,6 +456,8 @@ class Scene3D(QWidget):
             parts += ["axes: X red, Y green, Z blue", "JCS: e1 violet, e2 teal, e3 grey"]
             if self._ligaments is not None:
                 parts.append("contact spheres and planes, ligaments orange")
+        if getattr(self, "_ghost", None) is not None:
+            parts.append("true bones: green ghosts")
         self.legend.setText(" · ".join(parts))
 
     def view_rect(self):
@@ -510,6 +563,7 @@ class Scene3D(QWidget):
         self._build_bones()
         self._refresh_combo()
         self._show_model_actors(False)
+        self._update_legend()
         self._update_frame()
         self._axes = camera_axes(p)
         self.reset_camera()
@@ -626,6 +680,7 @@ class Scene3D(QWidget):
         measured = p.markers[k]
         self._markers["markers_thigh"].set(measured[seg == 0])
         self._markers["markers_shank"].set(measured[seg == 1])
+        self._update_ghosts(k)
         t = p.time_compare[i] if len(p.time_compare) else 0.0
         text = f"t = {t:.3f} s"
         focus = None
