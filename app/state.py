@@ -402,7 +402,9 @@ class StudyState(QObject):
     def mark_stale(self, code, why):
         """Say that ``code``'s shown results no longer match the settings (``why``, one
         short sentence); ``sig_stale``. Nothing happens for a model without results."""
-        if code in self.runs and self.stale.get(code) != why:
+        shown = {"sensitivity": self.sensitivity, "sweep": self.sweep}.get(
+            code, self.runs.get(code))
+        if shown is not None and self.stale.get(code) != why:
             self.stale[code] = why
             self.sig_stale.emit(code)
 
@@ -410,7 +412,16 @@ class StudyState(QObject):
         if self.stale.pop(code, None) is not None:
             self.sig_stale.emit(code)
 
+    #: Why the analyses shown no longer match the elastic settings.
+    STALE_SENSITIVITY = "run with other elastic settings (w, U0 or the stiffness): run it again"
+    STALE_SWEEP = "run with another stiffness matrix or U0: run it again"
+
     def _elastic_changed(self):
+        self.mark_stale("sensitivity", self.STALE_SENSITIVITY)
+        if self.settings and self.sweep is not None:
+            key = (self.settings["elastic"]["stiffness"], self.settings["elastic"]["U0"])
+            if getattr(self, "_sweep_key", None) is not None and key != self._sweep_key:
+                self.mark_stale("sweep", self.STALE_SWEEP)
         if self.prepared is None or "elastic" not in self.models():
             return
         try:
@@ -663,6 +674,7 @@ class StudyState(QObject):
             return
         x_nom = self.runs["elastic"].result.x if "elastic" in self.runs else None
         self.sig_busy.emit(True)
+        self._sensitivity_started = copy.deepcopy(self.settings["elastic"])  # what it solves
         self.runner.start("sensitivity", lambda progress, cancel: run_sensitivity(
             p.model, nominal, p.markers, st, x_nominal=x_nom, progress=progress, cancel=cancel))
 
@@ -697,6 +709,8 @@ class StudyState(QObject):
             return res
 
         self.sig_busy.emit(True)
+        el = self.settings["elastic"]
+        self._sweep_started = copy.deepcopy((el["stiffness"], el["U0"]))  # what it solves
         self.runner.start("sweep", task)
 
     # -------------------------------------------------------- linked views
@@ -754,9 +768,18 @@ class StudyState(QObject):
             return
         if name == "sensitivity":
             self.sensitivity = result
+            self._fresh("sensitivity")
+            if getattr(self, "_sensitivity_started", None) not in (None,
+                                                                   self.settings["elastic"]):
+                self.mark_stale("sensitivity", self.STALE_SENSITIVITY)  # edited while it ran
             self.sig_analysis.emit("sensitivity")
         elif name == "sweep":
             self.sweep = result
+            self._sweep_key = getattr(self, "_sweep_started", None)
+            self._fresh("sweep")
+            el = self.settings["elastic"]
+            if self._sweep_key is not None and (el["stiffness"], el["U0"]) != self._sweep_key:
+                self.mark_stale("sweep", self.STALE_SWEEP)  # edited while it ran
             self.sig_analysis.emit("sweep")
 
     def _on_failed(self, name, message):

@@ -104,6 +104,12 @@ class _AnalysisPanel(QWidget):
         self.progress = _progress_bar()
         self.status = QLabel("Open a study first.")
         self.status.setWordWrap(True)
+        # Shown when the results no longer match the settings (StudyState.stale).
+        self.stale_label = QLabel()
+        self.stale_label.setObjectName("stale_label")
+        self.stale_label.setWordWrap(True)
+        self.stale_label.setStyleSheet("color: #b00000; font-weight: bold;")
+        self.stale_label.hide()
         self.btn_run.clicked.connect(self.run)
         self.btn_cancel.clicked.connect(self.cancel)
         # Until the analysis has run, a page saying what to do replaces the empty axes.
@@ -128,6 +134,8 @@ class _AnalysisPanel(QWidget):
         state.sig_busy.connect(self._on_busy)
         state.sig_study_loaded.connect(self._on_loaded_base)
         state.sig_analysis.connect(self._on_analysis_base)
+        if hasattr(state, "sig_stale"):
+            state.sig_stale.connect(self._on_stale)
         state.runner.sig_cancelled.connect(self._on_stopped)
         state.runner.sig_failed.connect(lambda name, msg: self._on_stopped(name, "failed"))
 
@@ -200,7 +208,15 @@ class _AnalysisPanel(QWidget):
             self.progress.setFormat(why)
             self._sync_buttons()
 
+    def _on_stale(self, name):
+        if name != self.task_name:
+            return
+        why = getattr(self.state, "stale", {}).get(name)
+        self.stale_label.setText(f"Stale: these results were {why}." if why else "")
+        self.stale_label.setVisible(bool(why))
+
     def _on_loaded_base(self):
+        self.stale_label.hide()
         self.progress.setValue(0)
         self.progress.setFormat("idle")
         self._sync_buttons()
@@ -369,6 +385,7 @@ class SensitivityPanel(_AnalysisPanel):
         lay.addLayout(controls)
         lay.addWidget(self.spread_note)
         lay.addWidget(self.status)
+        lay.addWidget(self.stale_label)
         lay.addWidget(self.pages, 1)
         self._set_content(split)
 
@@ -611,6 +628,7 @@ class SweepPanel(_AnalysisPanel):
         lay.addLayout(controls)
         lay.addWidget(self.help)
         lay.addWidget(self.status)
+        lay.addWidget(self.stale_label)
         lay.addWidget(self.pages, 1)
         self._set_content(self.plots_widget)
         state.sig_settings_changed.connect(self._on_setting)

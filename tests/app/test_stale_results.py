@@ -66,3 +66,31 @@ def test_without_live_re_solve_an_elastic_edit_is_stale(qtbot, solved, views):
     s.live_elastic = False
     s.set_w(s.settings["elastic"]["w"] * 10)
     assert "press Run" in s.stale["elastic"] and grid.is_stale_shown("elastic")
+
+
+def test_sensitivity_and_sweep_are_stale_after_elastic_edits(qtbot, solved):
+    """The analyses were run around the elastic settings of their time: an edit of S or U0
+    makes both stale, of w only the sensitivity (the sweep varies w); a new run is fresh."""
+    from app.panels.sensitivity import SensitivityPanel, SweepPanel
+
+    s = solved
+    sens, sweep = SensitivityPanel(s), SweepPanel(s)
+    for w in (sens, sweep):
+        qtbot.addWidget(w)
+        w.show()
+    with qtbot.waitSignal(s.sig_analysis, timeout=120000):
+        s.run_sweep(lo=1e-10, hi=1e-6, n=3)
+    with qtbot.waitSignal(s.sig_analysis, timeout=120000):
+        s.run_sensitivity(runs=4, seed=1)
+    assert not s.stale and sens.stale_label.isHidden() and sweep.stale_label.isHidden()
+    with qtbot.waitSignal(s.sig_result, timeout=60000):
+        s.set_w(s.settings["elastic"]["w"] * 2)
+    assert "sensitivity" in s.stale and "sweep" not in s.stale
+    assert not sens.stale_label.isHidden() and "Stale" in sens.stale_label.text()
+    with qtbot.waitSignal(s.sig_result, timeout=60000):
+        s.set_U0(1, s.U0()[1] + 1.0)
+    assert "sweep" in s.stale and not sweep.stale_label.isHidden()
+    with qtbot.waitSignal(s.sig_analysis, timeout=120000):
+        s.run_sensitivity(runs=4, seed=1)
+    assert "sensitivity" not in s.stale and sens.stale_label.isHidden()
+    assert "sweep" in s.stale  # not run again
