@@ -72,6 +72,9 @@ def _good():
     (lambda d: d["expect"][0].update(dof="knee"), "expect.1.dof", "one of"),
     (lambda d: d["expect"][0].update(rmse_min=1), "expect.1", "exactly one of"),
     (lambda d: d["expect"][0].update(step=9), "expect.1.step", "a step 0..3"),
+    (lambda d: d["expect"][0].pop("dof"), "expect.1.dof", "missing"),
+    (lambda d: d["setup"].update(model_building={"route": "bones"}),
+     "setup.model_building.route", '"reference"'),
 ])
 def test_a_bad_scenario_gets_one_message_naming_file_and_field(edit, field, words):
     doc = _good()
@@ -118,3 +121,13 @@ def test_promises_are_checked_against_measured_rmse():
     flat[2]["spherical"] = {}  # not solved at step 2
     oks = [ok for _, ok, _ in check_promises(sc, flat)]
     assert oks == [True, False, True, False]
+
+
+def test_left_out_frames_are_promised_without_a_dof():
+    sc = shipped()["5_parallel_calibration.json"]
+    left = {m: {"left_out": 39} for m in ("none", "parallel")}
+    full = {m: {"left_out": 0} for m in ("none", "parallel")}
+    oks = [ok for p, ok, _ in check_promises(sc, {1: left, 2: full}) if "dof" not in p]
+    assert oks == [True, True]
+    oks = [ok for p, ok, _ in check_promises(sc, {1: full, 2: left}) if "dof" not in p]
+    assert oks == [False, False]

@@ -6,10 +6,11 @@ API (``load_path``, ``set_models``, ``set_w``, ``set_stiffness``, ``set_parallel
 ``run_models``): a step whose synthetic settings differ from the trial loaded generates
 a new one with :func:`solver.synthetic.demo.make_demo` in a session folder of the
 synthetic-trial dialog (:func:`app.dialogs.synthetic_dialog.session_dir`), otherwise it
-applies the settings and solves again. When every model of the step is solved the
-RMSE of each model and DoF is kept in ``stats`` and the scenario's promises are
-checked. :class:`ScenarioView` is the widget: list, goal, Set up, the step's "look"
-and question, Show the answer, Previous and Next.
+applies the settings and solves again (a change of ``model_building`` also opens a new
+trial: the model is built at preparation). When every model of the step is solved the
+RMSE of each model and DoF and its frames left out are kept in ``stats`` and the
+scenario's promises are checked. :class:`ScenarioView` is the widget: list, goal, Set
+up, the step's "look" and question, Show the answer, Previous and Next.
 """
 
 from __future__ import annotations
@@ -85,25 +86,28 @@ class ScenarioRunner(QObject):
         step = max(0, min(int(step), self.n_steps()))
         self.step = step
         settings = settings_at(self.scenario, step)
-        synthetic = settings["synthetic"]
+        trial = (settings["synthetic"], settings.get("model_building", {}))
         st = self.state
-        if synthetic != self._synthetic or st.study is not self._study or st.prepared is None:
-            self._generate(synthetic)
+        if trial != self._synthetic or st.study is not self._study or st.prepared is None:
+            self._generate(*trial)
         else:
             self._apply(settings)
         self.sig_step.emit(step)
 
-    def _generate(self, synthetic):
+    def _generate(self, synthetic, model_building):
+        from solver.study.study_file import Study
         from solver.synthetic.demo import make_demo
 
         from ..dialogs.synthetic_dialog import session_dir
 
         folder = session_dir()
-        keywords = dict(synthetic)
+        keywords, building = dict(synthetic), dict(model_building)
 
         def task(progress, cancel):
             progress(0.0, "generating the scenario's trial")
-            return keywords, str(make_demo(folder, **keywords)["study.json"])
+            study = Study.load(make_demo(folder, **keywords)["study.json"])
+            study.settings["model_building"].update(building)
+            return (keywords, building), study
 
         self.folder = folder
         self._pending = set()
@@ -114,10 +118,10 @@ class ScenarioRunner(QObject):
     def _on_done(self, name, result):
         if name != TASK_NAME:
             return
-        self._synthetic, path = result
+        self._synthetic, study = result
         self._waiting_load = True
         self.sig_status.emit("Loading the trial…")
-        self.state.load_path(path)
+        self.state.load(study)
 
     def _on_failed(self, name, message):
         if name == TASK_NAME:
@@ -182,6 +186,7 @@ class ScenarioRunner(QObject):
             run = st.runs.get(code)
             if run is not None and run.agreement:
                 stats[code] = {d: float(a.rmse) for d, a in run.agreement.items()}
+                stats[code]["left_out"] = int(run.agreement[DOF_NAMES[0]].left_out)
         self.stats[self.step] = stats
         self.sig_status.emit("Solved.")
         self.sig_solved.emit(self.step)

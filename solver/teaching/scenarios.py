@@ -9,14 +9,17 @@ A scenario file (``resources/scenarios/*.json`` ships several; teachers write th
                "models": ["none", "spherical", ...],
                "elastic": {"w": 1e-8},
                "stiffness": {"set": [["LM", "LM", 1e9], ...]},
-               "parallel": {"calibration": "mean"}},
+               "parallel": {"calibration": "mean"},
+               "model_building": {"route": "reference"}},
      "steps": [{"do": {same keys as setup, applied on top of it and the steps before},
                 "look": "what to look at, tied to numbers on screen",
                 "question": "...", "answer": "the explanation"}],
      "expect": [promises checked by the tests and shown after a run]}
 
 Step ``k`` (1-based; 0 is the setup) runs with the setup merged with the ``do`` of
-steps 1..k, so Previous and Next always give the same numbers. Promises:
+steps 1..k, so Previous and Next always give the same numbers; a step that changes
+``synthetic`` or ``model_building`` (how the model is built: "static" or from the
+reference poses, "reference") makes and opens a new trial. Promises:
 
 - ``{"model": M, "dof": D, "rmse_max": X, "step": K}``: M's RMSE on D (a DoF name,
   or "rotations"/"displacements": their largest) at step K (default: the last) is at
@@ -24,7 +27,13 @@ steps 1..k, so Previous and Next always give the same numbers. Promises:
 - ``{"model": M, "dof": D, "rmse_min": X, "step": K}``: at least X (a model that
   cannot recover the truth);
 - ``{"model": M, "dof": D, "rmse_increases": true}`` / ``"rmse_decreases"``: strictly
-  over the setup and every step.
+  over the setup and every step;
+- ``{"model": M, "left_out_min": N, "step": K}`` / ``"left_out_max"``: at least (at
+  most) N frames are left out of M's statistics (frames that did not solve, or that
+  another model did not solve: the statistics are on common frames).
+
+The measured statistics (:func:`check_promises`) are ``{step: {model: {DoF: RMSE, ...,
+"left_out": frames}}}``.
 """
 
 from __future__ import annotations
@@ -84,16 +93,18 @@ def _settings_schema(prefix):
     s[f"{prefix}stiffness.set"] = ListOf(Custom(_coefficient, "[row DoF, column DoF, value]"),
                                          1, 36)
     s[f"{prefix}parallel.calibration"] = Choice("range", "mean", "study", "extension")
+    s[f"{prefix}model_building.route"] = Choice("auto", "static", "reference")
     return s
 
 
-_SECTIONS = ("synthetic", "elastic", "stiffness", "parallel")
+_SECTIONS = ("synthetic", "elastic", "stiffness", "parallel", "model_building")
 _KEYS = {"synthetic": set(SYNTHETIC), "elastic": {"w"}, "stiffness": {"set"},
-         "parallel": {"calibration"}}
+         "parallel": {"calibration"}, "model_building": {"route"}}
 _DOF = Choice(*DOF_NAMES, *DOF_GROUPS)
 PROMISE = {"model": Choice(*MODELS), "dof": _DOF, "step": Int(0, 50),
            "rmse_max": Real(0.0, 1e6), "rmse_min": Real(0.0, 1e6),
-           "rmse_increases": Bool(), "rmse_decreases": Bool()}
+           "rmse_increases": Bool(), "rmse_decreases": Bool(),
+           "left_out_min": Int(0, 10**9), "left_out_max": Int(0, 10**9)}
 TOP = {"format": Choice(FORMAT), "version": Int(1, 1), "title": Text(120),
        "goal": Text(4000)}
 
@@ -153,19 +164,20 @@ def validate_scenario(doc, file):
     expect = doc.setdefault("expect", [])
     if not isinstance(expect, list) or len(expect) > 100:
         raise TrialError(file, "expect", f"expected a list of promises, got {short(expect)}")
-    kinds = ("rmse_max", "rmse_min", "rmse_increases", "rmse_decreases")
+    kinds = ("rmse_max", "rmse_min", "rmse_increases", "rmse_decreases", "left_out_min",
+             "left_out_max")
     for k, p in enumerate(expect, 1):
         field = f"expect.{k}"
         if not isinstance(p, dict):
             raise TrialError(file, field, f"expected an object, got {short(p)}")
         _only(p, PROMISE, file, field + ".")
         validate(p, PROMISE, file, prefix=field + ".")
-        for key in ("model", "dof"):
-            if key not in p:
-                raise TrialError(file, f"{field}.{key}", "missing")
         given = [x for x in kinds if x in p]
         if len(given) != 1:
             raise TrialError(file, field, f"expected exactly one of {', '.join(kinds)}")
+        for key in ("model", "dof") if not given[0].startswith("left_out") else ("model",):
+            if key not in p:
+                raise TrialError(file, f"{field}.{key}", "missing")
         if p.get("step", 0) > len(steps):
             raise TrialError(file, f"{field}.step", f"expected a step 0..{len(steps)}, got "
                              f"{p['step']}")
@@ -233,8 +245,17 @@ def check_promises(scenario, stats):
     last = len(scenario["steps"])
     out = []
     for p in scenario["expect"]:
-        m, dof = p["model"], p["dof"]
-        if "rmse_max" in p or "rmse_min" in p:
+        m, dof = p["model"], p.get("dof")
+        if "left_out_min" in p or "left_out_max" in p:
+            step = p.get("step", last)
+            v = stats.get(step, {}).get(m, {}).get("left_out")
+            if "left_out_min" in p:
+                ok = v is not None and v >= p["left_out_min"]
+                text = f"{m}: {v} frames left out at step {step} (at least {p['left_out_min']})"
+            else:
+                ok = v is not None and v <= p["left_out_max"]
+                text = f"{m}: {v} frames left out at step {step} (at most {p['left_out_max']})"
+        elif "rmse_max" in p or "rmse_min" in p:
             step = p.get("step", last)
             v = _rmse(stats.get(step, {}), m, dof)
             if "rmse_max" in p:
@@ -257,7 +278,11 @@ def check_promises(scenario, stats):
 
 def promise_text(p):
     """A promise in words, for the teaching tab."""
-    dof = p["dof"]
+    dof = p.get("dof")
+    if "left_out_min" in p:
+        return f"{p['model']}: at least {p['left_out_min']} frames left out"
+    if "left_out_max" in p:
+        return f"{p['model']}: at most {p['left_out_max']} frames left out"
     if "rmse_max" in p:
         return f"{p['model']}: {dof} RMSE at most {p['rmse_max']:g}"
     if "rmse_min" in p:
