@@ -16,12 +16,20 @@ import pytest
 
 from solver.study.run import prepare, run_study
 from solver.study.study_file import Study
-from solver.synthetic.demo import DEMO_SETTINGS, TRUTH_FILE, make_demo, study_name
+from solver.synthetic.demo import (
+    DEMO_SETTINGS,
+    TRUTH_FILE,
+    make_demo,
+    marker_format,
+    study_name,
+)
 from solver.synthetic.generator import KNEE_MODELS, generate_trial
 from solver.trials.trial import interpolate_to
 
+#: The dialog's promise (deg and mm), met with full-precision TRC marker files.
+PROMISE = 1e-6
 #: The C3D files hold 32-bit floats (~3e-5 mm at 1 m): measured RMSE 3e-6 to 1.4e-5
-#: deg/mm on the exact trials; the reference error alone used to give 0.9 deg / 0.74 mm.
+#: deg/mm on the exact trials (the reference error alone gave 0.9 deg / 0.74 mm).
 C3D_PRECISION = 1e-4
 #: The model solved for each truth ("none": realistic knee, only the unconstrained model).
 MATCHING = {"none": "none", "spherical": "spherical", "hinge": "hinge",
@@ -29,17 +37,40 @@ MATCHING = {"none": "none", "spherical": "spherical", "hinge": "hinge",
 EXACT = dict(sta_scale=0.0, noise_mm=0.0, reference_error=(0.0, 0.0), n_cycles=1)
 
 
-@pytest.mark.parametrize("knee", KNEE_MODELS)
-def test_exact_trial_is_recovered_by_the_matching_model(tmp_path, knee):
-    paths = make_demo(tmp_path / "s", truth=True, knee_model=knee, **EXACT)
+def _exact_rmse(folder, knee, fmt):
+    paths = make_demo(folder, truth=True, marker_format=fmt, knee_model=knee, **EXACT)
     study = Study.load(paths["study.json"])
     p = prepare(study)
     code = MATCHING[knee]
     res = run_study(study, models=[code], prepared=p)
-    rmse = np.array([a.rmse for a in res.runs[code].agreement.values()])
-    assert np.all(rmse <= C3D_PRECISION), (knee, rmse)
     # The comparison is the truth itself: a perfect reference.
     np.testing.assert_allclose(p.U_reference, p.U_truth, atol=1e-9)
+    return np.array([a.rmse for a in res.runs[code].agreement.values()])
+
+
+@pytest.mark.parametrize("knee", KNEE_MODELS)
+def test_exact_trial_is_recovered_by_the_matching_model(tmp_path, knee):
+    # The dialog's route: its marker format for STA 0 and noise 0 (full-precision TRC).
+    fmt = marker_format({"sta_scale": 0.0, "noise_mm": 0.0})
+    assert fmt == "trc" and marker_format({"sta_scale": 0.0}) == "c3d"
+    rmse = _exact_rmse(tmp_path / "s", knee, fmt)
+    assert np.all(rmse <= PROMISE), (knee, rmse)
+
+
+def test_c3d_float_precision_alone_breaks_the_promise(tmp_path):
+    # Why the exact trials are not written as C3D: 32-bit floats, ~1e-5 deg/mm.
+    rmse = _exact_rmse(tmp_path / "s", "hinge", "c3d")
+    assert PROMISE < rmse.max() <= C3D_PRECISION
+
+
+def test_trc_files_are_written_instead_of_c3d(tmp_path):
+    paths = make_demo(tmp_path / "s", marker_format="trc", **EXACT)
+    assert "dynamic.trc" in paths and "dynamic.c3d" not in paths
+    assert not (tmp_path / "s" / "dynamic.c3d").exists()
+    doc = json.loads(paths["study.json"].read_text())
+    assert (doc["trial"], doc["static"]) == ("dynamic.trc", "static.trc")
+    with pytest.raises(ValueError, match="marker_format"):
+        make_demo(tmp_path / "t", marker_format="mat")
 
 
 def test_hinge_truth_was_missed_because_of_the_reference_error(tmp_path):

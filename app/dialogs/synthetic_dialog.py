@@ -3,7 +3,9 @@
 The dialog asks for a motor task (:data:`solver.synthetic.tasks.TASKS`), the soft
 tissue artefact amplitude (``sta_scale``: 0 none, 1 the literature's amplitude, up to
 2), the marker noise, the seed and the knee model the truth obeys, then writes a
-complete study with :func:`solver.synthetic.demo.make_demo` into a temporary folder
+complete study with :func:`solver.synthetic.demo.make_demo` (with the true bone poses,
+``truth=True``; full-precision TRC markers when there is no artefact and no noise, see
+:func:`solver.synthetic.demo.marker_format`) into a temporary folder
 (one per trial, kept for the session and removed when the application exits; one
 left by a killed process is removed at the next start) in a
 worker of the state's runner, and loads its ``study.json``. A teacher can turn the
@@ -40,7 +42,7 @@ from PySide6.QtWidgets import (
 
 from solver.files import pid_alive
 from solver.joint_models import MODELS
-from solver.synthetic.demo import DEMO_SETTINGS
+from solver.synthetic.demo import DEMO_SETTINGS, marker_format
 from solver.synthetic.generator import KNEE_MODELS
 from solver.synthetic.tasks import TASKS
 
@@ -60,12 +62,13 @@ TRUTH_TEXT = {
                 "model recovers the truth only while its U0 equals the truth's secondary "
                 "DoFs (the default study's does)."),
 }
-#: The dialog's promise, tested by tests/test_synthetic_truth.py. The C3D files store
-#: markers as 32-bit floats (about 3e-5 mm at 1 m from the origin), which alone leaves
-#: an RMSE of a few 1e-6 to 1e-5 deg/mm: the promise is made to that precision.
+#: The dialog's promise, tested by tests/test_synthetic_truth.py. A trial with no
+#: artefact and no noise is written as full-precision TRC text, not C3D: the C3D's 32-bit
+#: floats (about 3e-5 mm at 1 m from the origin) alone left 4e-6 to 1.4e-5 deg/mm.
 RECOVERY_TEXT = ("With STA 0, noise 0 and reference error 0, MKO with the {model} model "
-                 "recovers the truth: RMSE below 1e-4 deg/mm on every DoF (the C3D files' "
-                 "32-bit precision; exactly in memory).")
+                 "recovers the truth: RMSE at most 1e-6 deg/mm on every DoF (such a trial "
+                 "is written as full-precision TRC files, without events: C3D's 32-bit "
+                 "floats alone would leave about 1e-5).")
 #: Slider steps per unit of sta_scale.
 STA_STEPS = 100
 
@@ -319,11 +322,12 @@ class SyntheticTrialDialog(QDialog):
         from solver.synthetic.demo import make_demo
 
         settings = {**self.overrides(), **extra}
+        fmt = marker_format(settings)
         folder = session_dir()
 
         def task(progress, cancel):
             progress(0.0, "generating")
-            paths = make_demo(folder, truth=True, **settings)
+            paths = make_demo(folder, truth=True, marker_format=fmt, **settings)
             return str(paths["study.json"])
 
         self.folder = folder

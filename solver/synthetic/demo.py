@@ -10,6 +10,9 @@ bone poses at 30 Hz with fluoroscopy-like error. Files (all small, under 2 MB):
 - ``markerset.json``: a copy of the ``r2016_10_markers`` preset;
 - ``README.md``: what the files are, that they are synthetic, and the generator
   settings (seed included) that regenerate them;
+- with ``make_demo(..., truth=True)``: ``truth_poses.csv``, the true bone poses (study
+  setting "truth"); with ``marker_format="trc"``: ``static.trc`` and ``dynamic.trc``
+  (full precision) instead of the C3D files;
 - ``.kneemko-demo`` (:data:`DEMO_MARKER`): JSON {format "kneemko-demo", version, date,
   written_by, settings, files: {name: [sha256, ...]}}, what KneeMKO wrote there.
 
@@ -56,8 +59,13 @@ DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "static_refere
 #: The true bone poses at the marker times, written with ``truth=True`` (study setting
 #: "truth"; drawn beside the reference, never scored).
 TRUTH_FILE = "truth_poses.csv"
+#: Marker files in each ``marker_format``: C3D (a lab's format, with events; 32-bit
+#: floats, ~3e-5 mm at 1 m from the origin) or OpenSim TRC text at full double
+#: precision (no events), where a trial with no artefact and no noise is recovered to
+#: ~1e-13 instead of the C3D's ~1e-5 deg/mm.
+MARKER_FILES = {"c3d": ("static.c3d", "dynamic.c3d"), "trc": ("static.trc", "dynamic.trc")}
 #: Every file name make_demo may write (what the folder check protects).
-ALL_FILES = DEMO_FILES + (TRUTH_FILE,)
+ALL_FILES = DEMO_FILES + (TRUTH_FILE,) + MARKER_FILES["trc"]
 #: The marker file of a folder ``kneemko demo`` wrote (not one of :data:`DEMO_FILES`:
 #: it holds a date, and the bundled demo has none).
 DEMO_MARKER = ".kneemko-demo"
@@ -224,7 +232,32 @@ def study_name(settings):
             f", seed {s['seed']}")
 
 
-def make_demo(out_dir, truth=False, **overrides):
+def marker_format(settings):
+    """The marker format for these generator settings (what the synthetic-trial dialog
+    writes).
+
+    Parameters
+    ----------
+    settings : dict
+        make_demo overrides (``sta_scale``, ``noise_mm``).
+
+    Returns
+    -------
+    str
+        "trc" (full precision) for a trial with no artefact and no noise, where C3D's
+        32-bit floats would be the only error left; "c3d" (with events) otherwise.
+    """
+    s = {**DEMO_SETTINGS, **settings}
+    return "trc" if float(s["sta_scale"]) == 0 and float(s["noise_mm"]) == 0 else "c3d"
+
+
+def _file_names(truth, marker_format):
+    """The files one make_demo call writes."""
+    names = [n for n in DEMO_FILES if n not in MARKER_FILES["c3d"]]
+    return tuple(list(MARKER_FILES[marker_format]) + names + [TRUTH_FILE] * bool(truth))
+
+
+def make_demo(out_dir, truth=False, marker_format="c3d", **overrides):
     """Write the demo study into ``out_dir`` (created if needed), never over a user's files.
 
     Parameters
@@ -236,6 +269,10 @@ def make_demo(out_dir, truth=False, **overrides):
         Also write :data:`TRUTH_FILE`, the true bone poses at the marker times, named by
         the study's "truth" setting (the synthetic-trial dialog does; the bundled demo
         does not).
+    marker_format : {"c3d", "trc"}
+        How the static and dynamic markers are written (:data:`MARKER_FILES`): C3D
+        (default, with events) or full-precision TRC text (no events), for a trial whose
+        exact recovery should not be limited by the C3D's 32-bit floats.
     **overrides
         Generator settings replacing :data:`DEMO_SETTINGS` (tests use a shorter trial),
         e.g. ``reference_error=(0, 0)`` for a perfect reference. The study's name
@@ -254,6 +291,9 @@ def make_demo(out_dir, truth=False, **overrides):
         When the folder cannot be written (nothing replaced).
     """
     out = Path(os.path.abspath(os.fspath(out_dir)))
+    if marker_format not in MARKER_FILES:
+        raise ValueError(f"marker_format: expected one of {', '.join(MARKER_FILES)}, got "
+                         f"{marker_format!r}")
     check_demo_folder(out)
     settings = {**DEMO_SETTINGS, **overrides}
     gt = generate_trial(**settings)
@@ -261,8 +301,8 @@ def make_demo(out_dir, truth=False, **overrides):
     remove_stale_temporaries(out)
     tmp = Path(make_temporary_folder(out, "kneemko-demo"))
     try:
-        _write_demo(tmp, gt, settings, truth)
-        names = ALL_FILES if truth else DEMO_FILES
+        _write_demo(tmp, gt, settings, truth, marker_format)
+        names = _file_names(truth, marker_format)
         new = {n: _sha256(tmp / n) for n in names}
         check_demo_folder(out)  # again: files may have appeared while generating
         before = _written_before(out)
@@ -291,18 +331,38 @@ def make_demo(out_dir, truth=False, **overrides):
     return {name: out / name for name in names}
 
 
-def _write_demo(out, gt, settings, truth=False):
-    """Write every file of :data:`DEMO_FILES` into the folder ``out``."""
+def _write_trc(path, labels, markers_m, rate):
+    """An OpenSim TRC file (mm) holding every digit of the markers (``repr``)."""
+    n, m = markers_m.shape[:2]
+    rows = ["PathFileType\t4\t(X/Y/Z)\t" + Path(path).name,
+            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\t"
+            "OrigDataStartFrame\tOrigNumFrames",
+            f"{rate!r}\t{rate!r}\t{n}\t{m}\tmm\t{rate!r}\t1\t{n}",
+            "Frame#\tTime\t" + "\t\t\t".join(labels),
+            "\t\t" + "\t".join(f"X{k + 1}\tY{k + 1}\tZ{k + 1}" for k in range(m))]
+    mm = markers_m.reshape(n, -1) * 1000.0
+    rows += [f"{f + 1}\t{f / rate!r}\t" + "\t".join(map(repr, mm[f].tolist()))
+             for f in range(n)]
+    Path(path).write_text("\n".join(rows) + "\n", encoding="utf-8")
+
+
+def _write_demo(out, gt, settings, truth=False, marker_format="c3d"):
+    """Write the files of one make_demo call (:func:`_file_names`) into the folder ``out``."""
     from ..trials.c3d import write_c3d
     from ..trials.poses_csv import write_poses_csv
 
     tr = gt.trial
     desc = f"KneeMKO synthetic demo ({settings['task']}, seed {settings['seed']})"
     paths = {name: out / name for name in DEMO_FILES}
-    write_c3d(paths["static.c3d"], tr.static.labels, tr.static.markers, tr.rate,
-              description=desc + ", static")
-    write_c3d(paths["dynamic.c3d"], tr.labels, tr.markers, tr.rate, events=tr.events,
-              description=desc)
+    static_file, dynamic_file = MARKER_FILES[marker_format]
+    if marker_format == "trc":
+        _write_trc(out / static_file, tr.static.labels, tr.static.markers, tr.rate)
+        _write_trc(out / dynamic_file, tr.labels, tr.markers, tr.rate)
+    else:
+        write_c3d(paths["static.c3d"], tr.static.labels, tr.static.markers, tr.rate,
+                  description=desc + ", static")
+        write_c3d(paths["dynamic.c3d"], tr.labels, tr.markers, tr.rate, events=tr.events,
+                  description=desc)
     comment = ("KneeMKO synthetic demo: reference bone poses (femur = thigh, tibia = shank), "
                "true frames plus fluoroscopy-like error.\n"
                "ISB axes (X anterior, Y proximal, Z right); both origins at the knee centre; "
@@ -320,7 +380,7 @@ def _write_demo(out, gt, settings, truth=False):
                     comment="KneeMKO synthetic demo: bone poses during the static trial "
                             "(exact), same frames as reference_poses.csv")
     study = {"format": "kneemko-study", "version": 1, "name": study_name(settings),
-             "trial": "dynamic.c3d", "static": "static.c3d",
+             "trial": dynamic_file, "static": static_file,
              "reference": "reference_poses.csv",
              "static_reference": "static_reference_poses.csv",
              "marker_set": "markerset.json"}
@@ -333,7 +393,15 @@ def _write_demo(out, gt, settings, truth=False):
     paths["study.json"].write_text(json.dumps(study, indent=2) + "\n", encoding="utf-8")
     preset = resource_path("presets", "marker_sets", f"{MARKER_SETS[settings['marker_set']]}.json")
     shutil.copyfile(preset, paths["markerset.json"])
-    paths["README.md"].write_text(_readme(gt), encoding="utf-8")
+    readme = _readme(gt)
+    if marker_format == "trc":
+        readme += ("\nThe markers of this study are in `static.trc` and `dynamic.trc` "
+                   "(OpenSim TRC, mm, every digit; no events) instead of the C3D files "
+                   "described above.\n")
+    if truth:
+        readme += (f"\n`{TRUTH_FILE}`: the true bone poses at the marker times (no "
+                   "reference error), study setting `truth`: drawn, never scored.\n")
+    paths["README.md"].write_text(readme, encoding="utf-8")
 
 
 def demo_main(out_dir) -> int:

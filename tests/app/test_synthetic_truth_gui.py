@@ -141,5 +141,10 @@ def test_dialog_writes_the_truth_and_names_the_study(qtbot, tmp_path, monkeypatc
     assert s.settings["name"].startswith(
         "Synthetic stair ascent, hinge truth, STA 0.0, noise 0 mm, ref. error 0")
     np.testing.assert_allclose(s.prepared.U_reference, s.prepared.U_truth, atol=1e-9)
+    assert s.prepared.trial.provenance.file.endswith("dynamic.trc")
+    with qtbot.waitSignal(s.sig_result, timeout=60000):
+        s.run_models(["hinge"])
+    rmse = [a.rmse for a in s.runs["hinge"].agreement.values()]
+    assert max(rmse) <= 1e-6, rmse  # the dialog's promise, in the window
     s.cancel()
     s.runner.wait(5000)
