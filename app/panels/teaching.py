@@ -167,8 +167,57 @@ def explanation_parts(code):
     raise KeyError(code)
 
 
-def explanation_html(code):
-    """The whole explanation of one model, as shown in the panel."""
+def _matrix_html(values):
+    """A 6x6 matrix as a small HTML table with DoF headers."""
+    head = "".join(f"<th>{n}</th>" for n in DOF_NAMES)
+    rows = "".join(f"<tr><th>{n}</th>" + "".join(f"<td align='right'>{_number(float(v))}</td>"
+                                                 for v in row) + "</tr>"
+                   for n, row in zip(DOF_NAMES, values))
+    return (f"<table cellspacing='0' cellpadding='2' border='0'><tr><th></th>{head}</tr>"
+            f"{rows}</table>")
+
+
+def current_values_html(code, state):
+    """The model's settings in the loaded study (w, U0, S, geometry), "" with none."""
+    if state is None or state.study is None:
+        return ""
+    s = state.settings
+    lines = []
+    if code == "elastic":
+        w = s["elastic"]["w"]
+        auto = state.auto_w
+        lines.append(f"w = {_number(w) if isinstance(w, float) else html.escape(str(w))}"
+                     + (f" (automatic value {_number(auto.w)})" if auto is not None else ""))
+        if state.prepared is not None:
+            U0 = ", ".join(f"{v:.3g}" for v in state.U0())
+            how = " (the calibration pose)" if state.U0_from_calibration() else ""
+            lines.append(f"U0 = [{U0}]{how} (deg, deg, deg, mm, mm, mm)")
+        S = state.stiffness()
+        lines.append(f"S ({html.escape(S.name)}):" + _matrix_html(S.values))
+    elif code in ("parallel", "parallel_soft"):
+        p = s["parallel"]
+        lines.append(f"calibration pose: \"{html.escape(p['calibration'])}\"; geometry "
+                     f"scale {p['scale']:g}")
+    elif code == "coupling":
+        lines.append(f"curves: \"{html.escape(s['coupling']['curves'])}\"")
+    run = state.runs.get(code)
+    cal = getattr(run, "calibration", None)
+    if cal and cal.get("pose_U") is not None:
+        lines.append("calibrated at U = [" + ", ".join(f"{v:.3g}" for v in cal["pose_U"])
+                     + "] (deg, mm)")
+    if cal and cal.get("flexion_range") is not None:
+        lo, hi = cal["flexion_range"]
+        lines.append(f"assembles for EF {lo:.1f} to {hi:.1f} deg")
+    if not lines:
+        return ""
+    name = html.escape(state.trial_name() or "the study")
+    return (f"<p style='margin-bottom:2px;'><b>In this study</b> ({name}):</p>"
+            f"<p style='margin-left:10px; margin-top:2px;'>{'<br>'.join(lines)}</p>")
+
+
+def explanation_html(code, state=None):
+    """The whole explanation of one model, as shown in the panel (with the loaded
+    study's values of its settings when ``state`` holds one)."""
     model = MODELS[code]
     what, equations, remarks = explanation_parts(code)
     rows = []
@@ -184,6 +233,7 @@ def explanation_html(code):
             f"<p style='margin-bottom:2px;'><b>Degrees of freedom</b> of the shank relative "
             f"to the thigh:</p>"
             f"<table cellspacing='0' cellpadding='2' border='0'>{''.join(rows)}</table>"
+            f"{current_values_html(code, state)}"
             f"<p><b>Source:</b> {html.escape(model.source)}</p>")
 
 
@@ -233,6 +283,10 @@ class TeachingPanel(QWidget):
         lay.addWidget(hint)
         self.dialog = None
         self.list.setCurrentRow(0)
+        # The current values (w, U0, S, calibration) follow the study.
+        for sig in (state.sig_study_loaded, state.sig_settings_changed, state.sig_auto_w):
+            sig.connect(self._refresh)
+        state.sig_result.connect(lambda code: code == self._code() and self._refresh())
 
     def codes(self):
         """Model codes in list order."""
@@ -245,7 +299,14 @@ class TeachingPanel(QWidget):
     def _show(self, row):
         if row < 0:
             return
-        self.text.setHtml(explanation_html(self.list.item(row).data(Qt.UserRole)))
+        self.text.setHtml(explanation_html(self.list.item(row).data(Qt.UserRole), self.state))
+
+    def _code(self):
+        item = self.list.currentItem()
+        return None if item is None else item.data(Qt.UserRole)
+
+    def _refresh(self, *_):
+        self._show(self.list.currentRow())
 
     def open_generator(self):
         """Open (or raise) the synthetic-trial dialog."""

@@ -110,3 +110,31 @@ def test_synthetic_dialog_generates_and_loads_a_trial(qtbot, state):
         d.run_after.setChecked(False)
         d.generate()
     assert Path(d.folder) != folder and folder.exists()
+
+
+def test_model_descriptions_show_the_studys_current_values(qtbot, state):
+    from app.panels.teaching import TeachingPanel
+
+    panel = TeachingPanel(state)
+    qtbot.addWidget(panel)
+    panel.select("elastic")
+    text = panel.text.toPlainText()
+    assert "In this study" in text and "w = 1×10−8" in text.split("In this study")[1]
+    state.set_w(2.5e-6)
+    state.set_stiffness_value(3, 3, 12345.0)
+    text = panel.text.toPlainText().split("In this study")[1]
+    assert "w = 2.5×10−6" in text and "1.234×104" in text  # plain text of 10<sup>4</sup>
+    assert "U0 = [" in text
+    state.set_parallel(calibration="mean")
+    panel.select("parallel")
+    assert 'calibration pose: "mean"' in panel.text.toPlainText()
+    with qtbot.waitSignal(state.sig_result, timeout=60000,
+                          check_params_cb=lambda c: c == "parallel"):
+        state.run_models(["parallel"])
+    text = panel.text.toPlainText()
+    assert "calibrated at U = [" in text and "assembles for EF" in text
+
+
+def test_without_a_study_the_descriptions_are_generic(panel):
+    panel.select("elastic")
+    assert "In this study" not in panel.text.toPlainText()
