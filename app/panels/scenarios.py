@@ -210,15 +210,12 @@ class ScenarioView(QWidget):
 
     def __init__(self, state, parent=None):
         super().__init__(parent)
-        from solver.teaching.scenarios import shipped
-
         self.state = state
         self.runner = ScenarioRunner(state, self)
         self.scenarios = {}
+        self._listed = False  # the shipped scenarios are read when first shown
         self.list = QListWidget()
         self.list.setMaximumWidth(220)
-        for name, sc in shipped().items():
-            self._add(name, sc)
         self.goal = QTextBrowser()
         self.btn_setup = QPushButton("Set up")
         self.btn_setup.setToolTip("Generate the scenario's synthetic trial, choose its "
@@ -275,7 +272,25 @@ class ScenarioView(QWidget):
         self.runner.sig_step.connect(self._show_step)
         self.runner.sig_status.connect(self.status.setText)
         self.runner.sig_solved.connect(self._solved)
-        self.list.setCurrentRow(0)
+        self._selected(-1)
+
+    def showEvent(self, event):
+        self.ensure_listed()
+        super().showEvent(event)
+
+    def ensure_listed(self):
+        """Read the shipped scenarios into the list (once; validating them imports the
+        synthetic generator and scipy, which the window's start does not need)."""
+        if self._listed:
+            return
+        from solver.teaching.scenarios import shipped
+
+        self._listed = True
+        for row, (name, sc) in enumerate(shipped().items()):
+            item = self._add(name, sc)
+            self.list.insertItem(row, self.list.takeItem(self.list.row(item)))
+        if self.list.currentRow() < 0:
+            self.list.setCurrentRow(0)
 
     def _add(self, name, sc):
         self.scenarios[name] = sc
@@ -286,6 +301,7 @@ class ScenarioView(QWidget):
         return item
 
     def names(self):
+        self.ensure_listed()
         return [self.list.item(i).data(Qt.UserRole) for i in range(self.list.count())]
 
     def current(self):
@@ -297,6 +313,10 @@ class ScenarioView(QWidget):
 
     def _selected(self, row):
         sc = self.current()
+        running = sc is not None and self.runner.scenario is sc
+        for w in (self.btn_prev, self.btn_next, self.btn_answer):
+            w.setEnabled(running)
+        self.btn_setup.setEnabled(sc is not None)
         if sc is None:
             return
         promises = "".join(f"<li>{html.escape(promise_text(p))}</li>" for p in sc["expect"])
@@ -304,9 +324,6 @@ class ScenarioView(QWidget):
                           f"</p><p><b>Steps:</b> {len(sc['steps'])}. Press <b>Set up</b> to "
                           "generate its trial and solve.</p>"
                           + (f"<p><b>It shows:</b></p><ul>{promises}</ul>" if promises else ""))
-        running = self.runner.scenario is sc
-        for w in (self.btn_prev, self.btn_next, self.btn_answer):
-            w.setEnabled(running)
         if not running:
             self.step_label.setText("")
             self.step_text.setText("")
@@ -325,6 +342,7 @@ class ScenarioView(QWidget):
         from solver.teaching.scenarios import load_scenario
         from solver.trials.trial import TrialError
 
+        self.ensure_listed()
         if not path:
             path, _ = QFileDialog.getOpenFileName(self, "Open a scenario", "",
                                                   "Scenarios (*.json)")

@@ -55,8 +55,6 @@ from ..schema import (
     short,
     validate,
 )
-from ..synthetic.generator import KNEE_MODELS
-from ..synthetic.tasks import TASKS
 from ..trials.trial import TrialError
 
 FORMAT = "kneemko-scenario"
@@ -65,16 +63,27 @@ MAX_BYTES = 1_000_000
 DOF_GROUPS = {"rotations": DOF_NAMES[:3], "displacements": DOF_NAMES[3:]}
 
 #: The make_demo keywords a scenario may set (short trials: a lecture waits for them).
-SYNTHETIC = {
-    "task": Choice(*TASKS),
-    "sta_scale": Real(0.0, 5.0),
-    "noise_mm": Real(0.0, 10.0, unit="mm"),
-    "seed": Int(0, 2**31 - 1),
-    "knee_model": Choice(*KNEE_MODELS),
-    "n_cycles": Int(1, 5),
-    "reference_error": Tuple(Real(0.0, 100.0), Real(0.0, 90.0),
-                             what="[mm in [0, 100], deg in [0, 90]]"),
-}
+SYNTHETIC_KEYS = ("task", "sta_scale", "noise_mm", "seed", "knee_model", "n_cycles",
+                  "reference_error")
+
+
+def synthetic_rules():
+    """The rule of each of :data:`SYNTHETIC_KEYS`.
+
+    Built when first needed: ``solver.synthetic`` imports scipy (about a second), which
+    the window's start must not pay for.
+    """
+    from ..synthetic.generator import KNEE_MODELS
+    from ..synthetic.tasks import TASKS
+
+    return {"task": Choice(*TASKS),
+            "sta_scale": Real(0.0, 5.0),
+            "noise_mm": Real(0.0, 10.0, unit="mm"),
+            "seed": Int(0, 2**31 - 1),
+            "knee_model": Choice(*KNEE_MODELS),
+            "n_cycles": Int(1, 5),
+            "reference_error": Tuple(Real(0.0, 100.0), Real(0.0, 90.0),
+                                     what="[mm in [0, 100], deg in [0, 90]]")}
 
 
 def _coefficient(v):
@@ -87,7 +96,7 @@ def _coefficient(v):
 
 
 def _settings_schema(prefix):
-    s = {f"{prefix}synthetic.{k}": r for k, r in SYNTHETIC.items()}
+    s = {f"{prefix}synthetic.{k}": r for k, r in synthetic_rules().items()}
     s[f"{prefix}models"] = ListOf(Choice(*MODELS), 1, len(MODELS), unique=True)
     s[f"{prefix}elastic.w"] = Real(1e-15, 1.0)
     s[f"{prefix}stiffness.set"] = ListOf(Custom(_coefficient, "[row DoF, column DoF, value]"),
@@ -98,7 +107,7 @@ def _settings_schema(prefix):
 
 
 _SECTIONS = ("synthetic", "elastic", "stiffness", "parallel", "model_building")
-_KEYS = {"synthetic": set(SYNTHETIC), "elastic": {"w"}, "stiffness": {"set"},
+_KEYS = {"synthetic": set(SYNTHETIC_KEYS), "elastic": {"w"}, "stiffness": {"set"},
          "parallel": {"calibration"}, "model_building": {"route"}}
 _DOF = Choice(*DOF_NAMES, *DOF_GROUPS)
 PROMISE = {"model": Choice(*MODELS), "dof": _DOF, "step": Int(0, 50),

@@ -3,6 +3,8 @@ and its promises checked against the state's statistics."""
 
 import html
 import json
+import subprocess
+import sys
 
 import pytest
 from PySide6.QtCore import Qt
@@ -36,8 +38,9 @@ def _wait_solved(qtbot, view, step):
 def test_each_shipped_scenario_runs_and_keeps_its_promises(qtbot, panel, name):
     view = panel.experiments
     state = view.state
-    sc = view.scenarios[name]
+    panel.tabs.setCurrentWidget(view)  # as a click on the tab: the list is read
     view.select(name)
+    sc = view.scenarios[name]
     assert sc["title"] in view.goal.toPlainText()
     assert not view.btn_next.isEnabled()  # nothing set up yet
     with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
@@ -98,6 +101,7 @@ def test_previous_step_gives_back_its_settings_and_numbers(qtbot, panel):
 
 def test_a_teachers_file_is_listed_and_a_bad_one_named(qtbot, panel, tmp_path):
     view = panel.experiments
+    panel.tabs.setCurrentWidget(view)
     doc = json.loads(json.dumps(shipped()["2_sta_step_by_step.json"]))
     doc["title"] = "My lecture"
     good = tmp_path / "lecture.json"
@@ -111,3 +115,28 @@ def test_a_teachers_file_is_listed_and_a_bad_one_named(qtbot, panel, tmp_path):
     assert view.open_file(str(bad)) is None
     assert view.list.count() == n + 1
     assert view.status.text().startswith(f"{bad} [steps.1.do.synthetic.sta_scale]")
+
+
+def test_the_list_is_read_when_the_tab_is_first_shown(qtbot, panel):
+    view = panel.experiments
+    assert view.list.count() == 0 and not view.btn_setup.isEnabled()
+    panel.tabs.setCurrentWidget(view)
+    assert view.names() == SCENARIOS and view.btn_setup.isEnabled()
+    assert view.current() is view.scenarios[SCENARIOS[0]]
+
+
+def test_building_the_teaching_panel_imports_no_scipy():
+    """The scenarios are validated with the synthetic generator's choices, and
+    ``solver.synthetic`` imports scipy (about 1 s of the window's start)."""
+    code = ("import sys\n"
+            "from app.environment import headless_environment\n"
+            "headless_environment()\n"
+            "from PySide6.QtWidgets import QApplication\n"
+            "app = QApplication([])\n"
+            "from app.state import StudyState\n"
+            "from app.panels.teaching import TeachingPanel\n"
+            "TeachingPanel(StudyState())\n"
+            "print('scipy' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert out.strip().splitlines()[-1] == "False"
