@@ -135,3 +135,36 @@ def test_truth_interpolates_to_the_comparison_times(tmp_path):
     p = prepare(Study.load(paths["study.json"]))
     np.testing.assert_allclose(
         p.U_truth, interpolate_to(p.truth["time"], p.truth["U"], p.time_compare), atol=0)
+
+
+def test_markers_without_sta_and_their_amplitude(tmp_path):
+    from solver.synthetic.generator import _global_markers
+
+    settings = dict(knee_model="none", n_cycles=1, noise_mm=0.0)
+    paths = make_demo(tmp_path / "s", truth=True, marker_format="trc", **settings)
+    p = prepare(Study.load(paths["study.json"]))
+    gt = generate_trial(**{**DEMO_SETTINGS, **settings})
+    labels = list(p.model.marker_names)
+    clean = _global_markers(gt.kinematics, gt.x_true, gt.subject, labels)
+    np.testing.assert_allclose(p.truth["markers"], clean, atol=1e-9)
+    # With no noise, measured minus clean is the generator's artefact.
+    cols = [list(gt.trial.labels).index(k) for k in labels]
+    sta = gt.sta[:, cols]
+    expected = 1000.0 * np.sqrt(np.mean(np.sum(sta**2, axis=-1), axis=0))
+    np.testing.assert_allclose(p.truth["sta_rms_mm"], expected, rtol=1e-6)
+    assert expected.min() > 1.0  # mm: a real artefact on every marker
+
+
+def test_a_bad_truth_markers_file_is_one_message(tmp_path):
+    from solver.synthetic.demo import TRUTH_MARKERS_FILE
+    from solver.trials.trial import TrialError
+
+    paths = make_demo(tmp_path / "s", truth=True, **EXACT)
+    f = paths[TRUTH_MARKERS_FILE]
+    doc = json.loads(f.read_text())
+    first = next(iter(doc["markers"]))
+    doc["markers"][first]["local"] = [1.0, "x", 2.0]
+    f.write_text(json.dumps(doc))
+    with pytest.raises(TrialError) as err:
+        prepare(Study.load(paths["study.json"]))
+    assert err.value.field == f"markers.{first}.local" and TRUTH_MARKERS_FILE in str(err.value)

@@ -364,9 +364,16 @@ class SyntheticTrialDialog(QDialog):
         prov = self.state.prepared.trial.provenance
         if not str(getattr(prov, "file", "")).startswith(self.folder):
             return
+        truth = getattr(self.state.prepared, "truth", None) or {}
+        amp = truth.get("sta_rms_mm")
+        sta = ""
+        if amp is not None:
+            names = self.state.prepared.model.marker_names
+            sta = ("\nSTA amplitude per marker (RMS of measured minus without STA, noise "
+                   "included, mm): " + ", ".join(f"{n} {a:.1f}" for n, a in zip(names, amp)))
         self.status.setText(f"Loaded: {self.state.settings.get('name', '')} — "
                             f"{self.state.n_frames()} frames compared with the truth's "
-                            f"reference. Folder: {self.folder}")
+                            f"reference. Folder: {self.folder}{sta}")
         if self._run_after_load:
             self._run_after_load = False
             self.state.run_models()

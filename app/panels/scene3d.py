@@ -343,7 +343,7 @@ class Scene3D(QWidget):
 
     def _build_ghosts(self):
         """Semi-transparent bones at the truth's poses (a synthetic study's "truth")."""
-        for name in ("ghost_femur", "ghost_tibia"):
+        for name in ("ghost_femur", "ghost_tibia", "sta_vectors", "markers_no_sta"):
             actor = self.actors.pop(name, None)
             if actor is not None:
                 self.renderer.RemoveActor(actor)
@@ -357,6 +357,14 @@ class Scene3D(QWidget):
         Rt, ot = kin.tibia_frame(truth["x"])
         self._ghost = {"index": _nearest_indices(truth["time"], p.time_solve),
                        "femur": (Rf, of), "tibia": (Rt, ot), "matrices": {}}
+        if truth.get("markers") is not None:
+            # The artefact: each skin marker's position without STA (small green dots)
+            # and a line from there to the measured marker.
+            clean = truth["markers"]
+            lines = _Lines(self.renderer, [COLOURS["truth"]] * clean.shape[1], width=2.0)
+            dots = _Points(self.renderer, COLOURS["truth"], MODEL_MARKER_RADIUS * 0.8)
+            self._ghost.update(clean=clean, lines=lines, dots=dots)
+            self.actors["sta_vectors"], self.actors["markers_no_sta"] = lines.actor, dots.actor
         for seg in ("femur", "tibia"):
             if seg not in self._bones:
                 continue
@@ -386,6 +394,13 @@ class Scene3D(QWidget):
             if ok:
                 _set_matrix(matrix, R[j], o[j])
             self.actors[f"ghost_{seg}"].SetVisibility(ok)
+        if "clean" in g:
+            clean = g["clean"][j]
+            measured = self.state.prepared.markers[k]
+            # A marker missing at this frame draws no vector (zero length).
+            ends = np.where(np.isfinite(measured), measured, clean)
+            g["dots"].set(clean)
+            g["lines"].set(clean, ends)
 
     def _clear_mechanism(self):
         for actor in self._mechanism_actors:
@@ -457,7 +472,9 @@ class Scene3D(QWidget):
             if self._ligaments is not None:
                 parts.append("contact spheres and planes, ligaments orange")
         if getattr(self, "_ghost", None) is not None:
-            parts.append("true bones: green ghosts")
+            parts.append("true bones: green ghosts" + (
+                "; green lines: each marker's artefact (from where it would be without STA)"
+                if "clean" in self._ghost else ""))
         self.legend.setText(" · ".join(parts))
 
     def view_rect(self):

@@ -11,6 +11,7 @@ range are left out and counted.
 
 from __future__ import annotations
 
+import os
 import time as _time
 from dataclasses import dataclass, field, replace
 
@@ -101,7 +102,9 @@ class Prepared:
                                                       "mapping": ""})
     #: A synthetic trial's truth (study setting "truth", static route):
     #: {"time" (Ft,), "x" (Ft, 24) the model's segments at the true poses, "U" (Ft, 6),
-    #: "file"}; drawn beside the reference, never scored. None without one.
+    #: "file", and with the markers file beside it "markers" (Ft, m, 3: the skin markers
+    #: without STA, model order, m) and "sta_rms_mm" (m,: RMS over the solve frames of
+    #: measured minus those, STA plus noise)}; drawn, never scored. None without one.
     truth: dict | None = None
     #: The true kinematics at the comparison times (Fc, 6; NaN outside the truth's times).
     U_truth: np.ndarray | None = None
@@ -301,6 +304,13 @@ def prepare(study: Study) -> Prepared:
             s["models"]):
         x_motion = marker_only_poses(model, markers)
     truth = _truth(study, trial, model, x_cal)
+    if truth is not None and "markers" in truth:
+        clean = interpolate_to(truth["time"], truth["markers"], trial.time)
+        d2 = np.sum((markers - clean) ** 2, axis=-1)
+        ok = np.isfinite(d2)
+        n = ok.sum(axis=0)
+        truth["sta_rms_mm"] = np.where(n > 0, 1000.0 * np.sqrt(
+            np.where(ok, d2, 0.0).sum(axis=0) / np.maximum(n, 1)), np.nan)
     U_truth = None if truth is None else interpolate_to(truth["time"], truth["U"], t_cmp)
     return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes,
                     x_motion=x_motion, knee_centre=centre, comparison=comparison,
@@ -322,12 +332,70 @@ def _truth(study, trial, model, x_cal):
         raise TrialError(file, "truth", "the true poses are drawn on the static route only: "
                          "they need a static trial and its reference poses "
                          "(static_reference)")
-    poses = read_poses_csv(study.resolve("truth"))
+    path = study.resolve("truth")
+    poses = read_poses_csv(path)
     sref = read_poses_csv(study.resolve("static_reference"))
     local = segment_in_bone_frames(x_cal, sref, trial.static.time)
     x = x_from_bone_frames(poses, local)
-    return {"time": np.asarray(poses.time, float), "x": x, "U": model.kinematics.U(x),
-            "file": study.resolve("truth")}
+    out = {"time": np.asarray(poses.time, float), "x": x, "U": model.kinematics.U(x),
+           "file": path}
+    beside = os.path.splitext(path)[0] + ".markers.json"
+    if os.path.lexists(beside):
+        out["markers"] = truth_markers(beside, poses, model.marker_names)
+    return out
+
+
+def truth_markers(path, poses, labels):
+    """Skin markers without soft tissue artefact: their bone-frame positions (the JSON
+    beside a study's truth poses) carried by the true poses.
+
+    Parameters
+    ----------
+    path : str
+        ``{"format": "kneemko-truth-markers", "unit": "mm", "markers": {label:
+        {"segment": "thigh" | "shank", "local": [x, y, z]}}}``.
+    poses : ReferencePoses
+        The true bone poses.
+    labels : sequence of str
+        Markers wanted, in this order (NaN for a label the file does not hold).
+
+    Returns
+    -------
+    array (Ft, m, 3)
+        Lab positions (m) at the poses' times.
+
+    Raises
+    ------
+    TrialError
+        Naming the file and the field when the file is not such a document.
+    """
+    from ..files import read_json
+
+    doc = read_json(path, "truth markers file")
+    if not isinstance(doc, dict) or doc.get("format") != "kneemko-truth-markers":
+        raise TrialError(path, "format", "expected \"kneemko-truth-markers\"")
+    if doc.get("unit") != "mm":
+        raise TrialError(path, "unit", "expected \"mm\"")
+    markers = doc.get("markers")
+    if not isinstance(markers, dict):
+        raise TrialError(path, "markers", "expected {label: {segment, local}}")
+    out = np.full((len(poses.time), len(labels), 3), np.nan)
+    for j, lab in enumerate(labels):
+        m = markers.get(lab)
+        if m is None:
+            continue
+        seg = m.get("segment") if isinstance(m, dict) else None
+        if seg not in ("thigh", "shank"):
+            raise TrialError(path, f"markers.{lab}.segment", "expected \"thigh\" or \"shank\"")
+        try:
+            p = np.asarray(m.get("local"), float)
+        except (TypeError, ValueError):
+            p = np.full(1, np.nan)
+        if p.shape != (3,) or not np.all(np.isfinite(p)) or np.abs(p).max() > 2000.0:
+            raise TrialError(path, f"markers.{lab}.local", "expected 3 finite numbers (mm, "
+                             "within 2 m of the bone frame's origin)")
+        out[:, j] = poses.rotation[seg] @ (p / 1000.0) + poses.origin[seg]
+    return out
 
 
 def marker_only_poses(model, markers):
@@ -627,5 +695,5 @@ def run_study(study: Study, models=None, progress=None, cancel=None, prepared=No
 
 
 __all__ = ["ModelRun", "Prepared", "StudyResults", "prepare", "run_study", "joint_for",
-           "elastic_weight", "scoring_basis", "calibration_record", "method_record",
-           "check_batch", "DOF_NAMES"]
+           "elastic_weight", "scoring_basis", "truth_markers", "calibration_record",
+           "method_record", "check_batch", "DOF_NAMES"]

@@ -59,13 +59,16 @@ DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "static_refere
 #: The true bone poses at the marker times, written with ``truth=True`` (study setting
 #: "truth"; drawn beside the reference, never scored).
 TRUTH_FILE = "truth_poses.csv"
+#: Beside the truth: each skin marker's position in its bone frame without STA (JSON,
+#: :func:`solver.study.run.truth_markers` reads it).
+TRUTH_MARKERS_FILE = "truth_poses.markers.json"
 #: Marker files in each ``marker_format``: C3D (a lab's format, with events; 32-bit
 #: floats, ~3e-5 mm at 1 m from the origin) or OpenSim TRC text at full double
 #: precision (no events), where a trial with no artefact and no noise is recovered to
 #: ~1e-13 instead of the C3D's ~1e-5 deg/mm.
 MARKER_FILES = {"c3d": ("static.c3d", "dynamic.c3d"), "trc": ("static.trc", "dynamic.trc")}
 #: Every file name make_demo may write (what the folder check protects).
-ALL_FILES = DEMO_FILES + (TRUTH_FILE,) + MARKER_FILES["trc"]
+ALL_FILES = DEMO_FILES + (TRUTH_FILE, TRUTH_MARKERS_FILE) + MARKER_FILES["trc"]
 #: The marker file of a folder ``kneemko demo`` wrote (not one of :data:`DEMO_FILES`:
 #: it holds a date, and the bundled demo has none).
 DEMO_MARKER = ".kneemko-demo"
@@ -254,7 +257,8 @@ def marker_format(settings):
 def _file_names(truth, marker_format):
     """The files one make_demo call writes."""
     names = [n for n in DEMO_FILES if n not in MARKER_FILES["c3d"]]
-    return tuple(list(MARKER_FILES[marker_format]) + names + [TRUTH_FILE] * bool(truth))
+    truth_files = [TRUTH_FILE, TRUTH_MARKERS_FILE] if truth else []
+    return tuple(list(MARKER_FILES[marker_format]) + names + truth_files)
 
 
 def make_demo(out_dir, truth=False, marker_format="c3d", **overrides):
@@ -390,6 +394,14 @@ def _write_demo(out, gt, settings, truth=False, marker_format="c3d"):
                                 "times (no reference error), same frames as "
                                 "reference_poses.csv")
         study["truth"] = TRUTH_FILE
+        seg_name = ("thigh", "shank")
+        doc = {"format": "kneemko-truth-markers", "version": 1, "unit": "mm",
+               "frames": f"bone frames of {TRUTH_FILE} (thigh = femur, shank = tibia)",
+               "markers": {lab: {"segment": seg_name[gt.subject.local[lab][0]],
+                                 "local": (gt.subject.local[lab][1] * 1000.0).tolist()}
+                           for lab in tr.labels}}
+        (out / TRUTH_MARKERS_FILE).write_text(json.dumps(doc, indent=1) + "\n",
+                                              encoding="utf-8")
     paths["study.json"].write_text(json.dumps(study, indent=2) + "\n", encoding="utf-8")
     preset = resource_path("presets", "marker_sets", f"{MARKER_SETS[settings['marker_set']]}.json")
     shutil.copyfile(preset, paths["markerset.json"])
@@ -400,7 +412,9 @@ def _write_demo(out, gt, settings, truth=False, marker_format="c3d"):
                    "described above.\n")
     if truth:
         readme += (f"\n`{TRUTH_FILE}`: the true bone poses at the marker times (no "
-                   "reference error), study setting `truth`: drawn, never scored.\n")
+                   "reference error), study setting `truth`: drawn, never scored; "
+                   f"`{TRUTH_MARKERS_FILE}`: each skin marker's position in its bone frame "
+                   "without soft tissue artefact (mm).\n")
     paths["README.md"].write_text(readme, encoding="utf-8")
 
 

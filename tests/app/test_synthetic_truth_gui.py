@@ -83,6 +83,39 @@ def test_scene_ghost_bones_sit_at_the_true_poses(qtbot, truth_state, gt):
         scene.shutdown()
 
 
+def _line_points(actor):
+    pts = actor.GetMapper().GetInput().GetPoints()
+    return np.array([pts.GetPoint(i) for i in range(pts.GetNumberOfPoints())])
+
+
+def test_scene_draws_each_markers_artefact(qtbot, truth_state, gt):
+    from app.panels.scene3d import Scene3D
+    from solver.synthetic.generator import _global_markers
+
+    scene = Scene3D(truth_state)
+    qtbot.addWidget(scene)
+    scene.resize(300, 200)
+    scene.show()
+    try:
+        p = truth_state.prepared
+        labels = list(p.model.marker_names)
+        clean = _global_markers(gt.kinematics, gt.x_true, gt.subject, labels)
+        i = len(p.time_compare) // 3
+        truth_state.set_time(i)
+        k = int(np.argmin(np.abs(gt.trial.time - p.time_compare[i])))
+        pts = _line_points(scene.actors["sta_vectors"])
+        assert scene.actors["sta_vectors"].GetVisibility()
+        # Each vector goes from where the marker would be without STA to the measured one.
+        np.testing.assert_allclose(pts[0::2], clean[k], atol=1e-7)
+        np.testing.assert_allclose(pts[1::2], p.markers[k], atol=1e-7)
+        cols = [list(gt.trial.labels).index(n) for n in labels]
+        length = np.linalg.norm(pts[1::2] - pts[0::2], axis=1)
+        np.testing.assert_allclose(length, np.linalg.norm(gt.sta[k, cols], axis=1), atol=1e-6)
+        assert scene.actors["markers_no_sta"].GetVisibility()
+    finally:
+        scene.shutdown()
+
+
 def test_no_truth_no_ghosts(qtbot, state):
     from app.panels.curves import KinematicsCurves
     from app.panels.scene3d import Scene3D
@@ -146,5 +179,8 @@ def test_dialog_writes_the_truth_and_names_the_study(qtbot, tmp_path, monkeypatc
         s.run_models(["hinge"])
     rmse = [a.rmse for a in s.runs["hinge"].agreement.values()]
     assert max(rmse) <= 1e-6, rmse  # the dialog's promise, in the window
+    # STA 0: the summary lists every marker's amplitude, all 0.0 mm.
+    assert "STA amplitude per marker" in dlg.status.text()
+    assert "TH1 0.0" in dlg.status.text()
     s.cancel()
     s.runner.wait(5000)
