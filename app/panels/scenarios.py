@@ -214,8 +214,9 @@ class ScenarioView(QWidget):
         self.runner = ScenarioRunner(state, self)
         self.scenarios = {}
         self._listed = False  # the shipped scenarios are read when first shown
+        self._presentation = False
         self.list = QListWidget()
-        self.list.setMaximumWidth(220)
+        self.list.setWordWrap(True)
         self.goal = QTextBrowser()
         self.btn_setup = QPushButton("Set up")
         self.btn_setup.setToolTip("Generate the scenario's synthetic trial, choose its "
@@ -255,10 +256,12 @@ class ScenarioView(QWidget):
         rl.addWidget(self.answer)
         rl.addWidget(self.status)
         rl.addWidget(self.checks)
-        split = QSplitter(Qt.Horizontal)
+        # Above each other: the teaching dock is narrow, and titles are sentences.
+        split = QSplitter(Qt.Vertical)
         split.addWidget(self.list)
         split.addWidget(right)
         split.setStretchFactor(1, 1)
+        split.setSizes([110, 500])
         lay = QVBoxLayout(self)
         lay.setContentsMargins(0, 0, 0, 0)
         lay.addWidget(split)
@@ -273,6 +276,22 @@ class ScenarioView(QWidget):
         self.runner.sig_status.connect(self.status.setText)
         self.runner.sig_solved.connect(self._solved)
         self._selected(-1)
+
+    def set_presentation(self, on, scale=1.6):
+        """Larger text for a projector (the goal, the step, the answer, the checks)."""
+        self._presentation = bool(on)
+        for w in (self.goal, self.step_text, self.answer, self.checks, self.step_label,
+                  self.status, self.list):
+            base = w.property("normal_pt")
+            if base is None:
+                base = w.font().pointSizeF()
+                w.setProperty("normal_pt", base)
+            font = w.font()
+            font.setPointSizeF(base * (scale if on else 1.0))
+            w.setFont(font)
+
+    def presentation(self):
+        return self._presentation
 
     def showEvent(self, event):
         self.ensure_listed()
@@ -366,7 +385,8 @@ class ScenarioView(QWidget):
         # The setup shows the first step's look and question: what to notice first.
         s = sc["steps"][max(step - 1, 0)] if step else None
         if s is None:
-            self.step_text.setText("<i>The setup is solving; press Next to start.</i>")
+            self.step_text.setText("<i>The setup: its results are in the grid. Press Next "
+                                   "step for the first question.</i>")
             self.btn_answer.setEnabled(False)
         else:
             self.step_text.setText(f"<b>Look:</b> {html.escape(s['look'])}<br><b>Question:"

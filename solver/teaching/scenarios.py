@@ -267,12 +267,13 @@ def check_promises(scenario, stats):
         elif "rmse_max" in p or "rmse_min" in p:
             step = p.get("step", last)
             v = _rmse(stats.get(step, {}), m, dof)
+            shown = "not solved" if v is None else f"{v:.3g}"
             if "rmse_max" in p:
                 ok = v is not None and v <= p["rmse_max"]
-                text = f"{m} {dof} RMSE at step {step}: {v} (at most {p['rmse_max']:g})"
+                text = f"{m} {dof} RMSE at step {step}: {shown} (at most {p['rmse_max']:g})"
             else:
                 ok = v is not None and v >= p["rmse_min"]
-                text = f"{m} {dof} RMSE at step {step}: {v} (at least {p['rmse_min']:g})"
+                text = f"{m} {dof} RMSE at step {step}: {shown} (at least {p['rmse_min']:g})"
         else:
             vals = [_rmse(stats.get(k, {}), m, dof) for k in range(last + 1)]
             up = bool(p.get("rmse_increases"))
@@ -288,14 +289,16 @@ def check_promises(scenario, stats):
 def promise_text(p):
     """A promise in words, for the teaching tab."""
     dof = p.get("dof")
+    step = p.get("step")
+    when = "" if step is None else (" at the setup" if step == 0 else f" at step {step}")
     if "left_out_min" in p:
-        return f"{p['model']}: at least {p['left_out_min']} frames left out"
+        return f"{p['model']}: at least {p['left_out_min']} frames left out{when}"
     if "left_out_max" in p:
-        return f"{p['model']}: at most {p['left_out_max']} frames left out"
+        return f"{p['model']}: at most {p['left_out_max']} frames left out{when}"
     if "rmse_max" in p:
-        return f"{p['model']}: {dof} RMSE at most {p['rmse_max']:g}"
+        return f"{p['model']}: {dof} RMSE at most {p['rmse_max']:g}{when}"
     if "rmse_min" in p:
-        return f"{p['model']}: {dof} RMSE at least {p['rmse_min']:g}"
+        return f"{p['model']}: {dof} RMSE at least {p['rmse_min']:g}{when}"
     return f"{p['model']}: {dof} RMSE {'rises' if p.get('rmse_increases') else 'falls'} " \
            "at every step"
 

@@ -140,3 +140,16 @@ def test_building_the_teaching_panel_imports_no_scipy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, check=True).stdout
     assert out.strip().splitlines()[-1] == "False"
+
+
+def test_presentation_text_is_larger_and_back(panel):
+    view = panel.experiments
+    normal = view.step_text.font().pointSizeF()
+    view.set_presentation(True)
+    assert view.presentation()
+    assert view.step_text.font().pointSizeF() == pytest.approx(normal * 1.6)
+    assert view.goal.font().pointSizeF() > normal
+    view.set_presentation(True)  # twice: not 1.6 squared
+    assert view.step_text.font().pointSizeF() == pytest.approx(normal * 1.6)
+    view.set_presentation(False)
+    assert view.step_text.font().pointSizeF() == pytest.approx(normal)
