@@ -29,7 +29,7 @@ from ..state import MODEL_ORDER, MODEL_SHORT
 SELECTION_PEN = pg.mkPen("#000000", width=1)
 SELECTION_BRUSH = pg.mkBrush("#ffc400")
 #: A synthetic trial's truth (``prepared.U_truth``): dashed green, beside the reference.
-TRUTH_COLOUR = "#1a9e33"
+TRUTH_COLOUR = "#00561b"  # darker than the hinge model's green (#2ca02c)
 #: Curves that are not models (kept when results are cleared).
 FIXED = ("reference", "truth")
 
@@ -37,7 +37,7 @@ FIXED = ("reference", "truth")
 def _pen(code, colour, dashed=False):
     """The pen of a curve: the reference thick, the truth dashed green, models thin."""
     if code == "truth":
-        return pg.mkPen(TRUTH_COLOUR, width=2.0, style=Qt.DashLine)
+        return pg.mkPen(TRUTH_COLOUR, width=2.4, style=Qt.DashLine)
     width = 2.2 if code == "reference" else 1.4
     return pg.mkPen(colour, width=width, style=Qt.DashLine if dashed else Qt.SolidLine)
 
@@ -156,7 +156,8 @@ class KinematicsCurves(QWidget):
             items = []
             for plot in self.plots:
                 item = pg.PlotDataItem(pen=_pen(code, _colour(code)), connect="finite")
-                item.setZValue(-1 if code == "reference" else (0 if code == "truth" else 1))
+                # The dashed truth above the models: they show through its gaps.
+                item.setZValue(-1 if code == "reference" else (2 if code == "truth" else 1))
                 plot.addItem(item)
                 items.append(item)
             self.curves[code] = items
