@@ -219,6 +219,9 @@ def _screenshot(app, win, path, png, run, timeout, QTimer):
         app.quit()
 
     def grab():
+        view = getattr(win, "docks", {}).get("view")
+        if view is not None:
+            view.raise_()  # the 3D scene and the curves, not the trial's details
         app.processEvents()
         for panel in win.panels.values():
             refresh = getattr(panel, "render_now", None)
