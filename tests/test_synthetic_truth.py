@@ -37,11 +37,11 @@ MATCHING = {"none": "none", "spherical": "spherical", "hinge": "hinge",
 EXACT = dict(sta_scale=0.0, noise_mm=0.0, reference_error=(0.0, 0.0), n_cycles=1)
 
 
-def _exact_rmse(folder, knee, fmt):
+def _exact_rmse(folder, knee, fmt, code=None):
     paths = make_demo(folder, truth=True, marker_format=fmt, knee_model=knee, **EXACT)
     study = Study.load(paths["study.json"])
     p = prepare(study)
-    code = MATCHING[knee]
+    code = code or MATCHING[knee]
     res = run_study(study, models=[code], prepared=p)
     # The comparison is the truth itself: a perfect reference.
     np.testing.assert_allclose(p.U_reference, p.U_truth, atol=1e-9)
@@ -55,6 +55,9 @@ def test_exact_trial_is_recovered_by_the_matching_model(tmp_path, knee):
     assert fmt == "trc" and marker_format({"sta_scale": 0.0}) == "c3d"
     rmse = _exact_rmse(tmp_path / "s", knee, fmt)
     assert np.all(rmse <= PROMISE), (knee, rmse)
+    # The dialog also says None (no constraint) recovers every truth.
+    rmse = _exact_rmse(tmp_path / "n", knee, fmt, code="none")
+    assert np.all(rmse <= PROMISE), (knee, "none", rmse)
 
 
 def test_c3d_float_precision_alone_breaks_the_promise(tmp_path):

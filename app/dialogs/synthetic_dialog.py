@@ -52,7 +52,7 @@ TASK_NAME = "synthetic"
 TRUTH_TEXT = {
     "none": ("Realistic knee (no model)",
              "Walker-like coupling with seeded gains plus a smooth random variation: no "
-             "model recovers it exactly."),
+             "joint constraint matches it."),
     "spherical": ("Spherical", "The realistic rotations, no displacement."),
     "hinge": ("Hinge", "Flexion only."),
     "coupling": ("Coupling curves", "Exactly Walker's polynomials."),
@@ -301,8 +301,11 @@ class SyntheticTrialDialog(QDialog):
     def _knee_text(self):
         code = self.knee.currentData()
         note = TRUTH_TEXT.get(code, ("", ""))[1]
-        if code != "none":
-            note += " " + RECOVERY_TEXT.format(model=TRUTH_TEXT[code][0])
+        model = "None (no constraint)" if code == "none" else TRUTH_TEXT.get(code, (code,))[0]
+        if code in TRUTH_TEXT:
+            note += " " + RECOVERY_TEXT.format(model=model)
+            if code != "none":
+                note += " So does None, which imposes nothing."
             if not self.exact():
                 note += " Now: " + ", ".join(w for w, on in (
                     ("STA is on", self.sta.value() != 0), ("noise is on", self.noise.value() != 0),
