@@ -509,22 +509,33 @@ class MainWindow(QMainWindow):
             if not is_session_path(src) or not os.path.isfile(src):
                 continue
             stem, ext = os.path.splitext(os.path.basename(src))
+            # A synthetic truth's STA-free markers live beside it, named after it: they go
+            # with it, under the same new name.
+            side = os.path.splitext(src)[0] + ".markers.json"
+            extras = [(side, ".markers.json")] if key == "truth" and os.path.isfile(side) \
+                else []
             for n in range(1, 1000):
-                dst = os.path.join(folder, stem + (f"-{n}" if n > 1 else "") + ext)
-                if os.path.exists(dst):
-                    if os.path.isfile(dst) and filecmp.cmp(src, dst, shallow=False):
-                        break  # the same file is already there
-                    continue
+                base = os.path.join(folder, stem + (f"-{n}" if n > 1 else ""))
+                pairs = [(src, base + ext)] + [(f, base + tail) for f, tail in extras]
+                if any(os.path.exists(d) and not (os.path.isfile(d) and
+                                                  filecmp.cmp(f, d, shallow=False))
+                       for f, d in pairs):
+                    continue  # a different file has this name: try the next
                 try:
-                    with open(src, "rb") as fin, open(dst, "xb") as fout:  # x: never replace
-                        shutil.copyfileobj(fin, fout)
+                    for f, d in pairs:
+                        if os.path.exists(d):
+                            continue  # the same file is already there
+                        with open(f, "rb") as fin, open(d, "xb") as fout:  # x: never replace
+                            try:
+                                shutil.copyfileobj(fin, fout)
+                            except BaseException:
+                                fout.close()
+                                os.unlink(d)  # our own half copy
+                                raise
+                        copied.append(d)
                 except FileExistsError:
                     continue
-                except BaseException:
-                    if os.path.exists(dst):
-                        os.unlink(dst)  # our own half copy
-                    raise
-                copied.append(dst)
+                dst = pairs[0][1]
                 break
             else:
                 raise OSError(f"no free name for a copy of {src} in {folder}")

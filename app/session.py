@@ -24,7 +24,7 @@ from PySide6.QtCore import QObject, QStandardPaths, QTimer, Signal
 from solver.files import atomic_write_text, pid_alive, read_json
 from solver.study.study_file import Study
 
-FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set")
+FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set", "truth")
 
 
 def default_folder():

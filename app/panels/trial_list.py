@@ -60,7 +60,7 @@ RUN_TASK = "trials"
 #: The view's preparation, in the list's own runner (a failure is the list's message).
 VIEW_TASK = "view"
 #: Settings that are paths, relative to the study file (shared and per trial).
-FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set")
+FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set", "truth")
 #: "Run on" choices: (key, text); remembered under ``trial_list/`` in QSettings.
 RUN_ON = (("process", "this process"), ("local", "local workers"),
           ("cluster", "cluster at"))

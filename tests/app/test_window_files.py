@@ -146,3 +146,30 @@ def test_save_as_into_a_temporary_folder_is_refused(qtbot, window, demo_path, mo
     assert window.save_study(ask=True) is None
     assert "temporary" in window.last_error
     assert not os.path.exists(os.path.join(folder, "again.json"))
+
+
+def test_saving_a_synthetic_study_keeps_its_truth_and_sta_free_markers(qtbot, window,
+                                                                       tmp_path, monkeypatch):
+    """A synthetic trial's truth (poses and the STA-free markers beside them) is copied
+    with the study's other temporary files: the saved study showed no truth (it named a
+    file removed at exit) before."""
+    from app.dialogs.synthetic_dialog import session_dir
+    from solver.synthetic.demo import make_demo
+
+    folder = session_dir()
+    make_demo(folder, truth=True, n_cycles=1)
+    with qtbot.waitSignal(window.state.sig_study_loaded, timeout=60000):
+        window.open_path(os.path.join(folder, "study.json"))
+    truth = window.state.study.resolve("truth")
+    assert truth and os.path.dirname(truth) == folder
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "truth_poses.csv").write_text("the user's own file")  # never replaced
+    _dialog_returns(monkeypatch, mine / "synthetic")
+    saved = window.save_study()
+    shutil.rmtree(folder)  # what happens at exit
+    assert (mine / "truth_poses.csv").read_text() == "the user's own file"
+    study = Study.load(saved)
+    kept = study.resolve("truth")
+    assert kept == str(mine / "truth_poses-2.csv") and os.path.isfile(kept)
+    assert os.path.isfile(mine / "truth_poses-2.markers.json")  # the same new name
