@@ -131,6 +131,8 @@ class KinematicsCurves(QWidget):
         s.sig_selection.connect(lambda frames: self._update_markers())
         s.sig_time.connect(self._on_time)
         s.sig_settings_changed.connect(self._on_settings)
+        if hasattr(s, "sig_stale"):
+            s.sig_stale.connect(self._on_stale)
         if hasattr(s, "sig_pooled"):
             s.sig_pooled.connect(self._set_note)
             s.sig_study_loaded.connect(self._set_note)
@@ -189,7 +191,27 @@ class KinematicsCurves(QWidget):
         if code == "truth":
             return "Truth (synthetic)"
         what = self.state.comparison()[1] if self.state.prepared is not None else ""
-        return MODEL_SHORT[code] + (" (baseline)" if what == f"model:{code}" else "")
+        stale = " (stale)" if getattr(self.state, "stale", {}).get(code) else ""
+        return MODEL_SHORT[code] + (" (baseline)" if what == f"model:{code}" else "") + stale
+
+    #: Opacity of the curves of a model whose results are stale.
+    STALE_OPACITY = 0.35
+
+    def _on_stale(self, code):
+        """A model's results became stale or current again: its curves and legend say so."""
+        items = self.curves.get(code)
+        if not items:
+            return
+        stale = bool(getattr(self.state, "stale", {}).get(code))
+        for item in items:
+            item.setOpacity(self.STALE_OPACITY if stale else 1.0)
+        self._rebuild_legend()
+
+    def is_stale_shown(self, code):
+        """Whether ``code``'s curves are shown as stale (faded, "(stale)" in the legend)."""
+        items = self.curves.get(code) or []
+        return bool(items) and all(i.opacity() < 1.0 for i in items) and \
+            f"{MODEL_SHORT[code]}" in self.legend.text() and "(stale)" in self.legend.text()
 
     def _set_note(self):
         """Say which trial the curves show while the grid shows a pooled view."""

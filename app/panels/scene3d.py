@@ -241,6 +241,9 @@ class Scene3D(QWidget):
         s = state
         s.sig_study_loaded.connect(self._on_loaded)
         s.sig_result.connect(self._on_result)
+        if hasattr(s, "sig_stale"):
+            s.sig_stale.connect(lambda code: code == self.code and self.show_model(
+                code, user=self._user_choice))
         s.sig_results_cleared.connect(self._on_cleared)
         s.sig_time.connect(self._on_time)
         s.sig_settings_changed.connect(self._on_settings)
@@ -619,7 +622,9 @@ class Scene3D(QWidget):
 
     def _label(self):
         run = self.state.runs.get(self.code)
-        return getattr(run, "label", None) or MODEL_SHORT.get(self.code, str(self.code))
+        label = getattr(run, "label", None) or MODEL_SHORT.get(self.code, str(self.code))
+        # Results that no longer match the settings say so here too.
+        return label + (" (stale)" if getattr(self.state, "stale", {}).get(self.code) else "")
 
     def _solved(self):
         return [c for c in MODEL_ORDER if c in self.state.runs]

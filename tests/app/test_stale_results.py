@@ -18,6 +18,30 @@ def views(qtbot, solved):
     return grid, table
 
 
+def test_stale_elastic_results_are_said_in_the_curves_and_the_scene(qtbot, solved):
+    from app.panels.curves import KinematicsCurves
+    from app.panels.scene3d import Scene3D
+
+    s = solved
+    curves, scene = KinematicsCurves(s), Scene3D(s)
+    for w in (curves, scene):
+        qtbot.addWidget(w)
+    for code in s.models():
+        curves.update_model(code)
+    scene.show_model("elastic")
+    assert not curves.is_stale_shown("elastic") and "(stale)" not in scene.label.GetInput()
+    S0 = s.stiffness().values
+    s.set_stiffness_value(1, 2, 10 * np.sqrt(S0[1, 1] * S0[2, 2]))  # not SPD
+    assert curves.is_stale_shown("elastic") and not curves.is_stale_shown("none")
+    assert "Elastic (stale)" in curves.legend_entries()
+    assert "(stale)" in scene.label.GetInput()
+    with qtbot.waitSignal(s.sig_result, timeout=60000,
+                          check_params_cb=lambda code: code == "elastic"):
+        s.undo()
+    assert not curves.is_stale_shown("elastic") and "(stale)" not in scene.label.GetInput()
+    scene.shutdown()
+
+
 def _row_head(table, code):
     return table.table.verticalHeaderItem(table.codes.index(code)).text()
 
