@@ -603,6 +603,9 @@ class MainWindow(QMainWindow):
         U_ref, what = s.comparison()
         # The run warnings go with the results, as kneemko run writes them.
         notes = list(p.notes) + [w for run in s.runs.values() for w in run.warnings]
+        # Results that no longer match the settings written beside them: the report says so.
+        notes += [f"warning: the {MODEL_SHORT.get(code, code)} results are stale: {why}"
+                  for code, why in getattr(s, "stale", {}).items()]
         res = StudyResults(name=s.settings.get("name") or "", settings=s.study.to_dict(),
                            trial_info=describe(p.trial), time=p.time_compare,
                            U_reference=p.U_reference, compared_with=what,

@@ -118,3 +118,23 @@ def test_sensitivity_and_sweep_are_stale_after_elastic_edits(qtbot, solved):
         s.run_sensitivity(runs=4, seed=1)
     assert "sensitivity" not in s.stale and sens.stale_label.isHidden()
     assert "sweep" in s.stale  # not run again
+
+
+def test_an_exported_report_says_which_results_are_stale(qtbot, window, demo_path, tmp_path):
+    import json
+
+    s = window.state
+    with qtbot.waitSignal(s.sig_study_loaded, timeout=60000):
+        window.open_path(demo_path)
+    s.set_models(["none", "elastic"])
+    pending = set(s.models())
+    s.sig_result.connect(lambda code: pending.discard(code))
+    s.run_models()
+    qtbot.waitUntil(lambda: not pending, timeout=120000)
+    S0 = s.stiffness().values
+    s.set_stiffness_value(1, 2, 10 * np.sqrt(S0[1, 1] * S0[2, 2]))  # not SPD
+    out = window.export_report(str(tmp_path / "r.html"))
+    assert out
+    notes = json.loads((tmp_path / "r_results" / "settings.json").read_text())["notes"]
+    assert any("Elastic results are stale" in n and "not SPD" in n for n in notes)
+    assert "Elastic results are stale" in (tmp_path / "r.html").read_text(encoding="utf-8")
