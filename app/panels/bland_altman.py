@@ -54,12 +54,16 @@ CELL_W, CELL_H = 178, 138
 TICK_FONT_PT = 7
 
 
-def _fmt(v, digits=2):
-    """A number as the cell shows it: "n.a." when undefined, no "-0.00"."""
+def format_statistic(v, digits=2):
+    """A statistic as the window shows it (grid cells, summary table): "n.a." when
+    undefined, no "-0.00"."""
     if v is None or not np.isfinite(v):
         return "n.a."
     text = f"{v:.{digits}f}"
     return text.lstrip("-") if float(text) == 0 else text
+
+
+_fmt = format_statistic
 
 
 class SelectViewBox(pg.ViewBox):

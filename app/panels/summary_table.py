@@ -27,6 +27,7 @@ from solver.kinematics import DOF_UNITS
 
 from ..colours import MODEL_COLOURS
 from ..state import MODEL_SHORT
+from .bland_altman import format_statistic as _fmt  # the grid's numbers, the same text
 
 IMPOSED_FG = QColor("#8a8a8a")
 IMPOSED_BG = QColor("#e4e4e4")
@@ -34,14 +35,6 @@ IMPOSED_BG = QColor("#e4e4e4")
 STALE_FG = QColor("#b0b0b0")
 #: The two statistics per DoF, in column order: (key, header).
 STATS = (("rmse", "RMSE"), ("bias", "bias"))
-
-
-def _fmt(v):
-    """A statistic as the table shows it: "n.a." when undefined, no "-0.00"."""
-    if v is None or not np.isfinite(v):
-        return "n.a."
-    text = f"{v:.2f}"
-    return text.lstrip("-") if float(text) == 0 else text
 
 
 class SummaryTable(QWidget):
