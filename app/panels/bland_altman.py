@@ -52,6 +52,12 @@ from .curves import MODEL_COLOURS, SELECTION_BRUSH, SELECTION_PEN
 #: Minimum size of one cell (px); a scroll bar appears when the grid does not fit.
 CELL_W, CELL_H = 178, 138
 TICK_FONT_PT = 7
+#: Sizes at scale 1 that the presentation view scales: the statistics row above each plot
+#: (px), the model headers' row (px), the headers' and the axis labels' text (pt).
+TITLE_H, HEAD_H, HEAD_PT, LABEL_PT = 24, 18, 9, 7
+#: Smallest cell (px, times the scale) of the presentation view: the shown rows then
+#: share the height the grid is given and the columns its width.
+PRESENTATION_CELL_W, PRESENTATION_CELL_H = 130, 110
 
 
 def format_statistic(v, digits=2):
@@ -114,13 +120,18 @@ class SelectViewBox(pg.ViewBox):
 class _Cell:
     """One DoF x model plot and the items it keeps (updated in place)."""
 
+    #: Point sizes (px) at scale 1: points, hovered, selected, current frame.
+    SIZES = (4, 7, 8, 12)
+
     def __init__(self, plot, code, k, colour, tip):
         self.plot, self.code, self.k, self.colour = plot, code, k, colour
+        self.scale = 1.0  # the presentation's scale of point sizes, line widths, text
         self.brush = pg.mkBrush(colour)
-        self.scatter = pg.ScatterPlotItem(size=4, pen=None, brush=self.brush, hoverable=True,
-                                          hoverSize=7, hoverPen=pg.mkPen("k"), tip=tip)
-        self.selected = pg.ScatterPlotItem(size=8, pen=SELECTION_PEN, brush=SELECTION_BRUSH)
-        self.current = pg.ScatterPlotItem(size=12, pen=pg.mkPen("k", width=2), brush=None)
+        size, hover, sel, cur = self.SIZES
+        self.scatter = pg.ScatterPlotItem(size=size, pen=None, brush=self.brush, hoverable=True,
+                                          hoverSize=hover, hoverPen=pg.mkPen("k"), tip=tip)
+        self.selected = pg.ScatterPlotItem(size=sel, pen=SELECTION_PEN, brush=SELECTION_BRUSH)
+        self.current = pg.ScatterPlotItem(size=cur, pen=pg.mkPen("k", width=2), brush=None)
         self.selected.setZValue(5)
         self.current.setZValue(6)
         self.bias = pg.InfiniteLine(angle=0, pen=pg.mkPen(colour, width=1.5))
@@ -156,9 +167,29 @@ class _Cell:
         colour = IMPOSED_COLOUR if status == "imposed" else self.colour
         self.brush = pg.mkBrush(colour)
         self.scatter.setBrush(self.brush)
-        self.bias.setPen(pg.mkPen(colour, width=1.5))
+        self._set_pens()
+
+    def _set_pens(self):
+        colour = IMPOSED_COLOUR if self.status == "imposed" else self.colour
+        self.bias.setPen(pg.mkPen(colour, width=1.5 * self.scale))
         for line in self.loa:
-            line.setPen(pg.mkPen(colour, width=1, style=Qt.DashLine))
+            line.setPen(pg.mkPen(colour, width=self.scale, style=Qt.DashLine))
+
+    def set_scale(self, scale):
+        """Point sizes, line widths and the statistics' text at ``scale`` x normal."""
+        if scale == self.scale:
+            return
+        self.scale = scale
+        size, hover, sel, cur = (v * scale for v in self.SIZES)
+        self.scatter.opts["hoverSize"] = hover
+        self.scatter.setSize(size)
+        self.selected.setSize(sel)
+        self.current.setSize(cur)
+        self.current.setPen(pg.mkPen("k", width=2 * scale))
+        self._set_pens()
+        font = self._text.font()
+        font.setPointSizeF(TICK_FONT_PT * scale)
+        self._text.setFont(font)
 
     def set_data(self, frames, x, y, values, data=None):
         """Points (x, y) of comparison ``frames`` (-1: not the loaded trial's, never
@@ -217,8 +248,12 @@ class BlandAltmanGrid(QWidget):
         self._manual = [False] * 6
         self._fitted = [False] * 6
         self._fitting = False
-        self._tick_font = QFont()
-        self._tick_font.setPointSize(TICK_FONT_PT)
+        self._fonts: dict[float, QFont] = {}
+        #: (DoF names shown, scale) while the presentation view is on, else None.
+        self._presentation = None
+        self._saved = None  # what the presentation view changed, restored when it ends
+        self._build_id = 0
+        self._fills = 0  # columns filled so far: did the data change during a presentation?
 
         self.title = QLabel()
         self.title.setObjectName("ba_title")
@@ -232,6 +267,7 @@ class BlandAltmanGrid(QWidget):
                            "double-click: reset axes · wheel / right-drag: zoom · "
                            "middle-drag: pan")
         self.hint.setStyleSheet("color: #666; font-size: 8pt")
+        self._title_pt = self.title.font().pointSizeF()
         self.hint.setWordWrap(True)
         self.view = pg.GraphicsLayoutWidget()
         self.view.setBackground("w")
@@ -390,6 +426,7 @@ class BlandAltmanGrid(QWidget):
             self._refill(tag)
             return
         self._layout = layout
+        self._build_id += 1
         self.view.clear()
         self.cells.clear()
         self.heads.clear()
@@ -411,8 +448,7 @@ class BlandAltmanGrid(QWidget):
         finally:
             del grid.activate
             grid.activate()
-        self.view.ci.layout.setRowFixedHeight(0, 18)
-        self.view.setMinimumSize(len(self.codes) * CELL_W + 20, 6 * CELL_H + 24)
+        self._apply_presentation()
         for code in self.codes:
             self._fill(code)
         self._fit_rows()
@@ -424,7 +460,8 @@ class BlandAltmanGrid(QWidget):
         """The column heads and the 6 x models plots of :meth:`rebuild`."""
         for j, code in enumerate(self.codes):
             text, tip = self._head_text(code)
-            head = pg.LabelItem(text, size="9pt", color=MODEL_COLOURS.get(code, "k"))
+            head = pg.LabelItem(text, size=f"{HEAD_PT * self._scale():g}pt",
+                                color=MODEL_COLOURS.get(code, "k"))
             head.setToolTip(tip)
             self.heads[code] = head
             self.view.addItem(head, row=0, col=j)
@@ -436,21 +473,18 @@ class BlandAltmanGrid(QWidget):
                 plot.hideButtons()
                 plot.setMenuEnabled(False)
                 plot.setTitle("")
-                plot.titleLabel.setMaximumHeight(24)
-                plot.layout.setRowFixedHeight(0, 24)
                 for name in ("left", "bottom"):
                     ax = plot.getAxis(name)
                     ax.setPen("k")
                     ax.setTextPen("k")
-                    ax.setStyle(tickFont=self._tick_font, tickLength=-4, tickTextOffset=2)
-                plot.getAxis("left").setWidth(44 if j == 0 else 30)
-                style = {"font-size": "7pt", "color": "#000"}
+                style = self._label_style(self._scale())
                 if j == 0:
                     plot.setLabel("left", f"{dof}: est − {tag} ({unit})", **style)
                 plot.setLabel("bottom", f"{tag} {dof} ({unit})", **style)
                 tip = (self._pooled_tip(code, dof, tag, unit) if self.pooled is not None
                        else self._tip_for(tag, unit))
                 cell = _Cell(plot, code, k, MODEL_COLOURS.get(code, "#444"), tip)
+                self._style_plot(cell, j, self._scale(), labels=False)
                 cell.scatter.sigClicked.connect(self._on_points_clicked)
                 cell.not_given = self._not_given(k)
                 vb.sig_rect.connect(self._on_rect)
@@ -463,6 +497,145 @@ class BlandAltmanGrid(QWidget):
                     plot.setYLink(master)
                 self.cells[(code, dof)] = cell
                 cell.set_title(self._waiting_title(code, cell))
+
+    # ----------------------------------------------------------- presentation
+    def _scale(self):
+        return 1.0 if self._presentation is None else self._presentation[1]
+
+    def _font(self, scale):
+        """The tick font at ``scale`` (one QFont per scale, shared by every axis)."""
+        font = self._fonts.get(scale)
+        if font is None:
+            font = self._fonts[scale] = QFont()
+            font.setPointSizeF(TICK_FONT_PT * scale)
+        return font
+
+    @staticmethod
+    def _label_style(scale):
+        return {"font-size": f"{LABEL_PT * scale:g}pt", "color": "#000"}
+
+    def _style_plot(self, cell, j, scale, labels=True):
+        """Fonts, axis widths, statistics row and points of a cell (column ``j``) at
+        ``scale``."""
+        plot = cell.plot
+        h = round(TITLE_H * scale)
+        plot.titleLabel.setMaximumHeight(h)
+        plot.layout.setRowFixedHeight(0, h)
+        font = self._font(scale)
+        for name in ("left", "bottom"):
+            ax = plot.getAxis(name)
+            ax.setStyle(tickFont=font, tickLength=-4, tickTextOffset=2)
+            if labels and ax.labelText:
+                ax.setLabel(ax.labelText, **self._label_style(scale))
+        plot.getAxis("left").setWidth(round((44 if j == 0 else 30) * scale))
+        cell.set_scale(scale)
+
+    def set_presentation(self, on, rows=None, scale=1.0):
+        """Show the grid for a projector, or as it was.
+
+        The grid's rows are the DoFs (``state.dof_names()``: EF, AA, IER, LM, AP, PD) and
+        its columns the chosen models; the presentation view keeps every column.
+
+        Parameters
+        ----------
+        on : bool
+            True: only ``rows`` are shown, sharing the height the grid is given (the
+            grid's smallest size shrinks to :data:`PRESENTATION_CELL_W` x
+            :data:`PRESENTATION_CELL_H` px times ``scale`` a cell), with the title, the
+            headers, the statistics, the axes' text, the points and the lines ``scale``
+            times their normal size. False: every row, size and axis range as before the
+            presentation view began (a range still fitted to the data if a result
+            changed them meanwhile).
+        rows : sequence of str or int, optional
+            The DoFs shown, by name or index (default: all). Kept across a rebuild of
+            the grid (a study loaded, the models changed) while the view is on.
+        scale : float, optional
+            Text and point size factor (1.5 suits a 1366x768 projector).
+
+        Raises
+        ------
+        ValueError
+            ``rows`` names no DoF of the grid, or ``scale`` is not positive.
+        """
+        names = list(self.state.dof_names())
+        if not on:
+            self._presentation = None
+            self._apply_presentation()
+            self._restore_ranges()
+            return
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"presentation scale: expected a positive number, got {scale!r}")
+        wanted = set()
+        for r in names if rows is None else rows:
+            if isinstance(r, (int, np.integer)) and 0 <= r < len(names):
+                wanted.add(names[r])
+            elif r in names:
+                wanted.add(r)
+            else:
+                raise ValueError(f"presentation rows: expected DoFs among {names} or their "
+                                 f"indices, got {r!r}")
+        if not wanted:
+            raise ValueError("presentation rows: expected at least one DoF, got none")
+        if self._saved is None:
+            ranges = [self.cells[(self.codes[0], d)].plot.vb.viewRange()
+                      for d in names] if self.codes else []
+            self._saved = (self._build_id, self._fills, ranges, list(self._manual),
+                           list(self._fitted))
+        self._presentation = ([d for d in names if d in wanted], float(scale))
+        self._apply_presentation()
+
+    def presentation(self):
+        """Whether the presentation view is on."""
+        return self._presentation is not None
+
+    def rows(self):
+        """The DoFs (grid rows) shown, in the grid's order."""
+        names = list(self.state.dof_names())
+        return names if self._presentation is None else list(self._presentation[0])
+
+    def _apply_presentation(self):
+        """Rows shown, sizes and the grid's smallest size for the current view."""
+        scale = self._scale()
+        shown = set(self.rows())
+        font = self.title.font()
+        font.setPointSizeF(self._title_pt * scale)
+        self.title.setFont(font)
+        self.hint.setStyleSheet(f"color: #666; font-size: {8 * scale:g}pt")
+        if not self.codes:
+            return
+        for head in self.heads.values():
+            if head.opts.get("size") != f"{HEAD_PT * scale:g}pt":
+                head.setText(head.text, size=f"{HEAD_PT * scale:g}pt")
+        self.view.ci.layout.setRowFixedHeight(0, round(HEAD_H * scale))
+        for (code, dof), cell in self.cells.items():
+            cell.plot.setVisible(dof in shown)
+            if cell.scale != scale:
+                self._style_plot(cell, self.codes.index(code), scale)
+        n = len(self.codes)
+        if self._presentation is None:
+            self.view.setMinimumSize(n * CELL_W + 20, 6 * CELL_H + 24)
+        else:
+            self.view.setMinimumSize(
+                round(n * PRESENTATION_CELL_W * scale) + 20,
+                round(len(shown) * PRESENTATION_CELL_H * scale + HEAD_H * scale) + 6)
+
+    def _restore_ranges(self):
+        """The axis ranges from before the presentation view (same plots only)."""
+        saved, self._saved = self._saved, None
+        if saved is None or saved[0] != self._build_id or not self.codes:
+            return
+        _, fills, ranges, manual, fitted = saved
+        names = self.state.dof_names()
+        self._fitting = True
+        try:
+            for k, (xr, yr) in enumerate(ranges):
+                self.cells[(self.codes[0], names[k])].plot.vb.setRange(
+                    xRange=xr, yRange=yr, padding=0)
+        finally:
+            self._fitting = False
+        self._manual, self._fitted = manual, fitted
+        if fills != self._fills:
+            self._fit_rows()  # new results meanwhile: the rows whose data left the range
 
     def _refill(self, tag):
         """The same plots, new content: tips, titles, points, axes fitted again."""
@@ -546,6 +719,7 @@ class BlandAltmanGrid(QWidget):
 
     def _fill(self, code):
         """Put ``code``'s result into its column (or empty it). No range fitting."""
+        self._fills += 1
         if self.pooled is not None:
             self._fill_pooled(code)
             return
