@@ -5,7 +5,9 @@ A scenario (:mod:`solver.teaching.scenarios`) is a synthetic trial plus settings
 API (``load_path``, ``set_models``, ``set_w``, ``set_stiffness``, ``set_parallel``,
 ``run_models``): a step whose synthetic settings differ from the trial loaded generates
 a new one with :func:`solver.synthetic.demo.make_demo` in a session folder of the
-synthetic-trial dialog (:func:`app.dialogs.synthetic_dialog.session_dir`), otherwise it
+synthetic-trial dialog (:func:`app.dialogs.synthetic_dialog.session_dir`; as the dialog,
+with its truth, and with full-precision TRC markers when there is no artefact and no
+noise: :func:`solver.synthetic.demo.marker_format`), otherwise it
 applies the settings and solves again (a change of ``model_building`` also opens a new
 trial: the model is built at preparation). When every model of the step is solved the
 RMSE of each model and DoF and its frames left out are kept in ``stats`` and the
@@ -96,16 +98,27 @@ class ScenarioRunner(QObject):
 
     def _generate(self, synthetic, model_building):
         from solver.study.study_file import Study
-        from solver.synthetic.demo import make_demo
+        from solver.synthetic.demo import make_demo, marker_format
 
         from ..dialogs.synthetic_dialog import session_dir
 
         folder = session_dir()
         keywords, building = dict(synthetic), dict(model_building)
+        # As the synthetic-trial dialog: a trial with no artefact and no noise in full
+        # precision (TRC), where C3D's 32-bit floats would leave ~1e-5 deg/mm; its truth
+        # drawn (ghost bones, the truth's curves).
+        fmt = marker_format(keywords)
+        if building.get("route") == "reference":
+            # Not TRC yet: its time column is written with the generator's inexact rate
+            # (60.00000000000021 Hz: the last of 181 frames at 2.99999999999999 s), so the
+            # model built from the reference poses, resampled at their times, loses the
+            # last frame (solver/synthetic/demo.py _write_trc should write the nominal rate).
+            fmt = "c3d"
 
         def task(progress, cancel):
             progress(0.0, "generating the scenario's trial")
-            study = Study.load(make_demo(folder, **keywords)["study.json"])
+            paths = make_demo(folder, truth=True, marker_format=fmt, **keywords)
+            study = Study.load(paths["study.json"])
             study.settings["model_building"].update(building)
             return (keywords, building), study
 

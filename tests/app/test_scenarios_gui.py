@@ -9,9 +9,37 @@ import sys
 import pytest
 from PySide6.QtCore import Qt
 
-from solver.teaching.scenarios import shipped
+from solver.teaching.scenarios import DOF_GROUPS, settings_at, shipped
 
 SCENARIOS = sorted(shipped())
+#: What "recovers the truth" means on an exact trial (no artefact, no noise, a perfect
+#: reference): full-precision markers (TRC), as the synthetic-trial dialog promises.
+EXACT = 1e-6
+
+
+def exact_promises(sc):
+    """(model, dofs, step) of the promises that a model recovers an exact trial's truth."""
+    out = []
+    for p in sc["expect"]:
+        step = p.get("step", len(sc["steps"]))
+        settings = settings_at(sc, step)
+        syn = settings["synthetic"]
+        exact = (syn["sta_scale"] == 0 and syn["noise_mm"] == 0
+                 and list(syn["reference_error"]) == [0.0, 0.0]
+                 # C3D still (ScenarioRunner._generate): exact to ~1e-5 only
+                 and settings.get("model_building", {}).get("route") != "reference")
+        if exact and p.get("rmse_max", 1.0) <= 1e-4:
+            out.append((p["model"], DOF_GROUPS.get(p["dof"], (p["dof"],)), step))
+    return out
+
+
+def test_the_exact_recovery_promises_are_found():
+    found = {name: exact_promises(sc) for name, sc in shipped().items()}
+    assert len(found["1_spherical_truth.json"]) == 3
+    assert [m for m, _, s in found["2_sta_step_by_step.json"]] == ["none"]
+    assert found["3_elastic_w.json"] == [] and found["4_absurd_stiffness.json"] == []
+    assert found["5_parallel_calibration.json"] == []  # C3D (see above)
+    assert sum(len(v) for v in found.values()) == 7
 
 
 @pytest.fixture
@@ -77,6 +105,13 @@ def test_each_shipped_scenario_runs_and_keeps_its_promises(qtbot, panel, name):
     bad = [text for _, ok, text in results if not ok]
     assert not bad, bad
     assert view.checks.text().count("✓") == len(sc["expect"])
+    # "Recovers the truth" is exact: the trial's markers in full precision (a C3D's
+    # 32-bit floats alone leave ~1e-5 deg/mm).
+    for model, dofs, step in exact_promises(sc):
+        worst = max(view.runner.stats[step][model][d] for d in dofs)
+        assert worst <= EXACT, (model, dofs, step, worst)
+    if state.prepared.route != "reference":  # prepare's reference route skips the truth
+        assert state.prepared.U_truth is not None  # the truth drawn (ghosts, curves)
 
 
 def test_previous_step_gives_back_its_settings_and_numbers(qtbot, panel):
