@@ -11,8 +11,9 @@ bone poses at 30 Hz with fluoroscopy-like error. Files (all small, under 2 MB):
 - ``README.md``: what the files are, that they are synthetic, and the generator
   settings (seed included) that regenerate them;
 - with ``make_demo(..., truth=True)``: ``truth_poses.csv``, the true bone poses (study
-  setting "truth"); with ``marker_format="trc"``: ``static.trc`` and ``dynamic.trc``
-  (full precision) instead of the C3D files;
+  setting "truth"), and ``truth_poses.markers.json``, the skin markers without STA;
+  with ``marker_format="trc"``: ``static.trc`` and ``dynamic.trc`` (full precision)
+  instead of the C3D files;
 - ``.kneemko-demo`` (:data:`DEMO_MARKER`): JSON {format "kneemko-demo", version, date,
   written_by, settings, files: {name: [sha256, ...]}}, what KneeMKO wrote there.
 
@@ -23,6 +24,14 @@ otherwise it refuses, naming the files, and writes nothing. Other files in the
 folder are left alone. The files are made in a temporary folder inside the target
 and renamed into place (the marker accepting old and new versions meanwhile), so an
 interrupted run leaves whole files, old or new, that the next run may replace.
+
+The generator settings are recorded in the comment lines of ``reference_poses.csv``
+(and of the truth file): :func:`recorded_settings` reads them back, so a synthetic
+study can be generated again with one setting changed (the artefact panel does). The
+artefact's parts (``sta_split``: the thigh's share, 0.5 both in full; ``sta_modes``:
+translation, rotation, deformation; ``sta_drivers``: hip, knee; see
+:mod:`solver.synthetic.sta`) are recorded, and named in the study's name, only when some
+part is off: the bundled demo's files are those of the full artefact.
 """
 
 from __future__ import annotations
@@ -46,13 +55,14 @@ from ..files import (
     remove_stale_temporaries,
 )
 from ..resources import resource_path
-from .generator import MARKER_SETS, generate_trial
+from .generator import MARKER_SETS, STA_PART_DEFAULTS, GeneratorSettings, generate_trial
+from .sta import STA_DRIVERS, STA_MODES
 
 #: Generator settings of the bundled demo (R2016: markers 60 Hz, fluoroscopy 30 Hz).
 DEMO_SETTINGS = dict(task="stair_ascent", seed=2016, n_cycles=2, rate=60.0, side="right",
                      marker_set="r2016", sta_scale=1.0, noise_mm=0.5, reference_rate=30.0,
                      reference_error=(0.5, 0.6), subject_scale=1.0, knee_model="none",
-                     static_s=1.0)
+                     static_s=1.0, **STA_PART_DEFAULTS)
 DEMO_FILES = ("static.c3d", "dynamic.c3d", "reference_poses.csv", "static_reference_poses.csv",
               "study.json", "markerset.json",
               "README.md")
@@ -80,6 +90,8 @@ def _readme(gt):
     ref = tr.reference
     peaks = gt.sta_peak_mm()
     peak_text = ", ".join(f"{k} {v:.0f}" for k, v in peaks.items())
+    parts = sta_parts_text(s.to_dict())
+    parts = f" Only part of it is kept: {parts} (`solver.synthetic.sta`)." if parts else ""
     U = gt.U_true
     ranges = "; ".join(f"{n} {lo:.1f} to {hi:.1f} {u}" for n, u, lo, hi in zip(
         ("EF", "AA", "IER", "LM", "AP", "PD"), ("deg",) * 3 + ("mm",) * 3,
@@ -125,7 +137,7 @@ files). Time starts at 0 s in every file (C3D first frame 1).
   {ranges}.
 - Soft tissue artefact (Bonci et al. 2014 style): each marker moves in its bone
   frame as a linear combination of the hip's three angles and the knee flexion,
-  mostly as a rigid motion of each segment's markers. Peak displacement per marker
+  mostly as a rigid motion of each segment's markers.{parts} Peak displacement per marker
   (mm): {peak_text}. Then white noise of {s.noise_mm:g} mm on every coordinate.
 - Reference: the true bone frames plus a random error per frame of
   {s.reference_error[0]:g} mm per origin coordinate and {s.reference_error[1]:g} deg per
@@ -212,6 +224,40 @@ def check_demo_folder(out_dir):
                          "move them")
 
 
+def _normalised(settings):
+    """:data:`DEMO_SETTINGS` with ``settings`` over them, lists as tuples and the STA
+    modes and drivers in their canonical order (as the generator records them)."""
+    s = {**DEMO_SETTINGS, **settings}
+    for key, names in (("sta_modes", STA_MODES), ("sta_drivers", STA_DRIVERS)):
+        s[key] = tuple(n for n in names if n in set(s[key]))
+    s["reference_error"] = tuple(s["reference_error"])
+    return s
+
+
+def sta_parts_text(settings):
+    """The artefact's parts that are off, in words ("" for the full artefact).
+
+    Parameters
+    ----------
+    settings : dict
+        Generator settings (:data:`DEMO_SETTINGS` with overrides).
+
+    Returns
+    -------
+    str
+        e.g. "thigh share 0.25; translation + rotation; knee-driven"
+    """
+    s = _normalised(settings)
+    parts = []
+    if float(s["sta_split"]) != STA_PART_DEFAULTS["sta_split"]:
+        parts.append(f"thigh share {float(s['sta_split']):.2f}")
+    if s["sta_modes"] != STA_MODES:
+        parts.append(" + ".join(s["sta_modes"]) or "no mode")
+    if s["sta_drivers"] != STA_DRIVERS:
+        parts.append(f"{s['sta_drivers'][0]}-driven" if s["sta_drivers"] else "no driver")
+    return "; ".join(parts)
+
+
 def study_name(settings):
     """The study's name: the bundled demo's, or one describing the generator settings.
 
@@ -223,16 +269,71 @@ def study_name(settings):
     Returns
     -------
     str
-        e.g. "Synthetic stair ascent, hinge truth, STA 1.0, noise 0.5 mm, ref. error 0"
+        e.g. "Synthetic stair ascent, hinge truth, STA 1.0, noise 0.5 mm, ref. error 0",
+        with the artefact's parts that are off in brackets after the STA amplitude
+        ("STA 1.0 (thigh share 0.00; knee-driven)").
     """
-    s = {**DEMO_SETTINGS, **settings}
-    if {k: s[k] for k in DEMO_SETTINGS} == DEMO_SETTINGS:
+    s = _normalised(settings)
+    if {k: s[k] for k in DEMO_SETTINGS} == _normalised({}):
         return f"Synthetic {s['task'].replace('_', ' ')} demo (seed {s['seed']})"
     e_mm, e_deg = s["reference_error"]
     ref = "0" if e_mm == 0 and e_deg == 0 else f"{e_mm:g} mm / {e_deg:g} deg"
+    parts = sta_parts_text(s)
     return (f"Synthetic {s['task'].replace('_', ' ')}, {s['knee_model']} truth, STA "
-            f"{float(s['sta_scale']):.1f}, noise {float(s['noise_mm']):g} mm, ref. error {ref}"
-            f", seed {s['seed']}")
+            f"{float(s['sta_scale']):.1f}{f' ({parts})' if parts else ''}, noise "
+            f"{float(s['noise_mm']):g} mm, ref. error {ref}, seed {s['seed']}")
+
+
+#: The comment line that records the generator settings (reference and truth files).
+SETTINGS_COMMENT = "Generator settings: "
+_COMMENT_BYTES = 64 * 1024  # the comment lines come first and are short
+
+
+def recorded_settings(study):
+    """The generator settings of a synthetic study KneeMKO wrote (with a truth), or None.
+
+    Parameters
+    ----------
+    study : solver.study.study_file.Study
+
+    Returns
+    -------
+    dict or None
+        ``make_demo`` keyword arguments (every generator setting: those the study was
+        generated with, read from the comment lines of its truth file or, failing that,
+        its reference file), or None for a study without a truth or whose files hold no
+        such record (a lab's trial, the bundled demo).
+    """
+    if not study.settings.get("truth"):
+        return None
+    fields = set(GeneratorSettings.__dataclass_fields__)
+    for key in ("truth", "reference"):
+        path = study.resolve(key)
+        if not path or path == "trial" or not os.path.isfile(path):
+            continue
+        try:
+            with open(path, encoding="utf-8") as fh:
+                head = fh.read(_COMMENT_BYTES)
+        except (OSError, UnicodeDecodeError):
+            continue
+        for line in head.splitlines():
+            if not line.startswith("#"):
+                break
+            text = line[1:].strip()
+            if not text.startswith(SETTINGS_COMMENT):
+                continue
+            try:
+                d = json.loads(text[len(SETTINGS_COMMENT):])
+            except ValueError:
+                break
+            if not isinstance(d, dict) or not fields - set(STA_PART_DEFAULTS) <= set(d):
+                break
+            out = {**STA_PART_DEFAULTS, **{k: v for k, v in d.items() if k in fields}}
+            for k in ("reference_error", "sta_modes", "sta_drivers"):
+                if isinstance(out[k], list):
+                    out[k] = tuple(out[k])
+            return out
+    return None
 
 
 def marker_format(settings):
@@ -242,16 +343,18 @@ def marker_format(settings):
     Parameters
     ----------
     settings : dict
-        make_demo overrides (``sta_scale``, ``noise_mm``).
+        make_demo overrides (``sta_scale``, the STA modes and drivers, ``noise_mm``).
 
     Returns
     -------
     str
-        "trc" (full precision) for a trial with no artefact and no noise, where C3D's
+        "trc" (full precision) for a trial with no artefact (STA 0, or no mode or no
+        driver of it) and no noise, where C3D's
         32-bit floats would be the only error left; "c3d" (with events) otherwise.
     """
-    s = {**DEMO_SETTINGS, **settings}
-    return "trc" if float(s["sta_scale"]) == 0 and float(s["noise_mm"]) == 0 else "c3d"
+    s = _normalised(settings)
+    no_sta = float(s["sta_scale"]) == 0 or not s["sta_modes"] or not s["sta_drivers"]
+    return "trc" if no_sta and float(s["noise_mm"]) == 0 else "c3d"
 
 
 def _file_names(truth, marker_format):
@@ -279,8 +382,9 @@ def make_demo(out_dir, truth=False, marker_format="c3d", **overrides):
         exact recovery should not be limited by the C3D's 32-bit floats.
     **overrides
         Generator settings replacing :data:`DEMO_SETTINGS` (tests use a shorter trial),
-        e.g. ``reference_error=(0, 0)`` for a perfect reference. The study's name
-        describes them (:func:`study_name`).
+        e.g. ``reference_error=(0, 0)`` for a perfect reference, or the artefact's
+        parts ``sta_split``, ``sta_modes``, ``sta_drivers`` (:func:`generate_trial`).
+        The study's name describes them (:func:`study_name`).
 
     Returns
     -------
@@ -371,7 +475,7 @@ def _write_demo(out, gt, settings, truth=False, marker_format="c3d"):
                "true frames plus fluoroscopy-like error.\n"
                "ISB axes (X anterior, Y proximal, Z right); both origins at the knee centre; "
                "the tibia frame coincides with the femur frame in the static pose.\n"
-               f"Generator settings: {gt.settings.to_json()}")
+               f"{SETTINGS_COMMENT}{gt.settings.to_json()}")
     write_poses_csv(paths["reference_poses.csv"], tr.reference, unit="mm", comment=comment)
     # The bone poses during the static trial place the model's segments in the bone
     # frames, so the reference kinematics use the model's own points and frames.
@@ -392,7 +496,8 @@ def _write_demo(out, gt, settings, truth=False, marker_format="c3d"):
         write_poses_csv(out / TRUTH_FILE, gt.true_poses, unit="mm",
                         comment="KneeMKO synthetic trial: the TRUE bone poses at the marker "
                                 "times (no reference error), same frames as "
-                                "reference_poses.csv")
+                                "reference_poses.csv\n"
+                                f"{SETTINGS_COMMENT}{gt.settings.to_json()}")
         study["truth"] = TRUTH_FILE
         seg_name = ("thigh", "shank")
         doc = {"format": "kneemko-truth-markers", "version": 1, "unit": "mm",

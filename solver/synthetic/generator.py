@@ -47,7 +47,14 @@ from ..natural_coordinates import (
 )
 from ..trials.marker_sets import MarkerSet
 from ..trials.trial import Provenance, ReferencePoses, Trial
-from .sta import STAModel, make_sta_model, peak_targets_mm
+from .sta import (
+    STA_DRIVERS,
+    STA_MODES,
+    STA_SPLIT,
+    STAModel,
+    make_sta_model,
+    peak_targets_mm,
+)
 from .tasks import get_task
 
 #: Marker-set options and the preset each one matches.
@@ -62,6 +69,9 @@ LAB = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 #: (AA, IER deg; LM, AP, PD mm) in the realistic knee.
 SECONDARY_NOISE = np.array([0.5, 1.0, 0.7, 0.5, 0.3])
 ANKLE_HEIGHT = 0.08  # m, ankle centre above the floor when standing (scale 1)
+#: The artefact's parts and their defaults (the full artefact; :mod:`.sta`).
+STA_PART_DEFAULTS = {"sta_split": STA_SPLIT, "sta_modes": STA_MODES,
+                     "sta_drivers": STA_DRIVERS}
 
 
 @dataclass(frozen=True)
@@ -84,10 +94,20 @@ class GeneratorSettings:
     subject_scale: float = 1.0
     knee_model: str = "none"
     static_s: float = 1.0
+    sta_split: float = STA_SPLIT
+    sta_modes: tuple = STA_MODES
+    sta_drivers: tuple = STA_DRIVERS
 
     def to_dict(self):
+        """The settings as JSON types; the artefact's parts only when some are off (a
+        full-artefact trial records what it recorded before they existed)."""
         d = asdict(self)
         d["reference_error"] = list(self.reference_error)
+        for key, default in STA_PART_DEFAULTS.items():
+            if d[key] == default:
+                del d[key]
+            elif isinstance(default, tuple):
+                d[key] = list(d[key])
         return d
 
     def to_json(self):
@@ -402,10 +422,12 @@ MAX_FRAMES = 1_000_000
 
 
 def _checked(seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, reference_error,
-             subject_scale, static_s):
-    """The numeric generator settings, type- and range-checked (ValueError naming the
-    first bad one). The bounds keep every array bounded and the subject human."""
-    from ..schema import Int, Invalid, Nullable, Real, Tuple, short
+             subject_scale, static_s, sta_split=STA_SPLIT, sta_modes=STA_MODES,
+             sta_drivers=STA_DRIVERS):
+    """The numeric generator settings and the artefact's parts, type- and range-checked
+    (ValueError naming the first bad one). The bounds keep every array bounded and the
+    subject human; modes and drivers come back as tuples in their canonical order."""
+    from ..schema import Choice, Int, Invalid, ListOf, Nullable, Real, Tuple, short
 
     rules = (("seed", Int(0, 2**32 - 1)), ("n_cycles", Int(1, 1000)),
              ("rate", Real(0.0, 10_000.0, lo_open=True, unit="Hz")),
@@ -414,9 +436,12 @@ def _checked(seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, referenc
              ("reference_error", Tuple(Real(0.0, 100.0), Real(0.0, 90.0),
                                        what="(mm in [0, 100], deg in [0, 90])")),
              ("subject_scale", Real(0.3, 3.0)),
-             ("static_s", Real(0.0, 600.0, lo_open=True, unit="s")))
+             ("static_s", Real(0.0, 600.0, lo_open=True, unit="s")),
+             ("sta_split", Real(0.0, 1.0)),
+             ("sta_modes", ListOf(Choice(*STA_MODES), 0, len(STA_MODES), unique=True)),
+             ("sta_drivers", ListOf(Choice(*STA_DRIVERS), 0, len(STA_DRIVERS), unique=True)))
     values = (seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, reference_error,
-              subject_scale, static_s)
+              subject_scale, static_s, sta_split, sta_modes, sta_drivers)
     out = []
     for (name, rule), v in zip(rules, values):
         try:
@@ -425,13 +450,16 @@ def _checked(seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, referenc
             raise ValueError(f"synthetic trial: {name}: expected {rule.expected}, got "
                              f"{short(v)}") from None
     out[6] = tuple(out[6])
+    out[10] = tuple(m for m in STA_MODES if m in out[10])
+    out[11] = tuple(d for d in STA_DRIVERS if d in out[11])
     return out
 
 
 def generate_trial(task="stair_ascent", seed=0, n_cycles=1, rate=100.0, side="right",
                    marker_set="r2016", sta_scale=1.0, noise_mm=0.5, reference_rate=None,
                    reference_error=(0.5, 0.6), subject_scale=1.0, knee_model="none",
-                   static_s=1.0):
+                   static_s=1.0, sta_split=STA_SPLIT, sta_modes=STA_MODES,
+                   sta_drivers=STA_DRIVERS):
     """Generate a deterministic synthetic trial with its ground truth.
 
     Parameters
@@ -476,17 +504,29 @@ def generate_trial(task="stair_ascent", seed=0, n_cycles=1, rate=100.0, side="ri
         the truth exactly.
     static_s : float
         Duration of the static trial (s).
+    sta_split : float
+        The thigh's share of the artefact in [0, 1]: 0.5 both segments' full artefact,
+        0 the shank's only, 1 the thigh's only (:func:`.sta.split_factors`).
+    sta_modes : sequence of str
+        The artefact's modes kept, some of "translation", "rotation", "deformation"
+        (:data:`.sta.STA_MODES`; default all).
+    sta_drivers : sequence of str
+        What drives the artefact, some of "hip" (the hip angles) and "knee" (knee
+        flexion: the knee-angle-driven artefact) (default both). A part switched off is
+        removed from the same artefact (same seed, same per-marker scales); see
+        :mod:`.sta`.
 
     Returns
     -------
     GeneratedTrial
     """
     seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, reference_error, \
-        subject_scale, static_s = _checked(seed, n_cycles, rate, sta_scale, noise_mm,
-                                           reference_rate, reference_error, subject_scale,
-                                           static_s)
+        subject_scale, static_s, sta_split, sta_modes, sta_drivers = _checked(
+            seed, n_cycles, rate, sta_scale, noise_mm, reference_rate, reference_error,
+            subject_scale, static_s, sta_split, sta_modes, sta_drivers)
     s = GeneratorSettings(task, seed, n_cycles, rate, side, marker_set, sta_scale, noise_mm,
-                          reference_rate, reference_error, subject_scale, knee_model, static_s)
+                          reference_rate, reference_error, subject_scale, knee_model, static_s,
+                          sta_split, sta_modes, sta_drivers)
     if side not in ("right", "left"):
         raise ValueError(f"side must be 'right' or 'left', got {side!r}")
     if marker_set not in MARKER_SETS:
@@ -534,7 +574,8 @@ def generate_trial(task="stair_ascent", seed=0, n_cycles=1, rate=100.0, side="ri
     if marker_set == "clusters":
         targets = np.where(seg == 0, 26.0, 12.0) * s.sta_scale
     sta_model = make_sta_model(local, seg, drivers, rng_sta, targets,
-                               rigid_clusters=marker_set == "clusters")
+                               rigid_clusters=marker_set == "clusters").restricted(
+        local, seg, sta_modes, sta_drivers, sta_split)
     sta = sta_model.displacement(drivers, local)
     markers = _global_markers(kin, x_true, subj, labels, sta)
     markers = markers + rng_noise.normal(0.0, noise_mm / 1000.0, markers.shape)

@@ -29,6 +29,27 @@ cluster, so the displacement of marker
   (distal thigh markers move most, e.g. Stagni et al. 2005, J Biomech 38), 14 to
   11 mm from the knee to the ankle on the shank, +-1 mm per marker. Bonci et al.
   fitted their coefficients per subject and task, so the peaks are set per trial.
+
+Parts of the artefact (:meth:`STAModel.restricted`; the generator's ``sta_split``,
+``sta_modes`` and ``sta_drivers``), to show one at a time:
+
+- modes: the scaled displacements of each segment's markers are split as Dumas et al.
+  2014 analysed measured STA, into the cluster's translation (the displacement of the
+  markers' centroid, one vector shared by the segment's markers), its rotation about
+  the centroid (the least-squares linearised rotation of the rest, ``omega x (p - c)``:
+  the centroid stays put and inter-marker distances are kept to first order) and the
+  deformation left over; the three add up to the full artefact. Rigid clusters have
+  translation and rotation only, applied as exact rigid motions;
+- drivers: "hip" (the three hip angles) and "knee" (knee flexion, the
+  "knee-angle-driven" artefact: zero where flexion is at its static value, linear in
+  flexion); a driver switched off contributes nothing;
+- split: the thigh's share of the artefact, a balance in [0, 1]: the thigh keeps
+  ``min(1, 2 split)`` of its artefact and the shank ``min(1, 2 (1 - split))``, so 0.5
+  (the default) is the full artefact on both, 0 the shank's alone, 1 the thigh's alone.
+
+The per-marker scales ``s_m`` are those of the full artefact: a part shown alone is
+that part of the same artefact (not scaled up to the targets again), and with every
+mode, both drivers and a split of 0.5 the model is the full one, bitwise.
 """
 
 from __future__ import annotations
@@ -44,6 +65,64 @@ DRIVER_NAMES = ("hip flexion", "hip adduction", "hip internal rotation", "knee f
 RIGID_SHARE, DEFORMATION_SHARE = 0.75, 0.25
 NORMAL_SHARE = 0.5  # factor on the displacement along the skin normal
 ROTATION_SHARE = 0.4  # rotation mode's displacements relative to the translation mode's
+#: The artefact's modes (Dumas et al. 2014), in this order everywhere.
+STA_MODES = ("translation", "rotation", "deformation")
+#: What drives it: the hip angles (driver columns 0-2) and knee flexion (column 3).
+STA_DRIVERS = ("hip", "knee")
+DRIVER_COLUMNS = {"hip": (0, 1, 2), "knee": (3,)}
+#: The default thigh share (:func:`split_factors`): both segments' full artefact.
+STA_SPLIT = 0.5
+
+
+def split_factors(split):
+    """Factors (thigh, shank) on each segment's artefact for a thigh share ``split``.
+
+    Parameters
+    ----------
+    split : float
+        In [0, 1]: 0 the shank's artefact only, 0.5 both in full, 1 the thigh's only.
+
+    Returns
+    -------
+    (float, float)
+    """
+    split = float(split)
+    return min(1.0, 2.0 * split), min(1.0, 2.0 * (1.0 - split))
+
+
+def modal_parts(coefficients, local, segment):
+    """Translation, rotation and deformation parts of each segment's STA coefficients.
+
+    Parameters
+    ----------
+    coefficients : array (m, 3, 4)
+        Displacement of each marker in its bone frame per unit of each driver.
+    local : array (m, 3)
+        Marker positions in their bone frames.
+    segment : array (m,) of int
+
+    Returns
+    -------
+    tuple of three arrays (m, 3, 4)
+        Per segment: the centroid's displacement (shared by its markers), the
+        least-squares linearised rotation about the centroid of what is left
+        (``omega x (p_m - c)``) and the rest; they add up to ``coefficients``.
+    """
+    K = np.asarray(coefficients, float)
+    local = np.asarray(local, float)
+    segment = np.asarray(segment)
+    trans, rot = np.zeros_like(K), np.zeros_like(K)
+    for s in np.unique(segment):
+        idx = np.flatnonzero(segment == s)
+        t = K[idx].mean(axis=0)  # (3, 4)
+        r = local[idx] - local[idx].mean(axis=0)
+        A = -_skew(r)  # omega x r = -[r]x omega, (n, 3, 3)
+        # One rotation per driver column fitted to all the segment's markers at once
+        # (lstsq: collinear markers leave the rotation about their line free).
+        omega = np.linalg.lstsq(A.reshape(-1, 3), (K[idx] - t).reshape(-1, 4), rcond=None)[0]
+        trans[idx] = t
+        rot[idx] = A @ omega
+    return trans, rot, K - trans - rot
 
 
 def _skew(r):
@@ -99,6 +178,47 @@ class STAModel:
     targets_mm: np.ndarray
     rigid: np.ndarray
     modes: list = field(default_factory=list)
+
+    def restricted(self, local, segment, modes=STA_MODES, drivers=STA_DRIVERS,
+                   split=STA_SPLIT):
+        """This artefact with only some of its parts (module docstring).
+
+        Parameters
+        ----------
+        local : array (m, 3)
+            Marker positions in their bone frames (m).
+        segment : array (m,) of int
+            0 thigh, 1 shank.
+        modes : sequence of str
+            Some of :data:`STA_MODES`.
+        drivers : sequence of str
+            Some of :data:`STA_DRIVERS`.
+        split : float
+            The thigh's share in [0, 1] (:func:`split_factors`).
+
+        Returns
+        -------
+        STAModel
+            ``self`` itself when every part is kept (bitwise the full artefact).
+        """
+        modes, drivers = set(modes), set(drivers)
+        if modes >= set(STA_MODES) and drivers >= set(STA_DRIVERS) and split == STA_SPLIT:
+            return self
+        segment = np.asarray(segment)
+        on = np.zeros(4)
+        for d in drivers:
+            on[list(DRIVER_COLUMNS[d])] = 1.0
+        factor = np.where(segment == 0, *split_factors(split))  # (m,)
+        K = self.coefficients
+        if not modes >= set(STA_MODES):
+            parts = modal_parts(K, local, segment)
+            K = sum((p for name, p in zip(STA_MODES, parts) if name in modes),
+                    np.zeros_like(K))
+        K = K * on * factor[:, None, None]
+        kept = [(idx, c, T * on * factor[idx[0]] * ("translation" in modes),
+                 Om * on * factor[idx[0]] * ("rotation" in modes))
+                for idx, c, T, Om in self.modes]
+        return STAModel(K, self.targets_mm * factor, self.rigid.copy(), kept)
 
     def displacement(self, drivers, local=None):
         """STA displacements (F, m, 3) in metres, bone frames, for drivers (F, 4) in deg.
