@@ -44,6 +44,7 @@ from types import SimpleNamespace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from .joint_models.base import KneeModel
 from .kinematics import rigid_fit
 from .natural_coordinates import Q_from_frame
 from .schema import Int, Real
@@ -281,8 +282,9 @@ def _start_on_path(mb, joint, x0):
     constraints on the calibrated branch keeps Newton there.
     """
     ok = np.all(np.isfinite(x0), axis=1)
-    if not ok.any():
-        return x0
+    if not ok.any() or (getattr(joint.start_kinematics, "__func__", None)
+                        is KneeModel.start_kinematics):
+        return x0  # the base class's start (None): U of the start is not computed (0.1-0.4 ms)
     kin = mb.kinematics
     U = joint.start_kinematics(kin.U(x0[ok]))
     if U is None:
@@ -846,18 +848,23 @@ class _Newton:
             a = np.flatnonzero(active)
             if a.size == 0:
                 break
-            xa = x[a]
-            r, At, Winv, hv, _ = st.rows(xa, ri[a])
-            g = (M[a] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[a]
+            # Every problem active (the first iterations): slices, whose gathers and
+            # scatters below are views, not copies.
+            s_ = slice(None) if a.size == n else a
+            xa = x[s_].copy() if a.size == n else x[a]
+            r, At, Winv, hv, _ = st.rows(xa, ri[s_])
+            g = (M[s_] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[s_]
             # Exact Lagrangian Hessian near the solution (quadratic convergence); far from
             # it the multipliers are poor estimates that can make G indefinite, so the
             # Gauss-Newton Hessian (markers only) is used there.
-            near = ((prev_step[a] <= opts.curvature_below)
-                    | (curved_first[a] & (it_count[a] == it_start[a])))[:, None]
-            G = M[a] + (np.where(near, lam[a], 0.0) @ st.csym_flat).reshape(-1, 8, 8) + ridge[a]
+            its = it_count[s_]
+            near = ((prev_step[s_] <= opts.curvature_below)
+                    | (curved_first[s_] & (its == it_start[s_])))[:, None]
+            G = M[s_] + (np.where(near, lam[s_], 0.0) @ st.csym_flat).reshape(-1, 8, 8) \
+                + ridge[s_]
             if soft_curv and mu is not None and near.any():
                 nr_ = near[:, 0]
-                G[nr_] += joint.soft_curvature(st.kin, xa[nr_], mu[a][nr_])
+                G[nr_] += joint.soft_curvature(st.kin, xa[nr_], mu[s_][nr_])
             dx, nu, bad = _kkt_step(G, g, At, Winv, r, lin_state)
             if dx is None:
                 dx, nu = np.zeros_like(xa), np.zeros(r.shape)
@@ -867,40 +874,44 @@ class _Newton:
                 dx[b], nu[b], sing[b] = _dense_step(G[b], g[b], At[b],
                                                     None if Winv is None else Winv[b], r[b])
             step = np.max(np.abs(dx), axis=1)
-            ra = radius[a]
-            if TRUST_GROWTH > 1.0 and np.isfinite(cut_from[a]).any():
-                ra = _grow_radius(step, cut_from[a], ra, max_step, opts.max_step)
-                radius[a] = ra
+            ra = radius[s_]
+            cf = cut_from[s_]
+            if TRUST_GROWTH > 1.0 and np.isfinite(cf).any():
+                ra = _grow_radius(step, cf, ra, max_step, opts.max_step)
+                radius[s_] = ra
             big = step > ra
-            cut_from[a] = np.where(big, step, np.nan)
+            cut_from[s_] = np.where(big, step, np.nan)
             if big.any():
                 # Trust region: a long step is cut to the radius along its direction. Starts
                 # satisfy the constraints (marker fit or joint path), so the cut steps stay
                 # close to the joint's manifold.
                 dx[big] *= (ra[big] / step[big])[:, None]
                 step[big] = ra[big]
+            # Remaining error estimated from the contraction rate of the last two steps,
+            # so a frame need not take one more step just to see it is tiny.
+            ps = prev_step[s_]
+            with np.errstate(invalid="ignore"):
+                rate = np.minimum(np.maximum(step / ps, assumed[s_]), 0.99)
+            remaining = np.where(np.isfinite(ps) & (rate < 0.5), step * rate / (1.0 - rate),
+                                 np.inf)
+            # Judged on the Newton step, so a converging step is taken as it is, never
+            # extrapolated: the point returned is the one the test judged (an extrapolated
+            # last step moved converged frames by up to 9 tolerances, unverified).
+            conv = (step <= opts.step_tolerance) | (remaining <= opts.step_tolerance)
             if last_dx is not None:
-                dx, rho = _extrapolate(dx, a, last_dx, last_rate, near[:, 0] & ~big)
-            x[a] = xa + dx
-            lam[a] = nu[:, :st.nb]
+                dx, rho = _extrapolate(dx, a, last_dx, last_rate, near[:, 0] & ~big & ~conv)
+                assumed[s_] = rho
+            x[s_] = xa + dx
+            lam[s_] = nu[:, :st.nb]
             if soft_curv:
                 if mu is None:
                     mu = np.zeros((n, Winv.shape[1]))
-                mu[a] = nu[:, nu.shape[1] - Winv.shape[1]:]
-            it_count[a] += 1
-            finite = np.all(np.isfinite(x[a]), axis=1)
-            # Remaining error estimated from the contraction rate of the last two steps,
-            # so a frame need not take one more step just to see it is tiny.
-            with np.errstate(invalid="ignore"):
-                rate = np.minimum(np.maximum(step / prev_step[a], assumed[a]), 0.99)
-            if last_dx is not None:
-                assumed[a] = rho
-            remaining = np.where(np.isfinite(prev_step[a]) & (rate < 0.5),
-                                 step * rate / (1.0 - rate), np.inf)
-            prev_step[a] = step
-            fresh = it_count[a] == it_start[a] + 1
+                mu[s_] = nu[:, nu.shape[1] - Winv.shape[1]:]
+            it_count[s_] += 1
+            finite = np.all(np.isfinite(x[s_]), axis=1)
+            prev_step[s_] = step
+            fresh = it_count[s_] == it_start[s_] + 1
             first_step[a[fresh]] = step[fresh]
-            conv = (step <= opts.step_tolerance) | (remaining <= opts.step_tolerance)
             done_status[a[sing]] = SINGULAR
             done_status[a[~finite]] = DIVERGED
             done_status[a[conv & finite & ~sing]] = CONVERGED
