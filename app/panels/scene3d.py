@@ -11,6 +11,9 @@ tibia meshes placed by the model's femur and tibia frames, measured skin markers
 colour per segment), the model's markers, short segment axes, the knee JCS axes (e1 femur
 Z, e2 floating, e3 tibia Y) and, for a parallel mechanism, its contact spheres, tibial
 contact planes and ligaments. Before any result only the measured markers are drawn.
+A marker highlighted elsewhere (a row of the artefact table,
+:mod:`app.panels.highlight`) is ringed in yellow at its measured position and, in a
+synthetic trial, where it would be without STA (:meth:`Scene3D.highlight_marker`).
 Every pose and point comes from the solver (frames, model markers, mechanism geometry);
 a time change only moves actors.
 """
@@ -42,6 +45,7 @@ from vtkmodules.vtkRenderingCore import (
 )
 
 from ..state import MODEL_ORDER, MODEL_SHORT
+from .highlight import marker_highlight
 from .meshes import BONE_COLOUR, bone_polydata
 
 #: Colours (RGB 0-1).
@@ -63,12 +67,15 @@ COLOURS = {
     "contact_plane": (0.15, 0.65, 0.30),
     "text": (0.10, 0.10, 0.15),
     "truth": (0.10, 0.65, 0.20),
+    "highlight": (1.00, 0.85, 0.00),
 }
 BONE_OPACITY = 0.55
 #: Ghost bones at a synthetic trial's true poses: green, see-through.
 GHOST_OPACITY = 0.25
 MARKER_RADIUS = 0.008  # m, measured skin markers
 MODEL_MARKER_RADIUS = 0.0045
+#: A highlighted marker: a see-through yellow sphere around it.
+HIGHLIGHT_RADIUS = 0.015
 AXIS_LENGTH = 0.07  # segment frames
 JCS_LENGTH = 0.06  # half length of the JCS axis lines
 #: Radius (m) of the discs showing the tibial contact planes.
@@ -210,6 +217,7 @@ class Scene3D(QWidget):
         self._mechanism = []  # VTK objects of the shown mechanism (sources kept alive)
         self._mechanism_actors = []
         self._ligaments = None  # (lines, femur points, tibia points) of the shown mechanism
+        self._highlight = ""  # label of the marker highlighted ("" none)
 
         self.combo = QComboBox(self)
         self.combo.setToolTip("Knee model shown in the 3D view")
@@ -248,6 +256,9 @@ class Scene3D(QWidget):
         s.sig_time.connect(self._on_time)
         s.sig_settings_changed.connect(self._on_settings)
         s.sig_selection.connect(lambda frames: self._update_selection())
+        hub = marker_highlight(s)
+        hub.sig_changed.connect(self.highlight_marker)
+        self._highlight = hub.label
         if s.prepared is not None:
             self._on_loaded()
             for code in list(s.runs):
@@ -294,6 +305,9 @@ class Scene3D(QWidget):
         # Frames selected in another panel: the knee point at each of them, in yellow.
         self._markers["selection"] = _Points(self.renderer, (1.0, 0.8, 0.0),
                                              MARKER_RADIUS * 1.3, 0.95)
+        self._markers["highlight"] = _Points(self.renderer, COLOURS["highlight"],
+                                             HIGHLIGHT_RADIUS, 0.45)
+        self._markers["highlight"].set(np.zeros((0, 3)))
         for name, pts in self._markers.items():
             self.actors[name] = pts.actor
         # Segment frames: local axes drawn once, placed by a matrix.
@@ -478,6 +492,8 @@ class Scene3D(QWidget):
             parts.append("true bones: green ghosts" + (
                 "; green lines: each marker's artefact (from where it would be without STA)"
                 if "clean" in self._ghost else ""))
+        if self._highlight:
+            parts.append(f"yellow: {self._highlight}")
         self.legend.setText(" · ".join(parts))
 
     def view_rect(self):
@@ -665,6 +681,32 @@ class Scene3D(QWidget):
         self._update_frame()
         self._update_selection()
 
+    def highlight_marker(self, label):
+        """Ring the marker ``label`` at every frame ("" or None: none), at its measured
+        position and, with a synthetic truth, where it would be without STA; a label the
+        trial does not hold rings nothing."""
+        self._highlight = str(label or "")
+        self._update_legend()
+        if self.state.prepared is not None:
+            self._update_frame()
+
+    def highlighted(self):
+        """The label of the marker ringed ("" none)."""
+        return self._highlight
+
+    def _highlight_points(self, k):
+        """Where the highlighted marker is at solve frame ``k`` (and without STA)."""
+        p = self.state.prepared
+        names = list(p.model.marker_names)
+        if self._highlight not in names:
+            return np.zeros((0, 3))
+        j = names.index(self._highlight)
+        pts = [p.markers[k, j]]
+        g = self._ghost
+        if g is not None and "clean" in g:
+            pts.append(g["clean"][int(g["index"][k]), j])
+        return np.array(pts)
+
     def _update_selection(self):
         """Mark the knee point (thigh's knee centre) at every selected frame."""
         st = self.state
@@ -702,6 +744,7 @@ class Scene3D(QWidget):
         measured = p.markers[k]
         self._markers["markers_thigh"].set(measured[seg == 0])
         self._markers["markers_shank"].set(measured[seg == 1])
+        self._markers["highlight"].set(self._highlight_points(k))
         self._update_ghosts(k)
         t = p.time_compare[i] if len(p.time_compare) else 0.0
         text = f"t = {t:.3f} s"

@@ -1,7 +1,8 @@
 """The trial panel: the static trial, marker set and side the model is built with and
 what it is compared with; the warnings of the trial, the prepared study and the runs;
 what was loaded, its gaps, the time window and the conditioning, recent files, and
-Map markers… for any trial with markers.
+Map markers… for any trial with markers. A synthetic study KneeMKO generated also shows
+its artefact's live controls and per-marker table first (:mod:`app.panels.artefact`).
 
 Everything shown comes from the solver (:func:`solver.trials.load.describe` of the
 prepared trial); a change of static, marker set, side, time window or conditioning is a
@@ -57,6 +58,7 @@ from solver.trials.trial import SEGMENTS
 
 from ..recent import RecentFiles
 from ..state import MODEL_SHORT
+from .artefact import ArtefactPanel
 from .frames import frames_text
 
 #: Task names this panel runs on the state's task runner.
@@ -221,7 +223,10 @@ class TrialPanel(QWidget):
         lay = QVBoxLayout(body)
         lay.setContentsMargins(0, 0, 4, 0)
         # What a clinical trial needs first (its static, its marker set) and what to
-        # question in its results come before the details.
+        # question in its results come before the details; a synthetic trial's
+        # artefact controls (hidden otherwise) before everything.
+        self.artefact = ArtefactPanel(self.state)
+        lay.addWidget(self.artefact)
         lay.addWidget(self._build_model_building())
         lay.addWidget(self._build_subject())
         lay.addWidget(self._build_warnings())
