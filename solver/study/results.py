@@ -45,8 +45,12 @@ a folder being replaced is first renamed aside (``.kneemko-old-<pid>-...``) and 
 back if the rename fails. An interrupted or failed write (full disk, read-only
 folder) leaves the previous results as they were and no half-written folder;
 temporaries of killed processes are removed by the next write
-(:func:`solver.files.remove_stale_temporaries`). The folder and its files get the
-permissions of a plain ``mkdir`` and ``open`` (umask).
+(:func:`solver.files.remove_stale_temporaries`). Should putting the previous results
+back fail too (the disk failing meanwhile, another program taking the folder's name),
+they are kept under a name no clean-up removes (``<folder>.previous`` beside it, or
+``previous-results`` inside a folder that must stay) and the message says where; a
+killed process's folder set aside is put back there too, never removed. The folder
+and its files get the permissions of a plain ``mkdir`` and ``open`` (umask).
 
 ``kneemko run`` without ``--out`` writes to :func:`default_results_folder`: beside the
 study file (or the trial file), never into the current folder.
@@ -59,6 +63,7 @@ import io
 import json
 import os
 import re
+import secrets
 import shutil
 from datetime import datetime, timezone
 
@@ -381,15 +386,53 @@ def _write_marker(folder, name):
     _write(folder, MARKER, json.dumps(marker, indent=1) + "\n")
 
 
+class _NotUndone(Exception):
+    """A failed swap whose undoing failed too: ``where`` says, for the message, what is
+    left where (the previous results' place above all); ``cause`` is the first error."""
+
+    def __init__(self, cause, where):
+        super().__init__(where)
+        self.cause, self.where = cause, where
+
+
+def _free_name(folder, name):
+    """``folder/name``, or ``name-2``, ``name-3``... the first that does not exist."""
+    for k in range(1, 1000):
+        path = os.path.join(folder, name if k == 1 else f"{name}-{k}")
+        if not os.path.lexists(path):
+            return path
+    return os.path.join(folder, f"{name}-{secrets.token_hex(4)}")
+
+
+def _keep(folder, visible):
+    """Rename a temporary folder holding previous results to the ``visible`` path, which
+    no clean-up of KneeMKO's temporaries touches; returns where the folder now is (still
+    ``folder`` when that rename fails too)."""
+    try:
+        if not os.path.lexists(visible):  # a rename would replace an empty folder
+            os.rename(folder, visible)
+            return visible
+    except OSError:
+        pass
+    return folder
+
+
 def _replace(tmp, real):
-    """Swap the new folder in; the old one is renamed aside, put back on failure."""
+    """Swap the new folder in; the old one is renamed aside, put back on failure (or,
+    when that fails too, kept under a visible name that the message gives)."""
     old = os.path.join(os.path.dirname(real), temporary_prefix("kneemko-old")
                        + os.path.basename(tmp).rsplit("-", 1)[-1])
     os.rename(real, old)
     try:
         os.rename(tmp, real)
-    except BaseException:
-        os.rename(old, real)
+    except BaseException as err:
+        try:
+            os.rename(old, real)
+        except OSError:
+            where = _keep(old, _free_name(os.path.dirname(real),
+                                          os.path.basename(real) + ".previous"))
+            raise _NotUndone(err, f"the previous results could not be put back at {real}: "
+                             f"they are kept in {where} (move them back yourself)") from err
         raise
     shutil.rmtree(old, ignore_errors=True)
 
@@ -399,7 +442,10 @@ def _refill(tmp, real):
 
     The marker first lists old and new files (the folder stays recognisable as
     KneeMKO's throughout), the old files are moved aside, the new ones in, then the
-    new marker replaces the old one; undone on failure.
+    new marker replaces the old one; undone on failure. The folder set aside carries a
+    marker naming a visible folder (``previous-results``): the clean-up of a killed
+    process puts it back there instead of removing it, and a failed undo keeps the
+    previous files under that name and says so.
     """
     marker_path = os.path.join(real, MARKER)
     with open(marker_path, encoding="utf-8") as fh:
@@ -410,9 +456,12 @@ def _refill(tmp, real):
     with open(os.path.join(tmp, MARKER), encoding="utf-8") as fh:
         both = json.load(fh)
     both["files"] = sorted(set(old_files) | set(new_files))
+    visible = _free_name(real, "previous-results")
     aside = make_temporary_folder(real, "kneemko-old")
     moved_aside, moved_in = [], []
     try:
+        _write(aside, MARKER, json.dumps({**both, "name": os.path.basename(visible),
+                                          "files": old_files}, indent=1) + "\n")
         atomic_write_text(marker_path, json.dumps(both, indent=1) + "\n")
         for n in old_files:
             os.rename(os.path.join(real, n), os.path.join(aside, n))
@@ -422,18 +471,48 @@ def _refill(tmp, real):
             moved_in.append(n)
         os.replace(os.path.join(tmp, MARKER), marker_path)
         os.rmdir(tmp)
-    except BaseException:
-        try:
-            for n in moved_in:
-                _remove_moved(os.path.join(real, n))
-            for n in moved_aside:
-                os.rename(os.path.join(aside, n), os.path.join(real, n))
-            atomic_write_text(marker_path, old_text)
-            os.rmdir(aside)
-        except OSError:
-            pass  # the old files stay in the folder set aside rather than be lost
+    except BaseException as err:
+        stranded = _undo_refill(real, aside, moved_in, moved_aside, old_text)
+        if stranded:
+            where = _keep(aside, visible)
+            raise _NotUndone(err, f"the previous results' files {_names(stranded)} could not "
+                             f"be put back into {real}: they are kept in {where} (move them "
+                             "back yourself)") from err
         raise
+    _drop_aside(aside)
+
+
+def _drop_aside(aside):
+    """Remove the folder set aside, its marker first: a kill meanwhile leaves a plain
+    temporary, which the next write removes (not a folder to put back)."""
+    try:
+        os.unlink(os.path.join(aside, MARKER))
+    except OSError:
+        pass
     shutil.rmtree(aside, ignore_errors=True)
+
+
+def _undo_refill(real, aside, moved_in, moved_aside, old_text):
+    """Undo a failed :func:`_refill`, every step tried even when another fails; returns
+    the previous files that could not be put back (they are still in ``aside``)."""
+    for n in moved_in:
+        try:
+            _remove_moved(os.path.join(real, n))
+        except OSError:
+            pass  # the previous file's rename below replaces a new file left there
+    stranded = []
+    for n in moved_aside:
+        try:
+            os.rename(os.path.join(aside, n), os.path.join(real, n))
+        except OSError:
+            stranded.append(n)
+    try:
+        atomic_write_text(os.path.join(real, MARKER), old_text)
+    except OSError:
+        pass  # the marker lists old and new files: the folder stays KneeMKO's
+    if not stranded:
+        _drop_aside(aside)
+    return stranded
 
 
 def _remove_moved(path):
@@ -446,7 +525,8 @@ def _remove_moved(path):
 
 
 def _fill(tmp, real):
-    """Move the files into the user's empty folder (marker first); undone on failure."""
+    """Move the files into the user's empty folder (marker first); undone on failure
+    (what cannot be removed again is named in the message)."""
     names = sorted(os.listdir(tmp), key=lambda n: n != MARKER)
     moved = []
     try:
@@ -454,12 +534,17 @@ def _fill(tmp, real):
             os.rename(os.path.join(tmp, n), os.path.join(real, n))
             moved.append(n)
         os.rmdir(tmp)
-    except BaseException:
+    except BaseException as err:
+        left = []
         for n in moved:
             try:
                 _remove_moved(os.path.join(real, n))
             except OSError:
-                pass
+                left.append(n)
+        if left:
+            raise _NotUndone(err, f"part of the new results ({_names(left)}) could not be "
+                             f"removed from {real}: delete them, or run again to replace "
+                             "them") from err
         raise
 
 
@@ -743,6 +828,11 @@ def _write_folder(out_dir, field, fill):
                 os.rmdir(d)
             except OSError:
                 break
+        if isinstance(err, _NotUndone):
+            cause = err.cause
+            why = (cause.strerror or cause) if isinstance(cause, OSError) else "interrupted"
+            raise TrialError(path, field, f"cannot write the results folder ({why}); "
+                             f"{err.where}") from None
         if isinstance(err, OSError):
             raise TrialError(path, field, f"cannot write the results folder "
                              f"({err.strerror or err}); nothing was changed") from None
