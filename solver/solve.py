@@ -298,42 +298,76 @@ def _start_on_path(mb, joint, x0):
 SCATTER_MAX = 200
 
 
+#: Derived arrays of recent (rows, marker vectors), by the bytes they come from.
+_DERIVED = {}
+_DERIVED_MAX = 16
+
+
+def _derived(rig, bil, lin, amark):
+    """The arrays :class:`_Structure` derives from the rigid, bilinear and linear rows and
+    the marker vectors, cached by the rows' and vectors' exact bytes (and shapes).
+
+    The cached arrays are read only (never written in place), so sharing them between
+    solves, also in other threads, is safe; a full cache is emptied (16 entries)."""
+    parts = (rig.alpha, rig.delta, rig.target, rig.scale, bil.alpha, bil.delta, bil.target,
+             bil.scale, lin.alpha, lin.target, lin.scale, amark)
+    key = tuple((p.shape, np.ascontiguousarray(p, float).tobytes()) for p in parts)
+    out = _DERIVED.get(key)
+    if out is not None:
+        return out
+    d = {}
+    d["alpha"] = np.vstack([rig.alpha, bil.alpha])
+    d["delta"] = np.vstack([rig.delta, bil.delta])
+    d["target"] = np.concatenate([rig.target, bil.target])
+    d["scale"] = np.concatenate([rig.scale, bil.scale])
+    csym = np.einsum("ja,jb->jab", d["alpha"], d["delta"])
+    d["csym"] = csym + np.swapaxes(csym, 1, 2)
+    # Copies: the cached arrays are made read only, never the joint's or the model's own.
+    d["lin"], d["lin_target"], d["lin_scale"] = (np.array(v, float) for v in
+                                                 (lin.alpha, lin.target, lin.scale))
+    d["nb"], d["nl"] = len(d["target"]), len(lin.target)
+    d["amark"] = np.array(amark, float)
+    d["amark_outer"] = np.einsum("ma,mb->mab", amark, amark).reshape(-1, 64)
+    d["csym_flat"] = d["csym"].reshape(d["nb"], 64)
+    # Nonzeros of alpha and delta (rigid rows touch two of the eight 3-vectors at
+    # most): the Jacobian is assembled from these few terms, not dense products.
+    alpha, delta = d["alpha"], d["delta"]
+    jj, kk = np.nonzero((alpha != 0.0) | (delta != 0.0))  # row-major: by row, then k
+    d["jac_terms"] = [(int(j), int(k), float(alpha[j, k]), float(delta[j, k]))
+                      for j, k in zip(jj, kk)]
+    # The same terms as index and coefficient arrays: one scatter fills them all
+    # (a Python loop over them cost ~1 us a term whatever the number of frames).
+    d["jac_j"], d["jac_k"] = jj.astype(int), kk.astype(int)
+    d["jac_ca"] = alpha[jj, kk][None, :, None]
+    d["jac_cd"] = delta[jj, kk][None, :, None]
+    for v in d.values():
+        if isinstance(v, np.ndarray):
+            v.flags.writeable = False
+    if len(_DERIVED) >= _DERIVED_MAX:
+        _DERIVED.clear()
+    _DERIVED[key] = d
+    return d
+
+
 class _Structure:
-    """Constant pieces of the problem for one (multi-body model, joint model) pair."""
+    """Constant pieces of the problem for one (multi-body model, joint model) pair.
+
+    The arrays derived from the rows (products, nonzero terms, index arrays: about 0.2 ms
+    a solve) are cached under the exact bytes of the rows and marker vectors they come
+    from (:func:`_derived`), so a model whose geometry or constants change gets its own.
+    """
 
     def __init__(self, mb, joint):
         kin = mb.kinematics
         self.mb, self.joint, self.kin = mb, joint, kin
-        rig, bil = mb.rigid_rows(), joint.bilinear_rows(kin)
-        self.alpha = np.vstack([rig.alpha, bil.alpha])
-        self.delta = np.vstack([rig.delta, bil.delta])
-        self.target = np.concatenate([rig.target, bil.target])
-        self.scale = np.concatenate([rig.scale, bil.scale])
-        self.csym = np.einsum("ja,jb->jab", self.alpha, self.delta)
-        self.csym = self.csym + np.swapaxes(self.csym, 1, 2)
-        lin = joint.linear_rows(kin)
-        self.lin, self.lin_target, self.lin_scale = lin.alpha, lin.target, lin.scale
-        self.nb, self.nl = len(self.target), len(self.lin_target)
+        rig, bil, lin = mb.rigid_rows(), joint.bilinear_rows(kin), joint.linear_rows(kin)
+        self.__dict__.update(_derived(rig, bil, lin, mb.marker_vectors()))
         # Whether the joint adds anything to the two rigid bodies (model None does not:
         # its marker-based start is its solution).
         self.has_joint_rows = bool(bil.count or self.nl or joint.n_general or joint.n_soft)
-        self.amark = mb.marker_vectors()
-        self.amark_outer = np.einsum("ma,mb->mab", self.amark, self.amark).reshape(-1, 64)
-        self.csym_flat = self.csym.reshape(self.nb, 64)
-        # Nonzeros of alpha and delta (rigid rows touch two of the eight 3-vectors at
-        # most): the Jacobian is assembled from these few terms, not dense products.
-        self.jac_terms = [(j, k, float(self.alpha[j, k]), float(self.delta[j, k]))
-                          for j in range(self.nb) for k in range(8)
-                          if self.alpha[j, k] != 0.0 or self.delta[j, k] != 0.0]
-        # The same terms as index and coefficient arrays: one scatter fills them all
-        # (a Python loop over them cost ~1 us a term whatever the number of frames).
-        jk = np.array([(j, k) for j, k, _, _ in self.jac_terms], int).reshape(-1, 2)
-        self.jac_j, self.jac_k = jk[:, 0], jk[:, 1]
-        self.jac_ca = self.alpha[self.jac_j, self.jac_k][None, :, None]
-        self.jac_cd = self.delta[self.jac_j, self.jac_k][None, :, None]
 
-    def rows(self, x, run):
-        """Every row at x (P, 24).
+    def rows(self, x, run, violations=True):
+        """Every row at x (P, 24); the violations only if asked (None otherwise).
 
         Returns
         -------
@@ -378,18 +412,20 @@ class _Structure:
                     At[:, k, :, j] = cd * aX[:, j]
         At = At.reshape(P, 24, nr)
         vals = [vb]
-        viol = [np.abs(vb) / self.scale]
+        viol = [np.abs(vb) / self.scale] if violations else None
         col = self.nb
         if self.nl:
             vl = x @ self.lin.T - self.lin_target
             vals.append(vl)
             At[:, :, col:col + self.nl] = self.lin.T
-            viol.append(np.abs(vl) / self.lin_scale)
+            if violations:
+                viol.append(np.abs(vl) / self.lin_scale)
             col += self.nl
         if gen is not None:
             vals.append(gen[0])
             At[:, :, col:col + ng] = np.swapaxes(gen[1], 1, 2)
-            viol.append(np.abs(gen[0]))
+            if violations:
+                viol.append(np.abs(gen[0]))
             col += ng
         Winv, energy = None, np.zeros(P)
         if soft is not None:
@@ -397,7 +433,7 @@ class _Structure:
             At[:, :, col:col + ns] = np.swapaxes(soft[1], 1, 2)
             Winv, energy = soft[2], soft[3]
         r = np.concatenate(vals, axis=1)
-        return r, At, Winv, np.concatenate(viol, axis=1), energy
+        return r, At, Winv, np.concatenate(viol, axis=1) if violations else None, energy
 
     def violation(self, x, U=None, J=None):
         """Largest hard-row violation (m or rad) at x (P, 24); U, J if already computed."""
@@ -852,7 +888,7 @@ class _Newton:
             # scatters below are views, not copies.
             s_ = slice(None) if a.size == n else a
             xa = x[s_].copy() if a.size == n else x[a]
-            r, At, Winv, hv, _ = st.rows(xa, ri[s_])
+            r, At, Winv, _, _ = st.rows(xa, ri[s_], violations=False)
             g = (M[s_] @ xa.reshape(-1, 8, 3)).reshape(-1, 24) - b0[s_]
             # Exact Lagrangian Hessian near the solution (quadratic convergence); far from
             # it the multipliers are poor estimates that can make G indefinite, so the
@@ -1111,7 +1147,8 @@ pin_blas_threads()
 
 
 def _solve(mb, joint, markers, x0, options, progress, cancel):
-    opts = (options or SolverOptions()).check()  # bounded iterations: never an endless loop
+    # Bounded iterations: never an endless loop (the defaults are within the bounds).
+    opts = SolverOptions() if options is None else options.check()
     markers = np.asarray(markers, dtype=float)
     if markers.ndim != 3 or markers.shape[1:] != (len(mb.marker_names), 3):
         raise ValueError(f"markers must have shape (frames, {len(mb.marker_names)}, 3), "
@@ -1167,7 +1204,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
         wc = w[fi]
         M = (wc @ st.amark_outer).reshape(-1, 8, 8)
         b0 = (st.amark.T @ (wc[..., None] * r0[fi])).reshape(-1, 24)
-        ridge = 1e-13 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(8)
+        ridge = np.trace(M, axis1=1, axis2=2)[:, None, None] * (1e-13 * np.eye(8))
         newton = _Newton(st, opts, M, b0, ridge, ri, wc.sum(1), cancel)
 
         last = [c / n_chunks]  # progress never goes back (a pass may be run again)
@@ -1199,7 +1236,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
         if weak.any():
             b = np.flatnonzero(weak)
             with np.errstate(all="ignore"):
-                _, At, Winv, _, _ = st.rows(x[b], ri[b])
+                _, At, Winv, _, _ = st.rows(x[b], ri[b], violations=False)
                 G = M[b] + (lam[b] @ st.csym_flat).reshape(-1, 8, 8)
                 # Without joint rows the KKT matrix is block diagonal by segment.
                 sing = _rank_check(G, At, Winv, separable=not st.has_joint_rows and Winv is None
