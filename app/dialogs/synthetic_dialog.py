@@ -10,7 +10,9 @@ complete study with :func:`solver.synthetic.demo.make_demo` (with the true bone 
 left by a killed process is removed at the next start) in a
 worker of the state's runner, and loads its ``study.json``. A teacher can turn the
 artefact up and watch each model cope; with "solve the models after loading" the
-chosen models run as soon as the trial is open.
+chosen models run as soon as the trial is open. Once it is open, the trial dock's soft
+tissue artefact panel (:mod:`app.panels.artefact`) changes the artefact live (its
+amplitude, thigh/shank split and parts), generating the trial again with the same seed.
 """
 
 from __future__ import annotations
@@ -376,7 +378,9 @@ class SyntheticTrialDialog(QDialog):
                    "included, mm): " + ", ".join(f"{n} {a:.1f}" for n, a in zip(names, amp)))
         self.status.setText(f"Loaded: {self.state.settings.get('name', '')} — "
                             f"{self.state.n_frames()} frames compared with the truth's "
-                            f"reference. Folder: {self.folder}{sta}")
+                            f"reference. Folder: {self.folder}{sta}\nThe soft tissue "
+                            "artefact panel at the top of the trial dock changes the "
+                            "artefact live (amplitude, thigh/shank split, modes).")
         if self._run_after_load:
             self._run_after_load = False
             self.state.run_models()

@@ -169,6 +169,9 @@ def test_sta_slider_to_zero_regenerates_and_none_recovers_the_truth(qtbot, synth
     from app.dialogs.synthetic_dialog import is_session_path
 
     synthetic.set_w(2e-8)  # settings of the study survive the regeneration
+    synthetic.set_U0(2, 3.5)
+    synthetic.set_stiffness_value(1, 1, 123.0)
+    S = synthetic.settings["elastic"]["stiffness"]
     synthetic.set_models(["none", "spherical"])
     panel = _panel(qtbot, synthetic)
     with qtbot.waitSignal(synthetic.sig_result, timeout=120000,
@@ -188,7 +191,8 @@ def test_sta_slider_to_zero_regenerates_and_none_recovers_the_truth(qtbot, synth
     assert is_session_path(st.resolve("trial")) and st.resolve("trial").endswith(".trc")
     assert "STA 0.0" in st.settings["name"] and "seed 2016" in st.settings["name"]
     assert st.settings["models"] == ["none", "spherical"]
-    assert st.settings["elastic"]["w"] == 2e-8
+    assert st.settings["elastic"]["w"] == 2e-8 and st.settings["elastic"]["U0"][2] == 3.5
+    assert st.settings["elastic"]["stiffness"] == S and synthetic.stiffness().values[1, 1] == 123
     assert synthetic.time_index == 7
     assert "spherical" in synthetic.runs  # every chosen model solved again
     assert _rmse(synthetic).max() <= 1e-6
