@@ -133,6 +133,7 @@ class ArtefactPanel(QGroupBox):
         self._folder = None  # the folder of the latest generation
         self._made = set()  # every folder this panel made (kept until the session ends)
         self._time = 0  # time cursor to restore after the load
+        self._base = None  # the study a generation started from
         self._loading = False
         self._build()
         self._timer = QTimer(self)
@@ -283,7 +284,7 @@ class ArtefactPanel(QGroupBox):
             return
         folder = session_dir()
         self._made.add(folder)
-        self._folder = folder
+        self._folder, self._base = folder, self.state.study
 
         def task(progress, cancel):
             # Imported here: the generator imports scipy (the window's start does not).
@@ -320,13 +321,19 @@ class ArtefactPanel(QGroupBox):
                 self._folder = None
                 return
             st = self.state
-            if st.study is not None:
-                # Everything but the files and the name: models, w, U0, S, side ...
-                from ..session import FILE_KEYS
+            other = st.runner.is_running("load") and not self._loading
+            if st.study is not self._base or other:
+                # Another study was opened meanwhile: it stays, this trial is dropped.
+                shutil.rmtree(folder, ignore_errors=True)
+                self.busy.setVisible(False)
+                self.status.setText("")
+                return
+            # Everything but the files and the name: models, w, U0, S, side ...
+            from ..session import FILE_KEYS
 
-                kept = {k: v for k, v in copy.deepcopy(st.settings).items()
-                        if k not in FILE_KEYS + ("name",)}
-                study.settings.update(kept)
+            kept = {k: v for k, v in copy.deepcopy(st.settings).items()
+                    if k not in FILE_KEYS + ("name",)}
+            study.settings.update(kept)
             self._time = st.time_index
             self._loading = True
             self.status.setText("Loading the new trial…")
@@ -371,8 +378,11 @@ class ArtefactPanel(QGroupBox):
         self.setVisible(self.settings is not None)
         ours = self._loading and self._ours(st.study)
         if not ours:
-            # Another study: the controls show what it was made with.
+            # Another study: the controls show what it was made with, and a generation
+            # from the previous one is dropped.
             self._timer.stop()
+            st.runner.cancel(TASK_NAME)
+            self._loading = False
             if self.settings is not None:
                 self._show_settings(self.settings)
         self._fill_table()

@@ -12,6 +12,8 @@ from solver.synthetic.generator import _global_markers, generate_trial
 
 #: A short trial, no noise, a perfect reference: None recovers the truth without STA.
 SETTINGS = dict(knee_model="none", noise_mm=0.0, reference_error=(0.0, 0.0), n_cycles=1)
+#: Longer than the debounce: enough for a superseded generation to have shown itself.
+DELAY_MS = 1000
 
 
 @pytest.fixture
@@ -297,3 +299,28 @@ def test_in_the_window_a_regeneration_keeps_the_docks_tab(qtbot, window, tmp_pat
     assert w.side_tabs.currentIndex() == 2
     # The 3D scene draws the new trial's artefact.
     assert w.panels["scene"].actors["sta_vectors"].GetVisibility()
+
+
+def test_a_study_opened_meanwhile_is_never_replaced(qtbot, synthetic, demo_path):
+    panel = _panel(qtbot, synthetic)
+    panel.set_values(sta_scale=0.5)
+    panel.regenerate()  # generating ...
+    folder = panel._folder
+    with qtbot.waitSignal(synthetic.sig_study_loaded, timeout=60000):
+        synthetic.load_path(demo_path)  # ... while the user opens another study
+    # The superseded generation removes its own folder and is never loaded.
+    qtbot.waitUntil(lambda: not os.path.exists(folder), timeout=60000)
+    qtbot.wait(DELAY_MS)
+    assert synthetic.study.path == os.path.abspath(demo_path)
+    assert panel.isHidden()
+    # A generation finished after another study was shown (a trial of a multi-trial
+    # study, which cancels nothing) is dropped too.
+    from app.panels.artefact import TASK_NAME
+
+    shown = synthetic.study
+    loads = []
+    synthetic.sig_study_loaded.connect(lambda: loads.append(1))
+    panel._base = object()  # the study the generation started from is no longer shown
+    panel._on_done(TASK_NAME, (folder, shown, ""))
+    qtbot.wait(DELAY_MS)
+    assert not loads and synthetic.study is shown
