@@ -29,11 +29,15 @@ come from. The loaded trial's points are the ones highlighted (selection, time).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QElapsedTimer, QRectF, Qt, Signal
 from PySide6.QtGui import QColor, QFont, QPen
 from PySide6.QtWidgets import (
+    QGraphicsGridLayout,
+    QGraphicsItem,
     QGraphicsRectItem,
     QGraphicsTextItem,
     QLabel,
@@ -55,9 +59,11 @@ TICK_FONT_PT = 7
 #: Sizes at scale 1 that the presentation view scales: the statistics row above each plot
 #: (px), the model headers' row (px), the headers' and the axis labels' text (pt).
 TITLE_H, HEAD_H, HEAD_PT, LABEL_PT = 24, 18, 9, 7
+#: Width (px) of the left axis of the cells after a row's first: its line and ticks.
+INNER_AXIS_W = 6
 #: Smallest cell (px, times the scale) of the presentation view: the shown rows then
 #: share the height the grid is given and the columns its width.
-PRESENTATION_CELL_W, PRESENTATION_CELL_H = 130, 110
+PRESENTATION_CELL_W, PRESENTATION_CELL_H = 120, 110
 
 
 def format_statistic(v, digits=2):
@@ -70,6 +76,20 @@ def format_statistic(v, digits=2):
 
 
 _fmt = format_statistic
+
+
+@functools.cache
+def _font(scale):
+    """The cells' small font (ticks, statistics) at ``scale``; one QFont per scale."""
+    font = QFont()
+    font.setPointSizeF(TICK_FONT_PT * scale)
+    return font
+
+
+@functools.cache
+def _pen(colour, width=1.0, style=None):
+    """A cosmetic pen, made once (pens are copied by the items that take them)."""
+    return pg.mkPen(colour, width=width, style=style)
 
 
 class SelectViewBox(pg.ViewBox):
@@ -117,28 +137,83 @@ class SelectViewBox(pg.ViewBox):
         super().mouseClickEvent(ev)
 
 
+class CellPlot(pg.GraphicsWidget):
+    """A plot as light as a grid cell needs: a statistics row, a view, a left and a
+    bottom axis.
+
+    What the cells used of :class:`pyqtgraph.PlotItem` (``vb``, ``getAxis``,
+    ``titleLabel``, ``layout``, ``addItem``, ``setLabel``, axis links) without what a
+    PlotItem builds and a cell never shows: its control menu (a form of some 30 widgets),
+    the view's context menu, the auto-range button, the top and right axes. A PlotItem
+    took about 9 ms to build, 42 of them most of the grid's build at start.
+
+    Parameters
+    ----------
+    vb : pyqtgraph.ViewBox
+    left_values : bool
+        Whether the left axis shows its values: only the first column's does, the
+        row's y range being shared (the other cells keep the axis line and its ticks).
+    """
+
+    def __init__(self, vb, left_values=True):
+        super().__init__()
+        self.setSizePolicy(QSizePolicy.Expanding, QSizePolicy.Expanding)
+        self.layout = QGraphicsGridLayout()
+        self.layout.setContentsMargins(1, 1, 1, 1)
+        self.layout.setHorizontalSpacing(0)
+        self.layout.setVerticalSpacing(0)
+        self.setLayout(self.layout)
+        self.vb = vb
+        #: The (empty) statistics row; the cell's text item is drawn over it.
+        self.titleLabel = pg.GraphicsWidget()
+        self.layout.addItem(self.titleLabel, 0, 1)
+        self.layout.addItem(vb, 1, 1)
+        self.axes = {}
+        for name, (row, col) in (("left", (1, 0)), ("bottom", (2, 1))):
+            axis = pg.AxisItem(name, pen=_pen("k"), textPen=_pen("k"), parent=self,
+                               showValues=left_values or name == "bottom")
+            axis.setStyle(tickFont=_font(1.0), tickLength=-4, tickTextOffset=2)
+            axis.linkToView(vb)
+            axis.setZValue(0.5)
+            axis.setFlag(QGraphicsItem.ItemNegativeZStacksBehindParent)
+            self.layout.addItem(axis, row, col)
+            self.axes[name] = axis
+        self.layout.setRowStretchFactor(1, 100)
+        self.layout.setColumnStretchFactor(1, 100)
+
+    def getAxis(self, name):  # noqa: N802 - PlotItem's name
+        return self.axes[name]
+
+    def addItem(self, item):  # noqa: N802
+        self.vb.addItem(item)
+
+    def setLabel(self, axis, text, **style):  # noqa: N802
+        self.axes[axis].setLabel(text, **style)
+
+    def setXLink(self, other):  # noqa: N802
+        self.vb.setXLink(other.vb)
+
+    def setYLink(self, other):  # noqa: N802
+        self.vb.setYLink(other.vb)
+
+
 class _Cell:
-    """One DoF x model plot and the items it keeps (updated in place)."""
+    """One DoF x model plot and the items it keeps (updated in place).
+
+    The points, highlights and lines are made when the cell first has something to
+    draw: at start every cell waits for a result, and 42 cells' 252 items were a third
+    of the grid's build.
+    """
 
     #: Point sizes (px) at scale 1: points, hovered, selected, current frame.
     SIZES = (4, 7, 8, 12)
 
-    def __init__(self, plot, code, k, colour, tip):
+    def __init__(self, plot, code, k, colour, tip, on_click):
         self.plot, self.code, self.k, self.colour = plot, code, k, colour
         self.scale = 1.0  # the presentation's scale of point sizes, line widths, text
         self.brush = pg.mkBrush(colour)
-        size, hover, sel, cur = self.SIZES
-        self.scatter = pg.ScatterPlotItem(size=size, pen=None, brush=self.brush, hoverable=True,
-                                          hoverSize=hover, hoverPen=pg.mkPen("k"), tip=tip)
-        self.selected = pg.ScatterPlotItem(size=sel, pen=SELECTION_PEN, brush=SELECTION_BRUSH)
-        self.current = pg.ScatterPlotItem(size=cur, pen=pg.mkPen("k", width=2), brush=None)
-        self.selected.setZValue(5)
-        self.current.setZValue(6)
-        self.bias = pg.InfiniteLine(angle=0, pen=pg.mkPen(colour, width=1.5))
-        dash = pg.mkPen(colour, width=1, style=Qt.DashLine)
-        self.loa = (pg.InfiniteLine(angle=0, pen=dash), pg.InfiniteLine(angle=0, pen=dash))
-        for item in (self.scatter, self.selected, self.current, self.bias, *self.loa):
-            plot.addItem(item)
+        self._tip, self._on_click = tip, on_click
+        self._items = None
         self.x = self.y = np.zeros(0)
         self.frames = np.zeros(0, dtype=int)
         self.values = None
@@ -148,12 +223,58 @@ class _Cell:
         # The statistics: a plain text item over the (fixed-height, empty) title row, so
         # that a new text never re-lays out the whole grid (LabelItem.setText would).
         self._text = QGraphicsTextItem(plot.titleLabel)
-        font = QFont()
-        font.setPointSize(TICK_FONT_PT)
-        self._text.setFont(font)
+        self._text.setFont(_font(1.0))
         self._text.setDefaultTextColor(QColor("#000"))
         self._text.document().setDocumentMargin(0)
         self._text.setPos(0, 0)
+
+    # The data items, made on first use.
+    def _make_items(self):
+        size, hover, sel, cur = (v * self.scale for v in self.SIZES)
+        scatter = pg.ScatterPlotItem(size=size, pen=None, brush=self.brush, hoverable=True,
+                                     hoverSize=hover, hoverPen=_pen("k"), tip=self._tip)
+        scatter.sigClicked.connect(self._on_click)
+        selected = pg.ScatterPlotItem(size=sel, pen=SELECTION_PEN, brush=SELECTION_BRUSH)
+        current = pg.ScatterPlotItem(size=cur, pen=_pen("k", 2 * self.scale), brush=None)
+        selected.setZValue(5)
+        current.setZValue(6)
+        lines = [pg.InfiniteLine(angle=0) for _ in range(3)]
+        for line in lines:
+            line.setVisible(False)
+        self._items = (scatter, selected, current, lines[0], tuple(lines[1:]))
+        self._set_pens()
+        for item in (scatter, selected, current, *lines):
+            self.plot.addItem(item)
+        return self._items
+
+    def has_items(self):
+        """Whether the cell's points and lines were made (it had something to draw)."""
+        return self._items is not None
+
+    @property
+    def scatter(self):
+        return (self._items or self._make_items())[0]
+
+    @property
+    def selected(self):
+        return (self._items or self._make_items())[1]
+
+    @property
+    def current(self):
+        return (self._items or self._make_items())[2]
+
+    @property
+    def bias(self):
+        return (self._items or self._make_items())[3]
+
+    @property
+    def loa(self):
+        return (self._items or self._make_items())[4]
+
+    def set_tip(self, tip):
+        self._tip = tip
+        if self._items is not None:
+            self.scatter.opts["tip"] = tip
 
     def set_title(self, html):
         if html != self.title:
@@ -166,36 +287,39 @@ class _Cell:
         self.status = status
         colour = IMPOSED_COLOUR if status == "imposed" else self.colour
         self.brush = pg.mkBrush(colour)
-        self.scatter.setBrush(self.brush)
-        self._set_pens()
+        if self._items is not None:
+            self.scatter.setBrush(self.brush)
+            self._set_pens()
 
     def _set_pens(self):
         colour = IMPOSED_COLOUR if self.status == "imposed" else self.colour
-        self.bias.setPen(pg.mkPen(colour, width=1.5 * self.scale))
+        self.bias.setPen(_pen(colour, 1.5 * self.scale))
         for line in self.loa:
-            line.setPen(pg.mkPen(colour, width=self.scale, style=Qt.DashLine))
+            line.setPen(_pen(colour, self.scale, Qt.DashLine))
 
     def set_scale(self, scale):
         """Point sizes, line widths and the statistics' text at ``scale`` x normal."""
         if scale == self.scale:
             return
         self.scale = scale
+        self._text.setFont(_font(scale))
+        if self._items is None:
+            return  # made at this scale when needed
         size, hover, sel, cur = (v * scale for v in self.SIZES)
         self.scatter.opts["hoverSize"] = hover
         self.scatter.setSize(size)
         self.selected.setSize(sel)
         self.current.setSize(cur)
-        self.current.setPen(pg.mkPen("k", width=2 * scale))
+        self.current.setPen(_pen("k", 2 * scale))
         self._set_pens()
-        font = self._text.font()
-        font.setPointSizeF(TICK_FONT_PT * scale)
-        self._text.setFont(font)
 
     def set_data(self, frames, x, y, values, data=None):
         """Points (x, y) of comparison ``frames`` (-1: not the loaded trial's, never
         highlighted); ``data``: what a hovered or clicked point carries (default: its
         frame)."""
         self.frames, self.x, self.y, self.values = frames, x, y, values
+        if self._items is None and not len(x) and values is None:
+            return  # nothing drawn yet, nothing to draw
         self.scatter.setData(x=x, y=y, data=frames if data is None else data,
                              brush=self.brush)
         ok = values is not None and np.isfinite(values["bias"])
@@ -207,10 +331,13 @@ class _Cell:
 
     def clear(self):
         self.set_data(np.zeros(0, dtype=int), np.zeros(0), np.zeros(0), None)
-        self.selected.setData([], [])
-        self.current.setData([], [])
+        if self._items is not None:
+            self.selected.setData([], [])
+            self.current.setData([], [])
 
     def highlight(self, selection, index):
+        if self._items is None:
+            return  # no points: nothing to highlight
         if selection is not None:
             m = np.isin(self.frames, selection) if len(selection) else np.zeros(0, bool)
             if m.any():
@@ -248,7 +375,6 @@ class BlandAltmanGrid(QWidget):
         self._manual = [False] * 6
         self._fitted = [False] * 6
         self._fitting = False
-        self._fonts: dict[float, QFont] = {}
         #: (DoF names shown, scale) while the presentation view is on, else None.
         self._presentation = None
         self._saved = None  # what the presentation view changed, restored when it ends
@@ -468,24 +594,18 @@ class BlandAltmanGrid(QWidget):
         for k, (dof, unit) in enumerate(zip(names, units)):
             master = None
             for j, code in enumerate(self.codes):
-                vb = SelectViewBox()
-                plot = self.view.addPlot(row=k + 1, col=j, viewBox=vb)
-                plot.hideButtons()
-                plot.setMenuEnabled(False)
-                plot.setTitle("")
-                for name in ("left", "bottom"):
-                    ax = plot.getAxis(name)
-                    ax.setPen("k")
-                    ax.setTextPen("k")
+                vb = SelectViewBox(enableMenu=False)
+                plot = CellPlot(vb, left_values=j == 0)
+                self.view.addItem(plot, row=k + 1, col=j)
                 style = self._label_style(self._scale())
                 if j == 0:
                     plot.setLabel("left", f"{dof}: est − {tag} ({unit})", **style)
                 plot.setLabel("bottom", f"{tag} {dof} ({unit})", **style)
                 tip = (self._pooled_tip(code, dof, tag, unit) if self.pooled is not None
                        else self._tip_for(tag, unit))
-                cell = _Cell(plot, code, k, MODEL_COLOURS.get(code, "#444"), tip)
+                cell = _Cell(plot, code, k, MODEL_COLOURS.get(code, "#444"), tip,
+                             self._on_points_clicked)
                 self._style_plot(cell, j, self._scale(), labels=False)
-                cell.scatter.sigClicked.connect(self._on_points_clicked)
                 cell.not_given = self._not_given(k)
                 vb.sig_rect.connect(self._on_rect)
                 vb.sig_reset.connect(lambda k=k: self._reset_row(k))
@@ -502,14 +622,6 @@ class BlandAltmanGrid(QWidget):
     def _scale(self):
         return 1.0 if self._presentation is None else self._presentation[1]
 
-    def _font(self, scale):
-        """The tick font at ``scale`` (one QFont per scale, shared by every axis)."""
-        font = self._fonts.get(scale)
-        if font is None:
-            font = self._fonts[scale] = QFont()
-            font.setPointSizeF(TICK_FONT_PT * scale)
-        return font
-
     @staticmethod
     def _label_style(scale):
         return {"font-size": f"{LABEL_PT * scale:g}pt", "color": "#000"}
@@ -521,13 +633,14 @@ class BlandAltmanGrid(QWidget):
         h = round(TITLE_H * scale)
         plot.titleLabel.setMaximumHeight(h)
         plot.layout.setRowFixedHeight(0, h)
-        font = self._font(scale)
-        for name in ("left", "bottom"):
-            ax = plot.getAxis(name)
-            ax.setStyle(tickFont=font, tickLength=-4, tickTextOffset=2)
-            if labels and ax.labelText:
-                ax.setLabel(ax.labelText, **self._label_style(scale))
-        plot.getAxis("left").setWidth(round((44 if j == 0 else 30) * scale))
+        if scale != cell.scale:
+            for name in ("left", "bottom"):
+                ax = plot.getAxis(name)
+                ax.setStyle(tickFont=_font(scale))
+                if labels and ax.labelText:
+                    ax.setLabel(ax.labelText, **self._label_style(scale))
+        # Only the first column's left axis has values (the row shares its y range).
+        plot.getAxis("left").setWidth(round((44 if j == 0 else INNER_AXIS_W) * scale))
         cell.set_scale(scale)
 
     def set_presentation(self, on, rows=None, scale=1.0):
@@ -645,11 +758,9 @@ class BlandAltmanGrid(QWidget):
         self._set_heads()
         for (code, dof), cell in self.cells.items():
             unit = DOF_UNITS[cell.k]
-            cell.scatter.opts["tip"] = (self._pooled_tip(code, dof, tag, unit)
-                                        if self.pooled is not None
-                                        else self._tip_for(tag, unit))
-            cell.selected.setData([], [])
-            cell.current.setData([], [])
+            cell.set_tip(self._pooled_tip(code, dof, tag, unit) if self.pooled is not None
+                         else self._tip_for(tag, unit))
+            cell.highlight(np.zeros(0, dtype=int), -1)
             cell.set_title(self._waiting_title(code, cell))
         for code in self.codes:
             self._fill(code)
@@ -889,7 +1000,8 @@ class BlandAltmanGrid(QWidget):
     # -------------------------------------------------------------- selection
     def _on_points_clicked(self, scatter, points, ev=None):
         if self.pooled is not None:
-            cell = next(c for c in self.cells.values() if c.scatter is scatter)
+            cell = next(c for c in self.cells.values()
+                        if c.has_items() and c.scatter is scatter)
             self.pick_point(cell.code, self.state.dof_names()[cell.k],
                             int(points[0].data()) if len(points) else None)
             return
