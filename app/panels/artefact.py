@@ -66,7 +66,11 @@ PARTS = (("translation", "sta_modes", "translation",
 #: ``STA_DRIVERS``; not imported here: that module imports scipy).
 ORDER = {"sta_modes": ("translation", "rotation", "deformation"),
          "sta_drivers": ("hip", "knee")}
-COLUMNS = ("Marker", "Segment", "Peak (mm)", "RMS (mm)", "Now (mm)")
+#: Table columns (the numbers are mm; the caption above the table says so).
+COLUMNS = ("Marker", "Segment", "Peak", "RMS", "Now")
+COLUMN_TIPS = ("Marker label", "The segment it is on",
+               "Largest artefact over the trial (mm)", "RMS artefact over the trial (mm)",
+               "Artefact at the time cursor (mm)")
 
 
 class _Number(QTableWidgetItem):
@@ -194,15 +198,23 @@ class ArtefactPanel(QGroupBox):
         self.busy.setMaximumHeight(8)
         self.busy.setTextVisible(False)
         self.busy.setVisible(False)
+        self.caption = QLabel("STA per marker (mm): measured minus without STA")
+        self.caption.setStyleSheet("color: #444;")
         self.table = QTableWidget(0, len(COLUMNS))
         self.table.setHorizontalHeaderLabels(COLUMNS)
+        for c, tip in enumerate(COLUMN_TIPS):
+            self.table.horizontalHeaderItem(c).setToolTip(tip)
         self.table.verticalHeader().setVisible(False)
+        # Compact rows, every row shown (the trial dock scrolls, not the table).
+        self.table.verticalHeader().setDefaultSectionSize(self.fontMetrics().height() + 6)
+        self.table.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
+        self.table.setVerticalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
         self.table.setEditTriggers(QAbstractItemView.NoEditTriggers)
         self.table.setSelectionBehavior(QAbstractItemView.SelectRows)
         self.table.setSelectionMode(QAbstractItemView.SingleSelection)
         self.table.setSortingEnabled(True)
-        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeToContents)
-        self.table.horizontalHeader().setStretchLastSection(True)
+        self.table.sortItems(2, Qt.DescendingOrder)  # the markers that move most first
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.Stretch)
         self.table.setToolTip("Each marker's artefact: the distance between the measured "
                               "marker and where it would be without STA (noise included). "
                               "Select a row to see the marker in the 3D view.")
@@ -213,6 +225,7 @@ class ArtefactPanel(QGroupBox):
         lay.addLayout(grid)
         lay.addWidget(self.busy)
         lay.addWidget(self.status)
+        lay.addWidget(self.caption)
         lay.addWidget(self.table)
         for w in (self.sta, self.split):
             w.valueChanged.connect(self._labels)
@@ -414,6 +427,7 @@ class ArtefactPanel(QGroupBox):
             else None
         if self.norms is None:
             self.table.setSortingEnabled(True)
+            self._fit_height()
             return
         n = self.norms
         with warnings.catch_warnings():  # a marker missing throughout: NaN, quietly
@@ -434,6 +448,14 @@ class ArtefactPanel(QGroupBox):
             self._now.append(now)
         self._update_now(st.time_index)
         self.table.setSortingEnabled(True)
+        self._fit_height()
+
+    def _fit_height(self):
+        """As tall as its rows: the dock scrolls, a table scrolling inside it would not
+        show its last markers."""
+        t = self.table
+        h = t.horizontalHeader().height() + t.verticalHeader().length() + 2 * t.frameWidth()
+        t.setFixedHeight(h)
 
     def _update_now(self, index):
         if self.norms is None or not len(self._solve_of):
