@@ -3,7 +3,10 @@
 Choose a model in the list; the text (simple HTML) says what the model imposes on the
 shank relative to the thigh (METHOD Section 5), which DoFs of U it leaves free,
 imposes or penalises (read from the model's ``dof_status``) and where it comes from
-(``model.source``). The numbers quoted (Walker's coefficients, the R2017 ligament
+(``model.source``). A click on a DoF's status (free, imposed, penalised) opens the
+matching cell of the Bland-Altman grid: its tab made current, the cell scrolled into
+view and framed for a moment (a single trial or a multi-trial study's pooled view
+alike). The numbers quoted (Walker's coefficients, the R2017 ligament
 weights, R2016's w and U0) are read from the solver and its presets, so the text and
 the computation cannot drift apart. "Generate a synthetic trial…" opens
 :class:`app.dialogs.synthetic_dialog.SyntheticTrialDialog`. The "Guided experiments"
@@ -14,14 +17,20 @@ from __future__ import annotations
 
 import html
 
-from PySide6.QtCore import Qt
+import shiboken6
+from PySide6.QtCore import Qt, QTimer, Signal
+from PySide6.QtGui import QColor, QPen
 from PySide6.QtWidgets import (
+    QDockWidget,
+    QGraphicsRectItem,
     QHBoxLayout,
     QLabel,
     QListWidget,
     QListWidgetItem,
     QPushButton,
+    QScrollArea,
     QSplitter,
+    QStackedWidget,
     QTabWidget,
     QTextBrowser,
     QVBoxLayout,
@@ -39,6 +48,11 @@ DOF_MEANING = ("extension (+) / flexion", "adduction (+) / abduction",
                "anterior (+) / posterior displacement", "proximal (+) / distal displacement")
 STATUS_STYLE = {FREE: ("free", "#2c7a2c"), IMPOSED: ("imposed", "#b03030"),
                 PENALISED: ("penalised", "#b07000")}
+#: Scheme of the links a DoF status carries: ``kneemko-cell:<model>/<DoF>``.
+CELL_LINK = "kneemko-cell"
+#: The frame drawn around the Bland-Altman cell a status click opened, and how long (ms).
+MARK_PEN = ("#f08000", 4)
+MARK_MS = 2500
 
 
 def _number(v):
@@ -223,8 +237,12 @@ def explanation_html(code, state=None):
     rows = []
     for name, unit, meaning, status in zip(DOF_NAMES, DOF_UNITS, DOF_MEANING, model.dof_status):
         word, colour = STATUS_STYLE.get(status, (status, "#000"))
+        # A link to the model's cell of this DoF in the Bland-Altman grid.
+        tip = html.escape(f"Click: show the {MODEL_SHORT.get(code, code)} {name} cell of the "
+                          "Bland-Altman grid", quote=True)
         rows.append(f"<tr><td><b>{name}</b> ({unit})</td><td>{meaning}</td>"
-                    f"<td style='color:{colour};'><b>{word}</b></td></tr>")
+                    f"<td><a href='{CELL_LINK}:{code}/{name}' title='{tip}' "
+                    f"style='color:{colour}; text-decoration:none;'><b>{word}</b></a></td></tr>")
     return (f"<h3 style='margin-bottom:2px;'>{html.escape(model.label)}</h3>"
             f"<p><b>Constrains:</b> {what}</p>"
             f"<p style='margin-bottom:0;'><b>Equations</b> (knee = thigh D and shank P):</p>"
@@ -233,13 +251,53 @@ def explanation_html(code, state=None):
             f"<p style='margin-bottom:2px;'><b>Degrees of freedom</b> of the shank relative "
             f"to the thigh:</p>"
             f"<table cellspacing='0' cellpadding='2' border='0'>{''.join(rows)}</table>"
+            f"<p style='color:#555; margin-top:2px;'>Click a status to see that DoF's "
+            f"Bland-Altman cell.</p>"
             f"{current_values_html(code, state)}"
             f"<p><b>Source:</b> {html.escape(model.source)}</p>")
+
+
+def _raise_ancestors(widget):
+    """Make every tab and dock holding ``widget`` show it (the tab current, the dock
+    shown and raised)."""
+    w = widget
+    while w is not None:
+        parent = w.parentWidget()
+        if isinstance(parent, QStackedWidget) and isinstance(parent.parentWidget(),
+                                                             QTabWidget):
+            parent.parentWidget().setCurrentWidget(w)
+        if isinstance(w, QDockWidget):
+            w.show()
+            w.raise_()
+        w = parent
+
+
+def _cell_rect(plot, view, widget):
+    """The rectangle (QRect) of grid cell ``plot`` in ``widget``'s coordinates (``view``:
+    the grid's GraphicsLayoutWidget, ``widget`` one of its ancestors or itself)."""
+    r = view.mapFromScene(plot.sceneBoundingRect()).boundingRect()
+    return r.translated(view.viewport().mapTo(widget, r.topLeft()) - r.topLeft())
+
+
+def _scroll_into_view(plot, view):
+    """Scroll every scroll area holding the grid (innermost first) so that cell
+    ``plot`` is in its viewport, whole when it fits."""
+    w = view
+    while w is not None:
+        if isinstance(w, QScrollArea) and w.widget() is not None and (
+                w.widget() is view or w.widget().isAncestorOf(view)):
+            r = _cell_rect(plot, view, w.widget())
+            w.ensureVisible(r.center().x(), r.center().y(), r.width() // 2 + 2,
+                            r.height() // 2 + 2)
+        w = w.parentWidget()
 
 
 class TeachingPanel(QWidget):
     """Explanations of the knee models, guided experiments and the synthetic-trial
     generator."""
+
+    sig_open_cell = Signal(str, str)
+    """A DoF status was clicked: (model code, DoF name), the Bland-Altman cell shown."""
 
     def __init__(self, state, parent=None):
         super().__init__(parent)
@@ -254,6 +312,14 @@ class TeachingPanel(QWidget):
         self.list.setMaximumWidth(150)
         self.text = QTextBrowser()
         self.text.setOpenExternalLinks(False)
+        self.text.setOpenLinks(False)  # a status link opens a grid cell, not a page
+        self.text.anchorClicked.connect(self._on_link)
+        #: The frame around the cell a status click opened (None when none is shown).
+        self.cell_mark = None
+        self._fit_mark = (None, None)  # (plot, slot keeping the frame on the cell)
+        self._mark_timer = QTimer(self)
+        self._mark_timer.setSingleShot(True)
+        self._mark_timer.timeout.connect(self._unmark)
         self.list.currentRowChanged.connect(self._show)
         split = QSplitter(Qt.Horizontal)
         split.addWidget(self.list)
@@ -307,6 +373,102 @@ class TeachingPanel(QWidget):
 
     def _refresh(self, *_):
         self._show(self.list.currentRow())
+
+    def _on_link(self, url):
+        if url.scheme() == CELL_LINK and url.path().count("/") == 1:
+            self.open_cell(*url.path().split("/"))
+
+    def _grid(self):
+        """The window's Bland-Altman grid, or None (a panel on its own, a broken grid)."""
+        from .bland_altman import BlandAltmanGrid
+
+        win = self.window()
+        return None if win is self else win.findChild(BlandAltmanGrid)
+
+    def open_cell(self, code, dof):
+        """Show cell (``code``, ``dof``) of the window's Bland-Altman grid: its tab made
+        current, the cell scrolled into view and framed for :data:`MARK_MS` ms.
+
+        Parameters
+        ----------
+        code : str
+            A model code (``"hinge"``).
+        dof : str
+            A DoF name (``"LM"``).
+
+        Returns
+        -------
+        bool
+            Whether the cell was shown; when the grid has no such cell (no study, the
+            model not chosen or not in the pooled view) the status line says why.
+        """
+        grid = self._grid()
+        short = MODEL_SHORT.get(code, code)
+        if grid is None:
+            return False
+        cell = grid.cells.get((code, dof))
+        if cell is None:
+            why = ("open a study first" if not grid.cells else
+                   f"choose {short} in the Models tab" if grid.pooled is None
+                   else f"no trial of this pooled view has {short} results")
+            self.state.sig_message.emit("info", f"The Bland-Altman grid has no {short} "
+                                        f"column: {why}.")
+            return False
+        _raise_ancestors(grid)
+        self._mark(cell.plot)
+        _scroll_into_view(cell.plot, grid.view)
+        # Once the tab just made current is laid out, again (its cells move then).
+        QTimer.singleShot(0, self, lambda: self._scroll_again(grid, code, dof))
+        self.state.sig_message.emit("info", f"Bland-Altman grid: {short} {dof}")
+        self.sig_open_cell.emit(code, dof)
+        return True
+
+    def _scroll_again(self, grid, code, dof):
+        cell = grid.cells.get((code, dof))
+        if cell is not None and self._marked() is cell.plot:
+            _scroll_into_view(cell.plot, grid.view)
+
+    def _marked(self):
+        """The grid cell's plot framed now, or None (the frame gone, the grid rebuilt)."""
+        mark = self.cell_mark
+        if mark is None or not shiboken6.isValid(mark):
+            return None
+        return mark.parentItem()
+
+    def _mark(self, plot):
+        """Frame grid cell ``plot`` (the previous frame removed) for MARK_MS ms."""
+        if self._marked() is not plot:
+            self._unmark()
+            colour, width = MARK_PEN
+            pen = QPen(QColor(colour), width)
+            pen.setCosmetic(True)
+            mark = QGraphicsRectItem(plot)
+            mark.setPen(pen)
+            mark.setZValue(1e6)
+            mark.setAcceptedMouseButtons(Qt.NoButton)  # clicks reach the plot
+
+            def fit():  # the frame follows the cell when the grid is laid out again
+                if shiboken6.isValid(mark) and shiboken6.isValid(plot):
+                    mark.setRect(plot.boundingRect().adjusted(2, 2, -2, -2))
+
+            plot.geometryChanged.connect(fit)
+            self.cell_mark, self._fit_mark = mark, (plot, fit)
+            fit()
+        self._mark_timer.start(MARK_MS)
+
+    def _unmark(self):
+        mark, self.cell_mark = self.cell_mark, None
+        plot, fit = self._fit_mark
+        self._fit_mark = (None, None)
+        if plot is not None and shiboken6.isValid(plot):
+            try:
+                plot.geometryChanged.disconnect(fit)
+            except (RuntimeError, TypeError):  # already gone with a rebuilt grid
+                pass
+        if mark is not None and shiboken6.isValid(mark):
+            scene = mark.scene()
+            if scene is not None:
+                scene.removeItem(mark)
 
     def open_generator(self):
         """Open (or raise) the synthetic-trial dialog."""
