@@ -373,7 +373,9 @@ def write_results(results, out_dir, field="results folder"):
     TrialError
         When ``out_dir`` may not be written (:func:`check_results_folder`) or the
         write fails (full disk, read-only folder: the message says why). Nothing is
-        changed then: previous results stay as they were, no temporary is left.
+        changed then: previous results stay as they were, no temporary is left; only
+        when putting them back fails too does the message say instead where they are
+        kept (module docstring).
     """
     return _write_folder(out_dir, field, lambda tmp: _write_all(results, tmp))
 
@@ -803,7 +805,8 @@ def write_multi_results(results, out_dir, field="results folder"):
 def _write_folder(out_dir, field, fill):
     """Write a results folder atomically: ``fill(temporary folder)``, the marker, then
     the temporary swapped in by the plan of :func:`_plan` (create, replace, fill or
-    refill); on failure nothing is changed and no temporary is left."""
+    refill); on failure nothing is changed and no temporary is left, or (the undo
+    failing too) the :class:`TrialError` says where the previous results are kept."""
     path = os.path.abspath(os.fspath(out_dir))
     mode, real = _plan(path, field)
     created = []
