@@ -136,6 +136,15 @@ class MainWindow(QMainWindow):
         s.sig_result.connect(self._on_result)
         s.sig_settings_changed.connect(self._on_settings)
         self.autosave.sig_state.connect(self._on_autosave_state)
+        from .export import export_of
+
+        export = export_of(s)  # the window's exports (the trial list's too)
+        export.sig_progress.connect(self._on_export_progress)
+        export.sig_running.connect(self._on_export_running)
+        self.act_cancel.triggered.connect(export.cancel)
+        trials = self._trial_list()
+        if trials is not None:
+            self.autosave.watch_trials(trials)  # a multi-trial study's edits autosaved
         self._layout_restored = False
         #: Whether a user is there to answer the first-start question: None = guess
         #: (:meth:`flexion_choice_needed`); a caller that knows sets it.
@@ -250,9 +259,10 @@ class MainWindow(QMainWindow):
                                 triggered=lambda checked=False: self.save_study())
         self.act_save_as = QAction("Save study as…", self, shortcut=QKeySequence.SaveAs,
                                    triggered=lambda: self.save_study(ask=True))
-        # triggered(bool) would pass `checked` as the path: call without arguments.
+        # triggered(bool) would pass `checked` as the path: call without arguments. The
+        # export runs on while the window stays usable (its end is in the status bar).
         self.act_export = QAction("Export report…", self,
-                                  triggered=lambda checked=False: self.export_report())
+                                  triggered=lambda checked=False: self.export_report(wait=False))
         self.act_run = QAction("Run", self, shortcut="Ctrl+R", triggered=self.run)
         self.act_cancel = QAction("Cancel", self, shortcut="Esc", triggered=self.state.cancel)
         self.act_cancel.setEnabled(False)
@@ -542,24 +552,43 @@ class MainWindow(QMainWindow):
             study.settings[key] = os.path.abspath(dst)
         return copied
 
-    def export_report(self, path=None):
-        """Write the results shown (as a results folder next to it) and a PDF/HTML report.
+    def export_report(self, path=None, wait=True):
+        """Write the results shown (as a results folder next to it) and a PDF/HTML report,
+        off the GUI thread (:mod:`app.export`: progress in the status bar, the toolbar's
+        Cancel stops it, one export at a time).
 
         The results go to ``<report>_results``. If a folder of that name exists that
         KneeMKO did not write, ``write_results`` refuses to replace it and the results are
-        written beside it, in ``<report>_results-2`` (-3, ...). Any failure is shown as
-        one message; nothing half-written is left.
+        written beside it, in ``<report>_results-2`` (-3, ...). A failure is shown as one
+        message; a failure or a cancel leaves nothing written, any previous report and
+        results folder as they were.
+
+        Parameters
+        ----------
+        path : str, optional
+            The report (``.pdf`` or ``.html``); default: asked.
+        wait : bool
+            Return once the export has ended (the event loop turns meanwhile); False
+            (File > Export report) returns as soon as it has started.
 
         Returns
         -------
         str or None
-            The report's path, or None (nothing to export, cancelled, or failed).
+            The report's path (with ``wait=False``: the path being written), or None
+            (nothing to export, an export already running, cancelled, or failed).
         """
         import os
 
+        from .export import choose_results_folder, export_of, snapshot_single
+
         trials = self._trial_list()
         if trials is not None and trials.active:
-            return trials.export_report(path)
+            return trials.export_report(path, wait=wait)
+        export = export_of(self.state)
+        if export.running:
+            self._show_message("warning", export.busy_message()[:1].upper()
+                               + export.busy_message()[1:])
+            return None
         s = self.state
         if not s.runs:
             self._show_message("warning", "run the models before exporting a report")
@@ -573,29 +602,42 @@ class MainWindow(QMainWindow):
                 path += ".html" if "html" in (chosen or "").lower() else ".pdf"
         path = os.path.abspath(os.fspath(path))
         try:
-            folder, moved = self._write_results_beside(path)
-            from .report import write_report
-
-            write_report(folder, path)
+            folder, beside = choose_results_folder(path)
+            results = snapshot_single(self._results_to_export())
         except Exception as err:  # noqa: BLE001 - one message, the window stays usable
-            from solver.trials import TrialError
+            from .export import Outcome, failure_text
 
-            text = str(err) if isinstance(err, TrialError) else (
-                f"{path}: the report could not be exported "
-                f"({getattr(err, 'strerror', None) or err})")
-            self._show_message("error", text)
+            self._show_message("error", failure_text(Outcome("failed", path, "", error=err)))
             return None
-        note = (f"; {moved} was not written by KneeMKO and was left as it is" if moved else "")
-        self.message.setText(f"Report written to {path} (results in {folder}{note})")
-        return path
+        export.start("single", results, path, folder, beside, done=self._export_done)
+        if not wait:
+            return path
+        outcome = export.wait()
+        return path if outcome is not None and outcome.status == "done" else None
 
-    def _write_results_beside(self, report_path):
-        """Write the results folder for a report; returns (folder, foreign folder or None)."""
-        import os
+    def _export_done(self, outcome):
+        """The status bar says where the report and results went, or why not."""
+        from .export import failure_text
 
-        from solver.study.results import check_results_folder, write_results
+        if outcome.status == "done":
+            note = (f"; {outcome.beside} was not written by KneeMKO and was left as it is"
+                    if outcome.beside else "")
+            self.message.setText(f"Report written to {outcome.report} (results in "
+                                 f"{outcome.folder}{note})")
+        elif outcome.status == "cancelled":
+            self.message.setText(f"Export cancelled: nothing was written ({outcome.report})")
+        else:
+            self._show_message("error", failure_text(outcome))
+
+    def _on_export_progress(self, fraction, message):
+        self.message.setText(f"Exporting the report: {int(100 * fraction)}% ({message})")
+
+    def _on_export_running(self, running):
+        self.act_cancel.setEnabled(running or self.state.runner.is_running())
+
+    def _results_to_export(self):
+        """The shown results as ``kneemko run`` writes them (a StudyResults)."""
         from solver.study.run import StudyResults, method_record
-        from solver.trials import TrialError
         from solver.trials.load import describe
 
         s = self.state
@@ -606,26 +648,14 @@ class MainWindow(QMainWindow):
         # Results that no longer match the settings written beside them: the report says so.
         notes += [f"warning: the {MODEL_SHORT.get(code, code)} results are stale: {why}"
                   for code, why in getattr(s, "stale", {}).items()]
-        res = StudyResults(name=s.settings.get("name") or "", settings=s.study.to_dict(),
-                           trial_info=describe(p.trial), time=p.time_compare,
-                           U_reference=p.U_reference, compared_with=what,
-                           runs=dict(s.runs), sensitivity=s.sensitivity, sweep=s.sweep,
-                           notes=notes, time_solve=p.time_solve,
-                           method=method_record(s.study, p, s.runs, s.auto_w),
-                           basis={k: v for k, v in s.basis.items() if k != "mask"},
-                           comparison_label=s.comparison_label())
-        base = os.path.splitext(report_path)[0] + "_results"
-        for n in range(1, 100):
-            folder = base if n == 1 else f"{base}-{n}"
-            try:
-                check_results_folder(folder)  # writes nothing: choose first, write once
-            except TrialError:
-                if not os.path.lexists(folder):
-                    raise  # not about an existing folder: a real failure
-                continue  # a folder KneeMKO did not write: go beside it
-            return write_results(res, folder), (base if n > 1 else None)
-        raise TrialError(base, "", "too many folders of this name exist; choose another "
-                                   "report name")
+        return StudyResults(name=s.settings.get("name") or "", settings=s.study.to_dict(),
+                            trial_info=describe(p.trial), time=p.time_compare,
+                            U_reference=p.U_reference, compared_with=what,
+                            runs=dict(s.runs), sensitivity=s.sensitivity, sweep=s.sweep,
+                            notes=notes, time_solve=p.time_solve,
+                            method=method_record(s.study, p, s.runs, s.auto_w),
+                            basis={k: v for k, v in s.basis.items() if k != "mask"},
+                            comparison_label=s.comparison_label())
 
     #: Run also starts the w sweep and the sensitivity analysis when they are this cheap
     #: (frames x runs problems), so that after one click no panel is left empty.
@@ -633,6 +663,12 @@ class MainWindow(QMainWindow):
 
     def run(self):
         """Solve every chosen model; then, on small trials, the w sweep and sensitivity."""
+        from .export import export_of
+
+        busy = export_of(self.state).busy_message()
+        if busy:  # the results being exported stay those shown until it ends
+            self._show_message("warning", busy[:1].upper() + busy[1:])
+            return
         trials = self._trial_list()
         if trials is not None and trials.active:
             trials.run_all()
@@ -791,7 +827,9 @@ class MainWindow(QMainWindow):
                 pb.setValue(value)
 
     def _on_busy(self, busy):
-        self.act_cancel.setEnabled(busy)
+        from .export import export_of
+
+        self.act_cancel.setEnabled(busy or export_of(self.state).running)
 
     def _on_autosave_state(self, on, why):
         self.autosave_label.setVisible(not on)
@@ -843,8 +881,13 @@ class MainWindow(QMainWindow):
         st.setValue("window/geometry", self.saveGeometry())
         st.setValue("window/state", self.saveState(LAYOUT_VERSION))
         self.autosave.clean_exit()
+        from .export import export_of
+
+        export = export_of(self.state)
+        export.cancel()  # nothing half-written stays
         self.state.cancel()
         self.state.runner.wait(2000)
+        export.runner.wait(5000)
         for panel in self.panels.values():
             close = getattr(panel, "shutdown", None)
             if close:

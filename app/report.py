@@ -187,6 +187,10 @@ def _ba_grid(w, models, cell, x_label):
     each cell writes its bias, LoA and RMSE; an imposed DoF is greyed (points, lines,
     text and background), as the window's grid greys it.
 
+    A generator (``plots = yield from _ba_grid(...)``): it yields after each row of
+    plots, so that an export in the window builds the grid in short steps between
+    which the event loop turns (:class:`ReportPlan`).
+
     Returns
     -------
     dict
@@ -201,6 +205,7 @@ def _ba_grid(w, models, cell, x_label):
                    color=MODEL_COLOURS.get(code, "#000000"))
     plots, first = {}, {}
     for r, dof in enumerate(DOF_NAMES):
+        yield
         w.addLabel(f"{dof} ({DOF_UNITS[r]})", row=r + 1, col=0, angle=-90, size="9pt")
         for c, code in enumerate(models):
             p = w.addPlot(row=r + 1, col=c + 1)
@@ -265,6 +270,21 @@ def _grid_names(prefix, models):
     return {prefix if k == 0 else f"{prefix}-{k + 1}": c for k, c in enumerate(chunks)}
 
 
+def _complete(steps):
+    """Run a figure's steps (a generator, :class:`ReportPlan`) to the end; its image."""
+    try:
+        while True:
+            next(steps)
+    except StopIteration as done:
+        return done.value
+
+
+def _in_one_step(figure, *args):
+    """A figure drawn in one step (a generator for :class:`ReportPlan`)."""
+    yield
+    return figure(*args)
+
+
 def figure_bland_altman(res, keep=None, models=None):
     """Grid of DoFs x models: difference against the compared value, bias and limits,
     each cell's bias, LoA and RMSE written in it, imposed DoFs greyed.
@@ -273,6 +293,11 @@ def figure_bland_altman(res, keep=None, models=None):
     receives each plot's view box in the picture's pixels (``(code, dof) -> (x0, y0,
     x1, y1)``), for tests that read its colours.
     """
+    return _complete(_bland_altman_steps(res, keep, models))
+
+
+def _bland_altman_steps(res, keep=None, models=None):
+    """:func:`figure_bland_altman` in steps (a row of plots each, then the picture)."""
     codes, cell = _bland_altman_cells(res)
     if codes is None:
         return None
@@ -280,7 +305,8 @@ def figure_bland_altman(res, keep=None, models=None):
     if not models:
         return None
     with _layout(260 * len(models) + 90, 190 * 6 + 70) as w:
-        plots = _ba_grid(w, models, cell, f"{_short_comparison(res)} value")
+        plots = yield from _ba_grid(w, models, cell, f"{_short_comparison(res)} value")
+        yield
         img = _grab(w)
         if keep is not None:
             keep.update(_geometry(w, plots))
@@ -872,6 +898,11 @@ def figure_pooled_bland_altman(mres, keep=None, models=None):
     """The pooled grid: DoFs x models, every trial's scored frames (a colour and symbol
     per trial, named in a legend under the grid), the pooled bias, LoA and RMSE in each
     cell, imposed DoFs greyed (``models``, ``keep``: as :func:`figure_bland_altman`)."""
+    return _complete(_pooled_bland_altman_steps(mres, keep, models))
+
+
+def _pooled_bland_altman_steps(mres, keep=None, models=None):
+    """:func:`figure_pooled_bland_altman` in steps (a row of plots each, the picture)."""
     models = [m for m in _pooled_models(mres) if models is None or m in models]
     if not models:
         return None
@@ -894,11 +925,12 @@ def figure_pooled_bland_altman(mres, keep=None, models=None):
     compared = {_short_comparison(t["results"]) for t in _completed(mres)}
     x_label = f"{compared.pop()} value" if len(compared) == 1 else "compared value"
     with _layout(260 * len(models) + 90, 190 * 6 + 70 + 22 * (len(per_trial) // 4 + 1)) as w:
-        plots = _ba_grid(w, models, cell, x_label)
+        plots = yield from _ba_grid(w, models, cell, x_label)
         first = plots["series"]
         entries = [(first[n], n) for n, *_ in per_trial if n in first]
         legend = _legend_row(w, 7, entries, len(models) + 1)
         legend.setColumnCount(min(4, max(1, len(entries))))
+        yield
         img = _grab(w)
         if keep is not None:
             keep.update(_geometry(w, plots))
@@ -1064,12 +1096,15 @@ def multi_report_html(mres, image_src, image_width=640):
     return "\n".join(out)
 
 
-def _figures(res):
+def _figure_steps(res):
+    """{figure name: a function giving its steps} of one trial's report, in order."""
     codes = _bland_altman_cells(res)[0] or []
-    figs = {name: figure_bland_altman(res, models=chunk)
-            for name, chunk in _grid_names("bland_altman", codes).items()}
-    return {**figs, "kinematics": figure_kinematics(res), "sensitivity": figure_sensitivity(res),
-            "sweep": figure_sweep(res)}
+    steps = {name: (lambda chunk=chunk: _bland_altman_steps(res, models=chunk))
+             for name, chunk in _grid_names("bland_altman", codes).items()}
+    for name, figure in (("kinematics", figure_kinematics),
+                         ("sensitivity", figure_sensitivity), ("sweep", figure_sweep)):
+        steps[name] = lambda figure=figure: _in_one_step(figure, res)
+    return steps
 
 
 def _check_pdf(tmp, out_path, pages):
@@ -1114,41 +1149,124 @@ def write_report(results_folder, out_path):
         Not a results folder, a wrong extension, or the file could not be written
         (the message names it). No plot widget is left alive either way.
     """
-    from solver.study.multi_results_reader import is_multi_results, read_multi_results
-    from solver.study.results import read_marker, read_results
+    plan = ReportPlan(results_folder, out_path)
+    _ensure_app()
+    for _ in plan.figure_steps():
+        pass
+    return plan.write()
+
+
+@contextlib.contextmanager
+def _damaged(results_folder):
+    """A results folder edited or damaged past what its reader checks: one message naming
+    the folder, never a traceback; no report is written."""
     from solver.trials import TrialError
 
-    out_path = os.fspath(out_path)
-    ext = os.path.splitext(out_path)[1].lower()
-    if ext not in (".html", ".pdf"):
-        raise TrialError(out_path, "", "the report must end in .pdf or .html")
-    _ensure_app()
     try:
-        if is_multi_results(results_folder):
-            mres = read_multi_results(results_folder)
-            figs = {name: figure_pooled_bland_altman(mres, models=chunk) for name, chunk in
-                    _grid_names("pooled_bland_altman", _pooled_models(mres)).items()}
-            figs = {k: v for k, v in figs.items() if v is not None}
-            page = lambda src, width: multi_report_html(mres, src, width)  # noqa: E731
-            name = mres["name"]
-        else:
-            res = read_results(results_folder)
-            res["marker"] = read_marker(results_folder)  # when the folder was written
-            figs = {k: v for k, v in _figures(res).items() if v is not None}
-            page = lambda src, width: report_html(res, src, width)  # noqa: E731
-            name = res["settings"].get("name", "")
-        _write_page(out_path, ext, page, figs, name)
+        yield
     except (KeyError, IndexError, TypeError, AttributeError) as err:
-        # A file of the folder edited or damaged past what its reader checks: one message
-        # naming the folder, never a traceback; no report is written.
         raise TrialError(os.fspath(results_folder), "", f"the results folder is damaged or "
                          f"was not written by this version of KneeMKO ({type(err).__name__}: "
                          f"{err}); no report was written") from None
-    return out_path
 
 
-def _write_page(out_path, ext, page, figs, name):
-    """Write ``page(image_src, image_width)`` with its figures as HTML or PDF, atomically."""
+class ReportPlan:
+    """A report made in three parts, so that the window's export blocks nothing
+    (:mod:`app.export`): reading the results folder (any thread), drawing the figures
+    (pyqtgraph widgets: the GUI thread, in short steps, :meth:`figure_steps`) and
+    writing the file (``QTextDocument`` and ``QPdfWriter`` on images: any thread,
+    :meth:`write`). :func:`write_report` does the three at once.
+
+    Parameters
+    ----------
+    results_folder, out_path
+        As :func:`write_report`.
+
+    Raises
+    ------
+    TrialError
+        As :func:`write_report` (not a results folder, a damaged one, a wrong extension).
+    """
+
+    def __init__(self, results_folder, out_path):
+        from solver.study.multi_results_reader import is_multi_results, read_multi_results
+        from solver.study.results import read_marker, read_results
+        from solver.trials import TrialError
+
+        self.folder, self.out_path = os.fspath(results_folder), os.fspath(out_path)
+        self.ext = os.path.splitext(self.out_path)[1].lower()
+        if self.ext not in (".html", ".pdf"):
+            raise TrialError(self.out_path, "", "the report must end in .pdf or .html")
+        #: name -> QImage, filled by :meth:`figure_steps`.
+        self.figures = {}
+        self._running = None  # the figure being drawn (a generator), closed on cancel
+        with _damaged(self.folder):
+            if is_multi_results(self.folder):
+                mres = read_multi_results(self.folder)
+                self._steps = {name: (lambda chunk=chunk: _pooled_bland_altman_steps(
+                    mres, models=chunk)) for name, chunk in _grid_names(
+                        "pooled_bland_altman", _pooled_models(mres)).items()}
+                self._page = lambda src, width: multi_report_html(mres, src, width)
+                self.name = mres["name"]
+            else:
+                res = read_results(self.folder)
+                res["marker"] = read_marker(self.folder)  # when the folder was written
+                self._steps = _figure_steps(res)
+                self._page = lambda src, width: report_html(res, src, width)
+                self.name = res["settings"].get("name", "")
+
+    def n_figures(self):
+        """How many figures :meth:`figure_steps` draws (some may come out empty)."""
+        return len(self._steps)
+
+    def figure_steps(self):
+        """Draw the figures (GUI thread), one short step per item of this generator.
+
+        Yields
+        ------
+        (int, str)
+            The index and name of the figure being drawn. Between two items the caller
+            may let the event loop turn; closing the generator (a cancel) deletes the
+            figure widget being drawn.
+        """
+        with _damaged(self.folder):
+            for k, (name, steps) in enumerate(self._steps.items()):
+                self._running = steps()
+                try:
+                    while True:
+                        next(self._running)
+                        yield k, name
+                except StopIteration as done:
+                    if done.value is not None:
+                        self.figures[name] = done.value
+                finally:
+                    self._running.close()  # a cancel: the widget is deleted now
+                    self._running = None
+
+    def write(self, before_commit=None):
+        """Write the report file atomically (any thread) from the figures drawn.
+
+        Parameters
+        ----------
+        before_commit : callable(), optional
+            Called once the file is complete in its temporary place and before it is
+            renamed into place; what it raises (a cancel) leaves no report file and any
+            previous one as it was.
+
+        Returns
+        -------
+        str
+            The report's path.
+        """
+        with _damaged(self.folder):
+            _write_page(self.out_path, self.ext, self._page, self.figures, self.name,
+                        before_commit)
+        return self.out_path
+
+
+def _write_page(out_path, ext, page, figs, name, before_commit=None):
+    """Write ``page(image_src, image_width)`` with its figures as HTML or PDF, atomically
+    (``before_commit``: :meth:`ReportPlan.write`)."""
     from solver.trials import TrialError
 
     if ext == ".html":
@@ -1169,6 +1287,8 @@ def _write_page(out_path, ext, page, figs, name):
         def write(tmp):
             with open(tmp, "w", encoding="utf-8") as fh:
                 fh.write(text)
+            if before_commit is not None:
+                before_commit()
     else:
         from PySide6.QtCore import QMarginsF, QSizeF, QUrl
         from PySide6.QtGui import QPageLayout, QPageSize, QPdfWriter, QTextDocument
@@ -1199,6 +1319,8 @@ def _write_page(out_path, ext, page, figs, name):
             doc.print_(pdf)
             del pdf  # the writer closes its file
             _check_pdf(tmp, out_path, doc.pageCount())
+            if before_commit is not None:
+                before_commit()
     try:
         atomic_write(out_path, write, suffix=ext)
     except OSError as err:

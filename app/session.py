@@ -9,6 +9,13 @@ autosave whose process is no longer alive is a crash to recover from
 several). The default folder is Qt's per-user application data location; ``kneemko
 bench`` uses a folder of its own. A full or read-only disk turns autosave off (the
 window says so) instead of stopping the application.
+
+While a multi-trial study is open (the window's trial list, :meth:`Autosave.watch_trials`),
+the autosave holds that study instead of the trial shown: its ``settings`` are the
+multi-trial study document (with ``trials``, every path absolute) and ``source`` the
+study file, which is never written here. Its edits (trials added or removed, labels,
+shared settings) are autosaved like any other, a moment after each, and recovered into
+the trial list (:meth:`Autosave.recovered_study`).
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ import time
 from PySide6.QtCore import QObject, QStandardPaths, QTimer, Signal
 
 from solver.files import atomic_write_text, pid_alive, read_json
-from solver.study.study_file import Study
+from solver.study.study_file import Study, is_multi_trial
 
 FILE_KEYS = ("trial", "static", "reference", "static_reference", "marker_set", "truth")
 
@@ -153,8 +160,11 @@ def autosave_files(folder):
         if _AUTOSAVE.match(name) or name == _LEGACY[0]:
             doc = _read_json(os.path.join(folder, name))
             settings = doc.get("settings") if isinstance(doc, dict) else None
-            if isinstance(settings, dict):
-                paths += [settings[k] for k in FILE_KEYS if isinstance(settings.get(k), str)]
+            if not isinstance(settings, dict):
+                continue
+            trials = settings.get("trials") if is_multi_trial(settings) else None
+            for d in [settings] + [t for t in trials or [] if isinstance(t, dict)]:
+                paths += [d[k] for k in FILE_KEYS if isinstance(d.get(k), str)]
     return paths
 
 
@@ -194,6 +204,8 @@ class Autosave(QObject):
         self.error = None  # why autosave is off, or None
         #: Dead sessions' autosaves this window recovered: removed once its own is saved.
         self.adopted = []
+        #: The window's trial list (:meth:`watch_trials`), or None.
+        self.trials = None
         self._timer = QTimer(self)
         self._timer.setSingleShot(True)
         self._timer.setInterval(delay_ms)
@@ -228,9 +240,54 @@ class Autosave(QObject):
         return pending_recoveries(self.folder)
 
     def recovered_study(self, doc):
-        """A Study from an autosave document (paths are absolute)."""
-        return Study.from_dict(doc["settings"], folder=os.path.dirname(doc.get("source") or "."),
+        """A Study from an autosave document (paths are absolute), to load.
+
+        A multi-trial study's autosave is put back into the trial list
+        (:meth:`~app.panels.trial_list.TrialList.recover`: its trials, labels and shared
+        settings, unsaved, its study file as the place Save writes to); the Study
+        returned is then its first trial's, which the list shows once loaded.
+
+        Raises
+        ------
+        TrialError
+            A multi-trial autosave in a window without a trial list, or one that is not
+            a valid study (it is kept for a later start).
+        """
+        settings = doc["settings"]
+        if is_multi_trial(settings):
+            from solver.trials.trial import TrialError
+
+            if self.trials is None:
+                raise TrialError(doc.get("source") or "(autosave)", "trials",
+                                 "this window has no trial list to recover it into")
+            return self.trials.recover(settings, doc.get("source"))
+        return Study.from_dict(settings, folder=os.path.dirname(doc.get("source") or "."),
                                path=doc.get("source") or "")
+
+    def watch_trials(self, trials):
+        """Autosave the window's multi-trial study while its trial list is active.
+
+        Parameters
+        ----------
+        trials : app.panels.trial_list.TrialList
+            Its ``sig_changed`` says when the study was opened, edited, saved or closed;
+            :meth:`~app.panels.trial_list.TrialList.autosave_settings` gives it.
+        """
+        self.trials = trials
+        trials.sig_changed.connect(self._trials_changed)
+
+    def _multi(self):
+        return self.trials is not None and getattr(self.trials, "active", False)
+
+    def _trials_changed(self, what):
+        if what == "edited":
+            self.dirty = True
+            self._timer.start()  # one write for a burst of edits
+            return
+        if what in ("opened", "saved"):
+            self.dirty = False
+        self._timer.stop()
+        self.save_now()  # opened, saved or closed: what the window holds now
 
     def adopt(self, entry):
         """This window continues a dead session's work: its autosave goes once ours exists."""
@@ -243,7 +300,8 @@ class Autosave(QObject):
                                                   "autosave": os.path.basename(self.path)}))
 
     def _loaded(self):
-        self.dirty = False
+        if not self._multi():  # a trial of the multi-trial study shown: no save of it
+            self.dirty = False
         self.source = self.state.study.path or self.source
         self.save_now()
 
@@ -255,10 +313,14 @@ class Autosave(QObject):
 
     def save_now(self):
         """Write the autosave now; returns whether it was written."""
-        if self.state.study is None:
+        if self._multi():
+            source, settings = self.trials.path, self.trials.autosave_settings()
+        elif self.state.study is None:
             return False
-        doc = {"format": "kneemko-autosave", "saved": time.time(), "source": self.source,
-               "dirty": self.dirty, "settings": absolute_settings(self.state.study)}
+        else:
+            source, settings = self.source, absolute_settings(self.state.study)
+        doc = {"format": "kneemko-autosave", "saved": time.time(), "source": source,
+               "dirty": self.dirty, "settings": settings}
         if not self._write(self.path, json.dumps(doc, indent=1)):
             return False
         while self.adopted:  # the recovered work is safe in our own autosave now

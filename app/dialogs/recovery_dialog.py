@@ -1,8 +1,8 @@
 """The list of autosaves left by sessions that did not close properly, at start.
 
-One line per autosave (newest first): when it was saved, the study's name and the file
-it came from. The user recovers the one selected, discards them all, or leaves them for
-a later start.
+One line per autosave (newest first): when it was saved, the study's name (a multi-trial
+study's with its number of trials) and the file it came from. The user recovers the one
+selected, discards them all, or leaves them for a later start.
 """
 
 from __future__ import annotations
@@ -29,6 +29,10 @@ def describe(entry):
         when = "unknown time"
     settings = entry["doc"].get("settings", {})
     name = settings.get("name") or os.path.basename(str(settings.get("trial") or "")) or "study"
+    trials = settings.get("trials")
+    if isinstance(trials, list):  # a multi-trial study (its trial list is recovered)
+        name = (f"{settings.get('name') or 'multi-trial study'} "
+                f"({len(trials)} trial{'' if len(trials) == 1 else 's'})")
     source = entry.get("source") or "never saved"
     dirty = " (unsaved changes)" if entry["doc"].get("dirty") else ""
     return f"{when} – {name}{dirty} – {source}"

@@ -14,6 +14,11 @@ study file with ``trials``, or a folder of trial files), and while it is
   workers or on a dask cluster at an address ("Run on", remembered with QSettings). Each
   trial shows pending / running n% / finished / done / failed (the message as its tool
   tip).
+- Autosave: every edit of the list (trials added or removed, labels, the shared
+  settings edited in the window) is announced by :attr:`TrialList.sig_changed`; the
+  window's :class:`app.session.Autosave` then writes :meth:`TrialList.autosave_settings`
+  in its own folder (never over the study file), and after a crash
+  :meth:`TrialList.recover` puts the list back.
 - Showing: the selected trial fills the whole window (its prepared trial and results go
   into the state with :meth:`~app.state.StudyState.show_trial`, nothing is solved again);
   a pooled row ("Pooled (all trials)", per task, per subject) shows
@@ -28,7 +33,7 @@ import json
 import os
 from urllib.parse import urlsplit
 
-from PySide6.QtCore import QSettings, Qt
+from PySide6.QtCore import QSettings, Qt, Signal
 from PySide6.QtGui import QFont
 from PySide6.QtWidgets import (
     QAbstractItemView,
@@ -104,6 +109,14 @@ def check_address(text):
     return addr
 
 
+def _absolute(d, folder):
+    """The file settings of ``d`` made absolute against ``folder`` (in place)."""
+    for key in FILE_KEYS:
+        v = d.get(key)
+        if isinstance(v, str) and v and v != "trial" and not v.startswith("preset:"):
+            d[key] = os.path.normpath(os.path.join(folder, v))
+
+
 def _relative(d, old_folder, new_folder):
     """The file settings of ``d`` made relative to ``new_folder`` (in place)."""
     for key in FILE_KEYS:
@@ -125,6 +138,10 @@ class TrialList(QWidget):
     state : app.state.StudyState
     parent : QWidget, optional
     """
+
+    sig_changed = Signal(str)
+    """The study changed: "opened" (as its file holds it), "edited" (unsaved changes),
+    "saved", or "closed" (no multi-trial study open any more); the autosave listens."""
 
     def __init__(self, state, parent=None):
         super().__init__(parent)
@@ -337,14 +354,65 @@ class TrialList(QWidget):
                         copy.deepcopy(doc["trials"]), entries, folder, path)
         return True
 
-    def _set_study(self, shared, raw, entries, folder, path):
+    def recover(self, doc, source=None):
+        """Put back a multi-trial study autosaved before a crash (its unsaved edits).
+
+        Parameters
+        ----------
+        doc : dict
+            :meth:`autosave_settings` as the autosave holds it (paths absolute).
+        source : str, optional
+            The study file it came from (Save writes there again), or None.
+
+        Returns
+        -------
+        Study or None
+            The first trial's single-trial study, for the window to load as it loads a
+            recovered study (the list then shows it); None without trials.
+
+        Raises
+        ------
+        TrialError
+            A document that is not a multi-trial study, or while trials run.
+        """
+        from solver.study.study_file import Study
+
+        if self.state.runner.is_running(RUN_TASK):
+            raise TrialError(source or "(autosave)", "trials", "the trials are running")
+        folder = os.path.dirname(source) if source else os.getcwd()
+        entries = trial_entries(doc, folder, source or "")
+        self._set_study({k: v for k, v in doc.items() if k != "trials"},
+                        copy.deepcopy(doc["trials"]), entries, folder, source or None,
+                        changed="edited", show=False)
+        if not self.entries:
+            return None
+        e = self.entries[0]
+        # Loaded by the caller (state.load): the list keeps showing it (_on_state_loaded).
+        self._presented = Study(copy.deepcopy(e.study.settings), e.study.folder, "")
+        self._want = e.name
+        self.table.blockSignals(True)
+        self.table.selectRow(0)
+        self.table.blockSignals(False)
+        return self._presented
+
+    def _set_study(self, shared, raw, entries, folder, path, changed="opened", show=True):
         self.shared, self.raw, self.entries = shared, raw, entries
         self.folder, self.path = folder, path
         self.results, self._prepared, self._pick = None, {}, None
         self.status = {e.name: self._pending() for e in entries}
-        self._activate()
+        self._activate(show)
+        self.sig_changed.emit(changed)
 
-    def _activate(self):
+    def autosave_settings(self):
+        """The study document with every path absolute (what the autosave keeps: it
+        opens again from anywhere)."""
+        doc = self.study_document()
+        _absolute(doc, self.folder)
+        for t in doc["trials"]:
+            _absolute(t, self.folder)
+        return doc
+
+    def _activate(self, show=True):
         self.active = True
         # Until the main window's Save study asks save_study, keep it from writing the
         # shown trial's single-trial study over a study file: it asks for a place.
@@ -354,7 +422,7 @@ class TrialList(QWidget):
         self.show()
         self._set_title()
         self._fill_table()
-        if self.entries:
+        if self.entries and show:
             self.select_trial(self.entries[0].name)
 
     def _deactivate(self):
@@ -365,6 +433,7 @@ class TrialList(QWidget):
         self.view_runner.cancel_all()
         if self.state.pooled is not None:
             self.state.set_pooled(None)
+        self.sig_changed.emit("closed")
 
     def study_name(self):
         """The study's name (results, report): its ``name``, else the file's."""
@@ -425,13 +494,14 @@ class TrialList(QWidget):
         except TrialError as err:
             self._message("error", str(err))
             return False
-        if new:
-            self._set_study(shared, base + raws, entries, fld, None)
+        if new:  # not saved anywhere yet: unsaved work from the start
+            self._set_study(shared, base + raws, entries, fld, None, changed="edited")
             return True
         self.raw, self.entries = base + raws, entries
         for e in entries:
             self.status.setdefault(e.name, self._pending())
         self._fill_table()
+        self.sig_changed.emit("edited")
         return True
 
     def add_files(self, paths=None, new=False):
@@ -500,6 +570,7 @@ class TrialList(QWidget):
         if self.state.pooled is not None:
             self.state.set_pooled(None)
         self._fill_table()
+        self.sig_changed.emit("edited")
         if self.entries:
             self.select_trial(self.entries[0].name)
 
@@ -616,6 +687,7 @@ class TrialList(QWidget):
             return
         e.labels[key] = value
         self.raw[row]["labels"] = {**(self.raw[row].get("labels") or {}), key: value}
+        self.sig_changed.emit("edited")
         if self.results is not None and e.name in self.results.labels:
             # Labels do not change what was solved: the pooled groups follow at once.
             self.results.labels[e.name][key] = value
@@ -773,6 +845,7 @@ class TrialList(QWidget):
         for old, new in zip(self.entries, entries):
             new.labels = old.labels
         self.shared, self.entries = shared, entries
+        self.sig_changed.emit("edited")
 
     # ------------------------------------------------------------------ running
     def run_all(self):
@@ -784,6 +857,12 @@ class TrialList(QWidget):
             return
         if self.state.runner.is_running(RUN_TASK):
             self._message("info", "the trials are running")
+            return
+        from ..export import export_of
+
+        busy = export_of(self.state).busy_message()
+        if busy:  # its results are being exported: a new run would replace them
+            self._message("warning", busy)
             return
         try:
             workers, scheduler = self.run_settings()
@@ -949,6 +1028,7 @@ class TrialList(QWidget):
             new.labels = old.labels
         self.entries = entries
         self._set_title()
+        self.sig_changed.emit("saved")
         self._message("info", f"Study saved to {path}")
         return path
 
@@ -957,19 +1037,32 @@ class TrialList(QWidget):
         self.title.setText(f"<b>Trials</b> of {self.study_name()} "
                            f"<span style='color:#666'>({where})</span>")
 
-    def export_report(self, path=None):
+    def export_report(self, path=None, wait=True):
         """Write the multi-trial results folder (``<report>_results``, or beside a folder
-        KneeMKO did not write) and the report on it.
+        KneeMKO did not write) and the report on it, off the GUI thread
+        (:mod:`app.export`: progress in the status bar, the toolbar's Cancel stops it;
+        a failure or a cancel leaves nothing written).
+
+        Parameters
+        ----------
+        path : str, optional
+            The report (``.pdf`` or ``.html``); default: asked.
+        wait : bool
+            Return once the export has ended; False returns once it has started.
 
         Returns
         -------
         str or None
-            The report's path; None when there is nothing to export, the dialog was
-            cancelled or the writing failed (one message says why; the results folder,
-            when written, stays).
+            The report's path (with ``wait=False``: the path being written); None when
+            there is nothing to export, an export is running, the dialog was cancelled,
+            or the export failed or was cancelled (one message says why).
         """
-        from solver.study.results import check_results_folder, write_multi_results
+        from ..export import Outcome, choose_results_folder, export_of, snapshot_multi
 
+        export = export_of(self.state)
+        if export.running:
+            self._message("warning", export.busy_message())
+            return None
         r = self.results
         if r is None or not r.trials:
             self._message("warning", "run the trials before exporting a report")
@@ -982,37 +1075,29 @@ class TrialList(QWidget):
             if not path.lower().endswith((".pdf", ".html")):
                 path += ".html" if "html" in (chosen or "").lower() else ".pdf"
         path = os.path.abspath(os.fspath(path))
-        base = os.path.splitext(path)[0] + "_results"
         try:
-            for n in range(1, 100):
-                folder = base if n == 1 else f"{base}-{n}"
-                try:
-                    check_results_folder(folder)  # writes nothing: choose, then write once
-                except TrialError:
-                    if not os.path.lexists(folder):
-                        raise
-                    continue  # a folder KneeMKO did not write: go beside it
-                break
-            else:
-                raise TrialError(base, "", "too many folders of this name exist; choose "
-                                 "another report name")
-            folder = write_multi_results(r, folder)
-        except (TrialError, OSError) as err:
-            self._message("error", str(err) if isinstance(err, TrialError) else
-                          f"{base}: the results could not be written ({err.strerror or err})")
+            folder, beside = choose_results_folder(path)
+        except TrialError as err:
+            self._export_done(Outcome("failed", path, "", error=err))
             return None
-        try:
-            from ..report import write_report
+        export.start("multi", snapshot_multi(r), path, folder, beside, done=self._export_done)
+        if not wait:
+            return path
+        outcome = export.wait()
+        return path if outcome is not None and outcome.status == "done" else None
 
-            write_report(folder, path)
-        except Exception as err:  # noqa: BLE001 - one message, the results stay
-            text = str(err) if isinstance(err, TrialError) else (
-                f"{path}: the report could not be written "
-                f"({getattr(err, 'strerror', None) or err})")
-            self._message("error", f"{text}; the results were written to {folder}")
-            return None
-        self._message("info", f"Report written to {path} (results in {folder})")
-        return path
+    def _export_done(self, outcome):
+        from ..export import failure_text
+
+        if outcome.status == "done":
+            note = (f"; {outcome.beside} was not written by KneeMKO and was left as it is"
+                    if outcome.beside else "")
+            self._message("info", f"Report written to {outcome.report} (results in "
+                          f"{outcome.folder}{note})")
+        elif outcome.status == "cancelled":
+            self._message("info", f"Export cancelled: nothing was written ({outcome.report})")
+        else:
+            self._message("error", failure_text(outcome))
 
     def shutdown(self):
         """The window closes: stop preparing a trial to show."""

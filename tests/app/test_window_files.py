@@ -52,6 +52,10 @@ def test_file_export_action_asks_for_a_file_and_writes_the_report(qtbot, solved_
     w.act_export.trigger()
     assert len(calls) == 1
     out = tmp_path / "r.html"
+    # The export runs in the background (app/export.py): wait for its end.
+    from app.export import export_of
+
+    qtbot.waitUntil(lambda: not export_of(w.state).running, timeout=120000)
     assert out.exists() and "KneeMKO report" in out.read_text(encoding="utf-8")
     assert (tmp_path / "r_results" / "statistics.csv").exists()
     assert "Report written" in w.message.text()
@@ -90,8 +94,8 @@ def test_a_failed_export_shows_one_message_and_the_app_lives(qtbot, solved_windo
 
     if where == "results":
         monkeypatch.setattr(solver.study.results, "write_results", full)
-    else:
-        monkeypatch.setattr(app.report, "write_report", full)
+    else:  # the report file cannot be written (the export no longer calls write_report)
+        monkeypatch.setattr(app.report, "atomic_write", full)
     out = tmp_path / "r.pdf"
     assert w.export_report(str(out)) is None
     assert str(out) in w.last_error and "No space left" in w.last_error
