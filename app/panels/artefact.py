@@ -138,6 +138,7 @@ class ArtefactPanel(QGroupBox):
         self._made = set()  # every folder this panel made (kept until the session ends)
         self._time = 0  # time cursor to restore after the load
         self._base = None  # the study a generation started from
+        self._marker = ""  # the marker highlighted when the generation was loaded
         self._loading = False
         self._build()
         self._timer = QTimer(self)
@@ -347,7 +348,7 @@ class ArtefactPanel(QGroupBox):
             kept = {k: v for k, v in copy.deepcopy(st.settings).items()
                     if k not in FILE_KEYS + ("name",)}
             study.settings.update(kept)
-            self._time = st.time_index
+            self._time, self._marker = st.time_index, self._hub.label
             self._loading = True
             self.status.setText("Loading the new trial…")
             st.load(study)
@@ -406,6 +407,8 @@ class ArtefactPanel(QGroupBox):
         self._loading = False
         if st.n_frames():
             st.set_time(min(self._time, st.n_frames() - 1))
+        if self._marker:
+            self.select_marker(self._marker)  # the marker watched stays highlighted
         if self._timer.isActive() or st.runner.is_running(TASK_NAME):
             # A newer change is on its way: solving this trial would be wasted.
             self.status.setText(f"Loaded: {st.settings.get('name', '')}; a newer change "

@@ -182,6 +182,7 @@ def test_sta_slider_to_zero_regenerates_and_none_recovers_the_truth(qtbot, synth
     at_one = _rmse(synthetic)
     assert at_one.max() > 0.1  # STA 1: None is off by degrees and millimetres
     synthetic.set_time(7)
+    panel.select_marker("ME")
     old_study = synthetic.study
     old_files = {k: old_study.resolve(k) for k in ("trial", "truth", "reference")}
     old_bytes = {k: open(v, "rb").read() for k, v in old_files.items()}
@@ -196,6 +197,11 @@ def test_sta_slider_to_zero_regenerates_and_none_recovers_the_truth(qtbot, synth
     assert st.settings["elastic"]["w"] == 2e-8 and st.settings["elastic"]["U0"][2] == 3.5
     assert st.settings["elastic"]["stiffness"] == S and synthetic.stiffness().values[1, 1] == 123
     assert synthetic.time_index == 7
+    from app.panels.highlight import marker_highlight
+
+    assert marker_highlight(synthetic).label == "ME"  # the marker watched stays ringed
+    assert [i.row() for i in panel.table.selectedItems()] and \
+        panel.table.item(panel.table.currentRow(), 0).text() == "ME"
     assert "spherical" in synthetic.runs  # every chosen model solved again
     assert _rmse(synthetic).max() <= 1e-6
     # The first study's files are as they were.
