@@ -280,11 +280,12 @@ class ArtefactPanel(QGroupBox):
     def _changed(self, *_):
         if self.settings is None:
             return
-        if self._wanted() == self.settings:
+        busy = self._loading or self.state.runner.is_running(TASK_NAME)
+        if self._wanted() == self.settings and not busy:
             self._timer.stop()  # back where it was: nothing to do
             self.status.setText("")
             return
-        self._timer.start()
+        self._timer.start()  # (back while another trial is on its way: that one again)
 
     # ------------------------------------------------------------ regenerate
     def regenerate(self):
