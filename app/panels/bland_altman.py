@@ -137,6 +137,33 @@ class SelectViewBox(pg.ViewBox):
         super().mouseClickEvent(ev)
 
 
+class _Axis(pg.AxisItem):
+    """An axis that draws only its line while its row has no data.
+
+    Before any result the cells' ranges are pyqtgraph's default 0..1: their ticks say
+    nothing, and generating them for 84 axes was half of the grid's first paint.
+    """
+
+    blank = True
+
+    def set_blank(self, blank):
+        if blank != self.blank:
+            self.blank = blank
+            self.picture = None
+            self.update()
+
+    def paint(self, p, opt, widget):
+        if not self.blank:
+            super().paint(p, opt, widget)
+            return
+        r = self.mapRectFromParent(self.geometry())
+        p.setPen(self.pen())
+        if self.orientation == "left":
+            p.drawLine(r.topRight(), r.bottomRight())
+        else:
+            p.drawLine(r.topLeft(), r.topRight())
+
+
 class CellPlot(pg.GraphicsWidget):
     """A plot as light as a grid cell needs: a statistics row, a view, a left and a
     bottom axis.
@@ -170,8 +197,8 @@ class CellPlot(pg.GraphicsWidget):
         self.layout.addItem(vb, 1, 1)
         self.axes = {}
         for name, (row, col) in (("left", (1, 0)), ("bottom", (2, 1))):
-            axis = pg.AxisItem(name, pen=_pen("k"), textPen=_pen("k"), parent=self,
-                               showValues=left_values or name == "bottom")
+            axis = _Axis(name, pen=_pen("k"), textPen=_pen("k"), parent=self,
+                         showValues=left_values or name == "bottom")
             axis.setStyle(tickFont=_font(1.0), tickLength=-4, tickTextOffset=2)
             axis.linkToView(vb)
             axis.setZValue(0.5)
@@ -956,19 +983,19 @@ class BlandAltmanGrid(QWidget):
         self._fitting = True
         try:
             for k in rows if rows is not None else range(6):
-                if self._manual[k] and not force:
+                row = [self.cells[(code, names[k])] for code in self.codes]
+                x = np.concatenate([c.x for c in row])
+                x = x[np.isfinite(x)]
+                for c in row:  # ticks once the row has points to read them against
+                    for axis in c.plot.axes.values():
+                        axis.set_blank(not len(x))
+                if not len(x) or (self._manual[k] and not force):
                     continue
-                xs, ys = [], [np.zeros(1)]
-                for code in self.codes:
-                    c = self.cells[(code, names[k])]
-                    xs.append(c.x)
-                    ys.append(c.y)
-                    if c.values is not None:
-                        ys.append(np.array([c.values["loa_low"], c.values["loa_high"]]))
-                x, y = np.concatenate(xs), np.concatenate(ys)
-                x, y = x[np.isfinite(x)], y[np.isfinite(y)]
-                if not len(x):
-                    continue
+                ys = [np.zeros(1)] + [c.y for c in row] + [
+                    np.array([c.values["loa_low"], c.values["loa_high"]])
+                    for c in row if c.values is not None]
+                y = np.concatenate(ys)
+                y = y[np.isfinite(y)]
                 x0, x1 = float(x.min()), float(x.max())
                 y0, y1 = float(y.min()), float(y.max())
                 if x1 - x0 < 1e-6:
