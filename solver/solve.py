@@ -821,6 +821,9 @@ class _Newton:
         self.wsum = wsum
         self.cancel = cancel
         self.soft_curv = hasattr(st.joint, "soft_curvature")
+        # The general rows' curvature (coupling), as the soft rows' (elastic, ligaments):
+        # the Kronecker part of it enters G near the solution.
+        self.gen_curv = bool(st.joint.n_general) and hasattr(st.joint, "general_curvature")
         # Rows through U(x) (coupling, elastic) enter by Gauss-Newton: their curvature is
         # dropped and such problems converge linearly (elastic: a rate of about -0.25 on
         # the ISB trials), hence the extrapolation of their steps (:func:`_extrapolate`).
@@ -866,8 +869,9 @@ class _Newton:
         radius = np.full(n, max_step)
         cut_from = np.full(n, np.nan)
         lin_state = {"cholesky": True}
-        soft_curv = self.soft_curv
+        soft_curv, gen_curv = self.soft_curv, self.gen_curv
         mu = None if mu0 is None else np.array(mu0, dtype=float)
+        nug = np.zeros((n, joint.n_general)) if gen_curv else None  # general rows' multipliers
         first_step = np.full(n, np.nan)  # the first step of each start
         # The previous Newton step of each problem and its ratio to the one before.
         last_dx = np.full((n, 24), np.nan) if self.linear else None
@@ -901,6 +905,9 @@ class _Newton:
             if soft_curv and mu is not None and near.any():
                 nr_ = near[:, 0]
                 G[nr_] += joint.soft_curvature(st.kin, xa[nr_], mu[s_][nr_])
+            if gen_curv and near.any():
+                nr_ = near[:, 0]
+                G[nr_] += joint.general_curvature(st.kin, xa[nr_], nug[s_][nr_])
             dx, nu, bad = _kkt_step(G, g, At, Winv, r, lin_state)
             if dx is None:
                 dx, nu = np.zeros_like(xa), np.zeros(r.shape)
@@ -939,10 +946,12 @@ class _Newton:
                 assumed[s_] = rho
             x[s_] = xa + dx
             lam[s_] = nu[:, :st.nb]
-            if soft_curv:
+            if soft_curv and Winv is not None:  # None: no soft rows (an elastic knee, w = 0)
                 if mu is None:
                     mu = np.zeros((n, Winv.shape[1]))
                 mu[s_] = nu[:, nu.shape[1] - Winv.shape[1]:]
+            if gen_curv:
+                nug[s_] = nu[:, st.nb + st.nl:st.nb + st.nl + joint.n_general]
             it_count[s_] += 1
             finite = np.all(np.isfinite(x[s_]), axis=1)
             prev_step[s_] = step
@@ -961,6 +970,8 @@ class _Newton:
                     x[i], lam[i] = xi, (0.0 if li is None else li)
                     if soft_curv and mu is not None:
                         mu[i] = 0.0 if mi is None else mi
+                    if gen_curv:
+                        nug[i] = 0.0  # not interpolated: curvature from the next step on
                     curved_first[i] = ci
                     done_status[i] = NOT_CONVERGED
                     prev_step[i] = np.inf

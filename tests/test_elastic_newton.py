@@ -95,6 +95,9 @@ def test_ottawa_walking_elastic_frame_converges_faster(shared_data, monkeypatch)
     p = prepare(study)
     joint = joint_for(study, "elastic", p.model.kinematics, p.x_calibration, p.x_motion)
     frames = p.markers[100:115]
+    exact = solve(p.model, joint, frames)  # with the Kronecker part of U's curvature
+    # Gauss-Newton on the penalty (its curvature dropped), as before that curvature.
+    monkeypatch.delattr(Elastic, "soft_curvature")
     res = solve(p.model, joint, frames)
     monkeypatch.setattr(S, "EXTRAPOLATE", False)
     ref = solve(p.model, joint, frames)
@@ -102,3 +105,6 @@ def test_ottawa_walking_elastic_frame_converges_faster(shared_data, monkeypatch)
     assert ref.iterations.max() >= 13
     assert res.iterations.max() <= 10
     assert np.max(np.abs(res.U - ref.U)) <= 1e-6
+    # The curvature (solver.joint_models.curvature) does better than the extrapolation.
+    assert np.all(exact.converged) and exact.iterations.max() <= 8
+    assert np.max(np.abs(exact.U - ref.U)) <= 1e-6

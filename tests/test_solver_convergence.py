@@ -37,6 +37,9 @@ def test_last_step_of_a_converged_frame_is_not_extrapolated(monkeypatch, model):
     if model == "elastic":
         tr = make_trial("none", 150, seed=4, noise_mm=2.0)
         mb, joint, markers = tr.model, Elastic(w=1e-7), tr.markers
+        # Gauss-Newton on the penalty, whose steps are extrapolated most (U's curvature,
+        # solver.joint_models.curvature, leaves few to extrapolate on this trial).
+        monkeypatch.delattr(Elastic, "soft_curvature", raising=False)
     else:
         tr = make_trial("coupling", 150, seed=3, noise_mm=2.0)
         mb, joint, markers = tr.model, tr.joint, tr.markers

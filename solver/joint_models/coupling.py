@@ -30,6 +30,7 @@ from numpy.polynomial import polynomial as P
 
 from ..kinematics import U_TO_SI
 from .base import FREE, IMPOSED, KneeModel
+from .curvature import kinematics_curvature
 
 #: Walker 1988 polynomial coefficients, lowest order first, in flexion degrees.
 WALKER = {
@@ -149,3 +150,14 @@ class CouplingCurves(KneeModel):
         jac = (J[:, 1:, :] - _derivative(U[:, 0])[..., None] * J[:, 0:1, :]) \
             * U_TO_SI[1:, None]
         return val, jac
+
+    def general_curvature(self, kinematics, x, nu):
+        """Kronecker part of the rows' curvature ``sum_k nu_k d2g_k/dx2`` (P, 8, 8), nu the
+        multipliers of the five rows (P, 5): with ``g_k = s_k (U_k - f_k(U_EF))`` (s_k to
+        SI units) that is U's curvature weighted by ``s_k nu_k`` and, on EF, by
+        ``-sum_k s_k nu_k f_k'`` (:func:`.curvature.kinematics_curvature`); the term in
+        ``f_k''`` (an outer product of EF's gradient) is left out."""
+        w = nu * U_TO_SI[1:]
+        return kinematics_curvature(
+            kinematics, x, np.concatenate([np.zeros((x.shape[0], 1)), w], axis=1),
+            ef_weight=lambda ef: -np.sum(w * _derivative(ef), axis=1))

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..stiffness import StiffnessMatrix, StiffnessMatrixError, r2016_neutral_pose, r2016_weight
 from .base import FREE, PENALISED, KneeModel
+from .curvature import kinematics_curvature
 
 
 class Elastic(KneeModel):
@@ -102,6 +103,13 @@ class Elastic(KneeModel):
                 e, J = e.copy(), J.copy()
                 e[off], J[off] = 0.0, 0.0
         return e, J[:, 1:, :], Winv, energy
+
+    def soft_curvature(self, kinematics, x, mu):
+        """Kronecker part of the soft term's curvature, ``sum_k mu_k d2U_k/dx2`` (P, 8, 8)
+        over the penalised DoFs (AA, IER, LM, AP, PD), mu the soft multipliers (P, 5)
+        (:func:`.curvature.kinematics_curvature`)."""
+        return kinematics_curvature(kinematics, x,
+                                    np.concatenate([np.zeros((x.shape[0], 1)), mu], axis=1))
 
     def energy(self, U, run=0):
         """Deformation energy ``1/2 w (U - U0)^T S (U - U0)`` (EF excluded) of U (..., 6)."""
