@@ -18,6 +18,7 @@ up, the step's "look" and question, Show the answer, Previous and Next.
 from __future__ import annotations
 
 import html
+import re
 
 from PySide6.QtCore import QObject, Qt, Signal
 from PySide6.QtWidgets import (
@@ -34,10 +35,32 @@ from PySide6.QtWidgets import (
 )
 
 from solver.kinematics import DOF_NAMES
-from solver.teaching.scenarios import check_promises, promise_text, settings_at
+from solver.teaching.scenarios import DOF_GROUPS, check_promises, promise_text, settings_at
 
 #: Name of the generation task in the state's runner.
 TASK_NAME = "scenario"
+_DOF_WORD = re.compile(r"\b(" + "|".join(DOF_NAMES) + r")\b")
+
+
+def step_dof(scenario, step):
+    """The DoF (a Bland-Altman grid row) step ``step`` is about, or None.
+
+    The first DoF its "look" text names ("None's LM cell": LM); else the first DoF
+    of a promise about that step (a group, "rotations", gives its first DoF). The setup
+    (step 0) is about what the first step looks at.
+    """
+    if scenario is None:
+        return None
+    n = len(scenario["steps"])
+    k = min(max(int(step), 1), n)
+    found = _DOF_WORD.search(scenario["steps"][k - 1]["look"])
+    if found:
+        return found.group(1)
+    for p in scenario["expect"]:
+        dof = p.get("dof")
+        if dof is not None and p.get("step", n) == k:
+            return DOF_GROUPS.get(dof, (dof,))[0]
+    return None
 
 
 class ScenarioRunner(QObject):
@@ -80,6 +103,33 @@ class ScenarioRunner(QObject):
 
     def n_steps(self):
         return 0 if self.scenario is None else len(self.scenario["steps"])
+
+    def step_text(self, step=None):
+        """What step ``step`` (default: the current one) shows, as plain text.
+
+        Returns
+        -------
+        dict or None
+            ``title``, ``step`` (0: the setup), ``n`` (steps), ``label`` ("Setup",
+            "Step 2 of 3"), ``look``, ``question``, ``answer`` ("" at the setup, whose
+            "look" is the scenario's goal) and ``dof`` (:func:`step_dof`); None when no
+            scenario is set up.
+        """
+        sc = self.scenario
+        if sc is None:
+            return None
+        step = self.step if step is None else int(step)
+        n = len(sc["steps"])
+        out = {"title": sc["title"], "step": step, "n": n, "dof": step_dof(sc, step)}
+        if step == 0:
+            out.update(label="Setup", look=sc["goal"], answer="",
+                       question="Its results are on screen: press Next step for the first "
+                                "question.")
+        else:
+            s = sc["steps"][step - 1]
+            out.update(label=f"Step {step} of {n}", look=s["look"],
+                       question=s["question"], answer=s["answer"])
+        return out
 
     def go(self, step):
         """Apply step ``step`` (0..n: setup merged with steps 1..step) and solve."""
@@ -221,6 +271,9 @@ class ScenarioRunner(QObject):
 class ScenarioView(QWidget):
     """The guided experiments: a scenario list and the current step."""
 
+    sig_selected = Signal()
+    """Another scenario is selected in the list (:meth:`current`)."""
+
     def __init__(self, state, parent=None):
         super().__init__(parent)
         self.state = state
@@ -349,6 +402,7 @@ class ScenarioView(QWidget):
         for w in (self.btn_prev, self.btn_next, self.btn_answer):
             w.setEnabled(running)
         self.btn_setup.setEnabled(sc is not None)
+        self.sig_selected.emit()
         if sc is None:
             return
         promises = "".join(f"<li>{html.escape(promise_text(p))}</li>" for p in sc["expect"])
