@@ -38,6 +38,9 @@ the joint's manifold smoothly in time).
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -273,10 +276,11 @@ def _turn_to_knee(mb, markers, x0, seg):
     return x0
 
 
-def _start_on_path(mb, joint, x0):
+def _start_on_path(mb, joint, x0, U_start=None):
     """Move the shank of a marker-based start to the kinematics the joint model starts
     from (:meth:`KneeModel.start_kinematics`: a mechanism's one-DoF assembly path, the
-    coupling curves), the thigh kept; unchanged where the model has none.
+    coupling curves), the thigh kept; unchanged where the model has none. ``U_start``:
+    the kinematics of x0 if already known (:class:`_TrialStart`).
 
     For mechanisms with nearby assembly branches, a start that already satisfies the
     constraints on the calibrated branch keeps Newton there.
@@ -286,12 +290,89 @@ def _start_on_path(mb, joint, x0):
                         is KneeModel.start_kinematics):
         return x0  # the base class's start (None): U of the start is not computed (0.1-0.4 ms)
     kin = mb.kinematics
-    U = joint.start_kinematics(kin.U(x0[ok]))
+    U = joint.start_kinematics(kin.U(x0[ok]) if U_start is None else U_start[ok])
     if U is None:
         return x0
     out = x0.copy()
     out[ok] = kin.x_from_U(x0[ok, :12], U)
     return out
+
+
+class _TrialStart:
+    """What a trial's solves share whatever the knee model: the marker-based start
+    (:func:`initial_guess`), its knee kinematics and the frames where a segment's markers
+    alone do not fix its pose (:func:`_weak_segments`), each computed once when first
+    needed. Read only; see :func:`_trial_start`."""
+
+    def __init__(self, mb, markers):
+        self.mb, self.markers = mb, markers
+        self._x = self._U = self._weak = None
+
+    @property
+    def x(self):
+        if self._x is None:
+            x = initial_guess(self.mb, self.markers)
+            x.flags.writeable = False
+            self._x = x
+        return self._x
+
+    @property
+    def U(self):
+        """U (F, 6) of the start, NaN where it is not finite."""
+        if self._U is None:
+            x = self.x
+            ok = np.all(np.isfinite(x), axis=1)
+            U = np.full((x.shape[0], 6), np.nan)
+            if ok.any():
+                U[ok] = self.mb.kinematics.U(x[ok])
+            U.flags.writeable = False
+            self._U = U
+        return self._U
+
+    def weak(self, amark_outer):
+        """Per frame: a segment's marker block of M (nearly) singular."""
+        if self._weak is None:
+            w = np.all(np.isfinite(self.markers), axis=-1) * self.mb.marker_weights
+            weak = _weak_segments((w @ amark_outer).reshape(-1, 8, 8))
+            weak.flags.writeable = False
+            self._weak = weak
+        return self._weak
+
+
+#: Recent trials' starts (:func:`_trial_start`), by the bytes they are computed from.
+_STARTS = OrderedDict()
+_STARTS_LOCK = threading.Lock()
+_STARTS_MAX = 8
+
+
+def _trial_start(mb, markers):
+    """The :class:`_TrialStart` of markers (F, m, 3) with the multi-body model mb, shared
+    by the solves of the same trial (a study solves every knee model on the same markers,
+    an edit of w solves them again): the start took 0.8-1.5 ms a solve on the shared ISB
+    trials (CPU time).
+
+    Keyed safely: by a hash (BLAKE2b) of the exact bytes of everything the start depends
+    on (the markers, the markers' segments, local coordinates and weights, the segments'
+    parameters, the knee kinematics' linear map and signs), so a changed trial or model
+    gets its own; the last :data:`_STARTS_MAX` are kept."""
+    kin = mb.kinematics
+    h = hashlib.blake2b(digest_size=20)
+    seg = np.array([[p.length, p.alpha, p.beta, p.gamma] for p in mb.segments], float)
+    for a in (markers, mb.marker_segment, mb.marker_local, mb.marker_weights, seg,
+              kin.linear_map, kin.signs):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    key = h.digest()
+    with _STARTS_LOCK:
+        entry = _STARTS.get(key)
+        if entry is not None:
+            _STARTS.move_to_end(key)
+            return entry
+        entry = _STARTS[key] = _TrialStart(mb, np.array(markers, float))
+        while len(_STARTS) > _STARTS_MAX:
+            _STARTS.popitem(last=False)
+    return entry
 
 
 #: Problems below which :meth:`_Structure.rows` fills the Jacobian by one scatter.
@@ -1170,8 +1251,10 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
     counts = np.stack([vis[:, mb.marker_segment == s].sum(1) for s in (0, 1)], axis=1)
     frame_ok = solvable(counts[:, 0], counts[:, 1], joint.relative_dofs)
 
+    trial = _trial_start(mb, markers)
+
     def marker_start():
-        return _start_on_path(mb, joint, initial_guess(mb, markers))
+        return _start_on_path(mb, joint, trial.x, trial.U)
 
     x0_given = x0 is not None
     x0 = marker_start() if x0 is None else x0
@@ -1243,7 +1326,7 @@ def _solve(mb, joint, markers, x0, options, progress, cancel):
         # Where a segment's markers alone do not fix its pose (three or fewer, or
         # collinear ones), uniqueness rests on the constraints: check the rank of the
         # full KKT matrix at the solution, since the structured step cannot see it.
-        weak = _weak_segments(M) & (done_status == CONVERGED)
+        weak = trial.weak(st.amark_outer)[fi] & (done_status == CONVERGED)
         if weak.any():
             b = np.flatnonzero(weak)
             with np.errstate(all="ignore"):
