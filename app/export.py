@@ -135,7 +135,9 @@ class _Job:
             try:
                 return fn(progress)
             except BaseException as err:
-                failed, self.failure = True, err
+                # Without its traceback: its frames would keep the worker's Qt objects
+                # (the report's QTextDocument) alive until the GUI thread drops them.
+                failed, self.failure = True, err.with_traceback(None)
                 raise
             finally:
                 with self.lock:
