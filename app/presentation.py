@@ -69,9 +69,12 @@ class _Fonts:
         # they have no room to grow; taller windows give them some (the tick values
         # get the whole scale).
         label_scale = min(max(scale / BASE_SCALE, 1.0), LABEL_SCALE)
+        # Each plot keeps at least three values on its vertical axis whatever its
+        # height: between the two, so that they do not run into each other.
+        value_scale = (scale + label_scale) / 2
         for plot in getattr(curves, "plots", []):
-            for name in ("left", "bottom"):
-                self._axis(plot.getAxis(name), scale, label_scale)
+            self._axis(plot.getAxis("left"), value_scale, label_scale)
+            self._axis(plot.getAxis("bottom"), scale, label_scale)
         # The scene's colour key is read once, not from the back row: it keeps its room.
         for label, k in ((getattr(curves, "legend", None), scale),
                          (getattr(curves, "note", None), scale),

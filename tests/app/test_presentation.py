@@ -68,8 +68,10 @@ def _inside(widget, window):
     return window.rect().contains(r)
 
 
-def _curve_tick_pt(window):
-    return window.panels["curves"].plots[0].getAxis("left").style["tickFont"].pointSizeF()
+def _curve_tick_pt(window, axis="bottom"):
+    """The curves' tick text (pt): the time axis under the last plot, or a value axis."""
+    plot = window.panels["curves"].plots[-1 if axis == "bottom" else 0]
+    return plot.getAxis(axis).style["tickFont"].pointSizeF()
 
 
 def test_the_action_is_in_the_view_menu_with_f5(open_window):
@@ -97,7 +99,7 @@ def test_only_scene_curves_one_grid_row_and_banner_then_the_layout_as_before(
     w.side_tabs.setCurrentIndex(2)
     before = _layout(w)
     grid, curves, scene = (w.panels[k] for k in ("bland_altman", "curves", "scene"))
-    tick = _curve_tick_pt(w)
+    tick, value_tick = _curve_tick_pt(w), _curve_tick_pt(w, "left")
     pres = w.presentation
 
     pres.set_on(True)
@@ -126,6 +128,7 @@ def test_only_scene_curves_one_grid_row_and_banner_then_the_layout_as_before(
     base = QApplication.font().pointSizeF()
     assert banner.text.font().pointSizeF() == pytest.approx(base * pres.scale)
     assert _curve_tick_pt(w) == pytest.approx(tick * pres.scale)
+    assert value_tick * 1.2 <= _curve_tick_pt(w, "left") < value_tick * pres.scale
     assert (w.width(), w.height()) == size
     hint = w.minimumSizeHint()
     assert hint.width() <= size[0] and hint.height() <= size[1]
@@ -135,6 +138,7 @@ def test_only_scene_curves_one_grid_row_and_banner_then_the_layout_as_before(
     assert _layout(w) == before
     assert not grid.presentation() and grid.rows() == list(w.state.dof_names())
     assert _curve_tick_pt(w) == pytest.approx(tick)
+    assert _curve_tick_pt(w, "left") == pytest.approx(value_tick)
     assert not pres.banner_dock.isVisible() and not w.act_presentation.isChecked()
 
 
