@@ -375,10 +375,6 @@ def _trial_start(mb, markers):
     return entry
 
 
-#: Problems below which :meth:`_Structure.rows` fills the Jacobian by one scatter.
-SCATTER_MAX = 200
-
-
 #: Derived arrays of recent (rows, marker vectors), by the bytes they come from.
 _DERIVED = {}
 _DERIVED_MAX = 16
@@ -410,17 +406,12 @@ def _derived(rig, bil, lin, amark):
     d["amark"] = np.array(amark, float)
     d["amark_outer"] = np.einsum("ma,mb->mab", amark, amark).reshape(-1, 64)
     d["csym_flat"] = d["csym"].reshape(d["nb"], 64)
-    # Nonzeros of alpha and delta (rigid rows touch two of the eight 3-vectors at
-    # most): the Jacobian is assembled from these few terms, not dense products.
+    # The bilinear rows' Jacobian is linear in X: row (k, j) of jac_full holds the
+    # coefficients of X in row j's gradient with respect to the 3-vector k,
+    # alpha[j, k] delta[j] + delta[j, k] alpha[j].
     alpha, delta = d["alpha"], d["delta"]
-    jj, kk = np.nonzero((alpha != 0.0) | (delta != 0.0))  # row-major: by row, then k
-    d["jac_terms"] = [(int(j), int(k), float(alpha[j, k]), float(delta[j, k]))
-                      for j, k in zip(jj, kk)]
-    # The same terms as index and coefficient arrays: one scatter fills them all
-    # (a Python loop over them cost ~1 us a term whatever the number of frames).
-    d["jac_j"], d["jac_k"] = jj.astype(int), kk.astype(int)
-    d["jac_ca"] = alpha[jj, kk][None, :, None]
-    d["jac_cd"] = delta[jj, kk][None, :, None]
+    d["jac_full"] = (alpha.T[:, :, None] * delta[None] + delta.T[:, :, None] * alpha[None]
+                     ).reshape(8 * d["nb"], 8)
     for v in d.values():
         if isinstance(v, np.ndarray):
             v.flags.writeable = False
@@ -474,23 +465,12 @@ class _Structure:
         nr = self.nb + self.nl + ng + ns
         # One buffer for the transposed Jacobian, filled block by block.
         At = np.zeros((P, 8, 3, nr))
-        # Gradient of (alpha.X).(delta.X): alpha (x) (delta X) + delta (x) (alpha X), from
-        # the nonzero terms. Few problems (the last active frames): one scatter (the
-        # advanced indices (k, j) around a slice put the term axis first); many: a loop
-        # over the terms, whose slices are cheaper than the scatter there (13 against
-        # 52 us for 8 hinge problems, 1120 against 810 us for 1000, measured).
-        if P < SCATTER_MAX:
-            jj = self.jac_j
-            At[:, self.jac_k, :, jj] = np.swapaxes(
-                self.jac_ca * dX[:, jj] + self.jac_cd * aX[:, jj], 0, 1)
-        else:
-            for j, k, ca, cd in self.jac_terms:
-                if ca and cd:
-                    At[:, k, :, j] = ca * dX[:, j] + cd * aX[:, j]
-                elif ca:
-                    At[:, k, :, j] = ca * dX[:, j]
-                else:
-                    At[:, k, :, j] = cd * aX[:, j]
+        # Gradient of (alpha.X).(delta.X), alpha (x) (delta X) + delta (x) (alpha X): the
+        # coefficients of X in it (jac_full, (8 nb, 8)) times X, as one product over every
+        # problem's 3-vectors at once, written transposed into the buffer (50 against 90 us
+        # for 120 hinge problems, the scatter of the nonzero terms before; bitwise equal).
+        At[..., :self.nb] = (self.jac_full @ X.transpose(1, 0, 2).reshape(8, 3 * P)).reshape(
+            8, self.nb, P, 3).transpose(2, 0, 3, 1)
         At = At.reshape(P, 24, nr)
         vals = [vb]
         viol = [np.abs(vb) / self.scale] if violations else None

@@ -443,21 +443,27 @@ def test_diagnostics(code):
 
 
 # ------------------------------------------------- small-batch paths (issue 12)
-def test_rows_jacobian_same_by_scatter_and_by_loop(monkeypatch):
-    """rows() fills the bilinear rows' Jacobian by one scatter for few problems and by a
-    loop over the terms for many: the same numbers."""
+def test_rows_jacobian_is_the_bilinear_rows_gradient():
+    """rows() fills the bilinear rows' Jacobian from their coefficients of X by one product:
+    the same numbers as each nonzero term alpha[j, k] (delta_j X) + delta[j, k] (alpha_j X)
+    written one by one (the loop it replaced), to rounding (the sums are taken in another
+    order)."""
     import solver.solve as S
 
     tr = trial("parallel", 12, seed=3, noise_mm=2.0)
     st = S._Structure(tr.model, tr.joint)
     x = S.initial_guess(tr.model, tr.markers)
-    run = np.zeros(len(x), int)
-    monkeypatch.setattr(S, "SCATTER_MAX", 10**6)
-    by_scatter = st.rows(x, run)[1]
-    monkeypatch.setattr(S, "SCATTER_MAX", 0)
-    by_loop = st.rows(x, run)[1]
-    np.testing.assert_array_equal(by_scatter, by_loop)
-    assert np.count_nonzero(by_loop[:, :, :st.nb]) > 0
+    At = st.rows(x, np.zeros(len(x), int))[1].reshape(len(x), 8, 3, -1)
+    X = x.reshape(-1, 8, 3)
+    aX, dX = st.alpha @ X, st.delta @ X
+    ref = np.zeros((len(x), 8, 3, st.nb))
+    for j in range(st.nb):
+        for k in range(8):
+            ca, cd = st.alpha[j, k], st.delta[j, k]
+            if ca or cd:
+                ref[:, k, :, j] = ca * dX[:, j] + cd * aX[:, j]
+    np.testing.assert_allclose(At[..., :st.nb], ref, rtol=1e-13, atol=1e-16)
+    assert np.count_nonzero(ref) > 0
 
 
 def test_schur_solve_small_and_large_batches_agree(monkeypatch):
