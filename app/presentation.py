@@ -12,7 +12,9 @@ and off on a :class:`~app.main_window.MainWindow`:
   centre shows only the Bland-Altman grid's row the step is about
   (:func:`app.panels.scenarios.step_dof`; the first row when it names none), and text is
   :meth:`Presentation.scale_for` times larger (1.5 at 1366 x 768, so that a projected
-  label is as readable at 1920 x 1080);
+  label is as readable at 1920 x 1080); the 3D scene shows the model the step looks at
+  (:func:`~app.panels.scenarios.step_model`), and Page Down / Page Up (a presenter's
+  remote) go to the next / previous step;
 - off: everything as it was, to the byte of ``saveState``.
 
 :func:`install` adds the checkable action to the window's View menu. ``python -m
@@ -28,6 +30,7 @@ import re
 from PySide6.QtCore import QObject, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QFont
 from PySide6.QtWidgets import (
+    QApplication,
     QDockWidget,
     QFrame,
     QHBoxLayout,
@@ -286,7 +289,7 @@ class Banner(QFrame):
 
     def set_scale(self, scale):
         """Text ``scale`` times the application's size (the title a little larger)."""
-        base = QWidget().font().pointSizeF()  # the application's default
+        base = QApplication.font().pointSizeF()
         for w in (self, self.text, self.answer, self.status, self.step, self.btn_prev,
                   self.btn_next, self.btn_answer, self.btn_setup, self.btn_exit):
             font = w.font()
@@ -350,6 +353,18 @@ class Presentation(QObject):
         window.state.sig_settings_changed.connect(
             lambda key: key == "models" and self._resize.start())
         window.installEventFilter(self)
+        # A presenter's remote sends Page Down / Page Up: next and previous step.
+        self.act_next = QAction("Next step", window, shortcut="PgDown", enabled=False,
+                                triggered=lambda: self._click("btn_next"))
+        self.act_prev = QAction("Previous step", window, shortcut="PgUp", enabled=False,
+                                triggered=lambda: self._click("btn_prev"))
+        window.addAction(self.act_next)
+        window.addAction(self.act_prev)
+
+    def _click(self, name):
+        button = getattr(self.banner, name, None)
+        if self.is_on() and button is not None and button.isVisible() and button.isEnabled():
+            button.click()
 
     # ----------------------------------------------------------------- queries
     def is_on(self):
@@ -382,6 +397,8 @@ class Presentation(QObject):
             self._on(scale)
         else:
             self._off()
+        self.act_next.setEnabled(on)
+        self.act_prev.setEnabled(on)
         act = getattr(self.window, "act_presentation", None)
         if act is not None and act.isChecked() != on:
             act.blockSignals(True)
@@ -392,11 +409,13 @@ class Presentation(QObject):
     def _on(self, scale):
         w = self.window
         split = getattr(w, "view_split", None)
+        scene = self.panels.get("scene")
         self._saved = {
             "state": w.saveState(), "geometry": w.saveGeometry(),
             "centre": w.tabs.currentIndex(), "tab_bar": w.tabs.tabBar().isVisible(),
             "side": w.side_tabs.currentIndex() if hasattr(w, "side_tabs") else None,
             "split": None if split is None else (split.orientation(), split.sizes()),
+            "scene": (getattr(scene, "code", None), getattr(scene, "_user_choice", False)),
         }
         self.scale = float(scale) if scale is not None else self.scale_for(w.width(),
                                                                            w.height())
@@ -433,6 +452,7 @@ class Presentation(QObject):
         self._fonts.hide(getattr(self.panels.get("bland_altman"), "hint", None))
         self._hold_grid_in_centre()
         self._show_row()
+        self._show_model()
         self._size_docks()
         # Once the window has laid the docks out again: the banner's height is known.
         self._resize.start()
@@ -443,6 +463,12 @@ class Presentation(QObject):
         self.banner = Banner(self.scenarios)
         self.banner.sig_row.connect(self._show_row)
         self.banner.btn_exit.clicked.connect(lambda: self.set_on(False))
+        self.banner.sig_row.connect(self._show_model)
+        if self.banner.runner is not None:
+            # After every panel has taken the step's last result (the scene shows its
+            # first solved model on each result until one is chosen).
+            self.banner.runner.sig_solved.connect(
+                lambda *_: QTimer.singleShot(0, self._show_model))
         dock = QDockWidget("Presentation", self.window)
         dock.setObjectName("dock_presentation")
         dock.setFeatures(QDockWidget.NoDockWidgetFeatures)
@@ -545,6 +571,15 @@ class Presentation(QObject):
         if hasattr(grid, "set_presentation"):
             grid.set_presentation(True, rows=[self.row()], scale=self.grid_scale())
 
+    def _show_model(self, *_):
+        """The 3D scene shows the model the step looks at, once it is solved."""
+        info = None if self.banner is None else self.banner.info()
+        scene = self.panels.get("scene")
+        code = None if info is None else info.get("model")
+        if self.is_on() and code in self.window.state.runs and hasattr(scene, "show_model") \
+                and getattr(scene, "code", None) != code:
+            scene.show_model(code, user=False)
+
     def _off(self):
         w = self.window
         saved, self._saved = self._saved, None
@@ -561,6 +596,9 @@ class Presentation(QObject):
         if w.saveGeometry() != saved["geometry"]:
             w.restoreGeometry(saved["geometry"])
         w.restoreState(saved["state"])
+        scene, (code, user) = self.panels.get("scene"), saved["scene"]
+        if hasattr(scene, "show_model") and code in w.state.runs and scene.code != code:
+            scene.show_model(code, user=user)  # the model the user was looking at
         split = getattr(w, "view_split", None)
         if split is not None and saved["split"] is not None:
             orientation, sizes = saved["split"]

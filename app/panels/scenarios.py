@@ -63,6 +63,28 @@ def step_dof(scenario, step):
     return None
 
 
+#: How a "look" text names a model (capitalised, as the window's labels).
+_MODEL_WORDS = {"None": ("none",), "Spherical": ("spherical",), "Hinge": ("hinge",),
+                "Parallel": ("parallel", "parallel_soft"), "Coupling": ("coupling",),
+                "Elastic": ("elastic",)}
+_MODEL_WORD = re.compile(r"\b(" + "|".join(_MODEL_WORDS) + r")\b")
+
+
+def step_model(scenario, step):
+    """The model (code) step ``step`` looks at first ("Hinge's IER column": hinge), among
+    the step's models, or None; the setup looks at what the first step does."""
+    if scenario is None:
+        return None
+    n = len(scenario["steps"])
+    k = min(max(int(step), 1), n)
+    models = settings_at(scenario, k)["models"]
+    for word in _MODEL_WORD.findall(scenario["steps"][k - 1]["look"]):
+        for code in _MODEL_WORDS[word]:
+            if code in models:
+                return code
+    return None
+
+
 class ScenarioRunner(QObject):
     """Apply a scenario's steps to a study state and measure each step's results."""
 
@@ -112,15 +134,16 @@ class ScenarioRunner(QObject):
         dict or None
             ``title``, ``step`` (0: the setup), ``n`` (steps), ``label`` ("Setup",
             "Step 2 of 3"), ``look``, ``question``, ``answer`` ("" at the setup, whose
-            "look" is the scenario's goal) and ``dof`` (:func:`step_dof`); None when no
-            scenario is set up.
+            "look" is the scenario's goal), ``dof`` (:func:`step_dof`) and ``model``
+            (:func:`step_model`); None when no scenario is set up.
         """
         sc = self.scenario
         if sc is None:
             return None
         step = self.step if step is None else int(step)
         n = len(sc["steps"])
-        out = {"title": sc["title"], "step": step, "n": n, "dof": step_dof(sc, step)}
+        out = {"title": sc["title"], "step": step, "n": n, "dof": step_dof(sc, step),
+               "model": step_model(sc, step)}
         if step == 0:
             out.update(label="Setup", look=sc["goal"], answer="",
                        question="Its results are on screen: press Next step for the first "

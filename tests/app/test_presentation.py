@@ -153,15 +153,20 @@ def test_the_banner_shows_the_step_and_follows_next_and_previous(qtbot, open_win
     assert sc["title"] in banner.title.text()
     assert html.escape(sc["goal"]) in banner.text.text()
     assert not banner.btn_prev.isEnabled() and banner.btn_next.isEnabled()
-    for k, dof in ((1, "LM"), (2, "IER")):  # "Hinge's IER column" at step 2
+    scene = w.panels["scene"]
+    for k, dof, model in ((1, "LM", "none"), (2, "IER", "hinge")):  # "Hinge's IER column"
         with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
-            qtbot.mouseClick(banner.btn_next, Qt.LeftButton)
+            if k == 1:
+                qtbot.mouseClick(banner.btn_next, Qt.LeftButton)
+            else:  # a presenter's remote
+                qtbot.keyClick(w, Qt.Key_PageDown)
         step = sc["steps"][k - 1]
         assert banner.step.text() == f"<b>Step {k} of 2</b>"
         assert view.step_label.text() == f"Step {k} of 2"  # the teaching tab follows
         assert html.escape(step["look"]) in banner.text.text()
         assert html.escape(step["question"]) in banner.text.text()
         assert grid.rows() == [dof]
+        qtbot.waitUntil(lambda m=model: scene.code == m, timeout=2000)  # the model looked at
         assert banner.answer.isHidden()
         qtbot.mouseClick(banner.btn_answer, Qt.LeftButton)
         assert not banner.answer.isHidden()
@@ -170,9 +175,17 @@ def test_the_banner_shows_the_step_and_follows_next_and_previous(qtbot, open_win
     assert not banner.btn_next.isEnabled()
     assert "5 of 5 checks hold" in banner.status.text()
     with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
-        qtbot.mouseClick(banner.btn_prev, Qt.LeftButton)
+        qtbot.keyClick(w, Qt.Key_PageUp)
     assert banner.step.text() == "<b>Step 1 of 2</b>" and grid.rows() == ["LM"]
     assert banner.answer.isHidden()
+    with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
+        qtbot.mouseClick(banner.btn_prev, Qt.LeftButton)
+    assert banner.step.text() == "<b>Setup</b>"
+    scene.show_model("elastic", user=True)  # the user's choice, then the view ends
+    pres.set_on(False)
+    assert scene.code == "elastic"
+    qtbot.keyClick(w, Qt.Key_PageUp)  # no step changes outside the view
+    assert view.runner.step == 0 and not w.act_presentation.isChecked()
 
 
 def test_before_any_experiment_the_banner_offers_the_selected_one(qtbot, open_window):
