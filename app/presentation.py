@@ -7,7 +7,8 @@ question, with Previous / Next (and Show the answer). :class:`Presentation` turn
 and off on a :class:`~app.main_window.MainWindow`:
 
 - on: the window's layout is saved (``saveState``, ``saveGeometry``, the current tabs,
-  the 3D/curves splitter), the trial and knee-model docks are hidden, the 3D and curves
+  the 3D/curves splitter), the trial and knee-model docks, the menus, toolbar and status
+  bar are hidden (the banner's Exit, or F5, ends the view), the 3D and curves
   dock goes to the top with the scene and the curves side by side, under the banner, the
   centre shows only the Bland-Altman grid's row the step is about
   (:func:`app.panels.scenarios.step_dof`; the first row when it names none), and text is
@@ -59,15 +60,16 @@ def _scaled_sheet(sheet, scale):
     return _PT.sub(lambda m: f"font-size: {float(m.group(1)) * scale:g}pt", sheet)
 
 
-class _Fonts:
-    """Text of panels that have no scale of their own (curves, 3D scene), made larger and
-    put back exactly: every value changed is kept before it is changed."""
+class _Changes:
+    """What the view changes in panels it does not own, each put back exactly by
+    :meth:`restore`: the text of panels with no scale of their own (curves, 3D scene),
+    made larger, and widgets hidden; every value is kept before it is changed."""
 
     def __init__(self):
         self._undo = []
 
     def scale(self, curves, scene, scale):
-        self.restore()
+        """The curves' and the scene's text ``scale`` times larger."""
         # The curves' vertical axis titles must fit the six plots' height: at 768 px
         # they have no room to grow; taller windows give them some (the tick values
         # get the whole scale).
@@ -128,6 +130,10 @@ class _Fonts:
         if height is not None and height > 10:  # a hidden axis' 6 px strip stays
             ax.setHeight(round(height * scale))
 
+    def add(self, undo):
+        """Call ``undo`` at :meth:`restore` (after the changes made later)."""
+        self._undo.append(undo)
+
     def restore(self):
         undo, self._undo = self._undo, []
         for f in reversed(undo):
@@ -172,6 +178,9 @@ class Banner(QFrame):
         self.status = QLabel()
         self.status.setStyleSheet("color: #555;")
         self.status.setTextFormat(Qt.RichText)
+        self.status.setAlignment(Qt.AlignRight | Qt.AlignVCenter)
+        # A long message (an error) is cut, never widens the window: whole in the tip.
+        self.status.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Preferred)
         for lab in (self.title, self.text, self.answer):
             lab.setWordWrap(True)
             lab.setTextFormat(Qt.RichText)
@@ -185,8 +194,8 @@ class Banner(QFrame):
         self.btn_exit = QPushButton("Exit (F5)")
         self.btn_exit.setToolTip("Back to the window as it was")
         top = QHBoxLayout()
-        top.addWidget(self.title, 1)
-        top.addWidget(self.status)
+        top.addWidget(self.title, 3)
+        top.addWidget(self.status, 1)
         top.addWidget(self.step)
         for b in (self.btn_prev, self.btn_next, self.btn_answer, self.btn_setup,
                   self.btn_exit):
@@ -281,11 +290,12 @@ class Banner(QFrame):
 
     def _on_status(self, text):
         self.status.setText(html.escape(text))
+        self.status.setToolTip(text)
 
     def _on_solved(self, step):
         holds = [ok for _, ok, _ in self.runner.promises()]
         if holds:
-            self.status.setText(f"Solved: {sum(holds)} of {len(holds)} checks hold")
+            self._on_status(f"Solved: {sum(holds)} of {len(holds)} checks hold")
 
     def set_scale(self, scale):
         """Text ``scale`` times the application's size (the title a little larger)."""
@@ -343,7 +353,7 @@ class Presentation(QObject):
         self.banner_dock = None
         self.scale = 1.0
         self._saved = None
-        self._fonts = _Fonts()
+        self._changes = _Changes()
         # Another study or other models: another grid, whose row needs its height.
         self._resize = QTimer(self)
         self._resize.setSingleShot(True)
@@ -441,15 +451,15 @@ class Presentation(QObject):
                 tabs.setCurrentIndex(i)
         tabs.tabBar().hide()
         self.banner.set_scale(self.scale)
-        self._fonts.scale(self.panels.get("curves"), self.panels.get("scene"), self.scale)
+        self._changes.scale(self.panels.get("curves"), self.panels.get("scene"), self.scale)
         # The banner says what is happening; the grid's mouse hints are for a desk; a
         # click in the curves moves the time cursor, as the toolbar's slider does.
         # The banner's Exit (or F5) ends the view: the menus can go too.
-        self._fonts.hide(w.statusBar())
-        self._fonts.hide(w.menuBar())
+        self._changes.hide(w.statusBar())
+        self._changes.hide(w.menuBar())
         for bar in w.findChildren(QToolBar):
-            self._fonts.hide(bar)
-        self._fonts.hide(getattr(self.panels.get("bland_altman"), "hint", None))
+            self._changes.hide(bar)
+        self._changes.hide(getattr(self.panels.get("bland_altman"), "hint", None))
         self._hold_grid_in_centre()
         self._show_row()
         self._show_model()
@@ -518,16 +528,20 @@ class Presentation(QObject):
             outer.setVerticalScrollBarPolicy(policy)
             grid.setMaximumHeight(most)
 
-        self._fonts._undo.append(undo)
+        self._changes.add(undo)
         outer.setVerticalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
         grid.setMaximumHeight(max(outer.viewport().height(), 1))
 
     def eventFilter(self, obj, event):  # noqa: N802 - Qt naming
         from PySide6.QtCore import QEvent
 
-        # A window closed in the presentation view remembers its own layout, not this.
-        if obj is self.window and event.type() == QEvent.Close and self.is_on():
-            self.set_on(False)
+        if obj is self.window and self.is_on():
+            # A window closed in the presentation view remembers its own layout, not
+            # this one; a window resized (maximised) shares its new height again.
+            if event.type() == QEvent.Close:
+                self.set_on(False)
+            elif event.type() == QEvent.Resize:
+                self._resize.start()
         return False
 
     def _grid_height(self):
@@ -586,7 +600,7 @@ class Presentation(QObject):
         grid = self.panels.get("bland_altman")
         if hasattr(grid, "set_presentation"):
             grid.set_presentation(False)
-        self._fonts.restore()
+        self._changes.restore()
         w.removeDockWidget(self.banner_dock)
         w.docks["view"].setTitleBarWidget(saved["view_title"])
         w.tabs.tabBar().setVisible(saved["tab_bar"])
