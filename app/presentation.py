@@ -626,8 +626,11 @@ def install(window):
     Returns
     -------
     Presentation
-        Also ``window.presentation``; the action is ``window.act_presentation``.
+        Also ``window.presentation``; the action is ``window.act_presentation``. A
+        window that has them already keeps them (two F5 actions would cancel out).
     """
+    if isinstance(getattr(window, "presentation", None), Presentation):
+        return window.presentation
     pres = Presentation(window)
     act = QAction("Presentation view", window, checkable=True, shortcut="F5")
     act.setToolTip("For a projector: the 3D scene, the curves, one row of the "

@@ -75,10 +75,14 @@ def _curve_tick_pt(window, axis="bottom"):
 
 
 def test_the_action_is_in_the_view_menu_with_f5(open_window):
+    from app.presentation import install
+
     w = open_window()
     act = w.act_presentation
     view = next(a.menu() for a in w.menuBar().actions() if a.text() == "&View")
     assert act in view.actions()
+    assert install(w) is w.presentation  # once: a second F5 would cancel the first
+    assert [a.text() for a in view.actions()].count("Presentation view") == 1
     assert act.isCheckable() and act.shortcut().toString() == "F5"
     act.setChecked(True)
     assert w.presentation.is_on()
