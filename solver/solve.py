@@ -15,11 +15,16 @@ its inverse costs one 8x8 inversion. The KKT system is then reduced to the
 multipliers by a Schur complement (at most 18 unknowns). Soft terms (elastic knee,
 R2017 ligaments) enter as compliant constraints: ``mu = W (J dx + e)`` adds rows
 ``J dx - W^-1 mu = -e`` to the same Schur complement, which keeps the Hessian
-Kronecker. Coupling curves (through U(x)) and soft terms use Gauss-Newton, i.e.
-their own curvature is dropped; convergence is checked, not assumed. Rows through U(x)
-then converge linearly, and their steps are extrapolated where one slow direction
-dominates (:func:`_extrapolate`). Each joint model says where its frames start
-(:meth:`KneeModel.start_kinematics`: a mechanism's assembly path, the coupling curves).
+Kronecker. Of the curvature of rows through U(x) (coupling curves, the elastic
+penalty) and of other soft terms only the part that is Kronecker enters G, near the
+solution (``general_curvature``, ``soft_curvature`` of the joint model: for U, the
+first-order chain rule over the JCS dot products, :mod:`.joint_models.curvature`); the
+rest is Gauss-Newton, convergence is checked, not assumed. Such problems converge
+linearly, and their steps are extrapolated where one slow direction dominates
+(:func:`_extrapolate`); a converging step is never extrapolated. Each joint model says
+where its frames start (:meth:`KneeModel.start_kinematics`: a mechanism's assembly
+path, the coupling curves); the marker-based start is shared by the solves of a trial
+(:func:`_trial_start`).
 
 Every structured step is verified against the full KKT equations; a problem whose
 8x8 block is singular (a segment with fewer than four markers, first iteration) is
