@@ -7,8 +7,10 @@ The study: the five shared ISB trials (../shared/data/isb_sta; ``--synthetic`` o
 them: five long synthetic trials of other tasks, written to a temporary folder), every
 model, N sensitivity runs a trial. It is run through :func:`run_many` as ``kneemko run``
 runs it (``--workers 1``: in this process; ``--workers K``: a LocalCluster started and
-closed inside the timing), alternately serial and parallel R times; the best time of each
-is kept (the machine is shared: the other users' load only ever adds time). Printed side
+closed inside the timing; each run probes its .mat files again, as a new command does),
+alternately serial and parallel R times; the best time of each is kept (the machine is
+shared: the other users' load only ever adds time). ``benchmarks/multi_trial_breakdown.py``
+says where a parallel run's time goes. Printed side
 by side: both times, their ratio, the CPU seconds every process used (this one plus the
 workers), the load average, and whether the results are bitwise the same.
 """
@@ -85,8 +87,12 @@ def cpu_seconds():
 
 def timed(files, runs, models, workers):
     from solver.study.multi_trial import run_many
+    from solver.trials import isb_sta
 
     es = entries(files, runs, models)
+    # Each run reads its files as a new `kneemko run` would: a .mat is probed in a child
+    # process once per process (forked workers would inherit this one's probes).
+    isb_sta._PROBED.clear()
     c0, t0 = cpu_seconds(), time.perf_counter()
     res = run_many(es, workers=workers)
     wall = time.perf_counter() - t0
@@ -111,7 +117,8 @@ def same(a, b):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--runs", type=int, default=200, help="sensitivity runs a trial")
+    p.add_argument("--runs", type=int, default=511,
+                   help="sensitivity runs a trial (default: R2016's 511)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--repeat", type=int, default=2, help="serial/parallel pairs")
     p.add_argument("--synthetic", action="store_true", help="synthetic trials, not ISB")

@@ -473,10 +473,13 @@ def test_sensitivity_and_sweep_tasks_equal_serial_and_the_single_trial_run(share
 def _workers_alive():
     import psutil
 
-    alive = []
-    for p in psutil.Process().children(recursive=True):
-        try:  # spawned worker processes (not multiprocessing's resource tracker)
-            if p.status() != psutil.STATUS_ZOMBIE and "spawn_main" in " ".join(p.cmdline()):
+    alive, me = [], psutil.Process()
+    for p in me.children(recursive=True):
+        try:  # spawned or forked (this process's command) worker processes, not
+            # multiprocessing's resource tracker
+            cmd = p.cmdline()
+            if p.status() != psutil.STATUS_ZOMBIE and ("spawn_main" in " ".join(cmd)
+                                                      or cmd == me.cmdline()):
                 alive.append(p)
         except psutil.NoSuchProcess:
             pass

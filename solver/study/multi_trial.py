@@ -262,6 +262,63 @@ def chunk_bounds(n, frames, target=CHUNK_PROBLEMS):
     return [(i * n // k, (i + 1) * n // k) for i in range(k)]
 
 
+#: A trial's preparation (reading, calibration, checks), in problems solved (runs x
+#: frames), for progress: about 0.3 s here, as long as ~4,000 warm-started problems.
+PREPARE_COST = 4096
+#: A model task's problems a frame, for progress: a solve from the markers (no warm
+#: start, more iterations) costs about 4 warm-started sensitivity problems a frame.
+MODEL_COST = 4
+
+
+class _Progress:
+    """Progress of a run: each trial's fraction done, its tasks weighted by their
+    expected cost (:meth:`_Plan.cost`), and the study's (the trials' mean).
+
+    A trial's fraction is 0 until it is prepared and planned, never goes back, and is
+    1.0 exactly when its results are assembled (or it failed); ``progress(fraction,
+    message)`` and ``trial_progress(name, fraction, message)`` are called with them.
+    """
+
+    def __init__(self, names, progress, trial_progress):
+        self.names, self.progress, self.trial_progress = list(names), progress, trial_progress
+        self.done = dict.fromkeys(self.names, 0.0)
+        self.total = dict.fromkeys(self.names, None)
+        self.shown = dict.fromkeys(self.names, 0.0)
+
+    def planned(self, name, plan, message):
+        self.total[name] = float(plan.total_cost)
+        self.task_done(name, PREPARE_COST, message)
+
+    def task_done(self, name, cost, message):
+        self.done[name] += cost
+        self.report(name, message)
+
+    def report(self, name, message, running=0.0):
+        """``running``: the part of a running task's cost already done (in-process)."""
+        total = self.total[name]
+        if total:
+            # Below 1 until assembled: the assembly's own share is done only then.
+            f = min((self.done[name] + running) / total, 1.0 - 0.5 / total)
+            self.shown[name] = max(self.shown[name], f)
+        self._call(name, message)
+
+    def finished(self, name, message):
+        self.shown[name] = 1.0
+        self._call(name, message)
+
+    def failed(self, name, error):
+        """A failed trial is over: 1.0, its error the message (none to ``progress``)."""
+        self.shown[name] = 1.0
+        if self.trial_progress:
+            self.trial_progress(name, 1.0, error)
+
+    def _call(self, name, message):
+        if self.trial_progress:
+            self.trial_progress(name, self.shown[name], message)
+        if self.progress:
+            self.progress(sum(self.shown.values()) / max(len(self.names), 1), message)
+
+
 def _prepare_task(study, codes):
     """Prepare a trial and decide which models it can solve (run_study's rule)."""
     from ..trials.validate import solvable_models
@@ -392,11 +449,40 @@ class _Plan:
     extras: str | None = None
     sensitivity: list = field(default_factory=list)
     sweep: list = field(default_factory=list)
+    frames: int = 1
+    extras_runs: int = 0  # runs and values of w the extras model's task solves unsplit
 
     @property
     def n_tasks(self):
         return len(self.models) + len(self.sensitivity) + len(self.sweep) + bool(
             self.sensitivity)  # the sample
+
+    def tasks(self):
+        """(kind, arg) of every task, as :func:`_task_cost` takes them."""
+        out = [("model", c) for c in self.models]
+        if self.sensitivity:
+            out.append(("sample", None))
+        out += [("sensitivity", b) for b in self.sensitivity]
+        return out + [("sweep", (w, j)) for j, w in enumerate(self.sweep)]
+
+    def cost(self, kind, arg):
+        """A task's expected cost in problems solved (runs x frames): a model task
+        :data:`MODEL_COST` problems a frame (plus the sensitivity runs and values of w it
+        solves unsplit when it is the extras model), a slice its runs or values of w x
+        frames, the sample's draw about as much as a model task."""
+        F = self.frames
+        if kind == "model":
+            return F * (MODEL_COST + (self.extras_runs if arg == self.extras else 0))
+        if kind == "sensitivity":
+            return F * (arg[1] - arg[0])
+        if kind == "sweep":
+            return F * len(arg[0])
+        return F * MODEL_COST  # the sample
+
+    @property
+    def total_cost(self):
+        """Every task's cost, the preparation's and the assembly's (a frame's worth)."""
+        return PREPARE_COST + sum(self.cost(k, a) for k, a in self.tasks()) + self.frames
 
 
 def _plan(study, prepared):
@@ -420,13 +506,15 @@ def _plan(study, prepared):
     if base is not None and base not in tasks:
         tasks.append(base)  # its U is what the others are compared with
     s = study.settings
-    plan = _Plan(tasks)
+    F = len(p.time_solve)
+    plan = _Plan(tasks, frames=max(F, 1))
     if not (s["sensitivity"]["enabled"] or s["w_sweep"]["enabled"]):
         return plan
     if "elastic" not in ok:
         plan.extras = ok[0]
+        plan.extras_runs = (int(s["sensitivity"]["runs"]) * s["sensitivity"]["enabled"]
+                            + int(s["w_sweep"]["n"]) * s["w_sweep"]["enabled"])
         return plan
-    F = len(p.time_solve)
     if s["sensitivity"]["enabled"]:
         plan.sensitivity = chunk_bounds(int(s["sensitivity"]["runs"]), F)
     if s["w_sweep"]["enabled"]:
@@ -526,7 +614,7 @@ def _task_name(kind, arg):
 # --- running ----------------------------------------------------------------------------
 
 def run_many(entries, models=None, workers=1, scheduler=None, progress=None, cancel=None,
-             name=""):
+             name="", trial_progress=None):
     """Run every trial x model; score each trial; see the module docstring.
 
     Parameters
@@ -540,13 +628,20 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
     scheduler : str, optional
         Address of an existing dask scheduler (``workers`` is then ignored).
     progress : callable(fraction, message), optional
-        The message names the trial and the task ("NAME: hinge", "NAME: sensitivity runs
-        1-64"); with ``workers=1`` also the solver's progress inside the task.
+        The study's fraction done (the mean of its trials'); the message names the trial
+        and the task done ("NAME: hinge", "NAME: sensitivity runs 1-64", "NAME: done"
+        when its results are assembled); with ``workers=1`` also the solver's progress
+        inside the task.
     cancel : callable() -> bool, optional
         Polled between tasks (and inside them with ``workers=1``); raises
         :class:`~solver.solve.SolveCancelled`, nothing returned.
     name : str
         The study's name (results, titles).
+    trial_progress : callable(name, fraction, message), optional
+        Each trial's own fraction done: every planned task of the trial (its
+        preparation, models, sensitivity and w-sweep slices) weighted by its expected
+        cost (runs x frames); it never goes back and is 1.0 exactly when the trial's
+        results are assembled (or it failed: the message is then its error).
 
     Returns
     -------
@@ -557,8 +652,9 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
     The tasks of a trial are its preparation, one per model and, when the elastic model
     is among them, slices of its sensitivity runs and w sweep (:func:`chunk_bounds`:
     the same slices whatever the workers, so every run gives bitwise the same results).
-    Local workers are new processes (spawned): a script calling this with
-    ``workers > 1`` needs the usual ``if __name__ == "__main__":`` guard.
+    Local workers are new processes, forked from this one where that is safe
+    (:func:`_start_method`), else spawned: a script calling this with ``workers > 1``
+    needs the usual ``if __name__ == "__main__":`` guard.
     """
     import copy
 
@@ -579,10 +675,11 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
         except TrialError as err:
             out.errors[e.name] = _message(err)
     t0 = _time.perf_counter()
+    track = _Progress([j[0] for j in jobs], progress, trial_progress)
     if scheduler is None and workers == 1:
-        _run_here(jobs, out, progress, cancel)
+        _run_here(jobs, out, track, cancel)
     else:
-        _run_dask(jobs, out, workers, scheduler, progress, cancel)
+        _run_dask(jobs, out, workers, scheduler, track, cancel)
     out.elapsed_s = _time.perf_counter() - t0
     out.trials = {n: out.trials[n] for n in out.order if n in out.trials}
     if progress:
@@ -590,53 +687,50 @@ def run_many(entries, models=None, workers=1, scheduler=None, progress=None, can
     return out
 
 
-def _run_here(jobs, out, progress, cancel):
+def _run_here(jobs, out, track, cancel):
     """Every task in this process, trial after trial, in the order a cluster gets them."""
-    n = max(1, len(jobs))
-    for k, (name, st, codes) in enumerate(jobs):
-        step = [0, 1 + len(codes)]  # tasks done, tasks of this trial (known once planned)
-
-        def prog(label, k=k, name=name, step=step):
-            def report(f, msg):
-                if progress:
-                    progress((k + min((step[0] + f) / step[1], 1.0)) / n,
-                             f"{name}: {label}: {msg}")
-            return report
-
-        def done(step=step):
-            step[0] += 1
-
+    for name, st, codes in jobs:
         try:
             prep = _prepare_task(st, codes)
-            done()
             plan = _plan(st, prep)
-            step[1] = 1 + plan.n_tasks
-            by_code = {}
-            for code in plan.models:
-                by_code[code] = _model_task(copy_study(st), code, prep, code == plan.extras,
-                                            prog(code), cancel)
-                done()
+            track.planned(name, plan, f"{name}: prepare")
+            run = _TaskHere(track, name, plan, cancel)
+            by_code = {code: run("model", code, _model_task, copy_study(st), code, prep,
+                                 code == plan.extras) for code in plan.models}
             sens = None
             if plan.sensitivity:
-                sample = _sample_task(st, cancel)
-                done()
-                parts = []
-                for lo, hi in plan.sensitivity:
-                    parts.append(_sensitivity_task(st, prep, by_code["elastic"], sample, lo,
-                                                   hi, prog(_task_name("sensitivity",
-                                                                       (lo, hi))), cancel))
-                    done()
-                sens = (sample, parts)
-            sweep = []
-            for j, w in enumerate(plan.sweep):
-                sweep.append(_sweep_task(st, prep, w, prog(_task_name("sweep", (w, j))),
-                                         cancel))
-                done()
+                sample = run("sample", None, lambda st, progress, cancel: _sample_task(
+                    st, cancel), st)
+                sens = (sample, [run("sensitivity", b, _sensitivity_task, st, prep,
+                                     by_code["elastic"], sample, *b)
+                                 for b in plan.sensitivity])
+            sweep = [run("sweep", (w, j), _sweep_task, st, prep, w)
+                     for j, w in enumerate(plan.sweep)]
             out.trials[name], out.scores[name] = _assemble(st, prep, by_code, sens, sweep)
+            track.finished(name, f"{name}: done")
         except SolveCancelled:
             raise
         except Exception as err:  # noqa: BLE001 (one trial's failure is its entry)
             out.errors[name] = _message(err)
+            track.failed(name, out.errors[name])
+
+
+class _TaskHere:
+    """Runs a task of a trial in this process, its progress and its end reported."""
+
+    def __init__(self, track, name, plan, cancel):
+        self.track, self.name, self.plan, self.cancel = track, name, plan, cancel
+
+    def __call__(self, kind, arg, fn, *args):
+        """``fn(*args, progress, cancel)``'s value."""
+        label, cost = f"{self.name}: {_task_name(kind, arg)}", self.plan.cost(kind, arg)
+
+        def progress(f, msg):
+            self.track.report(self.name, f"{label}: {msg}", running=f * cost)
+
+        value = fn(*args, progress, self.cancel)
+        self.track.task_done(self.name, cost, label)
+        return value
 
 
 def copy_study(study):
@@ -679,8 +773,12 @@ def _client(workers, scheduler):
     # glibc's adaptive thresholds: every large numpy temporary is then mmapped and its
     # pages faulted in again (measured: +50% CPU, all system time, on the solver). Local
     # workers keep glibc's default (the variable left out); README says how for others.
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_":
-                          None}):
+    config = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+    config.update(_QUIET_LOOPS)
+    method = _start_method()
+    if method is not None:
+        config["distributed.worker.multiprocessing-method"] = method
+    with dask.config.set(config):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=None)
     client = Client(cluster)
@@ -688,12 +786,59 @@ def _client(workers, scheduler):
     return client, cluster
 
 
+#: dask settings of an embedded cluster: its event loops' periodic work is for a
+#: dashboard nobody opens here (the statistical profiler samples the running task's stack
+#: every 10 ms, the loop ticks every 20 ms, the memory every 100 ms, the system every
+#: 500 ms). Measured on 2 idle workers with their scheduler: 1.05 CPU s every 10 s with
+#: dask's defaults, 0.15 with these. A second still bounds the memory checks (pause,
+#: terminate) and the heartbeats are unchanged, so a lost worker is noticed as before.
+_QUIET_LOOPS = {"distributed.worker.profile.enabled": False,
+                "distributed.admin.tick.interval": "1s",
+                "distributed.worker.memory.monitor-interval": "1s",
+                "distributed.admin.system-monitor.interval": "5s"}
+
+
+def _start_method():
+    """How local worker processes start: "fork" where it is safe, else dask's own.
+
+    A spawned worker starts a new interpreter and imports distributed, numpy, scipy and
+    KneeMKO again (measured: about 1.4 CPU s a worker, and 1-1.5 s more to close it); a
+    forked one starts with this process's modules (and its BLAS pinned to one thread) in
+    0.1 s and is itself the code that solves a serial run. Fork is used on Linux only
+    (macOS's system libraries are not fork-safe), from the main thread of a process
+    running no thread but dask's own (no lock another thread holds can be copied into a
+    worker: never in the GUI, which runs this on a worker thread beside Qt's; dask's
+    offload thread, left by an earlier cluster, is there too whenever dask forks a
+    worker again after a loss), and only when dask's method is its default (a user's
+    dask configuration is respected).
+
+    Returns
+    -------
+    str or None
+        "fork", or None to keep dask's configured method.
+    """
+    import multiprocessing
+    import sys
+    import threading
+
+    import dask
+
+    if (sys.platform.startswith("linux")
+            and "fork" in multiprocessing.get_all_start_methods()
+            and dask.config.get("distributed.worker.multiprocessing-method") == "spawn"
+            and threading.current_thread() is threading.main_thread()
+            and all(t is threading.main_thread() or t.name.startswith("Dask-")
+                    for t in threading.enumerate())):
+        return "fork"
+    return None
+
+
 #: dask priorities (higher first): a trial's preparation, then its elastic model (the
 #: sensitivity tasks wait for it), then the sensitivity and sweep slices, then the rest.
 _PRIORITY = {"prepare": 3, "elastic": 2, "sensitivity": 1, "sweep": 1, "sample": 1}
 
 
-def _run_dask(jobs, out, workers, scheduler, progress, cancel):
+def _run_dask(jobs, out, workers, scheduler, track, cancel):
     """Prepare tasks, then each trial's tasks (:func:`_plan`) as it is prepared, on a
     dask cluster; a trial is assembled here when its last task is done."""
     import itertools
@@ -719,9 +864,6 @@ def _run_dask(jobs, out, workers, scheduler, progress, cancel):
             submit(_prepare_task, st, codes, kind="prepare", name=name, arg=None,
                    priority=_PRIORITY["prepare"])
             state[name] = {"name": name, "study": st, "done": {}, "left": None}
-        # Expected tasks (a prepare and a model each), corrected as trials are planned.
-        total = [sum(1 + len(codes) for _, _, codes in jobs)]
-        finished, shown = [0], [0.0]
         ac = as_completed(list(pending))
         while not ac.is_empty():
             if cancel is not None and cancel():
@@ -736,30 +878,28 @@ def _run_dask(jobs, out, workers, scheduler, progress, cancel):
                 continue
             for f in batch:
                 kind, name, arg = pending.pop(f)
-                finished[0] += 1
                 t = state[name]
                 if name in out.errors:
                     continue
+                message = f"{name}: {_task_name(kind, arg)}"
                 try:
                     value = f.result()
                     if kind == "prepare":
-                        new = _submit_trial(submit, t, f, value)
-                        ac.update(new)
-                        total[0] += len(new) - len(next(c for n, _, c in jobs if n == name))
+                        ac.update(_submit_trial(submit, t, f, value))
+                        track.planned(name, t["plan"], message)
                     else:
                         _task_done(t, kind, arg, value)
+                        track.task_done(name, t["plan"].cost(kind, arg), message)
                     if t["left"] == 0:
                         out.trials[name], out.scores[name] = _assemble(
                             t["study"], t["prep"], t["done"],
                             (t["sample"], t["sens"]) if t["plan"].sensitivity else None,
                             t["sweep"])
+                        track.finished(name, f"{name}: done")
                 except Exception as err:  # noqa: BLE001 (a lost or failed task, a bad trial)
                     out.errors[name] = _message(err)
                     client.cancel([g for g, v in pending.items() if v[1] == name])
-                    continue
-                if progress:
-                    shown[0] = max(shown[0], min(finished[0] / total[0], 0.99))
-                    progress(shown[0], f"{name}: {_task_name(kind, arg)}")
+                    track.failed(name, out.errors[name])
         out.workers = scheduler or f"{workers} local workers"
     finally:
         client.close()
