@@ -146,6 +146,27 @@ class _Axis(pg.AxisItem):
 
     blank = True
 
+    def __init__(self, *args, **kwargs):
+        self._html = None
+        super().__init__(*args, **kwargs)
+        # Values as they are: the units are in the label's text, and pyqtgraph's
+        # automatic SI prefix would show a range within +-1 as "(x0.001)", ticks x1000.
+        self.autoSIPrefix = False
+
+    def updateAutoSIPrefix(self):  # noqa: N802 - pyqtgraph's name
+        """No automatic prefix (scale 1): nothing to update, the label stays as it is."""
+
+    def _updateLabel(self):  # noqa: N802
+        # pyqtgraph sets the label's HTML again at every pen, style and range change:
+        # laid out again each time, it was most of the axes' cost in the grid's build.
+        html = self.labelString()
+        if html != self._html:
+            self._html = html
+            self.label.setHtml(html)
+        self._adjustSize()
+        self.picture = None
+        self.update()
+
     def set_blank(self, blank):
         if blank != self.blank:
             self.blank = blank
@@ -358,25 +379,24 @@ class _Cell:
 
     def clear(self):
         self.set_data(np.zeros(0, dtype=int), np.zeros(0), np.zeros(0), None)
-        if self._items is not None:
-            self.selected.setData([], [])
-            self.current.setData([], [])
+        self.highlight(np.zeros(0, dtype=int), -1)
 
     def highlight(self, selection, index):
         if self._items is None:
             return  # no points: nothing to highlight
+        # An empty highlight stays as it is: emptying it again would repaint it.
         if selection is not None:
             m = np.isin(self.frames, selection) if len(selection) else np.zeros(0, bool)
             if m.any():
                 self.selected.setData(self.x[m], self.y[m])
-            else:
+            elif len(self.selected.data):
                 self.selected.setData([], [])
         if index is not None:
             # Not searchsorted: a pooled cell's frames are not sorted.
             j = np.flatnonzero(self.frames == index)
             if len(j):
                 self.current.setData(self.x[j[:1]], self.y[j[:1]])
-            else:
+            elif len(self.current.data):
                 self.current.setData([], [])
 
 
@@ -939,6 +959,7 @@ class BlandAltmanGrid(QWidget):
         self._set_heads()
         for code in self.codes:
             self._fill(code)
+        self._fit_rows()  # the emptied rows' axes draw their line only again
 
     def _on_loaded(self):
         if self.pooled is not None and getattr(self.state, "pooled", None) is self.pooled:
