@@ -354,6 +354,7 @@ class Presentation(QObject):
         self.scale = 1.0
         self._saved = None
         self._changes = _Changes()
+        self._grid_scale = None  # the scale the grid was last given
         # Another study or other models: another grid, whose row needs its height.
         self._resize = QTimer(self)
         self._resize.setSingleShot(True)
@@ -583,7 +584,11 @@ class Presentation(QObject):
             return
         grid = self.panels.get("bland_altman")
         if hasattr(grid, "set_presentation"):
-            grid.set_presentation(True, rows=[self.row()], scale=self.grid_scale())
+            rows, scale = [self.row()], self.grid_scale()
+            # Restyling the grid's plots costs ~50 ms: only when something changed.
+            if not grid.presentation() or grid.rows() != rows or scale != self._grid_scale:
+                grid.set_presentation(True, rows=rows, scale=scale)
+                self._grid_scale = scale
 
     def _show_model(self, *_):
         """The 3D scene shows the model the step looks at, once it is solved."""
