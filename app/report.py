@@ -187,8 +187,8 @@ def _ba_grid(w, models, cell, x_label):
     each cell writes its bias, LoA and RMSE; an imposed DoF is greyed (points, lines,
     text and background), as the window's grid greys it.
 
-    A generator (``plots = yield from _ba_grid(...)``): it yields after each row of
-    plots, so that an export in the window builds the grid in short steps between
+    A generator (``plots = yield from _ba_grid(...)``): it yields before each plot,
+    so that an export in the window builds the grid in short steps between
     which the event loop turns (:class:`ReportPlan`).
 
     Returns
@@ -205,9 +205,9 @@ def _ba_grid(w, models, cell, x_label):
                    color=MODEL_COLOURS.get(code, "#000000"))
     plots, first = {}, {}
     for r, dof in enumerate(DOF_NAMES):
-        yield
         w.addLabel(f"{dof} ({DOF_UNITS[r]})", row=r + 1, col=0, angle=-90, size="9pt")
         for c, code in enumerate(models):
+            yield
             p = w.addPlot(row=r + 1, col=c + 1)
             series, st, status = cell(code, r)
             imposed = status == "imposed"
@@ -297,7 +297,7 @@ def figure_bland_altman(res, keep=None, models=None):
 
 
 def _bland_altman_steps(res, keep=None, models=None):
-    """:func:`figure_bland_altman` in steps (a row of plots each, then the picture)."""
+    """:func:`figure_bland_altman` in steps (a plot each, then the picture)."""
     codes, cell = _bland_altman_cells(res)
     if codes is None:
         return None
@@ -341,12 +341,18 @@ def figure_kinematics(res, keep=None):
     """The six DoFs over time: the comparison (black) and every model, with a legend of
     them all in a row under the plots (``keep``: as :func:`figure_bland_altman`, plus
     ``"legend"``: its names, its rectangle and its samples' colours)."""
+    return _complete(_kinematics_steps(res, keep))
+
+
+def _kinematics_steps(res, keep=None):
+    """:func:`figure_kinematics` in steps (a DoF each, then the picture)."""
     import pyqtgraph as pg
 
     models = [m for m in res["settings"]["models"] if m in res["comparison"]]
     with _layout(900, 6 * 170 + 100) as w:
         plots, entries = {}, []
         for r, dof in enumerate(DOF_NAMES):
+            yield
             p = w.addPlot(row=r, col=0)
             p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
             if res["reference"] is not None:
@@ -365,6 +371,7 @@ def figure_kinematics(res, keep=None):
                 p.setLabel("bottom", "time (s)")
             plots[("kinematics", dof)] = p
         legend = _legend_row(w, 6, entries, 1)
+        yield
         img = _grab(w)
         if keep is not None:
             keep.update(_geometry(w, plots))
@@ -377,6 +384,11 @@ def figure_kinematics(res, keep=None):
 
 def figure_sensitivity(res):
     """Corridors of the sensitivity analysis (mean +-1 and +-1.96 sd, nominal)."""
+    return _complete(_sensitivity_steps(res))
+
+
+def _sensitivity_steps(res):
+    """:func:`figure_sensitivity` in steps (a DoF each, then the picture)."""
     import pyqtgraph as pg
 
     if "sensitivity_corridors" not in res:
@@ -386,6 +398,7 @@ def figure_sensitivity(res):
     frame = a[:, 0]
     with _layout(900, 6 * 160 + 40) as w:
         for r, dof in enumerate(DOF_NAMES):
+            yield
             p = w.addPlot(row=r, col=0)
             p.setLabel("left", f"{dof} ({DOF_UNITS[r]})")
             c2a = p.plot(frame, a[:, col[f"{dof}_mean-1.96sd"]], pen=None)
@@ -399,6 +412,7 @@ def figure_sensitivity(res):
                                                                      style=pg.QtCore.Qt.DashLine))
             if r == 5:
                 p.setLabel("bottom", "frame")
+        yield
         return _grab(w)
 
 
@@ -902,7 +916,7 @@ def figure_pooled_bland_altman(mres, keep=None, models=None):
 
 
 def _pooled_bland_altman_steps(mres, keep=None, models=None):
-    """:func:`figure_pooled_bland_altman` in steps (a row of plots each, the picture)."""
+    """:func:`figure_pooled_bland_altman` in steps (a plot each, then the picture)."""
     models = [m for m in _pooled_models(mres) if models is None or m in models]
     if not models:
         return None
@@ -1101,9 +1115,9 @@ def _figure_steps(res):
     codes = _bland_altman_cells(res)[0] or []
     steps = {name: (lambda chunk=chunk: _bland_altman_steps(res, models=chunk))
              for name, chunk in _grid_names("bland_altman", codes).items()}
-    for name, figure in (("kinematics", figure_kinematics),
-                         ("sensitivity", figure_sensitivity), ("sweep", figure_sweep)):
-        steps[name] = lambda figure=figure: _in_one_step(figure, res)
+    steps["kinematics"] = lambda: _kinematics_steps(res)
+    steps["sensitivity"] = lambda: _sensitivity_steps(res)
+    steps["sweep"] = lambda: _in_one_step(figure_sweep, res)
     return steps
 
 
