@@ -2,6 +2,7 @@
 larger text, for a projector at 1366 x 768 or 1920 x 1080; off gives the layout back."""
 
 import html
+import os
 import subprocess
 import sys
 
@@ -239,9 +240,13 @@ def test_the_screenshot_script_writes_the_view(tmp_path):
     from PySide6.QtGui import QImage
 
     out = tmp_path / "shot.png"
+    # Its synthetic trial and any setting under tmp_path (not the user's).
+    (tmp_path / "tmp").mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp_path / "tmp"),
+           "XDG_CONFIG_HOME": str(tmp_path / "config")}
     run = subprocess.run([sys.executable, "-m", "app.presentation", "--scenario",
                           "2_sta_step_by_step", "--step", "1", "--out", str(out)],
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr
     img = QImage(str(out))
     assert (img.width(), img.height()) == (1366, 768)
@@ -251,9 +256,10 @@ def test_the_screenshot_script_writes_the_view(tmp_path):
     assert px.std() > 5 and px.mean() > 60
     bad = subprocess.run([sys.executable, "-m", "app.presentation", "--scenario", "nope",
                           "--out", str(tmp_path / "no.png")],
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=300, env=env)
     assert bad.returncode == 1 and "nope.json: no such scenario" in bad.stderr
     assert not (tmp_path / "no.png").exists()
+    assert not list((tmp_path / "tmp").iterdir())  # its trial's folder removed at exit
 
 
 def test_a_window_closed_in_the_view_remembers_its_own_layout(qtbot, open_window):
