@@ -760,12 +760,18 @@ def _client(workers, scheduler):
         """Our local workers log only what is critical: a task's error comes back to
         the client (the trial's message), and closing the cluster can race a heartbeat,
         which a worker would print as a traceback (the command line prints none).
-        A plugin, so that a worker restarted after a loss is quiet too."""
+        Ctrl-C in a terminal signals the workers too (one process group): they ignore
+        it, this process stops the run and closes them (a worker killed by it made its
+        nanny print tracebacks). A plugin, so that a restarted worker is the same."""
 
         def setup(self, worker):
             import logging
+            import signal
+            import threading
 
             logging.getLogger("distributed").setLevel(logging.CRITICAL)
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     import dask
 
