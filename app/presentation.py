@@ -47,8 +47,9 @@ from PySide6.QtWidgets import (
 #: window so that text keeps its share of the projected picture.
 BASE_SCALE, BASE_SIZE = 1.5, (1366, 768)
 SCALE_RANGE = (1.0, 2.5)
-#: Largest scale of secondary text (the curves' axis titles, the scene's colour key).
-LABEL_SCALE = 1.2
+#: Largest scale of secondary text (the curves' axis titles, the scene's colour key),
+#: which grows only with windows taller than 768 px; and of the banner's status note.
+LABEL_SCALE, STATUS_SCALE = 1.5, 1.2
 #: Share of the height below the banner given to the scene and curves when the grid
 #: row's height is not known (the grid row has the rest); of the width, the scene's.
 VIEW_SHARE, SCENE_SHARE = 0.6, 0.4
@@ -304,7 +305,7 @@ class Banner(QFrame):
                   self.btn_next, self.btn_answer, self.btn_setup, self.btn_exit):
             font = w.font()
             font.setPointSizeF(base * (scale if w is not self.status else
-                                       min(scale, LABEL_SCALE)))
+                                       min(scale, STATUS_SCALE)))
             w.setFont(font)
         font = self.title.font()
         font.setPointSizeF(base * scale * 1.15)
