@@ -161,7 +161,7 @@ class _Job:
         write(self.results, self.staging)  # "fill": the empty folder is filled in place
         self.check()
         progress(1.0, "reading the results back")
-        self.plan = ReportPlan(self.staging, self.report)
+        self.plan = ReportPlan(self.staging, self.report, named_folder=self.folder)
         return self.plan.n_figures()
 
     # ---------------------------------------------------------------- worker 2

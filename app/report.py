@@ -1184,6 +1184,18 @@ def _damaged(results_folder):
                          f"{err}); no report was written") from None
 
 
+def _rename_folders(mres, folder, named):
+    """Name ``named`` where a multi-trial report read from ``folder`` names it."""
+    def renamed(path):
+        rel = os.path.relpath(path, folder)
+        return named if rel == "." else os.path.join(named, rel)
+
+    mres["folder"] = renamed(mres["folder"])
+    for t in mres["trials"]:
+        if t.get("folder"):
+            t["folder"] = renamed(t["folder"])
+
+
 class ReportPlan:
     """A report made in three parts, so that the window's export blocks nothing
     (:mod:`app.export`): reading the results folder (any thread), drawing the figures
@@ -1195,6 +1207,10 @@ class ReportPlan:
     ----------
     results_folder, out_path
         As :func:`write_report`.
+    named_folder : str, optional
+        The folder the report names as its results' (the trials' folders of a
+        multi-trial report), when ``results_folder`` is a copy that will be moved there;
+        default: ``results_folder``.
 
     Raises
     ------
@@ -1202,7 +1218,7 @@ class ReportPlan:
         As :func:`write_report` (not a results folder, a damaged one, a wrong extension).
     """
 
-    def __init__(self, results_folder, out_path):
+    def __init__(self, results_folder, out_path, named_folder=None):
         from solver.study.multi_results_reader import is_multi_results, read_multi_results
         from solver.study.results import read_marker, read_results
         from solver.trials import TrialError
@@ -1217,6 +1233,8 @@ class ReportPlan:
         with _damaged(self.folder):
             if is_multi_results(self.folder):
                 mres = read_multi_results(self.folder)
+                if named_folder is not None:
+                    _rename_folders(mres, self.folder, os.fspath(named_folder))
                 self._steps = {name: (lambda chunk=chunk: _pooled_bland_altman_steps(
                     mres, models=chunk)) for name, chunk in _grid_names(
                         "pooled_bland_altman", _pooled_models(mres)).items()}

@@ -249,6 +249,10 @@ def test_an_export_refuses_a_second_one_and_a_run_and_keeps_what_was_shown(
     index = json.loads((tmp_path / "r_results" / "trials.json").read_text())["trials"]
     assert [t["labels"]["task"] for t in index] == ["up", "up", "down"]  # as when asked
     assert tl.entries[2].labels["task"] == "edited meanwhile"
+    # The report names the results folder where they are, not the temporary one it read.
+    text = report.read_text(encoding="utf-8")
+    assert f'kneemko report "{tmp_path / "r_results" / "trials" / "a"}"' in text
+    assert ".kneemko-results-" not in text
 
 
 def _without_dates(text):
