@@ -69,6 +69,19 @@ def _inside(widget, window):
     return window.rect().contains(r)
 
 
+def _row_shown_whole(window, grid, dof):
+    """Every cell of the grid's row ``dof`` lies inside what shows the centre."""
+    clip = window.presentation._outer_scroll().viewport()
+    shown = QRect(clip.mapTo(window, QPoint(0, 0)), clip.size()).adjusted(-1, -1, 1, 1)
+    view = grid.view
+    for code in grid.codes:
+        r = grid.cell(code, dof).plot.sceneBoundingRect()
+        for corner in (r.topLeft(), r.bottomRight()):
+            if not shown.contains(view.mapTo(window, view.mapFromScene(corner))):
+                return False
+    return True
+
+
 def _curve_tick_pt(window, axis="bottom"):
     """The curves' tick text (pt): the time axis under the last plot, or a value axis."""
     plot = window.panels["curves"].plots[-1 if axis == "bottom" else 0]
@@ -124,6 +137,7 @@ def test_only_scene_curves_one_grid_row_and_banner_then_the_layout_as_before(
     # One grid row, whole: the one the first step looks at ("Spherical's LM ... cells").
     assert grid.presentation() and grid.rows() == ["LM"]
     qtbot.waitUntil(lambda: not grid.scroll.verticalScrollBar().isVisible(), timeout=3000)
+    assert _row_shown_whole(w, grid, "LM")
     for code in grid.codes:
         cell = grid.cell(code, "LM").plot
         assert cell.isVisible()
