@@ -261,6 +261,7 @@ def run(runs=START_RUNS, timeout=600.0):
     """
     import subprocess
 
+    load_before = _load_average()
     results = []
     for i in range(runs):
         env = dict(os.environ)
@@ -294,7 +295,18 @@ def run(runs=START_RUNS, timeout=600.0):
         "cancel_to_gui_idle_s": full["cancel_to_gui_idle_s"],
         "cancel_to_worker_stopped_s": full["cancel_to_worker_stopped_s"],
         "cancel_goal_s": CANCEL_GOAL_S,
+        # The machine's load (1, 5, 15 min) before and after: wall times on a shared
+        # machine mean little without it.
+        "load_average": {"before": load_before, "after": _load_average()},
     }
+
+
+def _load_average():
+    """The load average (1, 5, 15 minutes), or None where the system has none."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
 
 
 def _print_summary(r, out=sys.stderr):
@@ -302,6 +314,11 @@ def _print_summary(r, out=sys.stderr):
     if "skipped" in r:
         print(r["skipped"], file=out)
         return
+    load = r.get("load_average") or {}
+    if load.get("before") and load.get("after"):
+        print("load average (1, 5, 15 min) before: "
+              + ", ".join(f"{v:.2f}" for v in load["before"]) + "; after: "
+              + ", ".join(f"{v:.2f}" for v in load["after"]), file=out)
     print(f"start to demo loaded: median {r['start_to_demo_loaded_s']:.2f} s of "
           + ", ".join(f"{v:.2f}" for v in r["start_runs_s"]) + f" (goal < {START_GOAL_S} s; "
           f"CPU {r['start_cpu_s']:.2f} s)", file=out)

@@ -368,8 +368,8 @@ class _Cell:
         self.frames, self.x, self.y, self.values = frames, x, y, values
         if self._items is None and not len(x) and values is None:
             return  # nothing drawn yet, nothing to draw
-        self.scatter.setData(x=x, y=y, data=frames if data is None else data,
-                             brush=self.brush)
+        # The brush is the scatter's default (set_status): per point it cost 40% more.
+        self.scatter.setData(x=x, y=y, data=frames if data is None else data)
         ok = values is not None and np.isfinite(values["bias"])
         for line, key in ((self.bias, "bias"), (self.loa[0], "loa_low"),
                           (self.loa[1], "loa_high")):
