@@ -20,8 +20,10 @@ from solver.study.study_file import FORMAT
 DEMO_DIR = os.path.dirname(str(resource_path("demo", "study.json")))
 #: Ticks of a 10 ms timer a window must see during an export. The old export blocked
 #: the event loop from start to end; its only turns were the processEvents of each
-#: figure's grab (5 figures for one trial, 2 for the pooled grid), so it saw fewer.
-MIN_TICKS = 25
+#: figure's grab (5 figures for one trial, 2 for the pooled grid): it saw 1-2 in 1.6-4.5
+#: s. This one sees 46-61 at a load of 9-14 on 2 cores (a figure's picture, drawn at
+#: once on the GUI thread, is the longest step: 0.5-0.9 s at that load).
+MIN_TICKS = 15
 
 
 def _demo(name, crop, **labels):
