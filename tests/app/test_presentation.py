@@ -190,7 +190,9 @@ def test_the_banner_shows_the_step_and_follows_next_and_previous(qtbot, open_win
         qtbot.mouseClick(banner.btn_answer, Qt.LeftButton)
         assert not banner.answer.isHidden()
         assert html.escape(step["answer"]) in banner.answer.text()
-        assert _inside(banner, w)  # the answer's lines fit too
+        qtbot.wait(50)
+        assert _inside(banner, w)  # the answer's lines fit too, and the grid's row still
+        assert _row_shown_whole(w, grid, dof)
     assert not banner.btn_next.isEnabled()
     assert "5 of 5 checks hold" in banner.status.text()
     with qtbot.waitSignal(view.runner.sig_solved, timeout=120000):
