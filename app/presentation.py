@@ -384,8 +384,19 @@ class Presentation(QObject):
 
     @staticmethod
     def scale_for(width, height):
-        """Text scale at a window size: :data:`BASE_SCALE` at :data:`BASE_SIZE`,
-        proportional to the smaller ratio, within :data:`SCALE_RANGE`."""
+        """Text scale at a window size.
+
+        Parameters
+        ----------
+        width, height : int
+            The window's size (px).
+
+        Returns
+        -------
+        float
+            :data:`BASE_SCALE` at :data:`BASE_SIZE`, proportional to the smaller of the
+            two ratios elsewhere, within :data:`SCALE_RANGE`.
+        """
         r = min(width / BASE_SIZE[0], height / BASE_SIZE[1])
         lo, hi = SCALE_RANGE
         return float(min(max(BASE_SCALE * r, lo), hi))
@@ -400,8 +411,16 @@ class Presentation(QObject):
 
     # ------------------------------------------------------------------ on/off
     def set_on(self, on, scale=None):
-        """Turn the presentation view on (``scale``: text size factor, default
-        :meth:`scale_for` the window's size) or off (the layout as it was)."""
+        """Turn the presentation view on or off.
+
+        Parameters
+        ----------
+        on : bool
+            True: the view (see the module docstring); False: the window's layout, tabs
+            and text exactly as they were before it was turned on.
+        scale : float, optional
+            Text size factor while on (default :meth:`scale_for` the window's size).
+        """
         on = bool(on)
         if on == self.is_on():
             return
