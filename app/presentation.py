@@ -741,6 +741,8 @@ def screenshot(name, out, size=(1366, 768), step=None, frame=None, timeout=300.0
     pres.set_on(True)
     view.set_up()
     app.exec()
+    state.cancel()  # an analysis still running (the automatic w) ends before the process
+    state.runner.wait(5000)
     return status["code"]
 
 
