@@ -161,34 +161,43 @@ def test_the_status_says_it_is_clickable(qtbot, loaded):
             _link_cursor(panel, code, dof)
 
 
-def _pooled_view(codes):
-    """A pooled view of two trials (what the trial list shows for "all trials")."""
-    from app.pooled import PooledCell, PooledView
+def _pooled_view(tmp_path):
+    """The "all trials" pooled view of a multi-trial study of two short demo trials
+    solved with None and Hinge (what the trial list shows for it)."""
+    import json
+    import os
 
-    rng = np.random.default_rng(3)
-    view = PooledView(None, "all", "Pooled (all trials)", ["a", "b"], ["reference"],
-                      list(codes))
-    for code in codes:
-        view.dof_status[code] = ("free", "free", "free", "imposed", "imposed", "imposed") \
-            if code == "spherical" else ("free",) * 6
-        for dof in DOFS:
-            n = 20
-            y = rng.normal(0, 1, n)
-            values = {"bias": float(y.mean()), "sd": float(y.std(ddof=1)),
-                      "loa_low": float(y.mean() - 2), "loa_high": float(y.mean() + 2),
-                      "rmse": float(np.sqrt(np.mean(y ** 2))), "r2": 0.5, "n": n,
-                      "left_out": 0, "unit": "deg"}
-            view.cells[(code, dof)] = PooledCell(rng.normal(0, 10, n), y,
-                                                 np.repeat([0, 1], n // 2),
-                                                 np.tile(np.arange(n // 2), 2), values)
-    return view
+    from app.pooled import pooled_view
+    from app.state import MODEL_ORDER
+    from solver.resources import resource_path
+    from solver.study.multi_trial import load_multi_trial, run_many
+    from solver.study.study_file import FORMAT
+
+    demo = os.path.dirname(str(resource_path("demo", "study.json")))
+
+    def trial(name, crop, subject):
+        return {"name": name, "trial": os.path.join(demo, "dynamic.c3d"),
+                "static": os.path.join(demo, "static.c3d"),
+                "reference": os.path.join(demo, "reference_poses.csv"),
+                "static_reference": os.path.join(demo, "static_reference_poses.csv"),
+                "marker_set": os.path.join(demo, "markerset.json"), "crop": crop,
+                "labels": {"subject": subject, "task": "stair"}}
+
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps({"format": FORMAT, "name": "two stairs",
+                                "models": ["none", "hinge"],
+                                "trials": [trial("a", [0, 40], "S1"),
+                                           trial("b", [40, 90], "S2")]}))
+    results = run_many(load_multi_trial(str(path)), workers=1)
+    return pooled_view(results, order=MODEL_ORDER)
 
 
-def test_in_the_pooled_view_too_and_a_model_it_lacks_is_said(qtbot, loaded):
+def test_in_the_pooled_view_too_and_a_model_it_lacks_is_said(qtbot, loaded, tmp_path):
     window, grid = loaded, loaded.panels["bland_altman"]
-    view = _pooled_view(["none", "spherical", "hinge", "coupling"])
+    view = _pooled_view(tmp_path)
+    assert view.codes == ["none", "hinge"] and view.trials == ["a", "b"]
     window.state.set_pooled(view)
-    qtbot.waitUntil(lambda: grid.pooled is view and ("coupling", "PD") in grid.cells,
+    qtbot.waitUntil(lambda: grid.pooled is view and grid.codes == ["none", "hinge"],
                     timeout=30000)
     panel = _show_teaching(window)
     messages = []
@@ -196,19 +205,21 @@ def test_in_the_pooled_view_too_and_a_model_it_lacks_is_said(qtbot, loaded):
     window.tabs.setCurrentIndex(2)
     grid.scroll.verticalScrollBar().setValue(0)
     qtbot.wait(50)
-    assert not _cell_in_view(grid, "coupling", "PD")
-    _click_status(qtbot, panel, "coupling", "PD")
+    assert not _cell_in_view(grid, "hinge", "LM")
+    _click_status(qtbot, panel, "hinge", "LM")
     assert window.tabs.tabText(window.tabs.currentIndex()) == "Bland-Altman"
-    qtbot.waitUntil(lambda: _cell_in_view(grid, "coupling", "PD"), timeout=5000)
-    assert grid.pooled is view  # still the pooled view
-    assert panel.cell_mark.parentItem() is grid.cell("coupling", "PD").plot
-    assert _mark_pixels(grid, "coupling", "PD") > 200
+    qtbot.waitUntil(lambda: _cell_in_view(grid, "hinge", "LM"), timeout=5000)
+    assert grid.scroll.verticalScrollBar().value() > 0
+    assert grid.pooled is view  # still the pooled view, its statistics in the cell
+    assert "n " in grid.cell_title("hinge", "LM")
+    assert panel.cell_mark.parentItem() is grid.cell("hinge", "LM").plot
+    assert _mark_pixels(grid, "hinge", "LM") > 200
     # The elastic model is not in this pooled view: said, nothing else changes.
     window.tabs.setCurrentIndex(1)
     _click_status(qtbot, panel, "elastic", "AA")
     assert window.tabs.currentIndex() == 1
     assert "no Elastic column" in messages[-1] and "pooled view" in messages[-1]
-    assert panel.cell_mark.parentItem() is grid.cell("coupling", "PD").plot
+    assert panel.cell_mark.parentItem() is grid.cell("hinge", "LM").plot
 
 
 def test_without_a_window_a_status_click_does_nothing(qtbot):
