@@ -8,7 +8,9 @@ folder (:func:`from_folder`). :func:`run_many` runs it:
 
 - ``workers=1``: in this process, one task after the other (no cluster);
 - ``workers=N``: an embedded ``distributed.LocalCluster`` of N worker processes, one
-  thread each (the solver is vectorised numpy: threads would share one core's BLAS);
+  thread each (the solver is vectorised numpy: threads would share one core's BLAS),
+  forked from this process where that is safe (:func:`_start_method`: no interpreter
+  start and imports a worker), its dashboard's periodic work turned down;
 - ``scheduler="tcp://HOST:PORT"``: an existing cluster (``dask scheduler`` and
   ``dask worker`` on other machines, which must have KneeMKO installed and see the trial
   files under the same paths).
@@ -32,6 +34,10 @@ subject) and a model, the agreement over the concatenation of every trial's scor
 frames (estimate - comparison, rotations wrapped as :mod:`.bland_altman` does).
 :func:`task_table` gives R2017's table: rows task x model, columns bias and 1.96 sd per
 DoF, with R2017's envelope.
+
+Progress (:class:`_Progress`): a trial's fraction counts every planned task, weighted by
+its expected cost (runs x frames), and is 1.0 when the trial is assembled; the study's is
+the trials' mean (``run_many``'s ``progress`` and ``trial_progress``).
 
 ``distributed`` is imported only when a cluster is used (never at the import of
 ``solver`` or ``app``: it takes about a second).
@@ -458,7 +464,7 @@ class _Plan:
             self.sensitivity)  # the sample
 
     def tasks(self):
-        """(kind, arg) of every task, as :func:`_task_cost` takes them."""
+        """(kind, arg) of every task, as :meth:`cost` takes them."""
         out = [("model", c) for c in self.models]
         if self.sensitivity:
             out.append(("sample", None))
@@ -892,20 +898,26 @@ def _run_dask(jobs, out, workers, scheduler, track, cancel):
                     value = f.result()
                     if kind == "prepare":
                         ac.update(_submit_trial(submit, t, f, value))
-                        track.planned(name, t["plan"], message)
                     else:
                         _task_done(t, kind, arg, value)
-                        track.task_done(name, t["plan"].cost(kind, arg), message)
-                    if t["left"] == 0:
+                    assembled = t["left"] == 0
+                    if assembled:
                         out.trials[name], out.scores[name] = _assemble(
                             t["study"], t["prep"], t["done"],
                             (t["sample"], t["sens"]) if t["plan"].sensitivity else None,
                             t["sweep"])
-                        track.finished(name, f"{name}: done")
                 except Exception as err:  # noqa: BLE001 (a lost or failed task, a bad trial)
                     out.errors[name] = _message(err)
                     client.cancel([g for g, v in pending.items() if v[1] == name])
                     track.failed(name, out.errors[name])
+                    continue
+                # Outside the try: what a progress callback raises is not the trial's.
+                if kind == "prepare":
+                    track.planned(name, t["plan"], message)
+                else:
+                    track.task_done(name, t["plan"].cost(kind, arg), message)
+                if assembled:
+                    track.finished(name, f"{name}: done")
         out.workers = scheduler or f"{workers} local workers"
     finally:
         client.close()
