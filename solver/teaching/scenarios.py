@@ -5,7 +5,8 @@ A scenario file (``resources/scenarios/*.json`` ships several; teachers write th
     {"format": "kneemko-scenario", "version": 1,
      "title": "...", "goal": "...",
      "setup": {"synthetic": {make_demo keywords: task, sta_scale, noise_mm, seed,
-                             knee_model, n_cycles, reference_error},
+                             knee_model, n_cycles, reference_error,
+                             sta_split, sta_modes, sta_drivers},
                "models": ["none", "spherical", ...],
                "elastic": {"w": 1e-8},
                "stiffness": {"set": [["LM", "LM", 1e9], ...]},
@@ -64,7 +65,7 @@ DOF_GROUPS = {"rotations": DOF_NAMES[:3], "displacements": DOF_NAMES[3:]}
 
 #: The make_demo keywords a scenario may set (short trials: a lecture waits for them).
 SYNTHETIC_KEYS = ("task", "sta_scale", "noise_mm", "seed", "knee_model", "n_cycles",
-                  "reference_error")
+                  "reference_error", "sta_split", "sta_modes", "sta_drivers")
 
 
 def synthetic_rules():
@@ -74,6 +75,7 @@ def synthetic_rules():
     the window's start must not pay for.
     """
     from ..synthetic.generator import KNEE_MODELS
+    from ..synthetic.sta import STA_DRIVERS, STA_MODES
     from ..synthetic.tasks import TASKS
 
     return {"task": Choice(*TASKS),
@@ -83,7 +85,12 @@ def synthetic_rules():
             "knee_model": Choice(*KNEE_MODELS),
             "n_cycles": Int(1, 5),
             "reference_error": Tuple(Real(0.0, 100.0), Real(0.0, 90.0),
-                                     what="[mm in [0, 100], deg in [0, 90]]")}
+                                     what="[mm in [0, 100], deg in [0, 90]]"),
+            # The artefact's parts, one at a time (solver.synthetic.sta): the thigh's share
+            # of it, its modes and what drives it.
+            "sta_split": Real(0.0, 1.0),
+            "sta_modes": ListOf(Choice(*STA_MODES), 0, len(STA_MODES), unique=True),
+            "sta_drivers": ListOf(Choice(*STA_DRIVERS), 0, len(STA_DRIVERS), unique=True)}
 
 
 def _coefficient(v):
