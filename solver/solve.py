@@ -893,7 +893,8 @@ class _Newton:
         # Rows through U(x) (coupling, elastic) enter by Gauss-Newton: their curvature is
         # dropped and such problems converge linearly (elastic: a rate of about -0.25 on
         # the ISB trials), hence the extrapolation of their steps (:func:`_extrapolate`).
-        self.linear = EXTRAPOLATE and st.joint.needs_kinematics()
+        self.through_U = st.joint.needs_kinematics()
+        self.linear = EXTRAPOLATE and self.through_U
 
     def run(self, x_start, pos, report, lam0=None, mu0=None, curved=None, pending=None,
             admit=None):
@@ -943,6 +944,9 @@ class _Newton:
         last_dx = np.full((n, 24), np.nan) if self.linear else None
         last_rate = np.full(n, np.nan)
         assumed = np.zeros(n)  # the contraction an extrapolation assumed (0: none)
+        # The previous step's ratio to the one before (0: none), for linearly converging
+        # problems, whose contraction is judged by the larger of their last two ratios.
+        prev_ratio = np.zeros(n)
         state = SimpleNamespace(x=x, lam=lam, status=done_status, active=active,
                                 pending=pending, iterations=it_count, step=prev_step,
                                 first_step=first_step)
@@ -1000,7 +1004,15 @@ class _Newton:
             # so a frame need not take one more step just to see it is tiny.
             ps = prev_step[s_]
             with np.errstate(invalid="ignore"):
-                rate = np.minimum(np.maximum(step / ps, assumed[s_]), 0.99)
+                ratio = step / ps
+                rate = np.minimum(np.maximum(ratio, assumed[s_]), 0.99)
+            if self.through_U:
+                # A step that enters the Kronecker part of the rows' curvature contracts
+                # more than the steps after it, whose rate is the dropped curvature's (a
+                # ratio of 3e-4 followed by 0.0125 on a synthetic elastic trial: judged by
+                # the first alone, the frame stopped 3.5e-10 m from its solution).
+                rate = np.minimum(np.maximum(rate, prev_ratio[s_]), 0.99)
+                prev_ratio[s_] = np.where(np.isfinite(ratio), ratio, 0.0)
             remaining = np.where(np.isfinite(ps) & (rate < 0.5), step * rate / (1.0 - rate),
                                  np.inf)
             # Judged on the Newton step, so a converging step is taken as it is, never
@@ -1043,6 +1055,7 @@ class _Newton:
                     prev_step[i] = np.inf
                     radius[i], cut_from[i] = max_step, np.nan
                     first_step[i] = np.nan
+                    prev_ratio[i] = 0.0
                     if last_dx is not None:
                         last_dx[i] = np.nan
                     it_start[i] = it_count[i]

@@ -64,3 +64,17 @@ def test_convergence_unchanged_for_plain_newton(monkeypatch):
     tr = make_trial("hinge", 60, seed=2, noise_mm=2.0)
     res = S.solve(tr.model, tr.joint, tr.markers)
     assert res.converged.all() and not calls
+
+
+@pytest.mark.parametrize("model, seed, noise", [("elastic", 5, 3.0), ("coupling", 3, 5.0)])
+def test_converged_frames_are_within_the_step_tolerance(model, seed, noise):
+    """Rows through U(x) converge fast while their Kronecker curvature enters, then at the
+    dropped curvature's rate: a frame judged by the first, faster ratio stopped up to
+    1.1e-9 m from its solution (step tolerance 1e-10; fails before the fix). Each converged
+    frame is within the tolerance of the solution solved to 1e-15."""
+    tr = make_trial(model, 30, seed=seed, noise_mm=noise)
+    res = S.solve(tr.model, tr.joint, tr.markers)
+    tight = S.solve(tr.model, tr.joint, tr.markers,
+                    options=S.SolverOptions(step_tolerance=1e-15, max_iterations=200))
+    assert res.converged.all() and tight.converged.all()
+    assert np.max(np.abs(res.x - tight.x)) <= S.SolverOptions().step_tolerance
