@@ -289,3 +289,19 @@ def test_a_normal_export_writes_what_the_synchronous_route_writes(qtbot, single,
             assert got == data, name
     assert _without_dates(report.read_text(encoding="utf-8")) == \
         _without_dates((old / "new.html").read_text(encoding="utf-8"))
+
+
+def test_closing_the_window_during_an_export_leaves_nothing(qtbot, single, tmp_path):
+    from app.export import export_of
+
+    w = single
+    export = export_of(w.state)
+    drawing = []
+    export.sig_progress.connect(lambda f, m: drawing.append(m) if "figure" in m else None)
+    report = tmp_path / "closing.pdf"
+    w.export_report(str(report), wait=False)
+    qtbot.waitUntil(lambda: bool(drawing), timeout=60000)
+    w.close()
+    assert not export.running and export.last.status == "cancelled"
+    export.runner.wait(30000)
+    assert sorted(n for n in os.listdir(tmp_path) if n != "session") == []
