@@ -127,6 +127,9 @@ class MainWindow(QMainWindow):
         self._build_docks()
         self._build_toolbar()
         self._build_status()
+        from .presentation import install
+
+        install(self)  # View > Presentation view (F5), for a projector
         s = self.state
         s.sig_message.connect(self._show_message)
         s.sig_progress.connect(self._on_progress)

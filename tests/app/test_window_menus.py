@@ -127,3 +127,21 @@ def test_a_layout_saved_by_an_older_window_is_not_restored(qtbot, window):
     finally:
         settings.remove("window/state")
         settings.remove("window/geometry")
+
+
+def test_the_window_has_the_presentation_view_in_its_view_menu(qtbot, window):
+    """View > Presentation view (F5) is the window's own, installed once; it hides the
+    trial dock and gives it back."""
+    view = next(a.menu() for a in window.menuBar().actions()
+                if a.menu() is not None and a.text().replace("&", "") == "View")
+    acts = [a for a in view.actions() if a.text() == "Presentation view"]
+    assert len(acts) == 1 and acts[0] is window.act_presentation
+    assert acts[0].shortcut().toString() == "F5" and acts[0].isCheckable()
+    trial_dock = window.docks["trial"]
+    shown = trial_dock.isVisible()
+    acts[0].trigger()
+    qtbot.wait(50)
+    assert window.presentation.is_on() and not trial_dock.isVisible()
+    acts[0].trigger()
+    qtbot.wait(50)
+    assert not window.presentation.is_on() and trial_dock.isVisible() == shown
