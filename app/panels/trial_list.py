@@ -142,6 +142,9 @@ class TrialList(QWidget):
     sig_changed = Signal(str)
     """The study changed: "opened" (as its file holds it), "edited" (unsaved changes),
     "saved", or "closed" (no multi-trial study open any more); the autosave listens."""
+    #: (run token, trial name, fraction, message) from ``run_many``'s ``trial_progress``,
+    #: emitted on the run's thread and delivered on the GUI thread.
+    sig_trial_progress = Signal(int, str, float, str)
 
     def __init__(self, state, parent=None):
         super().__init__(parent)
@@ -162,7 +165,7 @@ class TrialList(QWidget):
         self._rows = []  # row -> ("trial", name) | ("pooled", by, group)
         self._want = None  # the trial asked to be shown
         self._pick = None  # (trial, frame) to show once that trial is shown
-        self._plan = None  # the running run: {"names", "here", "tasks", "done"}
+        self._plan = None  # the running run: {"names", "here", "token"}
         self._presented = None  # the Study the list put into the state
         self.view_runner = TaskRunner(self, max_threads=1)
         self.view_runner.sig_done.connect(self._on_view_done)
@@ -170,6 +173,8 @@ class TrialList(QWidget):
         self._build()
         r = state.runner
         r.sig_progress.connect(self._on_run_progress)
+        self.sig_trial_progress.connect(self._on_trial_progress)
+        self._run_token = 0
         r.sig_done.connect(self._on_run_done)
         r.sig_failed.connect(self._on_run_failed)
         r.sig_cancelled.connect(self._on_run_cancelled)
@@ -879,9 +884,9 @@ class TrialList(QWidget):
                 names.append(e.name)
             except TrialError:
                 pass
-        n_models = max((len(e.study.settings["models"]) for e in entries), default=1)
+        self._run_token += 1
         self._plan = {"names": names, "here": scheduler is None and workers == 1,
-                      "tasks": 1 + n_models, "done": {n: 0 for n in names}}
+                      "token": self._run_token}
         self.results = None
         self.status = {e.name: self._pending() for e in self.entries}
         if self.state.pooled is not None:
@@ -894,45 +899,53 @@ class TrialList(QWidget):
         self.note.setText(f"running {len(entries)} trials on {where}…")
         name = self.study_name()
         self.state.sig_busy.emit(True)
+        trial_progress = self._trial_progress_callback(self._run_token)
         self.state.runner.start(RUN_TASK, lambda progress, cancel: run_many(
             entries, workers=workers, scheduler=scheduler, progress=progress, cancel=cancel,
-            name=name))
+            name=name, trial_progress=trial_progress))
+
+    def _trial_progress_callback(self, token, interval=0.05):
+        """``run_many``'s ``trial_progress`` for run ``token``: thinned (a trial's bar moves
+        at most every ``interval`` s unless it gained 1% or ended) and sent to the GUI
+        thread by a queued signal."""
+        import time
+
+        last = {}  # name -> (time, fraction) of the last report sent
+
+        def report(name, fraction, message):
+            now = time.monotonic()
+            t, f = last.get(name, (-1e9, -1.0))
+            if fraction >= 1.0 or fraction - f >= 0.01 or now - t >= interval:
+                last[name] = (now, fraction)
+                self.sig_trial_progress.emit(token, name, float(fraction), str(message))
+
+        return report
 
     def cancel(self):
         """Stop the run (as the toolbar's Cancel does)."""
         self.state.runner.cancel(RUN_TASK)
 
-    def _trial_of(self, message):
-        """The trial a progress message is about (messages start "<trial>: ")."""
-        best = None
-        for n in self._plan["names"]:
-            if message.startswith(n + ": ") and (best is None or len(n) > len(best)):
-                best = n
-        return best
-
     def _on_run_progress(self, task, fraction, message):
         if task != RUN_TASK or self._plan is None:
             return
+        # The study's bar; each trial's own comes by sig_trial_progress.
         self.progress.setValue(int(100 * fraction))
-        name = self._trial_of(message)
-        if name is None:
+
+    def _on_trial_progress(self, token, name, fraction, message):
+        """A trial's own fraction done (every planned task of it, by cost: run_many's
+        ``trial_progress``); 1.0 when its results are assembled, or it failed."""
+        plan = self._plan
+        if plan is None or token != plan["token"] or name not in self.status:
+            return  # a previous run's report, or a trial removed meanwhile
+        if self.status[name]["kind"] not in ("pending", "running"):
             return
-        plan, changed = self._plan, {name}
-        if plan["here"]:
-            # In this process the trials run one after the other, each an equal share.
-            names = plan["names"]
-            k = names.index(name)
-            local = min(max(fraction * len(names) - k, 0.0), 1.0)
-            for n in names[:k]:
-                if self.status[n]["kind"] in ("pending", "running"):
-                    self.status[n] = {"kind": "finished", "fraction": 1.0, "message": ""}
-                    changed.add(n)
-        else:
-            # On a cluster: a message per task done (the prepare, then each model).
-            plan["done"][name] += 1
-            local = min(plan["done"][name] / plan["tasks"], 0.99)
-        self.status[name] = {"kind": "running", "fraction": local, "message": message}
-        self._refresh_status(changed)
+        if fraction < 1.0:
+            self.status[name] = {"kind": "running", "fraction": fraction, "message": message}
+        elif message == f"{name}: done":  # solved, the run goes on
+            self.status[name] = {"kind": "finished", "fraction": 1.0, "message": ""}
+        else:  # a failed trial's message is its error
+            self.status[name] = {"kind": "failed", "fraction": 0.0, "message": message}
+        self._refresh_status({name})
 
     def _on_run_done(self, task, results):
         if task != RUN_TASK:
