@@ -181,12 +181,6 @@ class ScenarioRunner(QObject):
         # precision (TRC), where C3D's 32-bit floats would leave ~1e-5 deg/mm; its truth
         # drawn (ghost bones, the truth's curves).
         fmt = marker_format(keywords)
-        if building.get("route") == "reference":
-            # Not TRC yet: its time column is written with the generator's inexact rate
-            # (60.00000000000021 Hz: the last of 181 frames at 2.99999999999999 s), so the
-            # model built from the reference poses, resampled at their times, loses the
-            # last frame (solver/synthetic/demo.py _write_trc should write the nominal rate).
-            fmt = "c3d"
 
         def task(progress, cancel):
             progress(0.0, "generating the scenario's trial")

@@ -440,8 +440,14 @@ def make_demo(out_dir, truth=False, marker_format="c3d", **overrides):
 
 
 def _write_trc(path, labels, markers_m, rate):
-    """An OpenSim TRC file (mm) holding every digit of the markers (``repr``)."""
+    """An OpenSim TRC file (mm) holding every digit of the markers (``repr``).
+
+    The rate is written as its nominal value (10 significant digits): a generator's rate
+    such as 60.00000000000021 Hz would put the last frame's time a hair before the
+    reference's, which then drops that frame from the comparison.
+    """
     n, m = markers_m.shape[:2]
+    rate = float(f"{float(rate):.10g}")
     rows = ["PathFileType\t4\t(X/Y/Z)\t" + Path(path).name,
             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\t"
             "OrigDataStartFrame\tOrigNumFrames",

@@ -25,9 +25,7 @@ def exact_promises(sc):
         settings = settings_at(sc, step)
         syn = settings["synthetic"]
         exact = (syn["sta_scale"] == 0 and syn["noise_mm"] == 0
-                 and list(syn["reference_error"]) == [0.0, 0.0]
-                 # C3D still (ScenarioRunner._generate): exact to ~1e-5 only
-                 and settings.get("model_building", {}).get("route") != "reference")
+                 and list(syn["reference_error"]) == [0.0, 0.0])
         if exact and p.get("rmse_max", 1.0) <= 1e-4:
             out.append((p["model"], DOF_GROUPS.get(p["dof"], (p["dof"],)), step))
     return out
@@ -38,8 +36,8 @@ def test_the_exact_recovery_promises_are_found():
     assert len(found["1_spherical_truth.json"]) == 3
     assert [m for m, _, s in found["2_sta_step_by_step.json"]] == ["none"]
     assert found["3_elastic_w.json"] == [] and found["4_absurd_stiffness.json"] == []
-    assert found["5_parallel_calibration.json"] == []  # C3D (see above)
-    assert sum(len(v) for v in found.values()) == 7
+    assert len(found["5_parallel_calibration.json"]) == 1  # the model from the reference
+    assert sum(len(v) for v in found.values()) == 8
 
 
 @pytest.fixture
