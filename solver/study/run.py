@@ -263,10 +263,12 @@ def prepare(study: Study) -> Prepared:
                   "source": ("mid-epicondyles (LE, ME landmarks of the file)"
                              if rm.knee_centre_method == "anatomical" else
                              "fitted to the reference bone poses (METHOD Section 10)")}
+        truth = _truth_reference(study, rm)
         return Prepared(trial, rm.model, rm.x_calibration, rm.markers, rm.time, rm.time,
                         U_ref, route, notes, x_motion, centre,
                         {"kind": "reference", "label": "reference bone poses",
-                         "mapping": ""})
+                         "mapping": ""},
+                        truth=truth, U_truth=_truth_at(truth, rm.markers, rm.time, rm.time))
     ms = _marker_set(study, trial)
     if ms is None:
         raise TrialError(trial.provenance.file, "marker_set", "no marker set matches the "
@@ -304,17 +306,49 @@ def prepare(study: Study) -> Prepared:
             s["models"]):
         x_motion = marker_only_poses(model, markers)
     truth = _truth(study, trial, model, x_cal)
-    if truth is not None and "markers" in truth:
-        clean = interpolate_to(truth["time"], truth["markers"], trial.time)
+    U_truth = _truth_at(truth, markers, trial.time, t_cmp)
+    return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes,
+                    x_motion=x_motion, knee_centre=centre, comparison=comparison,
+                    truth=truth, U_truth=U_truth)
+
+
+def _truth_at(truth, markers, t_markers, t_cmp):
+    """The truth's kinematics at the comparison times (None without a truth); adds each
+    marker's STA RMS (mm, ``truth["sta_rms_mm"]``) when the STA-free markers are known."""
+    if truth is None:
+        return None
+    if "markers" in truth:
+        clean = interpolate_to(truth["time"], truth["markers"], t_markers)
         d2 = np.sum((markers - clean) ** 2, axis=-1)
         ok = np.isfinite(d2)
         n = ok.sum(axis=0)
         truth["sta_rms_mm"] = np.where(n > 0, 1000.0 * np.sqrt(
             np.where(ok, d2, 0.0).sum(axis=0) / np.maximum(n, 1)), np.nan)
-    U_truth = None if truth is None else interpolate_to(truth["time"], truth["U"], t_cmp)
-    return Prepared(trial, model, x_cal, markers, trial.time, t_cmp, U_ref, route, notes,
-                    x_motion=x_motion, knee_centre=centre, comparison=comparison,
-                    truth=truth, U_truth=U_truth)
+    return interpolate_to(truth["time"], truth["U"], t_cmp)
+
+
+def _truth_reference(study, rm):
+    """The study's true bone poses carrying the reference route's segments, or None.
+
+    The route's segments are the bone frames carrying the points it chose
+    (``rm.points``), so the truth is built as its reference is (``Q_from_bone_frame``)
+    and the two differ only by the reference error.
+    """
+    from ..natural_coordinates import Q_from_bone_frame
+
+    if not study.settings.get("truth"):
+        return None
+    path = study.resolve("truth")
+    poses = read_poses_csv(path)
+    x = np.concatenate([Q_from_bone_frame(poses.rotation[seg], poses.origin[seg],
+                                          *rm.points[seg]) for seg in ("thigh", "shank")],
+                       axis=-1)
+    out = {"time": np.asarray(poses.time, float), "x": x, "U": rm.model.kinematics.U(x),
+           "file": path}
+    beside = os.path.splitext(path)[0] + ".markers.json"
+    if os.path.lexists(beside):
+        out["markers"] = truth_markers(beside, poses, rm.model.marker_names)
+    return out
 
 
 def _truth(study, trial, model, x_cal):

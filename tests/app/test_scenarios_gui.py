@@ -108,8 +108,7 @@ def test_each_shipped_scenario_runs_and_keeps_its_promises(qtbot, panel, name):
     for model, dofs, step in exact_promises(sc):
         worst = max(view.runner.stats[step][model][d] for d in dofs)
         assert worst <= EXACT, (model, dofs, step, worst)
-    if state.prepared.route != "reference":  # prepare's reference route skips the truth
-        assert state.prepared.U_truth is not None  # the truth drawn (ghosts, curves)
+    assert state.prepared.U_truth is not None  # the truth drawn (ghosts, curves)
 
 
 def test_previous_step_gives_back_its_settings_and_numbers(qtbot, panel):
