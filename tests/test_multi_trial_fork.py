@@ -33,9 +33,14 @@ def entries():
     return es
 
 def forked():
-    me = psutil.Process()
-    return [p for p in me.children()
-            if p.cmdline() == me.cmdline() and p.status() != psutil.STATUS_ZOMBIE]
+    me, out = psutil.Process(), []
+    for p in me.children():
+        try:  # a killed worker is a zombie (ZombieProcess) or gone until reaped
+            if p.status() != psutil.STATUS_ZOMBIE and p.cmdline() == me.cmdline():
+                out.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return out
 
 method = multi_trial._start_method()
 serial = run_many(entries(), models=models, workers=1)

@@ -47,7 +47,14 @@ def test_ctrl_c_on_the_process_group_stops_cleanly(shared_data, tmp_path):
     assert rc == 130 and "nothing was written" in text, text
     assert "Traceback" not in text and "killing" not in text, text
     assert not out.exists()
-    deadline = time.monotonic() + 10
-    while any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in workers):
+    def alive(p):
+        try:  # gone between the two questions: not alive
+            return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return False
+
+    # A loaded machine (CI beside other work) can take seconds to end them.
+    deadline = time.monotonic() + 30
+    while any(alive(p) for p in workers):
         assert time.monotonic() < deadline, "a worker outlived the command"
         time.sleep(0.2)
