@@ -99,16 +99,19 @@ def bench_real(models, repeats=5, folder=None):
     -------
     rows : list of dict
         {"model", "trial", "frames", "us_per_frame", "calibration_ms", "iterations",
-        "converged_share"}: us_per_frame is the median wall time of ``solve()`` over
-        ``repeats`` divided by the trial's frames; calibration_ms the joint model's
-        calibration as a study does it (the parallel models share one assembly path, so
-        parallel_soft after parallel reuses it); iterations the mean Newton iterations of
+        "converged_share", "us_per_frame_warm"}: us_per_frame is the median wall time of
+        ``solve()`` over ``repeats`` divided by the trial's frames, each solve computing
+        the trial's marker start itself (cold: a study's first model); us_per_frame_warm
+        the same with the start shared (the study's other models, a re-solve);
+        calibration_ms the joint model's calibration as a study does it (the parallel
+        models share one assembly path, so parallel_soft after parallel reuses it);
+        iterations the mean Newton iterations of
         the frames the solver worked on; converged_share the converged frames over the
         frames with marker data.
     note : str or None
         Why there are no rows (no shared data).
     """
-    from .solve import NO_DATA
+    from .solve import NO_DATA, clear_trial_starts
     from .study.run import elastic_weight, joint_for, prepare
     from .study.study_file import Study
 
@@ -128,17 +131,25 @@ def bench_real(models, repeats=5, folder=None):
             t = time.perf_counter()
             joint = joint_for(study, code, kin, p.x_calibration, p.x_motion, w=w)
             t_cal = time.perf_counter() - t
-            times = []
+            # Cold: every timed solve computes the trial's start itself, as a study's
+            # first model does (solve() shares it between the models of one trial);
+            # warm: what the study's other models and a re-solve after an edit pay.
+            times, warm = [], []
             for _ in range(repeats):
+                clear_trial_starts()
                 t = time.perf_counter()
                 res = solve(p.model, joint, p.markers)
                 times.append(time.perf_counter() - t)
-            t_solve = float(np.median(times))
+                t = time.perf_counter()
+                solve(p.model, joint, p.markers)
+                warm.append(time.perf_counter() - t)
+            t_solve, t_warm = float(np.median(times)), float(np.median(warm))
             worked = res.iterations > 0
             with_data = res.status != NO_DATA
             rows.append({
                 "model": code, "trial": path.name, "frames": F,
-                "us_per_frame": t_solve / F * 1e6, "calibration_ms": t_cal * 1e3,
+                "us_per_frame": t_solve / F * 1e6, "us_per_frame_warm": t_warm / F * 1e6,
+                "calibration_ms": t_cal * 1e3,
                 "iterations": float(np.mean(res.iterations[worked])) if worked.any() else 0.0,
                 "converged_share": float(np.sum(res.converged) / max(int(with_data.sum()), 1)),
             })
@@ -238,7 +249,8 @@ def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frame
                 out(note)
             for r in rrows:
                 out(f"{r['trial']:<32} {r['model']:<14} {r['frames']:5d} frames "
-                    f"{r['us_per_frame']:8.1f} us/frame   calibration "
+                    f"{r['us_per_frame']:8.1f} us/frame (warm {r['us_per_frame_warm']:6.1f})"
+                    f"   calibration "
                     f"{r['calibration_ms']:7.1f} ms   iterations {r['iterations']:5.2f}   "
                     f"converged {100 * r['converged_share']:5.1f}%")
             for code, sm in result["real_summary"].items():

@@ -350,6 +350,13 @@ _STARTS_LOCK = threading.Lock()
 _STARTS_MAX = 8
 
 
+def clear_trial_starts():
+    """Forget the shared trial starts (:func:`_trial_start`): the next solve of every
+    trial pays for its own, as the first solve of a study does (benchmarks time that)."""
+    with _STARTS_LOCK:
+        _STARTS.clear()
+
+
 def _trial_start(mb, markers):
     """The :class:`_TrialStart` of markers (F, m, 3) with the multi-body model mb, shared
     by the solves of the same trial (a study solves every knee model on the same markers,

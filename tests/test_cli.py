@@ -39,11 +39,12 @@ def test_bench_json_times_every_model_on_every_isb_trial(shared_data, capsys):
     assert sorted((r["model"], r["trial"]) for r in rows) == sorted(
         (m, t) for m in ("none", "hinge") for t in ISB_FRAMES)
     keys = {"model", "trial", "frames", "us_per_frame", "calibration_ms", "iterations",
-            "converged_share"}
+            "converged_share", "us_per_frame_warm"}
     for r in rows:
         assert set(r) == keys
         assert r["frames"] == ISB_FRAMES[r["trial"]]
         assert r["us_per_frame"] > 0 and r["calibration_ms"] >= 0
+        assert r["us_per_frame_warm"] > 0
         assert r["iterations"] >= (1.0 if r["model"] == "none" else 2.0)
         assert 0.9 <= r["converged_share"] <= 1.0
     for code, sm in out["real_summary"].items():

@@ -67,3 +67,16 @@ def test_structure_arrays_follow_the_joint_constants():
     sph = make_model("spherical").calibrate(kin, tr.x_true[:1])
     S._Structure(tr.model, sph)
     assert sph.linear_rows(kin).alpha.flags.writeable
+
+
+def test_clear_trial_starts_makes_the_next_solve_compute_its_own():
+    """The benchmark's cold solves: after clear_trial_starts() the start is computed again."""
+    trial = make_trial("hinge", 12, seed=5, noise_mm=1.0)
+    S.solve(trial.model, trial.joint, trial.markers)
+    assert len(S._STARTS) >= 1
+    S.clear_trial_starts()
+    assert len(S._STARTS) == 0
+    a = S.solve(trial.model, trial.joint, trial.markers)
+    assert len(S._STARTS) == 1
+    b = S.solve(trial.model, trial.joint, trial.markers)  # warm: the same answer
+    np.testing.assert_array_equal(a.U, b.U)
