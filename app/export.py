@@ -324,7 +324,7 @@ class Export(QObject):
             job.steps = job.plan.figure_steps()
             self._timer.start()
         elif name == WRITE_TASK:
-            self._end(Outcome("done", job.report, job.folder, job.beside, committed=True))
+            self._end(Outcome("done", job.report, job.folder, job.beside, committed=True), job)
 
     def _step(self):
         """One short step of the figures on the GUI thread (the event loop turns between)."""
@@ -336,6 +336,8 @@ class Export(QObject):
             k, name = next(job.steps)
         except StopIteration:
             job.steps = None
+            if job.cancelled.is_set() or self.job is not job:
+                return  # cancelled while the last figure turned the event loop
             self.sig_progress.emit(SHARES[0] + SHARES[1], "writing the report file")
             self.runner.start(WRITE_TASK, job.worker(job.write, last=True))
             return
@@ -346,7 +348,7 @@ class Export(QObject):
             return
         finally:
             self._in_step = False
-        if job.cancelled.is_set():  # cancelled while this step turned the event loop
+        if job.cancelled.is_set() or self.job is not job:  # cancelled during this step
             job.close_steps()
             return
         self.sig_progress.emit(SHARES[0] + SHARES[1] * k / self._n_figures,
@@ -360,9 +362,13 @@ class Export(QObject):
 
     def _fail(self, job, err):
         self._end(Outcome("failed", job.report, job.folder, job.beside, error=err,
-                          committed=job.committed))
+                          committed=job.committed), job)
 
-    def _end(self, outcome):
+    def _end(self, outcome, job=None):
+        """End the running export with ``outcome``; ``job``: only if it is still that one
+        (a late failure of a cancelled export must not end the next)."""
+        if job is not None and self.job is not job:
+            return
         job, self.job = self.job, None
         self.last = outcome
         self.sig_running.emit(False)

@@ -305,3 +305,38 @@ def test_closing_the_window_during_an_export_leaves_nothing(qtbot, single, tmp_p
     assert not export.running and export.last.status == "cancelled"
     export.runner.wait(30000)
     assert sorted(n for n in os.listdir(tmp_path) if n != "session") == []
+
+
+def test_a_cancel_inside_the_last_figure_writes_no_report(qtbot, multi, tmp_path, monkeypatch):
+    """The pooled grid is a multi-trial report's last figure: a Cancel taken while its
+    picture turns the event loop ends the export there (no report rendered for nothing,
+    the 'cancelled' message not overwritten by a later progress)."""
+    import app.report as report_module
+    from app.export import WRITE_TASK, export_of
+
+    w = multi
+    export = export_of(w.state)
+    started, grabs = [], []
+    real_start = export.runner.start
+    monkeypatch.setattr(export.runner, "start",
+                        lambda name, fn, *a, **k: (started.append(name),
+                                                   real_start(name, fn, *a, **k))[1])
+    real_grab = report_module._grab
+
+    def grab(widget):
+        grabs.append(widget)
+        if export.running:
+            w.act_cancel.trigger()  # as a Cancel handled in the grab's processEvents
+        return real_grab(widget)
+
+    monkeypatch.setattr(report_module, "_grab", grab)
+    report = tmp_path / "report.pdf"
+    w.export_report(str(report), wait=False)
+    qtbot.waitUntil(lambda: not export.running, timeout=120000)
+    qtbot.wait(300)  # a step or a write that would still come
+    export.runner.wait(30000)
+    assert grabs and export.last.status == "cancelled"
+    assert WRITE_TASK not in started
+    assert "Export cancelled" in w.message.text(), w.message.text()
+    assert not report.exists() and not (tmp_path / "report_results").exists()
+    assert [n for n in os.listdir(tmp_path) if n.startswith(".")] == []
