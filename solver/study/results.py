@@ -436,6 +436,12 @@ def _replace(tmp, real):
             raise _NotUndone(err, f"the previous results could not be put back at {real}: "
                              f"they are kept in {where} (move them back yourself)") from err
         raise
+    marker = read_marker(old)
+    if marker is not None and {n for n in os.listdir(old) if not is_temporary_name(n)} \
+            - set(marker["files"]) - {MARKER}:
+        # A file added in the instant since the check: the old folder is kept, visibly.
+        _keep(old, _free_name(os.path.dirname(real), os.path.basename(real) + ".previous"))
+        return
     shutil.rmtree(old, ignore_errors=True)
 
 
@@ -820,6 +826,11 @@ def _write_folder(out_dir, field, fill):
         try:
             fill(tmp)
             _write_marker(tmp, os.path.basename(real))
+            if mode in ("replace", "refill") and _plan(path, field) != (mode, real):
+                # Checked again: a file the user put into the old folder while the
+                # results were computed makes _plan refuse (TrialError), never lost.
+                raise TrialError(path, field, "the folder changed while the results were "
+                                 "written; nothing was changed, run again")
             {"create": lambda: os.rename(tmp, real), "replace": lambda: _replace(tmp, real),
              "refill": lambda: _refill(tmp, real), "fill": lambda: _fill(tmp, real)}[mode]()
         except BaseException:
