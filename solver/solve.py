@@ -312,6 +312,8 @@ class _TrialStart:
     def __init__(self, mb, markers):
         self.mb, self.markers = mb, markers
         self._x = self._U = self._weak = None
+        #: Bytes held once everything is computed (markers, x, U), for the cache's bound.
+        self.nbytes = markers.nbytes + markers.shape[0] * 30 * 8
 
     @property
     def x(self):
@@ -348,6 +350,9 @@ class _TrialStart:
 _STARTS = OrderedDict()
 _STARTS_LOCK = threading.Lock()
 _STARTS_MAX = 8
+#: ... and at most this many bytes of them (long trials: 60,000 frames of 40 markers hold
+#: about 70 MB each); the newest is kept whatever its size.
+_STARTS_MAX_BYTES = 256 * 2**20
 
 
 def clear_trial_starts():
@@ -374,7 +379,7 @@ def _trial_start(mb, markers):
               kin.linear_map, kin.signs):
         a = np.ascontiguousarray(a)
         h.update(f"{a.dtype.str}{a.shape}".encode())
-        h.update(a.tobytes())
+        h.update(memoryview(a))  # the array's own bytes, not a copy
     key = h.digest()
     with _STARTS_LOCK:
         entry = _STARTS.get(key)
@@ -382,7 +387,8 @@ def _trial_start(mb, markers):
             _STARTS.move_to_end(key)
             return entry
         entry = _STARTS[key] = _TrialStart(mb, np.array(markers, float))
-        while len(_STARTS) > _STARTS_MAX:
+        while len(_STARTS) > 1 and (len(_STARTS) > _STARTS_MAX or sum(
+                e.nbytes for e in _STARTS.values()) > _STARTS_MAX_BYTES):
             _STARTS.popitem(last=False)
     return entry
 

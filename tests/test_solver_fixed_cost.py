@@ -80,3 +80,18 @@ def test_clear_trial_starts_makes_the_next_solve_compute_its_own():
     assert len(S._STARTS) == 1
     b = S.solve(trial.model, trial.joint, trial.markers)  # warm: the same answer
     np.testing.assert_array_equal(a.U, b.U)
+
+
+def test_the_shared_starts_are_bounded_in_bytes(monkeypatch):
+    """Long trials: the cache keeps what fits in its byte bound (the newest always)."""
+    S.clear_trial_starts()
+    tr = make_trial("none", 40, seed=6, noise_mm=1.0)
+    one = S._TrialStart(tr.model, np.array(tr.markers, float)).nbytes
+    monkeypatch.setattr(S, "_STARTS_MAX_BYTES", int(2.5 * one))
+    for k in range(5):
+        S.solve(tr.model, tr.joint, tr.markers + 1e-3 * k)  # five different trials
+    assert len(S._STARTS) == 2
+    monkeypatch.setattr(S, "_STARTS_MAX_BYTES", one // 2)
+    S.solve(tr.model, tr.joint, tr.markers + 1.0)
+    assert len(S._STARTS) == 1  # the newest, bigger than the bound alone, is kept
+    S.clear_trial_starts()
