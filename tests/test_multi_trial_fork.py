@@ -1,6 +1,7 @@
 """Local workers forked from this process (issue 13: no interpreter start and imports a
-worker, no slow close): used where safe, and a forked worker lost mid-run is forked again
-by its nanny, its tasks run again, and the study gives the serial run's results."""
+worker, no slow close): used where safe, and a forked worker lost mid-run is replaced by
+its nanny (spawned: dask's configured method), its tasks run again, and the study gives
+the serial run's results."""
 
 from __future__ import annotations
 

@@ -818,11 +818,17 @@ def _start_method():
     forked one starts with this process's modules (and its BLAS pinned to one thread) in
     0.1 s and is itself the code that solves a serial run. Fork is used on Linux only
     (macOS's system libraries are not fork-safe), from the main thread of a process
-    running no thread but dask's own (no lock another thread holds can be copied into a
-    worker: never in the GUI, which runs this on a worker thread beside Qt's; dask's
-    offload thread, left by an earlier cluster, is there too whenever dask forks a
-    worker again after a loss), and only when dask's method is its default (a user's
-    dask configuration is respected).
+    running no thread but dask's own when the cluster is made (never in the GUI, which
+    runs this on a worker thread beside Qt's), and only when dask's method is its
+    default (a user's dask configuration is respected).
+
+    What this does not make safe: dask forks from its own threads (the nannies are
+    started from its event loop, which runs the scheduler meanwhile), as dask's own
+    ``multiprocessing-method: fork`` does; a lock held by the event loop at that
+    instant is copied into the worker. No other code of ours runs then. A worker lost
+    during a run is started again by its nanny with dask's configured method (spawn:
+    the configuration is set only while the cluster is made), so a script calling
+    run_many needs the ``if __name__ == "__main__":`` guard whatever the method.
 
     Returns
     -------
