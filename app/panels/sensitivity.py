@@ -9,6 +9,11 @@ objective (marker term and deformation energy, summed over the frames) and the a
 with the reference against w (log axis), with the automatic w (R2016's rule,
 :mod:`solver.study.auto_w`) marked on every curve; clicking the plot sets the study's w.
 Both only present what the solver computed.
+
+Their plots are built when the panel is first shown (or one of them is first read): the
+window builds both panels at start behind hidden tabs, and their pyqtgraph content cost
+0.3-1 s of every start (issue 12). Results that arrive while the plots are not built are
+drawn when they are.
 """
 
 from __future__ import annotations
@@ -90,9 +95,17 @@ def _progress_bar():
 
 
 class _AnalysisPanel(QWidget):
-    """Run / Cancel / progress wiring shared by the two analyses."""
+    """Run / Cancel / progress wiring shared by the two analyses.
+
+    The controls are built at once; the plots (:meth:`_build_content`) when the panel is
+    first shown or one of the attributes in ``content_names`` is first read.
+    """
 
     task_name = ""
+    #: Attributes made by :meth:`_build_content`: reading one before builds the content.
+    content_names = frozenset()
+    #: Whether the content is built (set on the instance by :meth:`ensure_content`).
+    _built = False
 
     def __init__(self, state, parent=None):
         super().__init__(parent)
@@ -139,6 +152,33 @@ class _AnalysisPanel(QWidget):
         state.runner.sig_cancelled.connect(self._on_stopped)
         state.runner.sig_failed.connect(lambda name, msg: self._on_stopped(name, "failed"))
 
+    def __getattr__(self, name):
+        # Only reached when normal lookup fails: a content attribute not built yet.
+        if name in type(self).content_names and not self._built:
+            self.ensure_content()
+            return object.__getattribute__(self, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def showEvent(self, event):  # noqa: N802 - Qt's name
+        self.ensure_content()
+        super().showEvent(event)
+
+    def ensure_content(self):
+        """Build the plots once and draw in them what the state already holds."""
+        if self._built:
+            return
+        self._built = True
+        self._set_content(self._build_content())
+        if self.state.prepared is not None:
+            self._fill_content()
+
+    def _build_content(self):  # pragma: no cover - overridden
+        """The plots' widget (attributes named in ``content_names``)."""
+        raise NotImplementedError
+
+    def _fill_content(self):  # pragma: no cover - overridden
+        """Draw the loaded study's state in the content just built."""
+
     # ------------------------------------------------------------- control
     def run(self):  # pragma: no cover - overridden
         raise NotImplementedError
@@ -176,8 +216,6 @@ class _AnalysisPanel(QWidget):
 
     def _show_page(self):
         """The plots when there are results, else what to do (and the Run button)."""
-        if not hasattr(self, "content_page"):
-            return
         has = self._result() is not None
         if not has:
             loaded = self.state.prepared is not None
@@ -186,11 +224,14 @@ class _AnalysisPanel(QWidget):
                 text = "Running… the results appear here when it is done."
             self.empty_text.setText(text)
             self.btn_start.setVisible(loaded)
-        self.pages.setCurrentWidget(self.content_page if has else self.empty_page)
+        # Results without built plots: hidden, drawn by ensure_content when shown.
+        self.pages.setCurrentWidget(self.content_page if has and self._built
+                                    else self.empty_page)
 
     def showing_results(self):
-        """Whether the plots are shown (False: the page saying what to do)."""
-        return self.pages.currentWidget() is getattr(self, "content_page", None)
+        """Whether the plots are shown (False: the page saying what to do, also while the
+        plots are not built)."""
+        return self._built and self.pages.currentWidget() is self.content_page
 
     # ----------------------------------------------------------- reactions
     def _on_progress(self, name, fraction, message):
@@ -240,6 +281,11 @@ class SensitivityPanel(_AnalysisPanel):
     """Corridors of the knee kinematics over perturbed stiffness matrices (METHOD Section 7)."""
 
     task_name = SENSITIVITY
+    content_names = frozenset({
+        "plots_widget", "plots", "items", "legend", "coef", "scaled", "hist", "hist_bars",
+        "hist_nominal", "table", "note", "content_page", "_cursor"})
+    #: Whether the state's time cursor has moved (the cursor lines are shown from then on).
+    _time_shown = False
     empty_messages = (
         "Open a study first.",
         "Not run yet. The sensitivity analysis solves the elastic model again with many "
@@ -292,6 +338,20 @@ class SensitivityPanel(_AnalysisPanel):
         controls.addWidget(self.btn_cancel)
         controls.addWidget(self.progress, 1)
 
+        lay = QVBoxLayout(self)
+        lay.addLayout(controls)
+        lay.addWidget(self.spread_note)
+        lay.addWidget(self.status)
+        lay.addWidget(self.stale_label)
+        lay.addWidget(self.pages, 1)
+        state.sig_time.connect(self._on_time)
+        state.sig_settings_changed.connect(self._on_setting)
+        if state.prepared is not None:
+            self.on_loaded()
+            self._sync_buttons()
+
+    def _build_content(self):
+        """The corridor plots, the histogram and the max sd table."""
         # Corridors: one small plot per DoF, linked in time.
         self.plots_widget = pg.GraphicsLayoutWidget()
         self.plots_widget.setBackground("w")
@@ -381,25 +441,19 @@ class SensitivityPanel(_AnalysisPanel):
         split.addWidget(bottom)
         split.setSizes([620, 260])
 
-        lay = QVBoxLayout(self)
-        lay.addLayout(controls)
-        lay.addWidget(self.spread_note)
-        lay.addWidget(self.status)
-        lay.addWidget(self.stale_label)
-        lay.addWidget(self.pages, 1)
-        self._set_content(split)
-
         self._cursor = []
         for p in self.plots:
             line = pg.InfiniteLine(angle=90, pen=pg.mkPen(CURSOR_COLOUR, width=1))
             line.setVisible(False)
             p.addItem(line, ignoreBounds=True)
             self._cursor.append(line)
-        state.sig_time.connect(self._on_time)
-        state.sig_settings_changed.connect(self._on_setting)
-        if state.prepared is not None:
-            self.on_loaded()
-            self._sync_buttons()
+        return split
+
+    def _fill_content(self):
+        self.clear()
+        if self._time_shown:
+            self._on_time(self.state.time_index)
+        self.redraw()
 
     @staticmethod
     def _corridor_items(plot):
@@ -451,6 +505,8 @@ class SensitivityPanel(_AnalysisPanel):
         self.clear()
 
     def clear(self):
+        if not self._built:
+            return
         for items in self.items:
             for key in ("lo2", "hi2", "lo1", "hi1", "mean", "nominal"):
                 items[key].setData([], [])
@@ -460,13 +516,14 @@ class SensitivityPanel(_AnalysisPanel):
             self.table.setItem(r, 0, QTableWidgetItem("–"))
 
     def _on_setting(self, what):
-        if what == "display":
+        if what == "display" and self._built:
             self._set_titles()
             self.redraw()
 
     def _on_time(self, index):
+        self._time_shown = True
         p = self.state.prepared
-        if p is None or not len(p.time_compare):
+        if p is None or not len(p.time_compare) or not self._built:
             return
         t = p.time_compare[min(index, len(p.time_compare) - 1)]
         for line in self._cursor:
@@ -475,7 +532,8 @@ class SensitivityPanel(_AnalysisPanel):
 
     def redraw(self):
         res = self.state.sensitivity
-        if res is None or self.state.prepared is None:
+        # Not built: ensure_content draws the result when the panel is first shown.
+        if res is None or self.state.prepared is None or not self._built:
             return
         t = np.asarray(self.state.prepared.time_solve, float)
         s = self.state
@@ -536,6 +594,10 @@ class SweepPanel(_AnalysisPanel):
     """Residual, energy and agreement of the elastic knee against w (log axis)."""
 
     task_name = SWEEP
+    content_names = frozenset({
+        "plots_widget", "plots", "lines", "curve_rms", "curve_energy", "curve_marker",
+        "curve_rmse", "no_reference", "auto_lines", "auto_points", "_auto_curves",
+        "auto_legend", "content_page"})
     empty_messages = (
         "Open a study first.",
         "Not run yet. The w sweep solves the elastic model for each value of w in the "
@@ -571,6 +633,20 @@ class SweepPanel(_AnalysisPanel):
         self.help.setStyleSheet("color: #444; font-size: 9pt;")
         self.help.setWordWrap(True)
 
+        lay = QVBoxLayout(self)
+        lay.addLayout(controls)
+        lay.addWidget(self.help)
+        lay.addWidget(self.status)
+        lay.addWidget(self.stale_label)
+        lay.addWidget(self.pages, 1)
+        state.sig_settings_changed.connect(self._on_setting)
+        state.sig_auto_w.connect(self._show_auto)
+        if state.prepared is not None:
+            self.on_loaded()
+            self._sync_buttons()
+
+    def _build_content(self):
+        """The four plots against w, with the study's w and the automatic w."""
         self.plots_widget = pg.GraphicsLayoutWidget()
         self.plots_widget.setBackground("w")
         specs = [("Marker RMS residual", "mm", False),
@@ -623,19 +699,12 @@ class SweepPanel(_AnalysisPanel):
         self.no_reference.setVisible(False)
         self.plots_widget.scene().sigMouseClicked.connect(self._on_click)
         self._build_auto_marks()
+        return self.plots_widget
 
-        lay = QVBoxLayout(self)
-        lay.addLayout(controls)
-        lay.addWidget(self.help)
-        lay.addWidget(self.status)
-        lay.addWidget(self.stale_label)
-        lay.addWidget(self.pages, 1)
-        self._set_content(self.plots_widget)
-        state.sig_settings_changed.connect(self._on_setting)
-        state.sig_auto_w.connect(self._show_auto)
-        if state.prepared is not None:
-            self.on_loaded()
-            self._sync_buttons()
+    def _fill_content(self):
+        self._show_w()
+        self._show_auto()
+        self.redraw()
 
     def _build_auto_marks(self):
         """The automatic w: a dashed vertical line with its value in every plot, a star on
@@ -700,10 +769,11 @@ class SweepPanel(_AnalysisPanel):
         self.hi.setText(f"{float(cfg['hi']):g}")
         self.n.setValue(int(cfg["n"]))
         self.status.setText("Press Run to solve the elastic model over the range of w.")
-        for c in [self.curve_rms, self.curve_energy, self.curve_marker,
-                  *self.curve_rmse.values()]:
-            c.setData([], [])
-        self.no_reference.setVisible(False)
+        if self._built:
+            for c in [self.curve_rms, self.curve_energy, self.curve_marker,
+                      *self.curve_rmse.values()]:
+                c.setData([], [])
+            self.no_reference.setVisible(False)
         self._show_w()
         self._show_auto()
 
@@ -714,7 +784,7 @@ class SweepPanel(_AnalysisPanel):
     def _show_w(self):
         s = self.state
         w = s.settings["elastic"]["w"] if s.study is not None else 0.0
-        for line in self.lines:
+        for line in self.lines if self._built else ():
             if w > 0:
                 line.blockSignals(True)
                 line.setPos(np.log10(w))
@@ -746,6 +816,9 @@ class SweepPanel(_AnalysisPanel):
         res = self.state.sweep
         if res is None:
             return
+        if not self._built:  # ensure_content draws it when the panel is first shown
+            self._describe_w()
+            return
         w = np.asarray(res.w, float)
         self.curve_rms.setData(w, res.rms_mm)
         if res.marker_term is not None:
@@ -772,6 +845,9 @@ class SweepPanel(_AnalysisPanel):
         a = self.state.auto_w if self.state.study is not None else None
         known = a is not None and a.w > 0
         text = f"auto {a.w:.1e}" + ("" if a.met else "*") if known else "auto"
+        if not self._built:  # placed by ensure_content
+            self._describe_w()
+            return
         for line in self.auto_lines:
             line.setVisible(known)
             if known:
