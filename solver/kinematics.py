@@ -30,13 +30,21 @@ M2MM = 1000.0
 U_TO_SI = np.array([1 / RAD2DEG] * 3 + [1 / M2MM] * 3)
 #: The DoFs negated for a left knee.
 LEFT_SIGNS = np.array([1.0, -1.0, -1.0, -1.0, 1.0, 1.0])
+#: U's units from radians and metres.
+_SCALE = np.array([RAD2DEG] * 3 + [M2MM] * 3)
 
 
-def _cross(a, b):
-    """Cross product of (..., 3) arrays (np.cross has a large fixed cost on small arrays)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+def _cross_planes(a, b):
+    """Cross product of vectors stored as component planes (..., 3, n)."""
+    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
+    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
+
+
+def _dot_planes(a, b):
+    """Dot product of vectors stored as component planes (..., 3, n) -> (..., n)."""
+    ab = a * b
+    return ab[..., 0, :] + ab[..., 1, :] + ab[..., 2, :]
 
 
 def _basis_coefficients(M):
@@ -186,75 +194,77 @@ class KneeKinematics:
     def U_and_jacobian(self, x, jacobian=True):
         """Knee kinematics U (..., 6) and, if asked, its analytic Jacobian dU/dx (..., 6, 24).
 
-        The Jacobian is in degrees and millimetres per metre of natural coordinates.
+        Parameters
+        ----------
+        x : array (..., 24)
+        jacobian : bool
+
+        Returns
+        -------
+        U : array (..., 6)
+            Degrees and millimetres, clinical signs.
+        J : array (..., 6, 24) or None
+            In degrees and millimetres per metre of natural coordinates.
         """
         x = np.asarray(x, dtype=float)
-        X = x.reshape(x.shape[:-1] + (8, 3))
-        V = self.linear_map @ X
-        f0, f1, f2, t0, t1, t2, p = (V[..., i, :] for i in range(7))
-        dot = lambda a, b: np.sum(a * b, -1)  # noqa: E731
-
-        R01, R11, R21, R20, R22 = dot(f0, t1), dot(f1, t1), dot(f2, t1), dot(f2, t0), dot(f2, t2)
+        lead = x.shape[:-1]
+        n = int(np.prod(lead, dtype=int))
+        # The seven vectors as component planes (7, 3, n): every product below is on
+        # contiguous rows of n numbers, and the Jacobian's map back to x is one matmul.
+        V = (self.linear_map @ x.reshape(n, 8, 3).transpose(1, 2, 0).reshape(8, 3 * n)).reshape(
+            7, 3, n)
+        f2, t1, p = V[2], V[4], V[6]
+        # R_ij = f_i . t_j for R01, R11, R21, R20, R22
+        R01, R11, R21, R20, R22 = _dot_planes(V[[0, 1, 2, 2, 2]], V[[4, 4, 4, 3, 5]])
         th1 = np.arctan2(-R01, R11)
         th2 = np.arcsin(np.clip(R21, -1.0, 1.0))
         th3 = np.arctan2(-R20, R22)
 
         a, b = f2, t1  # e1, e3
-        c = _cross(b, a)
-        cn = np.linalg.norm(c, axis=-1)
-        axc = _cross(a, c)
-        den = dot(axc, b)
-        cxb = _cross(c, b)
-        d1 = dot(cxb, p) / den
-        d3 = dot(axc, p) / den
-        d2 = dot(c, p) * cn / den
+        c = _cross_planes(b, a)
+        cn = np.sqrt(_dot_planes(c, c))
+        axc, cxb = _cross_planes(np.stack([a, c]), np.stack([c, b]))
+        den, N1, N3, N2 = _dot_planes(np.stack([axc, cxb, axc, c]), np.stack([b, p, p, p]))
+        d1 = N1 / den
+        d3 = N3 / den
+        d2 = N2 * cn / den
 
-        U = np.stack([th1 * RAD2DEG, th2 * RAD2DEG, th3 * RAD2DEG,
-                      d1 * M2MM, d2 * M2MM, d3 * M2MM], axis=-1) * self.signs
+        U = (np.stack([th1, th2, th3, d1, d2, d3], axis=-1) * _SCALE * self.signs).reshape(
+            lead + (6,))
         if not jacobian:
             return U, None
 
-        # Gradients with respect to the seven 3-vectors (f0, f1, f2, t0, t1, t2, p).
-        G = np.zeros(x.shape[:-1] + (6, 7, 3))
-        s1 = (R01**2 + R11**2)[..., None]
-        G[..., 0, 0, :] += (-R11[..., None] / s1) * t1
-        G[..., 0, 4, :] += (-R11[..., None] / s1) * f0
-        G[..., 0, 1, :] += (R01[..., None] / s1) * t1
-        G[..., 0, 4, :] += (R01[..., None] / s1) * f1
-        k2 = (1.0 / np.sqrt(np.maximum(1.0 - R21**2, 1e-300)))[..., None]
-        G[..., 1, 2, :] += k2 * t1
-        G[..., 1, 4, :] += k2 * f2
-        s3 = (R20**2 + R22**2)[..., None]
-        G[..., 2, 2, :] += (-R22[..., None] / s3) * t0 + (R20[..., None] / s3) * t2
-        G[..., 2, 3, :] += (-R22[..., None] / s3) * f2
-        G[..., 2, 5, :] += (R20[..., None] / s3) * f2
-
-        # Displacements: gradients w.r.t. (a, b, c, p), then c = b x a pushed onto a and b
-        # (for the three at once: each cross product costs ~15 us whatever the batch, and
-        # the last active frames of an iteration are few).
-        D = den[..., None]
-        # den = (a x c) . b: its gradients w.r.t. a, b, c are c x b, a x c, b x a.
-        den_a, den_b, den_c = cxb, axc, c
-        # d1 = ((c x b) . p) / den, d3 = ((a x c) . p) / den, d2 = (c . p) |c| / den
-        cp_, bp_, pa_ = _cross(np.stack([c, b, p]), np.stack([p, p, a]))  # c x p, b x p, p x a
-        N1 = dot(cxb, p)[..., None]
-        N3 = dot(axc, p)[..., None]
-        N2 = dot(c, p)[..., None]
-        m = cn[..., None]
-        s = N2 * m / D
-        ga = np.stack([(-N1 / D) * den_a / D, (cp_ - N3 / D * den_a) / D, -s * den_a / D])
-        gb = np.stack([(-cp_ - N1 / D * den_b) / D, (-N3 / D * den_b) / D, -s * den_b / D])
-        gc = np.stack([(bp_ - N1 / D * den_c) / D, (pa_ - N3 / D * den_c) / D,
-                       (m * p + N2 * c / m) / D - s * den_c / D])
-        ga = ga + _cross(gc, b)
-        gb = gb + _cross(a, gc)
-        gp = (cxb / D, axc / D, m * c / D)
-        for i, row in enumerate((3, 5, 4)):  # d1, d3, d2
-            G[..., row, 2, :], G[..., row, 4, :], G[..., row, 6, :] = ga[i], gb[i], gp[i]
-
-        G *= (np.array([RAD2DEG] * 3 + [M2MM] * 3) * self.signs)[:, None, None]
-        J = np.swapaxes(np.swapaxes(G, -1, -2) @ self.linear_map, -1, -2)
-        return U, J.reshape(x.shape[:-1] + (6, 24))
+        # Angle rows: th1 = atan2(-R01, R11), th2 = asin(R21), th3 = atan2(-R20, R22), so each
+        # gradient block is a scalar times one of the seven vectors.
+        s1 = R01**2 + R11**2
+        s3 = R20**2 + R22**2
+        k2 = 1.0 / np.sqrt(np.maximum(1.0 - R21**2, 1e-300))
+        coef = np.stack([-R11 / s1, R01 / s1, k2, -R22 / s3, R20 / s3])
+        pr = coef[[0, 1, 0, 1, 2, 2, 3, 4, 3, 4], None, :] * V[[4, 4, 0, 1, 4, 2, 3, 5, 2, 2]]
+        # Displacements d1, d3, d2: gradients w.r.t. (a, b, c, p), then c = b x a pushed onto
+        # a and b. den = (a x c) . b has gradients c x b, a x c, b x a w.r.t. a, b, c.
+        iD = 1.0 / den
+        W = np.stack([d1, d3, d2])[:, None, :]
+        cp_, bp_, pa_ = _cross_planes(np.stack([c, b, p]), np.stack([p, p, a]))
+        z = np.zeros((3, n))
+        gc = (np.stack([bp_, pa_, cn * p + N2 * c / cn]) - W * c) * iD
+        ga = (np.stack([z, cp_, z]) - W * cxb) * iD + _cross_planes(gc, b)
+        gb = (np.stack([-cp_, z, z]) - W * axc) * iD + _cross_planes(a, gc)
+        gp = np.stack([cxb, axc, cn * c]) * iD
+        # Gradients w.r.t. the seven vectors (6 DoFs, 7 vectors, 3 components, n), zero
+        # blocks included, mapped back to x and scaled in one product.
+        G = np.stack([
+            pr[0], pr[1], z, z, pr[2] + pr[3], z, z,
+            z, z, pr[4], z, pr[5], z, z,
+            z, z, pr[6] + pr[7], pr[8], z, pr[9], z,
+            z, z, ga[0], z, gb[0], z, gp[0],
+            z, z, ga[2], z, gb[2], z, gp[2],
+            z, z, ga[1], z, gb[1], z, gp[1],
+        ]).reshape(6, 7, 3 * n)
+        Ls = (_SCALE * self.signs)[:, None, None] * self.linear_map.T  # (6, 8, 7)
+        J = (Ls @ G).reshape(6, 8, 3, n).transpose(3, 0, 1, 2)
+        # Contiguous, as before: the callers' row products read it frame by frame.
+        return U, np.ascontiguousarray(J).reshape(lead + (6, 24))
 
     def pose_at(self, U):
         """A pose (..., 24) with knee kinematics U and the thigh's femur frame at the origin
