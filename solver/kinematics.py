@@ -16,6 +16,7 @@ to these seven 3-vectors and mapped back through one constant 7x8 matrix.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,11 +35,15 @@ LEFT_SIGNS = np.array([1.0, -1.0, -1.0, -1.0, 1.0, 1.0])
 _SCALE = np.array([RAD2DEG] * 3 + [M2MM] * 3)
 
 
+_NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
 def _cross_planes(a, b):
-    """Cross product of vectors stored as component planes (..., 3, n)."""
-    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
-    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
+    """Cross product of vectors stored as component planes (..., 3, n).
+
+    Component k is ``a[k+1] b[k+2] - a[k+2] b[k+1]``: four products of whole planes (no
+    stack of three results; 6 against 11 us at 120 frames)."""
+    return a[..., _NEXT, :] * b[..., _AFTER, :] - a[..., _AFTER, :] * b[..., _NEXT, :]
 
 
 def _dot_planes(a, b):
@@ -208,7 +213,7 @@ class KneeKinematics:
         """
         x = np.asarray(x, dtype=float)
         lead = x.shape[:-1]
-        n = int(np.prod(lead, dtype=int))
+        n = math.prod(lead)
         # The seven vectors as component planes (7, 3, n): every product below is on
         # contiguous rows of n numbers, and the Jacobian's map back to x is one matmul.
         V = (self.linear_map @ x.reshape(n, 8, 3).transpose(1, 2, 0).reshape(8, 3 * n)).reshape(
@@ -223,14 +228,15 @@ class KneeKinematics:
         a, b = f2, t1  # e1, e3
         c = _cross_planes(b, a)
         cn = np.sqrt(_dot_planes(c, c))
-        axc, cxb = _cross_planes(np.stack([a, c]), np.stack([c, b]))
-        den, N1, N3, N2 = _dot_planes(np.stack([axc, cxb, axc, c]), np.stack([b, p, p, p]))
+        axc, cxb = _cross_planes(np.array([a, c]), np.array([c, b]))
+        den, N1, N3, N2 = _dot_planes(np.array([axc, cxb, axc, c]), np.array([b, p, p, p]))
         d1 = N1 / den
         d3 = N3 / den
         d2 = N2 * cn / den
 
-        U = (np.stack([th1, th2, th3, d1, d2, d3], axis=-1) * _SCALE * self.signs).reshape(
-            lead + (6,))
+        U = np.ascontiguousarray(
+            (np.array([th1, th2, th3, d1, d2, d3]) * (_SCALE * self.signs)[:, None]).T
+        ).reshape(lead + (6,))
         if not jacobian:
             return U, None
 
@@ -239,21 +245,21 @@ class KneeKinematics:
         s1 = R01**2 + R11**2
         s3 = R20**2 + R22**2
         k2 = 1.0 / np.sqrt(np.maximum(1.0 - R21**2, 1e-300))
-        coef = np.stack([-R11 / s1, R01 / s1, k2, -R22 / s3, R20 / s3])
+        coef = np.array([-R11 / s1, R01 / s1, k2, -R22 / s3, R20 / s3])
         pr = coef[[0, 1, 0, 1, 2, 2, 3, 4, 3, 4], None, :] * V[[4, 4, 0, 1, 4, 2, 3, 5, 2, 2]]
         # Displacements d1, d3, d2: gradients w.r.t. (a, b, c, p), then c = b x a pushed onto
         # a and b. den = (a x c) . b has gradients c x b, a x c, b x a w.r.t. a, b, c.
         iD = 1.0 / den
-        W = np.stack([d1, d3, d2])[:, None, :]
-        cp_, bp_, pa_ = _cross_planes(np.stack([c, b, p]), np.stack([p, p, a]))
+        W = np.array([d1, d3, d2])[:, None, :]
+        cp_, bp_, pa_ = _cross_planes(np.array([c, b, p]), np.array([p, p, a]))
         z = np.zeros((3, n))
-        gc = (np.stack([bp_, pa_, cn * p + N2 * c / cn]) - W * c) * iD
-        ga = (np.stack([z, cp_, z]) - W * cxb) * iD + _cross_planes(gc, b)
-        gb = (np.stack([-cp_, z, z]) - W * axc) * iD + _cross_planes(a, gc)
-        gp = np.stack([cxb, axc, cn * c]) * iD
+        gc = (np.array([bp_, pa_, cn * p + N2 * c / cn]) - W * c) * iD
+        ga = (np.array([z, cp_, z]) - W * cxb) * iD + _cross_planes(gc, b)
+        gb = (np.array([-cp_, z, z]) - W * axc) * iD + _cross_planes(a, gc)
+        gp = np.array([cxb, axc, cn * c]) * iD
         # Gradients w.r.t. the seven vectors (6 DoFs, 7 vectors, 3 components, n), zero
         # blocks included, mapped back to x and scaled in one product.
-        G = np.stack([
+        G = np.array([
             pr[0], pr[1], z, z, pr[2] + pr[3], z, z,
             z, z, pr[4], z, pr[5], z, z,
             z, z, pr[6] + pr[7], pr[8], z, pr[9], z,
