@@ -383,6 +383,18 @@ def export_of(state):
     return found if found is not None else Export(state)
 
 
+def outcome_message(outcome):
+    """(level, text) saying where an export's report and results went, or why not."""
+    if outcome.status == "done":
+        note = (f"; {outcome.beside} was not written by KneeMKO and was left as it is"
+                if outcome.beside else "")
+        return "info", (f"Report written to {outcome.report} (results in "
+                        f"{outcome.folder}{note})")
+    if outcome.status == "cancelled":
+        return "info", f"Export cancelled: nothing was written ({outcome.report})"
+    return "error", failure_text(outcome)
+
+
 def failure_text(outcome):
     """One message for a failed export, naming the file (a TrialError says it all)."""
     err = outcome.error

@@ -620,17 +620,13 @@ class MainWindow(QMainWindow):
 
     def _export_done(self, outcome):
         """The status bar says where the report and results went, or why not."""
-        from .export import failure_text
+        from .export import outcome_message
 
-        if outcome.status == "done":
-            note = (f"; {outcome.beside} was not written by KneeMKO and was left as it is"
-                    if outcome.beside else "")
-            self.message.setText(f"Report written to {outcome.report} (results in "
-                                 f"{outcome.folder}{note})")
-        elif outcome.status == "cancelled":
-            self.message.setText(f"Export cancelled: nothing was written ({outcome.report})")
+        level, text = outcome_message(outcome)
+        if level == "error":
+            self._show_message("error", text)
         else:
-            self._show_message("error", failure_text(outcome))
+            self.message.setText(text)
 
     def _on_export_progress(self, fraction, message):
         self.message.setText(f"Exporting the report: {int(100 * fraction)}% ({message})")

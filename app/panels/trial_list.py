@@ -1100,17 +1100,9 @@ class TrialList(QWidget):
         return path if outcome is not None and outcome.status == "done" else None
 
     def _export_done(self, outcome):
-        from ..export import failure_text
+        from ..export import outcome_message
 
-        if outcome.status == "done":
-            note = (f"; {outcome.beside} was not written by KneeMKO and was left as it is"
-                    if outcome.beside else "")
-            self._message("info", f"Report written to {outcome.report} (results in "
-                          f"{outcome.folder}{note})")
-        elif outcome.status == "cancelled":
-            self._message("info", f"Export cancelled: nothing was written ({outcome.report})")
-        else:
-            self._message("error", failure_text(outcome))
+        self._message(*outcome_message(outcome))
 
     def shutdown(self):
         """The window closes: stop preparing a trial to show."""
