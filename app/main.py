@@ -208,6 +208,18 @@ def _recovery(win, mode):
     return study
 
 
+def save_window(app, win, png):
+    """Grab the window to ``png`` once every panel has drawn what it shows (the 3D scene
+    renders offscreen on request); returns whether the file was written."""
+    app.processEvents()
+    for panel in win.panels.values():
+        refresh = getattr(panel, "render_now", None)
+        if refresh:
+            refresh()
+    app.processEvents()
+    return win.grab().save(str(png))
+
+
 def _screenshot(app, win, path, png, run, timeout, QTimer):
     """Load, optionally run, wait for the results, grab the window to ``png``."""
     state = win.state
@@ -222,14 +234,7 @@ def _screenshot(app, win, path, png, run, timeout, QTimer):
         view = getattr(win, "docks", {}).get("view")
         if view is not None:
             view.raise_()  # the 3D scene and the curves, not the trial's details
-        app.processEvents()
-        for panel in win.panels.values():
-            refresh = getattr(panel, "render_now", None)
-            if refresh:
-                refresh()
-        app.processEvents()
-        ok = win.grab().save(png)
-        if not ok:
+        if not save_window(app, win, png):
             fail(f"could not write {png}")
             return
         print(f"screenshot written to {png}")

@@ -685,7 +685,7 @@ def screenshot(name, out, size=(1366, 768), step=None, frame=None, timeout=300.0
 
     from PySide6.QtCore import QTimer
 
-    from .main import start_window
+    from .main import save_window, start_window
 
     app, win, _ = start_window(None)
     win.interactive = False  # nobody answers the first-start question
@@ -712,13 +712,7 @@ def screenshot(name, out, size=(1366, 768), step=None, frame=None, timeout=300.0
     state = win.state
 
     def grab():
-        app.processEvents()
-        for panel in win.panels.values():
-            refresh = getattr(panel, "render_now", None)
-            if refresh:
-                refresh()
-        app.processEvents()
-        if not win.grab().save(str(out)):
+        if not save_window(app, win, out):
             fail(f"could not write {out}")
             return
         print(f"screenshot written to {out}")
