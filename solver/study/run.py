@@ -338,16 +338,22 @@ def _truth_reference(study, rm):
 
     if not study.settings.get("truth"):
         return None
+    return _truth_record(study, rm.model, lambda poses: np.concatenate(
+        [Q_from_bone_frame(poses.rotation[seg], poses.origin[seg], *rm.points[seg])
+         for seg in ("thigh", "shank")], axis=-1))
+
+
+def _truth_record(study, model, x_of):
+    """The study's truth file read: its poses carried by the model's segments
+    (``x_of(poses)``), their kinematics and, when saved beside it, the STA-free markers."""
     path = study.resolve("truth")
     poses = read_poses_csv(path)
-    x = np.concatenate([Q_from_bone_frame(poses.rotation[seg], poses.origin[seg],
-                                          *rm.points[seg]) for seg in ("thigh", "shank")],
-                       axis=-1)
-    out = {"time": np.asarray(poses.time, float), "x": x, "U": rm.model.kinematics.U(x),
+    x = x_of(poses)
+    out = {"time": np.asarray(poses.time, float), "x": x, "U": model.kinematics.U(x),
            "file": path}
     beside = os.path.splitext(path)[0] + ".markers.json"
     if os.path.lexists(beside):
-        out["markers"] = truth_markers(beside, poses, rm.model.marker_names)
+        out["markers"] = truth_markers(beside, poses, model.marker_names)
     return out
 
 
@@ -366,17 +372,9 @@ def _truth(study, trial, model, x_cal):
         raise TrialError(file, "truth", "the true poses are drawn on the static route only: "
                          "they need a static trial and its reference poses "
                          "(static_reference)")
-    path = study.resolve("truth")
-    poses = read_poses_csv(path)
     sref = read_poses_csv(study.resolve("static_reference"))
     local = segment_in_bone_frames(x_cal, sref, trial.static.time)
-    x = x_from_bone_frames(poses, local)
-    out = {"time": np.asarray(poses.time, float), "x": x, "U": model.kinematics.U(x),
-           "file": path}
-    beside = os.path.splitext(path)[0] + ".markers.json"
-    if os.path.lexists(beside):
-        out["markers"] = truth_markers(beside, poses, model.marker_names)
-    return out
+    return _truth_record(study, model, lambda poses: x_from_bone_frames(poses, local))
 
 
 def truth_markers(path, poses, labels):
