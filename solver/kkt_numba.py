@@ -1,0 +1,199 @@
+"""The compiled loop of :mod:`solver.kkt_kernel` (numba): imported only when first used.
+
+Plain loops over small matrices, in the order LAPACK's unblocked routines take them; see
+:mod:`solver.kkt_kernel` for what is computed and why.
+"""
+
+import numpy as np
+from numba import njit
+
+#: Cached on disk (compiled once per machine), no GIL held (solves run in threads),
+#: numpy's division semantics (x/0 is inf or nan, never an exception).
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _lu(A, n, piv):
+    """LU with partial pivoting of A (n x n) in place; False if a pivot is zero or not
+    finite (LAPACK's getrf reports the former, numpy then raises)."""
+    for k in range(n):
+        p, big = k, abs(A[k, k])
+        for i in range(k + 1, n):
+            v = abs(A[i, k])
+            if v > big:
+                p, big = i, v
+        if not big > 0.0 or not np.isfinite(big):
+            return False
+        piv[k] = p
+        if p != k:
+            for j in range(n):
+                A[k, j], A[p, j] = A[p, j], A[k, j]
+        inv = 1.0 / A[k, k]
+        for i in range(k + 1, n):
+            A[i, k] *= inv
+            f = A[i, k]
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    A[i, j] -= f * A[k, j]
+    return True
+
+
+@_jit
+def _lu_solve(A, n, piv, b):
+    """Solve with the factors of :func:`_lu`, b (n,) in place."""
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            b[k], b[p] = b[p], b[k]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * b[k]
+        b[i] = s
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= A[i, k] * b[k]
+        b[i] = s / A[i, i]
+
+
+@_jit
+def _cholesky(S, n, L):
+    """Lower Cholesky factor of S (n x n, lower triangle read) into L; False if S is not
+    (numerically) positive definite."""
+    for j in range(n):
+        s = S[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        L[j, j] = d
+        inv = 1.0 / d
+        for i in range(j + 1, n):
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s * inv
+    return True
+
+
+@_jit
+def kkt_frames(G, g, At3, C, r, dx, nu, bad):
+    P = G.shape[0]
+    m3 = At3.shape[2]  # 3 nr: the three coordinates of each 3-vector's rows
+    nr = m3 // 3
+    ns = C.shape[1]
+    F = np.empty((8, 8))
+    Gi = np.empty((8, 8))
+    piv = np.empty(8, np.int64)
+    pivs = np.empty(nr, np.int64)
+    Y = np.empty((8, m3))  # H^-1 A^T, by 3-vector
+    Hg = np.empty((8, 3))
+    S = np.empty((nr, nr))
+    W = np.empty((nr, nr))
+    rhs = np.empty(nr)
+    y = np.empty(nr)
+    col = np.empty(8)
+    for p in range(P):
+        # G^-1 by LU with partial pivoting, column by column (numpy's inv: getrf, getrs).
+        for i in range(8):
+            for j in range(8):
+                F[i, j] = G[p, i, j]
+        if not _lu(F, 8, piv):
+            bad[p] = True
+            for i in range(24):
+                dx[p, i] = 0.0
+            for j in range(nr):
+                nu[p, j] = 0.0
+            continue
+        for j in range(8):
+            for i in range(8):
+                col[i] = 1.0 if i == j else 0.0
+            _lu_solve(F, 8, piv, col)
+            for i in range(8):
+                Gi[i, j] = col[i]
+        e_inv = 0.0
+        finite = True
+        for i in range(8):
+            for j in range(8):
+                s = -1.0 if i == j else 0.0
+                for k in range(8):
+                    s += G[p, i, k] * Gi[k, j]
+                e_inv = max(e_inv, abs(s))
+                finite = finite and np.isfinite(s)
+        # Hg = H^-1 g and Y = H^-1 A^T, with H^-1 = G^-1 (x) I3.
+        for i in range(8):
+            for c in range(3):
+                Hg[i, c] = 0.0
+            for t in range(m3):
+                Y[i, t] = 0.0
+            for k in range(8):
+                f = Gi[i, k]
+                for c in range(3):
+                    Hg[i, c] += f * g[p, 3 * k + c]
+                for t in range(m3):
+                    Y[i, t] += f * At3[p, k, t]
+        # S = A Y (upper triangle, mirrored) + C; rhs = r - A Hg.
+        for a in range(nr):
+            for b in range(a, nr):
+                S[a, b] = 0.0
+            rhs[a] = r[p, a]
+        for i in range(8):
+            for c in range(3):
+                o = c * nr
+                h = Hg[i, c]
+                for a in range(nr):
+                    v = At3[p, i, o + a]
+                    if v != 0.0:
+                        rhs[a] -= v * h
+                        for b in range(a, nr):
+                            S[a, b] += v * Y[i, o + b]
+        for a in range(nr):
+            for b in range(a + 1, nr):
+                S[b, a] = S[a, b]
+        for a in range(ns):
+            for b in range(ns):
+                S[nr - ns + a, nr - ns + b] += C[p, a, b]
+        # S nu = rhs: Cholesky, or LU where S is not positive definite.
+        if _cholesky(S, nr, W):
+            for i in range(nr):
+                s = rhs[i]
+                for k in range(i):
+                    s -= W[i, k] * y[k]
+                y[i] = s / W[i, i]
+            for i in range(nr - 1, -1, -1):
+                s = y[i]
+                for k in range(i + 1, nr):
+                    s -= W[k, i] * y[k]
+                y[i] = s / W[i, i]
+        else:
+            for a in range(nr):
+                y[a] = rhs[a]
+                for b in range(nr):
+                    W[a, b] = S[a, b]
+            if _lu(W, nr, pivs):
+                _lu_solve(W, nr, pivs, y)
+            else:
+                for a in range(nr):
+                    y[a] = np.nan
+        # dx = -Hg - Y nu, and the verification of the reduced equations.
+        for i in range(8):
+            for c in range(3):
+                s = -Hg[i, c]
+                o = c * nr
+                for a in range(nr):
+                    s -= Y[i, o + a] * y[a]
+                dx[p, 3 * i + c] = s
+        res, snu_max, rhs_max = 0.0, 0.0, 0.0
+        for a in range(nr):
+            s = 0.0
+            for b in range(nr):
+                s += S[a, b] * y[b]
+            res = max(res, abs(s - rhs[a]))
+            finite = finite and np.isfinite(s - rhs[a])
+            snu_max = max(snu_max, abs(s))
+            rhs_max = max(rhs_max, abs(rhs[a]))
+            nu[p, a] = y[a]
+        ok = finite and e_inv <= 1e-8 and res <= 1e-9 * (snu_max + rhs_max) + 1e-300
+        bad[p] = not ok

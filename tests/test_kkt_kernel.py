@@ -1,0 +1,108 @@
+"""The compiled KKT step (solver/kkt_kernel.py) against the numpy path and a dense solve."""
+
+import numpy as np
+import pytest
+
+import solver.solve as S
+from solver import kkt_kernel
+from solver.synthetic import make_trial
+
+
+def _problems(P, nr, ns, seed, indefinite=False):
+    """Random KKT problems shaped as the solver's: G symmetric (8x8), At (24, nr) with
+    the rigid rows' zero pattern in part, Winv (ns x ns) SPD."""
+    rng = np.random.default_rng(seed)
+    B = rng.normal(size=(P, 8, 8))
+    G = B @ np.swapaxes(B, 1, 2) + 0.5 * np.eye(8)
+    if indefinite:
+        G -= 3.0 * np.eye(8)  # symmetric, indefinite (a Lagrangian Hessian far out)
+    At = rng.normal(size=(P, 24, nr))
+    At[:, 12:, :6] = 0.0  # thigh rigid rows: no shank coordinates
+    At[:, :12, 6:12] = 0.0
+    g, r = rng.normal(size=(P, 24)), rng.normal(size=(P, nr))
+    Winv = None
+    if ns:
+        C = rng.normal(size=(P, ns, ns))
+        Winv = 1e-3 * (C @ np.swapaxes(C, 1, 2) + np.eye(ns))
+    return G, g, At, Winv, r
+
+
+def _dense(G, g, At, Winv, r):
+    """Independent solution: the assembled KKT matrix solved by numpy."""
+    P, nr = At.shape[0], At.shape[2]
+    K = np.zeros((P, 24 + nr, 24 + nr))
+    K[:, :24, :24] = np.einsum("pij,ab->piajb", G, np.eye(3)).reshape(P, 24, 24)
+    K[:, :24, 24:] = At
+    K[:, 24:, :24] = np.swapaxes(At, 1, 2)
+    if Winv is not None:
+        ns = Winv.shape[1]
+        K[:, 24 + nr - ns:, 24 + nr - ns:] = -Winv
+    sol = np.linalg.solve(K, np.concatenate([-g, -r], axis=1)[..., None])[..., 0]
+    return sol[:, :24], sol[:, 24:]
+
+
+@pytest.mark.parametrize("nr,ns,indefinite", [(17, 0, False), (15, 0, False), (18, 4, False),
+                                               (17, 5, False), (17, 0, True), (20, 6, True)])
+def test_kernel_equals_dense_and_numpy(nr, ns, indefinite):
+    G, g, At, Winv, r = _problems(300, nr, ns, seed=nr + ns, indefinite=indefinite)
+    dx, nu, bad = kkt_kernel.kkt_step(G, g, At, Winv, r)
+    dx_d, nu_d = _dense(G, g, At, Winv, r)
+    assert not bad.any()
+    np.testing.assert_allclose(dx, dx_d, rtol=1e-8, atol=1e-10 * np.abs(dx_d).max())
+    np.testing.assert_allclose(nu, nu_d, rtol=1e-8, atol=1e-10 * np.abs(nu_d).max())
+    # The numpy path (Cholesky from 192 problems on, LU below): the same step.
+    for P in (300, 100):
+        dx_n, _, bad_n = _numpy_step(G[:P], g[:P], At[:P], None if Winv is None else Winv[:P],
+                                     r[:P])
+        assert not bad_n.any()
+        np.testing.assert_allclose(dx[:P], dx_n, rtol=1e-9, atol=1e-11 * np.abs(dx_n).max())
+
+
+def _numpy_step(G, g, At, Winv, r):
+    enabled = kkt_kernel.ENABLED
+    try:
+        kkt_kernel.ENABLED = False
+        return S._kkt_step(G, g, At, Winv, r, {"cholesky": True})
+    finally:
+        kkt_kernel.ENABLED = enabled
+
+
+def test_singular_and_nonfinite_frames_flag_only_themselves():
+    G, g, At, Winv, r = _problems(10, 17, 0, seed=1)
+    G[3] = 0.0  # exactly singular: numpy's batched inv would fail the whole batch
+    g[5, 2] = np.nan
+    At[7, 0, 0] = np.inf
+    dx, nu, bad = kkt_kernel.kkt_step(G, g, At, Winv, r)
+    assert np.flatnonzero(bad).tolist() == [3, 5, 7]
+    assert np.all(dx[3] == 0.0) and np.all(nu[3] == 0.0)
+    dx_d, _ = _dense(G[[0, 1, 2, 4]], g[[0, 1, 2, 4]], At[[0, 1, 2, 4]], None, r[[0, 1, 2, 4]])
+    np.testing.assert_allclose(dx[[0, 1, 2, 4]], dx_d, rtol=1e-8, atol=1e-12)
+    # The numpy path flags every frame of the batch with the singular G.
+    assert _numpy_step(G, g, At, Winv, r)[2].all()
+
+
+def test_ill_conditioned_block_is_flagged_as_by_numpy():
+    """A nearly singular G (a weak segment) fails the inverse check in both paths."""
+    G, g, At, Winv, r = _problems(20, 17, 0, seed=2)
+    w, V = np.linalg.eigh(G[4])
+    w[0] = w[-1] * 1e-12
+    G[4] = (V * w) @ V.T
+    bad_k = kkt_kernel.kkt_step(G, g, At, Winv, r)[2]
+    bad_n = _numpy_step(G, g, At, Winv, r)[2]
+    assert bad_k[4] and bad_n[4]
+    assert np.array_equal(bad_k, bad_n)
+
+
+@pytest.mark.parametrize("code", ["hinge", "parallel_soft", "coupling", "elastic"])
+def test_solve_with_and_without_kernel(code, monkeypatch):
+    """Whole solves: the same frames converge in the same iterations, the same U."""
+    trial = make_trial(code, 150, seed=5, noise_mm=2.0)
+    joint = trial.joint
+    res_k = S.solve(trial.model, joint, trial.markers)
+    monkeypatch.setattr(kkt_kernel, "ENABLED", False)
+    res_n = S.solve(trial.model, joint, trial.markers)
+    assert np.array_equal(res_k.status, res_n.status)
+    assert np.array_equal(res_k.iterations, res_n.iterations)
+    ok = res_k.converged
+    assert ok.sum() >= 140
+    assert np.abs(res_k.U[ok] - res_n.U[ok]).max() < 1e-9
