@@ -20,7 +20,8 @@ the same verification, frame by frame in one compiled call:
   not the whole batch.
 
 The two agree to rounding (tests/test_kkt_kernel.py compares them). The numpy path stays
-the reference and the fallback: ``KNEEMKO_JIT=0`` in the environment selects it.
+the reference and the fallback: ``KNEEMKO_JIT=0`` in the environment selects it
+(:mod:`solver.jit`).
 
 The kernel is compiled once per machine and kept in numba's on-disk cache (beside this
 file, or numba's user cache directory when that is not writable); a fresh process then
@@ -29,13 +30,7 @@ loads it in about 0.15 s (measured), at the first solve, never at import of the 
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
-
-#: Whether :func:`kkt_step` is used (``KNEEMKO_JIT=0`` turns it off: the numpy path).
-ENABLED = os.environ.get("KNEEMKO_JIT", "1") != "0"
-
 
 
 def _compile():

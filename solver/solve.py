@@ -52,7 +52,7 @@ from types import SimpleNamespace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import kkt_kernel
+from . import jit, kkt_kernel
 from .joint_models.base import KneeModel
 from .kinematics import rigid_fit
 from .natural_coordinates import Q_from_frame
@@ -780,7 +780,7 @@ def _kkt_step(G, g, At, Winv, r, state):
     ``dx = -H^-1 (g + A^T nu)``. Returns dx (P, 24), nu (P, nr) and a mask of problems
     the structured path could not solve accurately (to be redone densely).
     """
-    if kkt_kernel.ENABLED:
+    if jit.ENABLED:
         with np.errstate(all="ignore"):
             return kkt_kernel.kkt_step(G, g, At, Winv, r)
     P, nr = At.shape[0], At.shape[2]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import solver.solve as S
-from solver import kkt_kernel
+from solver import jit, kkt_kernel
 from solver.synthetic import make_trial
 
 
@@ -59,12 +59,12 @@ def test_kernel_equals_dense_and_numpy(nr, ns, indefinite):
 
 
 def _numpy_step(G, g, At, Winv, r):
-    enabled = kkt_kernel.ENABLED
+    enabled = jit.ENABLED
     try:
-        kkt_kernel.ENABLED = False
+        jit.ENABLED = False
         return S._kkt_step(G, g, At, Winv, r, {"cholesky": True})
     finally:
-        kkt_kernel.ENABLED = enabled
+        jit.ENABLED = enabled
 
 
 def test_singular_and_nonfinite_frames_flag_only_themselves():
@@ -99,10 +99,40 @@ def test_solve_with_and_without_kernel(code, monkeypatch):
     trial = make_trial(code, 150, seed=5, noise_mm=2.0)
     joint = trial.joint
     res_k = S.solve(trial.model, joint, trial.markers)
-    monkeypatch.setattr(kkt_kernel, "ENABLED", False)
+    monkeypatch.setattr(jit, "ENABLED", False)
     res_n = S.solve(trial.model, joint, trial.markers)
     assert np.array_equal(res_k.status, res_n.status)
     assert np.array_equal(res_k.iterations, res_n.iterations)
     ok = res_k.converged
     assert ok.sum() >= 140
     assert np.abs(res_k.U[ok] - res_n.U[ok]).max() < 1e-9
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_kinematics_kernel_equals_numpy(side, monkeypatch):
+    """U(x) and its Jacobian compiled frame by frame equal the numpy planes' formulas,
+    on poses near a solution, random ones and a frame with NaN."""
+    from solver.kinematics import KneeKinematics
+
+    trial = make_trial("elastic", 60, seed=2, noise_mm=2.0)
+    k = trial.model.kinematics
+    kin = KneeKinematics(k.thigh, k.shank, side, k.alignment)
+    x = S.solve(trial.model, trial.joint, trial.markers).x
+    rng = np.random.default_rng(1)
+    x = np.concatenate([x, x + 0.05 * rng.normal(size=x.shape)])
+    x[3, 5] = np.nan
+    U1, J1 = kin.U_and_jacobian(x)
+    U1v = kin.U(x)
+    monkeypatch.setattr(jit, "ENABLED", False)
+    U0, J0 = kin.U_and_jacobian(x)
+    np.testing.assert_array_equal(np.isnan(U1), np.isnan(U0))
+    assert np.isnan(U1[3]).any()
+    ok = np.all(np.isfinite(U0), axis=1)
+    np.testing.assert_allclose(U1[ok], U0[ok], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(U1v[ok], U0[ok], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(J1[ok], J0[ok], rtol=0, atol=1e-12 * np.abs(J0[ok]).max())
+    # Shapes of the lead dimensions are kept: one pose, and (runs, frames).
+    assert kin.U_and_jacobian(x[0])[1].shape == (6, 24)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    assert kin.U_and_jacobian(x[0])[1].shape == (6, 24)
+    assert kin.U(x[:20].reshape(2, 10, 24)).shape == (2, 10, 6)
