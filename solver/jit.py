@@ -9,7 +9,21 @@ the method's. numba is imported, and each kernel loaded from numba's on-disk cac
 of the solver.
 """
 
+import importlib
 import os
 
 #: Read by the solver at each call, so tests can switch it.
 ENABLED = os.environ.get("KNEEMKO_JIT", "1") != "0"
+
+_LOADED = {}
+
+
+def kernel(module, name):
+    """The compiled function ``name`` of ``solver.<module>``, imported on first use.
+
+    A dictionary lookup afterwards: an import statement in a function costs about 10 us
+    a call, which the solver's loop would pay several times an iteration."""
+    f = _LOADED.get((module, name))
+    if f is None:
+        f = _LOADED[module, name] = getattr(importlib.import_module(f"solver.{module}"), name)
+    return f

@@ -217,12 +217,11 @@ class KneeKinematics:
         n = math.prod(lead)
         if jit.ENABLED and n:
             # The same formulas frame by frame, compiled (solver/kinematics_numba.py).
-            from .kinematics_numba import u_and_jacobian_frames
-
             U = np.empty((n, 6))
             J = np.empty((n, 6, 24) if jacobian else (0, 6, 24))
-            u_and_jacobian_frames(np.ascontiguousarray(x.reshape(n, 24)), self.linear_map,
-                                  _SCALE * self.signs, U, J, jacobian)
+            kernel = jit.kernel("kinematics_numba", "u_and_jacobian_frames")
+            kernel(np.ascontiguousarray(x.reshape(n, 24)), self.linear_map,
+                   _SCALE * self.signs, U, J, jacobian)
             return U.reshape(lead + (6,)), J.reshape(lead + (6, 24)) if jacobian else None
         # The seven vectors as component planes (7, 3, n): every product below is on
         # contiguous rows of n numbers, and the Jacobian's map back to x is one matmul.

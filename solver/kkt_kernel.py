@@ -32,13 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def _compile():
-    """The compiled kernel: numba imported and the kernel loaded on first use, so that
-    importing the solver (and starting the GUI) does not pay for it."""
-    from .kkt_numba import kkt_frames
-
-    return kkt_frames
+from . import jit
 
 
 def kkt_step(G, g, At, Winv, r):
@@ -68,5 +62,5 @@ def kkt_step(G, g, At, Winv, r):
     dx = np.empty((P, 24))
     nu = np.empty((P, nr))
     bad = np.empty(P, np.bool_)
-    _compile()(G, g, At3, C, r, dx, nu, bad)
+    jit.kernel("kkt_numba", "kkt_frames")(G, g, At3, C, r, dx, nu, bad)
     return dx, nu, bad

@@ -95,6 +95,8 @@ def kkt_frames(G, g, At3, C, r, dx, nu, bad):
     rhs = np.empty(nr)
     y = np.empty(nr)
     col = np.empty(8)
+    sup = np.empty((nr, 8), np.int64)
+    nsup = np.empty(nr, np.int64)
     for p in range(P):
         # G^-1 by LU with partial pivoting, column by column (numpy's inv: getrf, getrs).
         for i in range(8):
@@ -122,33 +124,49 @@ def kkt_frames(G, g, At3, C, r, dx, nu, bad):
                     s += G[p, i, k] * Gi[k, j]
                 e_inv = max(e_inv, abs(s))
                 finite = finite and np.isfinite(s)
-        # Hg = H^-1 g and Y = H^-1 A^T, with H^-1 = G^-1 (x) I3.
+        # Each row's support: the 3-vectors it involves (a rigid row 1-3 of the 8, a
+        # mechanism's row 8), read from the frame's own Jacobian. The products below
+        # run over supports only: a hinge's Schur complement then costs about a quarter
+        # of the dense products' arithmetic.
+        for a in range(nr):
+            n_a = 0
+            for k in range(8):
+                if (At3[p, k, a] != 0.0 or At3[p, k, nr + a] != 0.0
+                        or At3[p, k, 2 * nr + a] != 0.0):
+                    sup[a, n_a] = k
+                    n_a += 1
+            nsup[a] = n_a
+        # Hg = H^-1 g and Y = H^-1 A^T (H^-1 = G^-1 (x) I3), Y by 3-vector and coordinate.
         for i in range(8):
             for c in range(3):
-                Hg[i, c] = 0.0
-            for t in range(m3):
-                Y[i, t] = 0.0
-            for k in range(8):
-                f = Gi[i, k]
+                h = 0.0
+                for k in range(8):
+                    h += Gi[i, k] * g[p, 3 * k + c]
+                Hg[i, c] = h
+        for a in range(nr):
+            for i in range(8):
                 for c in range(3):
-                    Hg[i, c] += f * g[p, 3 * k + c]
-                for t in range(m3):
-                    Y[i, t] += f * At3[p, k, t]
+                    Y[i, c * nr + a] = 0.0
+            for q in range(nsup[a]):
+                k = sup[a, q]
+                for c in range(3):
+                    v = At3[p, k, c * nr + a]
+                    for i in range(8):
+                        Y[i, c * nr + a] += Gi[i, k] * v
         # S = A Y (upper triangle, mirrored) + C; rhs = r - A Hg.
         for a in range(nr):
+            h = r[p, a]
             for b in range(a, nr):
                 S[a, b] = 0.0
-            rhs[a] = r[p, a]
-        for i in range(8):
-            for c in range(3):
-                o = c * nr
-                h = Hg[i, c]
-                for a in range(nr):
+            for q in range(nsup[a]):
+                i = sup[a, q]
+                for c in range(3):
+                    o = c * nr
                     v = At3[p, i, o + a]
-                    if v != 0.0:
-                        rhs[a] -= v * h
-                        for b in range(a, nr):
-                            S[a, b] += v * Y[i, o + b]
+                    h -= v * Hg[i, c]
+                    for b in range(a, nr):
+                        S[a, b] += v * Y[i, o + b]
+            rhs[a] = h
         for a in range(nr):
             for b in range(a + 1, nr):
                 S[b, a] = S[a, b]

@@ -416,6 +416,7 @@ def _derived(rig, bil, lin, amark):
     d["delta"] = np.vstack([rig.delta, bil.delta])
     d["target"] = np.concatenate([rig.target, bil.target])
     d["scale"] = np.concatenate([rig.scale, bil.scale])
+    d["alphaT"], d["deltaT"] = (np.ascontiguousarray(d[k].T) for k in ("alpha", "delta"))
     csym = np.einsum("ja,jb->jab", d["alpha"], d["delta"])
     d["csym"] = csym + np.swapaxes(csym, 1, 2)
     # Copies: the cached arrays are made read only, never the joint's or the model's own.
@@ -470,10 +471,6 @@ class _Structure:
         energy : (P,) soft energy
         """
         P = x.shape[0]
-        X = x.reshape(P, 8, 3)
-        aX = self.alpha @ X
-        dX = self.delta @ X
-        vb = np.sum(aX * dX, -1) - self.target
         U = J = None
         if self.joint.needs_kinematics():
             U, J = self.kin.U_and_jacobian(x)
@@ -481,38 +478,46 @@ class _Structure:
         soft = self.joint.soft_rows(self.kin, x, run, U, J)
         ng = 0 if gen is None else gen[0].shape[1]
         ns = 0 if soft is None else soft[0].shape[1]
-        nr = self.nb + self.nl + ng + ns
-        # One buffer for the transposed Jacobian, filled block by block.
-        At = np.zeros((P, 8, 3, nr))
-        # Gradient of (alpha.X).(delta.X), alpha (x) (delta X) + delta (x) (alpha X): the
-        # coefficients of X in it (jac_full, (8 nb, 8)) times X, as one product over every
-        # problem's 3-vectors at once, written transposed into the buffer (50 against 90 us
-        # for 120 hinge problems, the scatter of the nonzero terms before; bitwise equal).
-        At[..., :self.nb] = (self.jac_full @ X.transpose(1, 0, 2).reshape(8, 3 * P)).reshape(
-            8, self.nb, P, 3).transpose(2, 0, 3, 1)
-        At = At.reshape(P, 24, nr)
-        vals = [vb]
-        viol = [np.abs(vb) / self.scale] if violations else None
-        col = self.nb
-        if self.nl:
-            vl = x @ self.lin.T - self.lin_target
-            vals.append(vl)
-            At[:, :, col:col + self.nl] = self.lin.T
-            if violations:
-                viol.append(np.abs(vl) / self.lin_scale)
-            col += self.nl
+        nb, nl = self.nb, self.nl
+        nr = nb + nl + ng + ns
+        # One buffer for the values and one for the transposed Jacobian, filled block by
+        # block (every column is written: no zeroing).
+        r = np.empty((P, nr))
+        if jit.ENABLED:
+            At = np.empty((P, 24, nr))
+            kernel = jit.kernel("rows_numba", "rows_frames")
+            kernel(np.ascontiguousarray(x), self.alpha, self.alphaT, self.deltaT, self.target,
+                   self.lin, self.lin_target, r, At)
+        else:
+            X = x.reshape(P, 8, 3)
+            r[:, :nb] = np.sum((self.alpha @ X) * (self.delta @ X), -1) - self.target
+            At = np.zeros((P, 8, 3, nr))
+            # Gradient of (alpha.X).(delta.X), alpha (x) (delta X) + delta (x) (alpha X):
+            # the coefficients of X in it (jac_full, (8 nb, 8)) times X, as one product
+            # over every problem's 3-vectors at once, written transposed into the buffer.
+            At[..., :nb] = (self.jac_full @ X.transpose(1, 0, 2).reshape(8, 3 * P)).reshape(
+                8, nb, P, 3).transpose(2, 0, 3, 1)
+            At = At.reshape(P, 24, nr)
+            if nl:
+                r[:, nb:nb + nl] = x @ self.lin.T - self.lin_target
+                At[:, :, nb:nb + nl] = self.lin.T
+        viol = None
+        if violations:
+            viol = [np.abs(r[:, :nb]) / self.scale]
+            if nl:
+                viol.append(np.abs(r[:, nb:nb + nl]) / self.lin_scale)
+        col = nb + nl
         if gen is not None:
-            vals.append(gen[0])
+            r[:, col:col + ng] = gen[0]
             At[:, :, col:col + ng] = np.swapaxes(gen[1], 1, 2)
             if violations:
                 viol.append(np.abs(gen[0]))
             col += ng
         Winv, energy = None, np.zeros(P)
         if soft is not None:
-            vals.append(soft[0])
+            r[:, col:col + ns] = soft[0]
             At[:, :, col:col + ns] = np.swapaxes(soft[1], 1, 2)
             Winv, energy = soft[2], soft[3]
-        r = np.concatenate(vals, axis=1)
         return r, At, Winv, np.concatenate(viol, axis=1) if violations else None, energy
 
     def violation(self, x, U=None, J=None):

@@ -1,4 +1,4 @@
-"""The compiled KKT step (solver/kkt_kernel.py) against the numpy path and a dense solve."""
+"""The compiled kernels (solver/jit.py) against the numpy code beside them and a dense solve."""
 
 import numpy as np
 import pytest
@@ -136,3 +136,24 @@ def test_kinematics_kernel_equals_numpy(side, monkeypatch):
     monkeypatch.setattr(jit, "ENABLED", True)
     assert kin.U_and_jacobian(x[0])[1].shape == (6, 24)
     assert kin.U(x[:20].reshape(2, 10, 24)).shape == (2, 10, 6)
+
+
+@pytest.mark.parametrize("code", ["none", "spherical", "hinge", "parallel", "parallel_soft",
+                                  "coupling", "elastic"])
+def test_rows_kernel_equals_numpy(code, monkeypatch):
+    """Every row's value, Jacobian, compliance, violation and energy, away from a
+    solution (so no row is near zero)."""
+    trial = make_trial(code, 40, seed=4, noise_mm=2.0)
+    st = S._Structure(trial.model, trial.joint)
+    x = S.initial_guess(trial.model, trial.markers)
+    x = x + 0.01 * np.random.default_rng(3).normal(size=x.shape)
+    run = np.zeros(len(x), int)
+    got = st.rows(x, run)
+    monkeypatch.setattr(jit, "ENABLED", False)
+    want = st.rows(x, run)
+    for a, b in zip(got, want):
+        if b is None:
+            assert a is None
+            continue
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14 * max(np.abs(b).max(), 1.0))
