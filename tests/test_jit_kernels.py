@@ -157,3 +157,27 @@ def test_rows_kernel_equals_numpy(code, monkeypatch):
             continue
         assert a.shape == b.shape
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14 * max(np.abs(b).max(), 1.0))
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_curvature_kernel_equals_numpy(side, monkeypatch):
+    """The Kronecker curvature of U, with and without a flexion-dependent EF weight (the
+    coupling curves' slopes), compiled and in numpy."""
+    from solver.joint_models.curvature import kinematics_curvature
+    from solver.kinematics import KneeKinematics
+
+    trial = make_trial("coupling", 50, seed=6, noise_mm=2.0)
+    k = trial.model.kinematics
+    kin = KneeKinematics(k.thigh, k.shank, side, k.alignment)
+    x = S.initial_guess(trial.model, trial.markers)
+    m = np.random.default_rng(7).normal(size=(len(x), 6))
+
+    def ef_weight(ef):
+        return 0.01 * ef**2
+
+    got = [kinematics_curvature(kin, x, m), kinematics_curvature(kin, x, m, ef_weight)]
+    monkeypatch.setattr(jit, "ENABLED", False)
+    want = [kinematics_curvature(kin, x, m), kinematics_curvature(kin, x, m, ef_weight)]
+    assert not np.allclose(want[0], want[1])  # the weight matters
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-13 * np.abs(b).max())

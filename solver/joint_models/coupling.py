@@ -46,22 +46,39 @@ _MAP = ((1, "AA", 1.0), (2, "IER", 1.0), (4, "AP", -1.0), (5, "PD", -1.0))
 _DERIV = {name: P.polyder(c) for name, c in WALKER.items()}
 
 
+def _coefficients(curves, sign):
+    """(5 orders, 5 DoFs) coefficients of [AA, IER, LM, AP, PD], each curve's sign
+    applied (LM: none), lowest order first."""
+    C = np.zeros((5, 5))
+    for idx, name, s in _MAP:
+        c = curves[name]
+        C[:len(c), idx - 1] = sign * s * np.asarray(c)
+    return C
+
+
+# The four curves as one matrix, evaluated for every frame by one Horner scheme on
+# (frames, 5) arrays: the same operations as numpy's polyval curve by curve (bitwise
+# equal: the zero leading coefficients of the shorter curves add exact zeros), in 8
+# array operations instead of 4 polyval calls (issue 12).
+_SECONDARY = _coefficients(WALKER, 1.0)
+_SLOPES = _coefficients(_DERIV, -1.0)  # d/d(theta1) = -d/d(-theta1)
+
+
+def _horner(th, C):
+    out = C[-1] + th[..., None] * 0.0
+    for k in range(C.shape[0] - 2, -1, -1):
+        out = C[k] + out * th[..., None]
+    return out
+
+
 def coupled_secondary(theta1):
     """Secondary DoFs [AA, IER, LM, AP, PD] (deg, mm) imposed at extension angle theta1 (deg)."""
-    th = -np.asarray(theta1, dtype=float)
-    out = np.zeros(th.shape + (5,))
-    for idx, name, sign in _MAP:
-        out[..., idx - 1] = sign * P.polyval(th, WALKER[name])
-    return out
+    return _horner(-np.asarray(theta1, dtype=float), _SECONDARY)
 
 
 def _derivative(theta1):
     """d(secondary)/d(theta1) (..., 5)."""
-    th = -np.asarray(theta1, dtype=float)
-    out = np.zeros(th.shape + (5,))
-    for idx, name, sign in _MAP:
-        out[..., idx - 1] = -sign * P.polyval(th, _DERIV[name])
-    return out
+    return _horner(-np.asarray(theta1, dtype=float), _SLOPES)
 
 
 MODES = ("calibrated", "absolute")

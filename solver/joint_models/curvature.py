@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import jit
 from ..kinematics import M2MM, RAD2DEG
 
 #: The dot products (pairs of rows of the linear map) U depends on, in the order of the
@@ -65,6 +66,16 @@ def dot_coefficients(kinematics, x, m, ef_weight=None):
     ``D^-1/2 dT/dx``); ``ef_weight`` as in :func:`kinematics_curvature`."""
     P = x.shape[0]
     L = kinematics.linear_map
+    if jit.ENABLED:
+        # Compiled frame by frame (curvature_numba.py); the flexion weight from U's EF,
+        # the same atan2 as below.
+        m = np.array(m, float)
+        if ef_weight is not None:
+            m[:, 0] += ef_weight(kinematics.U(x)[:, 0])
+        c = np.empty((P, len(DOT_PAIRS)))
+        jit.kernel("joint_models.curvature_numba", "dot_coefficients_frames")(
+            np.ascontiguousarray(x), L, m, kinematics.signs * _UNITS, c)
+        return c
     W = L @ x.reshape(P, 8, 3)  # f0 f1 f2 t0 t1 t2 p
     gram = W @ np.swapaxes(W, 1, 2)  # every dot product, one batched product
     R01, R11 = gram[:, 0, 4], gram[:, 1, 4]
