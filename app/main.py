@@ -134,8 +134,33 @@ def _early_state(path):
     import solver.trials.reference  # noqa: F401
 
     state = StudyState()
+    _numpy_solves_while_preparing(state)
     state.load(study)
     return state
+
+
+def _numpy_solves_while_preparing(state):
+    """The solver's compiled kernels (:mod:`solver.jit`) are not loaded during the start.
+
+    Loading them (numba's import, the cached kernels) took 0.7 s of the demo's
+    preparation in its worker, most of it holding the GIL the window's build needs, for
+    one short marker-only solve that the numpy paths do in a few milliseconds. Until
+    ``state``'s worker is idle (the study prepared, or its preparation failed or was
+    cancelled) solves take the numpy paths (the same arithmetic, to rounding: the
+    solver's tests compare them); then the automatic w, started once the window has
+    painted the study, is the first to load the kernels, in its worker.
+    """
+    from solver import jit
+
+    if not jit.ENABLED:  # KNEEMKO_JIT=0: numpy's paths throughout
+        return
+    jit.ENABLED = False  # read by the solver at each call
+
+    def release():
+        jit.ENABLED = True
+        state.runner.sig_idle.disconnect(release)
+
+    state.runner.sig_idle.connect(release)
 
 
 def _opened_early(win, path):

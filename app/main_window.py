@@ -7,13 +7,17 @@ left: the trial, the knee models (models, stiffness, teaching) and the 3D scene 
 kinematics curves. Docks can be moved, floated (detached) or hidden (View menu, which
 also maximises the centre and resets the layout); their places and sizes are
 remembered. Every panel observes the :class:`StudyState`.
+
+The 3D scene and the curves (:data:`DEFERRED`) are built just after the window's first
+paint with no study being prepared (at start: once the demo is on screen), or at once
+when their dock is shown or a panel is read (:mod:`app.deferred_panels`).
 """
 
 from __future__ import annotations
 
 import importlib
 
-from PySide6.QtCore import Qt, QTimer
+from PySide6.QtCore import QEvent, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
     QDockWidget,
@@ -49,6 +53,9 @@ PANELS = {
     "summary": ("app.panels.summary_table", "SummaryTable"),
 }
 
+#: Panels of the "3D and curves" dock, built after the window's first paint (in order).
+DEFERRED = ("scene", "curves")
+
 #: The centre's tabs, in order: (panel, title).
 CENTRE_TABS = (("bland_altman", "Bland-Altman"), ("summary", "Summary"),
                ("sensitivity", "Sensitivity"), ("sweep", "w sweep"))
@@ -76,6 +83,20 @@ def _make_panel(key, state, parent):
         label.setWordWrap(True)
         label.setAlignment(Qt.AlignCenter)
         return label
+
+
+def _placeholder(key):
+    """What holds a deferred panel's place until it is built (a fraction of a second)."""
+    from .deferred_panels import MINIMUM_SIZES
+
+    label = QLabel(f"Preparing the {'3D view' if key == 'scene' else 'curves'}…")
+    label.setObjectName(f"placeholder_{key}")
+    label.setAlignment(Qt.AlignCenter)
+    # The panel's own minimum: the dock is laid out for it (hidden behind the trial's
+    # tab, the dock keeps that layout, and saves it, until it is shown).
+    label.setMinimumSize(*MINIMUM_SIZES[key])
+    label.setStyleSheet("background: white; color: #666;")
+    return label
 
 
 def grid_width_needed(n_models=7):
@@ -122,7 +143,14 @@ class MainWindow(QMainWindow):
         self.setWindowTitle("KneeMKO")
         self.resize(self.default_size())
         self.setAcceptDrops(True)
-        self.panels = {}
+        from .deferred_panels import Panels
+
+        self.panels = Panels()
+        # Builds the deferred panels one per event-loop turn, after a paint.
+        self._deferred_timer = QTimer(self)
+        self._deferred_timer.setSingleShot(True)
+        self._deferred_timer.setInterval(0)
+        self._deferred_timer.timeout.connect(self._build_deferred)
         self._build_central()
         self._build_docks()
         self._build_toolbar()
@@ -186,11 +214,12 @@ class MainWindow(QMainWindow):
         self.side_tabs = side
         view = QSplitter(Qt.Vertical)
         view.setObjectName("scene_curves_split")
-        for key in ("scene", "curves"):
-            self.panels[key] = _make_panel(key, self.state, self)
-            view.addWidget(self.panels[key])
-        view.setSizes([450, 500])
         self.view_split = view
+        for index, key in enumerate(DEFERRED):
+            view.addWidget(_placeholder(key))
+            self.panels.defer(key, lambda key=key, index=index: self._build_view_panel(key,
+                                                                                       index))
+        view.setSizes([450, 500])
         self.docks = {}
         for key, title, widget in (("trial", "Trial", trial_split),
                                    ("models", "Knee models", side),
@@ -199,7 +228,33 @@ class MainWindow(QMainWindow):
             dock.setObjectName(f"dock_{key}")
             dock.setWidget(widget)
             self.docks[key] = dock
+        # Shown (its tab clicked) before the deferred build: built now, never a placeholder.
+        self.docks["view"].visibilityChanged.connect(
+            lambda visible: visible and self.panels.build_all())
         self._place_docks()
+
+    def _build_view_panel(self, key, index):
+        """Build the deferred panel ``key`` in its place (``index``) in the view split."""
+        panel = _make_panel(key, self.state, self)
+        old = self.view_split.replaceWidget(index, panel)  # same size and visibility
+        if old is not None:
+            old.deleteLater()
+        return panel
+
+    def _build_deferred(self):
+        """One deferred panel built; the next one at the next turn of the event loop."""
+        if self.panels.build_next():
+            self._deferred_timer.start()
+
+    def event(self, event):  # noqa: D102 - Qt's
+        handled = super().event(event)
+        # UpdateRequest: the window has just painted. Without a study being prepared,
+        # what it shows is final (at start, the demo): the deferred panels can come.
+        if event.type() == QEvent.UpdateRequest and self.panels.pending() \
+                and not self._deferred_timer.isActive() \
+                and not self.state.runner.is_running("load"):
+            self._deferred_timer.start()
+        return handled
 
     def _place_docks(self):
         """The default layout: the three docks tabbed in one column on the left."""
@@ -887,7 +942,9 @@ class MainWindow(QMainWindow):
         self.state.cancel()
         self.state.runner.wait(2000)
         export.runner.wait(5000)
-        for panel in self.panels.values():
+        self._deferred_timer.stop()
+        self.panels.drop_pending()  # not built only to be shut down
+        for panel in self.panels.built():
             close = getattr(panel, "shutdown", None)
             if close:
                 close()

@@ -23,6 +23,7 @@ from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 from solver.kinematics import DOF_UNITS
 
 from ..colours import MODEL_COLOURS, REFERENCE_COLOUR  # noqa: F401 - re-exported to panels
+from ..deferred_panels import MINIMUM_SIZES
 from ..state import MODEL_ORDER, MODEL_SHORT
 
 #: Highlight of the selected frames (linked views).
@@ -90,6 +91,8 @@ class KinematicsCurves(QWidget):
         lay.addWidget(self.note)
         lay.addWidget(self.legend)
         lay.addWidget(self.view, 1)
+        # Its layout's own minimum, said where its placeholder can read it.
+        self.setMinimumSize(*MINIMUM_SIZES["curves"])
         self.plots, self.cursors, self.markers = [], [], []
         for k in range(len(DOF_UNITS)):
             plot = self.view.addPlot(row=k, col=0)

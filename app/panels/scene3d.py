@@ -44,6 +44,7 @@ from vtkmodules.vtkRenderingCore import (
     vtkWindowToImageFilter,
 )
 
+from ..deferred_panels import MINIMUM_SIZES
 from ..state import MODEL_ORDER, MODEL_SHORT
 from .highlight import marker_highlight
 from .meshes import BONE_COLOUR, bone_polydata
@@ -199,7 +200,7 @@ class Scene3D(QWidget):
     def __init__(self, state, parent=None):
         super().__init__(parent)
         self.state = state
-        self.setMinimumSize(240, 180)
+        self.setMinimumSize(*MINIMUM_SIZES["scene"])  # its placeholder's too
         self.setAttribute(Qt.WA_OpaquePaintEvent, True)
         self.setMouseTracking(False)
         self.code = None  # model shown
