@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import jit
 from ..resources import load_json
 from .base import FREE, IMPOSED, PENALISED, RDT, RPS, KneeModel, Rows, unit
 
@@ -511,12 +512,18 @@ class ParallelMechanismSoft(ParallelMechanism):
         if not names:
             return None
         A = np.array(_ligament_vectors(kinematics, g, names))  # (r, 8)
-        X = x.reshape(x.shape[:-1] + (8, 3))
-        d = np.einsum("ka,pad->pkd", A, X)
-        l = np.linalg.norm(d, axis=-1)
-        e = l - np.array([self.lengths[k] for k in names])
-        Jac = (A[None, :, :, None] * (d / l[..., None])[:, :, None, :]).reshape(
-            x.shape[0], len(names), 24)
+        l0 = np.array([self.lengths[k] for k in names])
+        if jit.ENABLED:
+            e, Jac = np.empty((x.shape[0], len(names))), np.empty((x.shape[0], len(names), 24))
+            jit.kernel("joint_models.ligaments_numba", "ligament_rows_frames")(
+                np.ascontiguousarray(x), A, l0, e, Jac)
+        else:
+            X = x.reshape(x.shape[:-1] + (8, 3))
+            d = np.einsum("ka,pad->pkd", A, X)
+            l = np.linalg.norm(d, axis=-1)
+            e = l - l0
+            Jac = (A[None, :, :, None] * (d / l[..., None])[:, :, None, :]).reshape(
+                x.shape[0], len(names), 24)
         wk = np.array([self.weights[k] for k in names])
         Winv = np.diag(1.0 / wk)
         energy = 0.5 * (e**2) @ wk

@@ -1,0 +1,35 @@
+"""The soft ligament rows of the parallel mechanism (R2017) frame by frame, compiled.
+
+What :meth:`.parallel.ParallelMechanismSoft.soft_rows` computes with numpy: for each
+ligament k with 8-vector A_k (its insertion points' difference in the eight 3-vectors
+of x), ``d_k = A_k . X``, its length ``l_k = |d_k|``, the residual ``l_k - l0_k`` and the
+gradient ``A_k (x) d_k / l_k``. numpy spent about 0.17 ms on these for 136 frames
+(einsum, norm, a broadcast product): dispatch, for 200 numbers a frame. Imported only
+when first used; ``KNEEMKO_JIT=0`` keeps the numpy code.
+"""
+
+import math
+
+from numba import njit
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def ligament_rows_frames(x, A, l0, e, Jac):
+    """e (P, r) and Jac (P, r, 24) in place, from x (P, 24), A (r, 8), l0 (r,)."""
+    P, r = x.shape[0], A.shape[0]
+    for p in range(P):
+        for k in range(r):
+            d0 = d1 = d2 = 0.0
+            for a in range(8):
+                w = A[k, a]
+                d0 += w * x[p, 3 * a]
+                d1 += w * x[p, 3 * a + 1]
+                d2 += w * x[p, 3 * a + 2]
+            length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            e[p, k] = length - l0[k]
+            u0, u1, u2 = d0 / length, d1 / length, d2 / length
+            for a in range(8):
+                w = A[k, a]
+                Jac[p, k, 3 * a] = w * u0
+                Jac[p, k, 3 * a + 1] = w * u1
+                Jac[p, k, 3 * a + 2] = w * u2
