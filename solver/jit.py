@@ -10,10 +10,14 @@ of the solver.
 """
 
 import importlib
+import importlib.util
 import os
 
-#: Read by the solver at each call, so tests can switch it.
-ENABLED = os.environ.get("KNEEMKO_JIT", "1") != "0"
+#: Read by the solver at each call, so tests can switch it. Off without numba (a core
+#: dependency, but an environment may lack it: the numpy paths then, never an error);
+#: ``find_spec`` looks for it without importing it (0.3 s).
+ENABLED = (os.environ.get("KNEEMKO_JIT", "1") != "0"
+           and importlib.util.find_spec("numba") is not None)
 
 _LOADED = {}
 
