@@ -271,6 +271,40 @@ def _resolve_and_cancel(app, win, clock, parts):
     s.run_models()
     _wait(s.sig_result, timeout=300.0, condition=all_solved)
     app.processEvents()
+    rows = _resolves(app, win, clock, parts)
+    # The same with the 3D scene and the curves in front, the scene showing the elastic
+    # model: what a user watching the knee while changing w waits for.
+    win.docks["view"].raise_()
+    scene = win.panels.get("scene")
+    if hasattr(scene, "show_model"):
+        scene.show_model("elastic")
+    for _ in range(3):
+        app.processEvents()
+    view_rows = _resolves(app, win, clock, parts)
+    s.run_sensitivity(runs=511)
+    time.sleep(1.0)
+    app.processEvents()
+    t = time.perf_counter()
+    s.cancel()
+    app.processEvents()
+    t_gui_idle = time.perf_counter() - t
+    s.runner.wait(30000)
+    t_thread_stop = time.perf_counter() - t
+    keys = [k for k in rows[0] if all(k in r for r in rows)]
+    view_keys = [k for k in view_rows[0] if all(k in r for r in view_rows)]
+    return {"elastic_resolve_redraw_ms": _median([r["total"] for r in rows]),
+            "elastic_resolve_runs_ms": [r["total"] for r in rows],
+            "elastic_resolve_parts_ms": {k: _median([r[k] for r in rows]) for k in keys},
+            "elastic_resolve_redraw_view_ms": _median([r["total"] for r in view_rows]),
+            "elastic_resolve_view_runs_ms": [r["total"] for r in view_rows],
+            "elastic_resolve_view_parts_ms": {k: _median([r[k] for r in view_rows])
+                                              for k in view_keys},
+            "cancel_to_gui_idle_s": t_gui_idle, "cancel_to_worker_stopped_s": t_thread_stop}
+
+
+def _resolves(app, win, clock, parts):
+    """One elastic re-solve and redraw per value of :data:`W_VALUES`, split in parts (ms)."""
+    s = win.state
     rows = []
     for w in W_VALUES:
         del parts[:]
@@ -296,20 +330,7 @@ def _resolve_and_cancel(app, win, clock, parts):
                         "to_gui_thread": d0 - s1, "agreement": agree,
                         "result_handlers": d1 - d0 - agree, "after_handlers": t_handled - d1})
         rows.append({k: v * 1e3 for k, v in row.items()})
-    s.run_sensitivity(runs=511)
-    time.sleep(1.0)
-    app.processEvents()
-    t = time.perf_counter()
-    s.cancel()
-    app.processEvents()
-    t_gui_idle = time.perf_counter() - t
-    s.runner.wait(30000)
-    t_thread_stop = time.perf_counter() - t
-    keys = [k for k in rows[0] if all(k in r for r in rows)]
-    return {"elastic_resolve_redraw_ms": _median([r["total"] for r in rows]),
-            "elastic_resolve_runs_ms": [r["total"] for r in rows],
-            "elastic_resolve_parts_ms": {k: _median([r[k] for r in rows]) for k in keys},
-            "cancel_to_gui_idle_s": t_gui_idle, "cancel_to_worker_stopped_s": t_thread_stop}
+    return rows
 
 
 class BusyLoad:
@@ -458,6 +479,8 @@ def _run(runs, timeout, load_samples, base):
         "elastic_resolve_redraw_ms": full["elastic_resolve_redraw_ms"],
         "elastic_resolve_runs_ms": full["elastic_resolve_runs_ms"],
         "elastic_resolve_parts_ms": full["elastic_resolve_parts_ms"],
+        **{k: full[k] for k in ("elastic_resolve_redraw_view_ms", "elastic_resolve_view_runs_ms",
+                                "elastic_resolve_view_parts_ms") if k in full},
         "elastic_goal_ms": RESOLVE_GOAL_MS,
         "cancel_to_gui_idle_s": full["cancel_to_gui_idle_s"],
         "cancel_to_worker_stopped_s": full["cancel_to_worker_stopped_s"],
@@ -509,6 +532,12 @@ def _print_summary(r, out=sys.stderr):
           + f" (goal < {RESOLVE_GOAL_MS:.0f} ms)", file=out)
     for name, v in r["elastic_resolve_parts_ms"].items():
         print(f"  {name:<40} {v:7.1f} ms", file=out)
+    if "elastic_resolve_redraw_view_ms" in r:
+        print(f"the same with the 3D scene (elastic) and the curves in front: median "
+              f"{r['elastic_resolve_redraw_view_ms']:.0f} ms of "
+              + ", ".join(f"{v:.0f}" for v in r["elastic_resolve_view_runs_ms"]), file=out)
+        for name, v in r["elastic_resolve_view_parts_ms"].items():
+            print(f"  {name:<40} {v:7.1f} ms", file=out)
 
 
 def _parser():

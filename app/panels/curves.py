@@ -8,6 +8,10 @@ in the comparison's words: "Reference" (bone poses), "Lab (...)" (the lab's own 
 angles, a lab model: no displacements) or the baseline model. A vertical cursor shows
 the current comparison frame: drag it (or click in a plot) to move the study's time;
 selected frames are marked on every curve. Results update their own curves in place.
+Each plot's value range fits its curves, with pyqtgraph's padding, but is kept while
+they stay inside it and fill most of it (:data:`KEEP_RANGE_FILL`): a live re-solve then
+redraws its curves, not six axes (their ticks were 40% of the curves' redraw); a plot
+the user zoomed or panned keeps the user's range.
 While the Bland-Altman grid shows a multi-trial study's pooled view (``state.pooled``),
 the curves stay those of the loaded trial, and a note above them says which.
 """
@@ -33,6 +37,12 @@ SELECTION_BRUSH = pg.mkBrush("#ffc400")
 TRUTH_COLOUR = "#00561b"  # darker than the hinge model's green (#2ca02c)
 #: Curves that are not models (kept when results are cleared).
 FIXED = ("reference", "truth")
+#: A plot keeps its value range while its curves are inside it and span at least this
+#: share of it; otherwise the range fits them again.
+KEEP_RANGE_FILL = 0.6
+#: Padding (share of the curves' span) while a plot has no height yet (pyqtgraph's
+#: largest; a plot some 70 px high, as in the dock, gets it too).
+MAX_PADDING = 0.1
 
 
 def _pen(code, colour, dashed=False):
@@ -65,6 +75,7 @@ class KinematicsCurves(QWidget):
         """Duration of the last incremental update (ms), for the redraw budget."""
         self.curves: dict[str, list] = {}  # code ("reference" too) -> 6 PlotDataItems
         self._syncing = False
+        self._manual = set()  # plots whose value range the user chose (zoom, pan)
         font = QFont()
         font.setPointSize(7)
         self.view = pg.GraphicsLayoutWidget()
@@ -112,6 +123,11 @@ class KinematicsCurves(QWidget):
                 plot.setLabel("bottom", "time (s)", **{"font-size": "7pt", "color": "#000"})
             if k:
                 plot.setXLink(self.plots[0])
+            # The value range is set by _fit_values (kept through live re-solves).
+            plot.vb.disableAutoRange(axis=pg.ViewBox.YAxis)
+            plot.vb.sigRangeChangedManually.connect(
+                lambda mask, k=k: mask[1] and self._manual.add(k))
+            plot.vb.sigResized.connect(lambda *_, k=k: self._fit_values([k], force=True))
             cursor = pg.InfiniteLine(angle=90, movable=True,
                                      pen=pg.mkPen("#444", width=1, style=Qt.DashLine),
                                      hoverPen=pg.mkPen("#1f5fbf", width=3))
@@ -175,6 +191,30 @@ class KinematicsCurves(QWidget):
             for plot, item in zip(self.plots, items):
                 plot.removeItem(item)
             self._rebuild_legend()
+
+    def _fit_values(self, plots=None, force=False):
+        """Each plot's value range around its curves (see the module docstring).
+
+        ``force``: fit even a range that still holds the curves (a resize changes the
+        padding); a plot the user zoomed or panned is left alone either way.
+        """
+        for k in range(len(self.plots)) if plots is None else plots:
+            if k in self._manual:
+                continue
+            ys = [items[k].yData for items in self.curves.values()
+                  if items[k].yData is not None and len(items[k].yData)]
+            values = np.concatenate(ys) if ys else np.zeros(0)
+            values = values[np.isfinite(values)]
+            if not len(values):
+                continue
+            lo, hi = float(values.min()), float(values.max())
+            vb = self.plots[k].vb
+            r0, r1 = vb.viewRange()[1]
+            if not force and r0 <= lo and hi <= r1 and hi - lo >= KEEP_RANGE_FILL * (r1 - r0):
+                continue
+            span = hi - lo if hi > lo else max(abs(hi), 1.0)
+            pad = (vb.suggestPadding(1) if vb.height() > 0 else MAX_PADDING) * span
+            vb.setYRange(lo - pad, hi + pad, padding=0)
 
     def _reference_name(self):
         """The black curve's name: "Lab (<model and output>)" for the lab's knee angles
@@ -270,6 +310,7 @@ class KinematicsCurves(QWidget):
         """A study was loaded: reference curves, empty models, cursor at the start."""
         for code in list(self.curves):
             self._remove(code)
+        self._manual.clear()
         p = self.state.prepared
         if p is None:
             return
@@ -283,6 +324,9 @@ class KinematicsCurves(QWidget):
         t = self._time()
         if len(t):
             self.plots[0].setXRange(float(t[0]), float(t[-1]), padding=0.01)
+        self._fit_values(force=True)
+        for code in list(self.curves):
+            self._on_stale(code)  # a panel built after a model went stale shows it
         self._on_time(self.state.time_index)
         self._update_markers()
 
@@ -295,6 +339,7 @@ class KinematicsCurves(QWidget):
         timer.start()
         self._set_curves(code, run.U, run.dof_status)
         self._update_markers()
+        self._fit_values()
         self.last_update_ms = timer.nsecsElapsed() / 1e6
 
     def clear_results(self):
@@ -302,6 +347,7 @@ class KinematicsCurves(QWidget):
             if code not in FIXED:
                 self._remove(code)
         self._update_markers()
+        self._fit_values()
 
     def _on_settings(self, key):
         if key == "display":
@@ -313,6 +359,7 @@ class KinematicsCurves(QWidget):
                 if code not in FIXED and code not in chosen:
                     self._remove(code)
             self._update_markers()
+            self._fit_values()
 
     def _series(self):
         """(code, displayed U) of everything drawn, reference first."""
