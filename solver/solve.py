@@ -197,7 +197,7 @@ def solvable(n_thigh, n_shank, relative_dofs):
     return ((lo >= 1) & (hi >= 3)) | (lo >= 2)
 
 
-def initial_guess(mb, markers):
+def initial_guess(mb, markers, compiled=False):
     """Marker-based start: a weighted least-squares rigid fit (Kabsch/SVD) per segment.
 
     Frames where a segment has fewer than three visible markers take that segment
@@ -209,25 +209,26 @@ def initial_guess(mb, markers):
     ----------
     mb : MultibodyModel
     markers : array (F, m, 3), metres, NaN for missing
+    compiled : bool
+        The compiled kernels (:mod:`solver.trial_start_kernel`: the solver's shared start,
+        0.1 us against 6 us a frame) instead of numpy, the reference they are tested
+        against (to 1e-12); the first call in a process loads numba and the kernels from
+        their cache (about 0.3 s), which one-off callers (the 3D view's camera) need not pay.
 
     Returns
     -------
     x0 : array (F, 24)
     """
+    if compiled:
+        return _initial_guess_compiled(mb, markers)
     F = markers.shape[0]
     x0 = np.full((F, 24), np.nan)
     vis = np.all(np.isfinite(markers), axis=-1)
     two_marker = []
-    for seg, params in enumerate(mb.segments):
-        idx = mb.segment_markers(seg)
-        local = mb.marker_local[idx] @ params.B().T  # SCS coordinates, origin P
-        w = vis[:, idx] * mb.marker_weights[idx]
-        sw = w.sum(1)
-        ok = (vis[:, idx].sum(1) >= 3) & (sw > 0)
-        R, t = rigid_fit(local, markers[:, idx], w, fast=True)
-        Q = Q_from_frame(R, t, params)
+    for seg in range(len(mb.segments)):
+        Q, ok, seen = _segment_fit(mb, markers, seg, vis)
         if not ok.any():
-            ok = sw > 0  # best effort: two-marker fit
+            ok = seen  # best effort: two-marker fit
             two_marker.append(seg)
         good = np.flatnonzero(ok)
         if good.size:
@@ -238,11 +239,66 @@ def initial_guess(mb, markers):
             Q = Q[pick]
         x0[:, 12 * seg:12 * seg + 12] = Q
     for seg in two_marker:
-        x0 = _turn_to_knee(mb, markers, x0, seg)
+        x0 = _turn_to_knee(mb, markers, x0, seg, vis)
     return x0
 
 
-def _turn_to_knee(mb, markers, x0, seg):
+def _segment_fit(mb, markers, seg, vis=None):
+    """The reference's rigid fit of segment ``seg`` in every frame of markers (F, m, 3):
+    its Q (F, 12), the frames with three visible markers and weight, and with weight.
+    ``vis``: the markers' visibility (F, m) if already known."""
+    if vis is None:
+        vis = np.all(np.isfinite(markers), axis=-1)
+    params = mb.segments[seg]
+    idx = mb.segment_markers(seg)
+    local = mb.marker_local[idx] @ params.B().T  # SCS coordinates, origin P
+    w = vis[:, idx] * mb.marker_weights[idx]
+    sw = w.sum(1)
+    R, t = rigid_fit(local, markers[:, idx], w, fast=True)
+    return Q_from_frame(R, t, params), (vis[:, idx].sum(1) >= 3) & (sw > 0), sw > 0
+
+
+def _initial_guess_compiled(mb, markers):
+    """:func:`initial_guess` by the compiled kernels. Where a segment's fit is ambiguous
+    (collinear or two markers: the turn about their line is free, the choice is the
+    method's), the frames whose fit is used take the reference's (numpy) fit, so that
+    the start is the reference's there too; so does a segment never seen."""
+    K = _kernels()
+    markers = np.ascontiguousarray(markers, dtype=float)
+    F = markers.shape[0]
+    B = np.array([p.B() for p in mb.segments])
+    seg_of = np.asarray(mb.marker_segment, dtype=np.int64)
+    local = np.zeros((len(seg_of), 3))
+    for seg in (0, 1):
+        idx = mb.segment_markers(seg)
+        local[idx] = mb.marker_local[idx] @ B[seg].T  # as the reference computes them
+    Q, ok, seen, ambiguous = K.fit_segments(markers, seg_of, local,
+                                            np.asarray(mb.marker_weights, float), B)
+    two_marker = []
+    for seg in (0, 1):
+        if not ok[:, seg].any():
+            ok[:, seg] = seen[:, seg]  # best effort: two-marker fit
+            two_marker.append(seg)
+        redo = np.flatnonzero(ok[:, seg] & ambiguous[:, seg]) if ok[:, seg].any() else \
+            np.arange(F)
+        if redo.size:
+            Q[redo, seg] = _segment_fit(mb, markers[redo], seg)[0]
+    x0 = K.fill_nearest(Q, ok)
+    if two_marker:
+        vis = np.all(np.isfinite(markers), axis=-1)
+        for seg in two_marker:
+            x0 = _turn_to_knee(mb, markers, x0, seg, vis)
+    return x0
+
+
+def _kernels():
+    """The compiled start's kernels, imported when first needed (numba: about 0.15 s)."""
+    from . import trial_start_kernel
+
+    return trial_start_kernel
+
+
+def _turn_to_knee(mb, markers, x0, seg, vis=None):
     """Turn a two-marker start of segment ``seg`` about its marker line so that its knee
     point (thigh D, shank P) comes nearest the other segment's, in the frames where it
     has exactly two visible markers and the other segment three.
@@ -250,8 +306,10 @@ def _turn_to_knee(mb, markers, x0, seg):
     Two markers fix a segment but for that turn, and the two-point rigid fit leaves it
     arbitrary: a hinge or a mechanism started there converges on a wrong assembly
     (IER off by about 174 deg, rms 67-120 mm on the synthetic known-answer trials).
+    ``vis``: the markers' visibility (F, m) if already known.
     """
-    vis = np.all(np.isfinite(markers), axis=-1)
+    if vis is None:
+        vis = np.all(np.isfinite(markers), axis=-1)
     idx = mb.segment_markers(seg)
     other = mb.segment_markers(1 - seg)
     f = np.flatnonzero((vis[:, idx].sum(1) == 2) & (vis[:, other].sum(1) >= 3))
@@ -306,9 +364,9 @@ def _start_on_path(mb, joint, x0, U_start=None):
 
 class _TrialStart:
     """What a trial's solves share whatever the knee model: the marker-based start
-    (:func:`initial_guess`), its knee kinematics and the frames where a segment's markers
-    alone do not fix its pose (:func:`_weak_segments`), each computed once when first
-    needed. Read only; see :func:`_trial_start`."""
+    (:func:`initial_guess`, compiled), its knee kinematics and the frames where a segment's
+    markers alone do not fix its pose (:func:`_weak_segments`), each computed once when
+    first needed. Read only; see :func:`_trial_start`."""
 
     def __init__(self, mb, markers):
         self.mb, self.markers = mb, markers
@@ -319,7 +377,7 @@ class _TrialStart:
     @property
     def x(self):
         if self._x is None:
-            x = initial_guess(self.mb, self.markers)
+            x = initial_guess(self.mb, self.markers, compiled=True)
             x.flags.writeable = False
             self._x = x
         return self._x
@@ -328,11 +386,11 @@ class _TrialStart:
     def U(self):
         """U (F, 6) of the start, NaN where it is not finite."""
         if self._U is None:
-            x = self.x
-            ok = np.all(np.isfinite(x), axis=1)
-            U = np.full((x.shape[0], 6), np.nan)
-            if ok.any():
-                U[ok] = self.mb.kinematics.U(x[ok])
+            from .kinematics import M2MM, RAD2DEG
+
+            kin = self.mb.kinematics
+            scale = np.array([RAD2DEG] * 3 + [M2MM] * 3) * kin.signs  # as kin.U's
+            U = _kernels().knee_U(self.x, np.asarray(kin.linear_map, float), scale)
             U.flags.writeable = False
             self._U = U
         return self._U
@@ -340,12 +398,17 @@ class _TrialStart:
     def weak(self, amark_outer):
         """Per frame: a segment's marker block of M (nearly) singular."""
         if self._weak is None:
-            w = np.all(np.isfinite(self.markers), axis=-1) * self.mb.marker_weights
-            weak = _weak_segments((w @ amark_outer).reshape(-1, 8, 8))
+            weak = _kernels().weak_segments(self.markers, np.asarray(self.mb.marker_weights,
+                                                                     float),
+                                            np.ascontiguousarray(amark_outer, float),
+                                            _WEAK_RATIO)
             weak.flags.writeable = False
             self._weak = weak
         return self._weak
 
+
+#: The ratio of :func:`_weak_segments` (its default), for the compiled weak frames.
+_WEAK_RATIO = 1e-8
 
 #: Recent trials' starts (:func:`_trial_start`), by the bytes they are computed from.
 _STARTS = OrderedDict()
@@ -367,27 +430,35 @@ def _trial_start(mb, markers):
     """The :class:`_TrialStart` of markers (F, m, 3) with the multi-body model mb, shared
     by the solves of the same trial (a study solves every knee model on the same markers,
     an edit of w solves them again): the start took 0.8-1.5 ms a solve on the shared ISB
-    trials (CPU time).
+    trials (CPU time) in numpy, about 0.1 ms compiled.
 
-    Keyed safely: by a hash (BLAKE2b) of the exact bytes of everything the start depends
-    on (the markers, the markers' segments, local coordinates and weights, the segments'
-    parameters, the knee kinematics' linear map and signs), so a changed trial or model
-    gets its own; the last :data:`_STARTS_MAX` are kept."""
+    Keyed safely: by a hash (BLAKE2b) of the exact bytes of everything the model part of
+    the start depends on (the markers' segments, local coordinates and weights, the
+    segments' parameters, the knee kinematics' linear map and signs), the markers' shape
+    and a fingerprint of their bytes (:func:`~solver.trial_start_kernel.fingerprint`, 2 us
+    against BLAKE2b's 40 for 145 frames of 10 markers), and a hit is taken only if its
+    markers are the same bytes: a changed trial or model gets its own; the last
+    :data:`_STARTS_MAX` are kept."""
+    K = _kernels()
     kin = mb.kinematics
     h = hashlib.blake2b(digest_size=20)
     seg = np.array([[p.length, p.alpha, p.beta, p.gamma] for p in mb.segments], float)
-    for a in (markers, mb.marker_segment, mb.marker_local, mb.marker_weights, seg,
-              kin.linear_map, kin.signs):
+    for a in (mb.marker_segment, mb.marker_local, mb.marker_weights, seg, kin.linear_map,
+              kin.signs):
         a = np.ascontiguousarray(a)
         h.update(f"{a.dtype.str}{a.shape}".encode())
         h.update(memoryview(a))  # the array's own bytes, not a copy
-    key = h.digest()
+    m = np.ascontiguousarray(markers, float)
+    words = m.reshape(-1).view(np.uint64)
+    key = (h.digest(), m.shape, int(K.fingerprint(words)))
     with _STARTS_LOCK:
         entry = _STARTS.get(key)
-        if entry is not None:
+        if entry is not None and K.same_words(entry.markers.reshape(-1).view(np.uint64),
+                                              words):
             _STARTS.move_to_end(key)
             return entry
-        entry = _STARTS[key] = _TrialStart(mb, np.array(markers, float))
+        entry = _STARTS[key] = _TrialStart(mb, np.array(m, float))  # a fingerprint's
+        _STARTS.move_to_end(key)  # collision replaces the older entry
         while len(_STARTS) > 1 and (len(_STARTS) > _STARTS_MAX or sum(
                 e.nbytes for e in _STARTS.values()) > _STARTS_MAX_BYTES):
             _STARTS.popitem(last=False)
