@@ -36,7 +36,9 @@ AMBIGUOUS_GAP = 1e-4
 #: is surely above this share of the bound of the largest (:func:`_horn_rotation`).
 FAST_GAP = 1e-2
 
-_JIT = {"cache": True, "nogil": True}
+#: numpy's floating-point semantics (a division by zero gives inf or NaN as in the reference,
+#: not ZeroDivisionError).
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @numba.njit(**_JIT)

@@ -361,3 +361,19 @@ def test_strided_markers_share_the_start_of_their_copy():
     assert S._trial_start(tr.model, np.ascontiguousarray(view)) is a
     np.testing.assert_allclose(a.x, S.initial_guess(tr.model, view), atol=1e-12)
     S.clear_trial_starts()
+
+
+def test_U_of_degenerate_poses_is_the_references():
+    """Random and degenerate poses (all zero: the JCS axes undefined, divisions by zero):
+    the kinematics' values, NaN and inf as numpy gives them, never an exception (numba's
+    default error model raises ZeroDivisionError)."""
+    tr = make_trial("hinge", 10, seed=18, side="left")
+    kin = tr.model.kinematics
+    rng = np.random.default_rng(18)
+    x = np.vstack([tr.x_true, rng.normal(size=(5, 24)), np.zeros((1, 24))])
+    scale = np.array([kinematics.RAD2DEG] * 3 + [kinematics.M2MM] * 3) * kin.signs
+    with np.errstate(all="ignore"):
+        ref = kin.U(x)
+    U = K.knee_U(x, np.ascontiguousarray(kin.linear_map), scale)
+    assert np.isnan(ref[-1]).any()
+    np.testing.assert_allclose(U, ref, rtol=1e-12, atol=1e-10)
