@@ -106,24 +106,16 @@ def _minor3(A, j, k):
 
 
 @numba.njit(**_JIT)
-def _largest_eigvec(N, bound, q):
-    """The eigenvector (into ``q``) of the largest eigenvalue of the symmetric, traceless
-    4x4 ``N`` by Newton's method on its characteristic polynomial from an upper bound of
-    that eigenvalue (monotone: every root is real) and a column of the adjugate of
-    ``N - lambda I``. Returns a lower bound of the gap to the next eigenvalue (0 if the
-    iteration failed), from the polynomial's slope at the root."""
-    n2 = 0.0
-    for i in range(4):
-        for j in range(4):
-            n2 += N[i, j] * N[i, j]
-    n3 = 0.0  # trace(N^3)
-    for i in range(4):
-        for j in range(4):
-            acc = 0.0
-            for k in range(4):
-                acc += N[j, k] * N[k, i]
-            n3 += N[i, j] * acc
-    c2, c1 = -0.5 * n2, -n3 / 3.0
+def _largest_eigvec(N, h2, det_h, bound, q):
+    """The eigenvector (into ``q``) of the largest eigenvalue of Horn's matrix ``N`` of a
+    cross-covariance H (``h2 = |H|_F^2``, ``det_h = det H``) by Newton's method on its
+    characteristic polynomial from an upper bound of that eigenvalue (monotone: every root
+    is real) and a column of the adjugate of ``N - lambda I``. Returns a lower bound of the
+    gap to the next eigenvalue (0 if the iteration failed), from the polynomial's slope at
+    the root."""
+    # N is traceless: lambda^4 - tr(N^2)/2 lambda^2 - tr(N^3)/3 lambda + det N, with
+    # tr(N^2)/2 = 2 |H|^2 and tr(N^3)/3 = 8 det H.
+    c2, c1 = -2.0 * h2, -8.0 * det_h
     c0 = (N[0, 0] * _minor3(N, 0, 0) - N[0, 1] * _minor3(N, 0, 1)
           + N[0, 2] * _minor3(N, 0, 2) - N[0, 3] * _minor3(N, 0, 3))
     lam = bound
@@ -165,12 +157,13 @@ def _largest_eigvec(N, bound, q):
 
 
 @numba.njit(**_JIT)
-def _horn_rotation(H, N, V, d, R, bound):
+def _horn_rotation(H, N, V, d, R, h2, bound):
     """The proper rotation R (3x3, written) maximising tr(R^T H) for a cross-covariance H
     (sum of w (r - cr)(l - cl)^T); returns whether it is ambiguous (:data:`AMBIGUOUS_GAP`).
 
-    ``bound``: an upper bound of the largest eigenvalue of Horn's matrix (s1 + s2 + s3 of
-    H at most, sqrt(3) |H|_F, or less). The eigenvector is found by Newton's method where
+    ``h2``: |H|_F^2; ``bound``: an upper bound of the largest eigenvalue of Horn's matrix
+    (s1 + s2 + s3 of H at most, sqrt(3) |H|_F, or less). The eigenvector is found by Newton's
+    method where
     the gap is clearly large (:func:`_largest_eigvec`, 0.15 us), otherwise by Jacobi
     (0.9 us), which also tells whether the fit is ambiguous."""
     # S = H^T (S_ab = sum of l_a r_b), Horn's notation.
@@ -188,7 +181,10 @@ def _horn_rotation(H, N, V, d, R, bound):
     N[1, 3] = N[3, 1] = szx + sxz
     N[2, 3] = N[3, 2] = syz + szy
     ambiguous = False
-    if bound > 0.0 and _largest_eigvec(N, bound, d) > FAST_GAP * bound:
+    det_h = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+             - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+             + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+    if bound > 0.0 and _largest_eigvec(N, h2, det_h, bound, d) > FAST_GAP * bound:
         q0, qx, qy, qz = d[0], d[1], d[2], d[3]
     else:
         _jacobi4(N, V, d)
@@ -298,7 +294,7 @@ def fit_segments(markers, segment, local, weights, B):
             bound = math.sqrt(3.0 * h2)  # s1 + s2 + s3 <= sqrt(3) |H|_F
             if positive:
                 bound = min(bound, spread)
-            ambiguous[f, s] = _horn_rotation(H, N, V, d, R, bound)
+            ambiguous[f, s] = _horn_rotation(H, N, V, d, R, h2, bound)
             ok[f, s] = n >= 3 and sw > 0.0
             seen[f, s] = sw > 0.0
             for i in range(3):
@@ -433,21 +429,32 @@ def weak_segments(markers, weights, amark_outer, ratio):
     (:func:`solver.solve._weak_segments`, the reference)."""
     F, m = markers.shape[0], markers.shape[1]
     weak = np.zeros(F, np.bool_)
+    # Each block's ten distinct entries (upper triangle), per marker: a compact table
+    # read once a frame (the 64-wide rows are mostly the other block's zeros).
+    tab = np.empty((2, m, 10))
+    for s in range(2):
+        o, e = 4 * s, 0
+        for r in range(4):
+            for c in range(r, 4):
+                for j in range(m):
+                    tab[s, j, e] = amark_outer[j, 8 * (o + r) + o + c]
+                e += 1
     A = np.empty((4, 4))
-    w = np.empty(m)
+    acc = np.empty(10)
     for f in range(F):
-        for j in range(m):
-            vis = (np.isfinite(markers[f, j, 0]) and np.isfinite(markers[f, j, 1])
-                   and np.isfinite(markers[f, j, 2]))
-            w[j] = weights[j] if vis else 0.0
         for s in range(2):
-            o = 4 * s
+            acc[:] = 0.0
+            for j in range(m):
+                if (np.isfinite(markers[f, j, 0]) and np.isfinite(markers[f, j, 1])
+                        and np.isfinite(markers[f, j, 2])):
+                    w = weights[j]
+                    for e in range(10):
+                        acc[e] += w * tab[s, j, e]
+            e = 0
             for r in range(4):
-                for c in range(4):
-                    acc = 0.0
-                    for j in range(m):
-                        acc += w[j] * amark_outer[j, 8 * (o + r) + o + c]
-                    A[r, c] = acc
+                for c in range(r, 4):
+                    A[r, c] = A[c, r] = acc[e]
+                    e += 1
             tr = (A[0, 0] + A[1, 1] + A[2, 2] + A[3, 3]) / 4.0
             if _det4(A) <= ratio * max(tr, 1e-300) ** 4:
                 weak[f] = True

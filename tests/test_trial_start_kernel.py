@@ -169,7 +169,7 @@ def test_newton_eigenvector_equals_jacobi():
         N = np.triu(N) + np.triu(N, 1).T
         lam, vec = np.linalg.eigh(N)
         bound = np.sqrt(3.0 * np.sum(H * H))
-        gap_lb = K._largest_eigvec(N.copy(), bound, q)
+        gap_lb = K._largest_eigvec(N.copy(), np.sum(H * H), np.linalg.det(H), bound, q)
         assert gap_lb <= (lam[3] - lam[2]) * (1 + 1e-12)  # a lower bound of the gap
         if gap_lb > K.FAST_GAP * bound:
             np.testing.assert_allclose(abs(q @ vec[:, 3]), 1.0, atol=1e-13)
