@@ -492,3 +492,30 @@ def same_words(a, b):
         if a[i] != b[i]:
             return False
     return True
+
+
+def load():
+    """Load every kernel of this module (from numba's on-disk cache, compiling any not
+    cached yet) by calling each on a tiny input, so that the first solve does not pay it.
+
+    About 0.3 s in a fresh process with a warm cache (numba's code generator started,
+    then a few ms a kernel), most of it outside the GIL: a GUI can call it in a
+    background thread while its window is built. Safe to call from any thread, any
+    number of times.
+    """
+    markers = np.zeros((2, 2, 3))
+    segment = np.array([0, 1], np.int64)
+    Q, ok, _, _ = fit_segments(markers, segment, np.zeros((2, 3)), np.ones(2),
+                               np.zeros((2, 3, 3)))
+    x = fill_nearest(Q, ok)
+    x.flags.writeable = False  # as the shared start's (read only)
+    knee_U(x, np.zeros((7, 8)), np.ones(6))
+    amark_outer = np.zeros((2, 64))
+    amark_outer.flags.writeable = False  # as the solver structure's
+    weak_segments(markers, np.ones(2), amark_outer, 1e-8)
+    words = markers.reshape(-1).view(np.uint64)
+    frozen = words.copy()
+    frozen.flags.writeable = False  # a caller's read-only markers (numba types them apart)
+    for w in (words, frozen):
+        fingerprint(w)
+        same_words(words, w)

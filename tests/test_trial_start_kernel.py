@@ -377,3 +377,21 @@ def test_U_of_degenerate_poses_is_the_references():
     U = K.knee_U(x, np.ascontiguousarray(kin.linear_map), scale)
     assert np.isnan(ref[-1]).any()
     np.testing.assert_allclose(U, ref, rtol=1e-12, atol=1e-10)
+
+
+def test_load_leaves_nothing_for_a_solve_to_compile():
+    """After load(), solves (writable and read-only markers, gaps, a warm re-solve) use only
+    kernel specialisations load() made: the first solve compiles nothing."""
+    K.load()
+    kernels = [getattr(K, n) for n in ("fit_segments", "fill_nearest", "knee_U",
+                                       "weak_segments", "fingerprint", "same_words")]
+    before = [len(k.signatures) for k in kernels]
+    S.clear_trial_starts()
+    tr = make_trial("hinge", 30, seed=19, noise_mm=1.0)
+    frozen = tr.markers.copy()
+    frozen[3:5, :2] = np.nan
+    frozen.flags.writeable = False
+    for markers in (tr.markers, frozen, frozen):
+        assert S.solve(tr.model, tr.joint, markers).converged.sum() >= 28
+    assert [len(k.signatures) for k in kernels] == before
+    S.clear_trial_starts()
