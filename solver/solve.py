@@ -211,9 +211,11 @@ def initial_guess(mb, markers, compiled=False):
     markers : array (F, m, 3), metres, NaN for missing
     compiled : bool
         The compiled kernels (:mod:`solver.trial_start_kernel`: the solver's shared start,
-        0.1 us against 6 us a frame) instead of numpy, the reference they are tested
-        against (to 1e-12); the first call in a process loads numba and the kernels from
-        their cache (about 0.3 s), which one-off callers (the 3D view's camera) need not pay.
+        about 0.7 against 7 us a frame) instead of numpy, the reference they are tested
+        against: equal to 1e-12 but where the reference's polar factor loses digits (nearly
+        coplanar clusters: up to 6e-7 on Walking_Hybrid_1_1.c3d), the SVD fit's to 1e-12
+        everywhere. The first call in a process imports numba and loads the kernels from
+        their cache (0.4-0.5 s), which one-off callers (the 3D view's camera) need not pay.
 
     Returns
     -------
@@ -429,8 +431,9 @@ def clear_trial_starts():
 def _trial_start(mb, markers):
     """The :class:`_TrialStart` of markers (F, m, 3) with the multi-body model mb, shared
     by the solves of the same trial (a study solves every knee model on the same markers,
-    an edit of w solves them again): the start took 0.8-1.5 ms a solve on the shared ISB
-    trials (CPU time) in numpy, about 0.1 ms compiled.
+    an edit of w solves them again): the start (key, fit, U, weak frames) takes 0.12-0.2 ms
+    on the shared ISB trials compiled, 0.9-1.2 ms in numpy (CPU time,
+    benchmarks/trial_start_speed.py); a hit 15 us.
 
     Keyed safely: by a hash (BLAKE2b) of the exact bytes of everything the model part of
     the start depends on (the markers' segments, local coordinates and weights, the
