@@ -265,7 +265,6 @@ def _initial_guess_compiled(mb, markers):
     (collinear or two markers: the turn about their line is free, the choice is the
     method's), the frames whose fit is used take the reference's (numpy) fit, so that
     the start is the reference's there too; so does a segment never seen."""
-    K = _kernels()
     markers = np.ascontiguousarray(markers, dtype=float)
     F = markers.shape[0]
     B = np.array([p.B() for p in mb.segments])
@@ -274,8 +273,9 @@ def _initial_guess_compiled(mb, markers):
     for seg in (0, 1):
         idx = mb.segment_markers(seg)
         local[idx] = mb.marker_local[idx] @ B[seg].T  # as the reference computes them
-    Q, ok, seen, ambiguous = K.fit_segments(markers, seg_of, local,
-                                            np.asarray(mb.marker_weights, float), B)
+    fit = jit.kernel("trial_start_kernel", "fit_segments")
+    Q, ok, seen, ambiguous = fit(*(_read_only(v) for v in (
+        markers, seg_of, local, np.asarray(mb.marker_weights, float), B)))
     two_marker = []
     for seg in (0, 1):
         if not ok[:, seg].any():
@@ -285,7 +285,7 @@ def _initial_guess_compiled(mb, markers):
             np.arange(F)
         if redo.size:
             Q[redo, seg] = _segment_fit(mb, markers[redo], seg)[0]
-    x0 = K.fill_nearest(Q, ok)
+    x0 = jit.kernel("trial_start_kernel", "fill_nearest")(Q, ok)
     if two_marker:
         vis = np.all(np.isfinite(markers), axis=-1)
         for seg in two_marker:
@@ -293,11 +293,13 @@ def _initial_guess_compiled(mb, markers):
     return x0
 
 
-def _kernels():
-    """The compiled start's kernels, imported when first needed (numba: about 0.15 s)."""
-    from . import trial_start_kernel
-
-    return trial_start_kernel
+def _read_only(a):
+    """A read-only contiguous view of a kernel's input: numba compiles (and caches) one
+    variant per writability, so every call passes the same one (the one
+    :func:`solver.jit.warm_up` compiles)."""
+    v = np.ascontiguousarray(a).view()
+    v.flags.writeable = False
+    return v
 
 
 def _turn_to_knee(mb, markers, x0, seg, vis=None):
@@ -366,12 +368,13 @@ def _start_on_path(mb, joint, x0, U_start=None):
 
 class _TrialStart:
     """What a trial's solves share whatever the knee model: the marker-based start
-    (:func:`initial_guess`, compiled), its knee kinematics and the frames where a segment's
+    (:func:`initial_guess`), its knee kinematics and the frames where a segment's
     markers alone do not fix its pose (:func:`_weak_segments`), each computed once when
-    first needed. Read only; see :func:`_trial_start`."""
+    first needed, by the compiled kernels if ``compiled`` (:mod:`solver.jit`), else by
+    numpy. Read only; see :func:`_trial_start`."""
 
-    def __init__(self, mb, markers):
-        self.mb, self.markers = mb, markers
+    def __init__(self, mb, markers, compiled=False):
+        self.mb, self.markers, self.compiled = mb, markers, compiled
         self._x = self._U = self._weak = None
         #: Bytes held once everything is computed (markers, x, U), for the cache's bound.
         self.nbytes = markers.nbytes + markers.shape[0] * 30 * 8
@@ -379,7 +382,7 @@ class _TrialStart:
     @property
     def x(self):
         if self._x is None:
-            x = initial_guess(self.mb, self.markers, compiled=True)
+            x = initial_guess(self.mb, self.markers, compiled=self.compiled)
             x.flags.writeable = False
             self._x = x
         return self._x
@@ -388,11 +391,11 @@ class _TrialStart:
     def U(self):
         """U (F, 6) of the start, NaN where it is not finite."""
         if self._U is None:
-            from .kinematics import M2MM, RAD2DEG
-
-            kin = self.mb.kinematics
-            scale = np.array([RAD2DEG] * 3 + [M2MM] * 3) * kin.signs  # as kin.U's
-            U = _kernels().knee_U(self.x, np.asarray(kin.linear_map, float), scale)
+            x = self.x
+            ok = np.all(np.isfinite(x), axis=1)
+            U = np.full((x.shape[0], 6), np.nan)
+            if ok.any():
+                U[ok] = self.mb.kinematics.U(x[ok])
             U.flags.writeable = False
             self._U = U
         return self._U
@@ -400,10 +403,14 @@ class _TrialStart:
     def weak(self, amark_outer):
         """Per frame: a segment's marker block of M (nearly) singular."""
         if self._weak is None:
-            weak = _kernels().weak_segments(self.markers, np.asarray(self.mb.marker_weights,
-                                                                     float),
-                                            np.ascontiguousarray(amark_outer, float),
-                                            _WEAK_RATIO)
+            if self.compiled:
+                kernel = jit.kernel("trial_start_kernel", "weak_segments")
+                weak = kernel(*(_read_only(v) for v in (
+                    self.markers, np.asarray(self.mb.marker_weights, float), amark_outer)),
+                    _WEAK_RATIO)
+            else:
+                w = np.all(np.isfinite(self.markers), axis=-1) * self.mb.marker_weights
+                weak = _weak_segments((w @ amark_outer).reshape(-1, 8, 8))
             weak.flags.writeable = False
             self._weak = weak
         return self._weak
@@ -437,12 +444,13 @@ def _trial_start(mb, markers):
 
     Keyed safely: by a hash (BLAKE2b) of the exact bytes of everything the model part of
     the start depends on (the markers' segments, local coordinates and weights, the
-    segments' parameters, the knee kinematics' linear map and signs), the markers' shape
-    and a fingerprint of their bytes (:func:`~solver.trial_start_kernel.fingerprint`, 2 us
-    against BLAKE2b's 40 for 145 frames of 10 markers), and a hit is taken only if its
-    markers are the same bytes: a changed trial or model gets its own; the last
-    :data:`_STARTS_MAX` are kept."""
-    K = _kernels()
+    segments' parameters, the knee kinematics' linear map and signs), the markers' shape,
+    a fingerprint of their bytes (compiled: :func:`~solver.trial_start_kernel.fingerprint`,
+    2 us against BLAKE2b's 40 for 145 frames of 10 markers) and whether the start is
+    compiled (each path its own start, so that a solve's result does not depend on which
+    path computed a start it shares), and a hit is taken only if its markers are the same
+    bytes: a changed trial or model gets its own; the last :data:`_STARTS_MAX` are kept."""
+    compiled = jit.ENABLED
     kin = mb.kinematics
     h = hashlib.blake2b(digest_size=20)
     seg = np.array([[p.length, p.alpha, p.beta, p.gamma] for p in mb.segments], float)
@@ -453,15 +461,19 @@ def _trial_start(mb, markers):
         h.update(memoryview(a))  # the array's own bytes, not a copy
     m = np.ascontiguousarray(markers, float)
     words = m.reshape(-1).view(np.uint64)
-    key = (h.digest(), m.shape, int(K.fingerprint(words)))
+    if compiled:
+        fp = int(jit.kernel("trial_start_kernel", "fingerprint")(_read_only(words)))
+    else:
+        fp = hashlib.blake2b(memoryview(m), digest_size=16).digest()
+    key = (h.digest(), m.shape, fp, compiled)
     with _STARTS_LOCK:
         entry = _STARTS.get(key)
-        if entry is not None and K.same_words(entry.markers.reshape(-1).view(np.uint64),
-                                              words):
+        if entry is not None and np.array_equal(entry.markers.reshape(-1).view(np.uint64),
+                                                words):  # the same bytes (NaNs included)
             _STARTS.move_to_end(key)
             return entry
-        entry = _STARTS[key] = _TrialStart(mb, np.array(m, float))  # a fingerprint's
-        _STARTS.move_to_end(key)  # collision replaces the older entry
+        entry = _STARTS[key] = _TrialStart(mb, np.array(m, float), compiled)
+        _STARTS.move_to_end(key)  # a fingerprint's collision replaces the older entry
         while len(_STARTS) > 1 and (len(_STARTS) > _STARTS_MAX or sum(
                 e.nbytes for e in _STARTS.values()) > _STARTS_MAX_BYTES):
             _STARTS.popitem(last=False)

@@ -2,22 +2,24 @@
 
 What every solve of a trial starts from, computed for all frames in a few compiled
 passes (:func:`solver.solve.initial_guess` with ``compiled=True``, shared by the solves of
-a trial through :class:`solver.solve._TrialStart`): per frame and segment the weighted
-least-squares rigid fit of the markers (:func:`fit_segments`), the nearest-frame fill
-(:func:`fill_nearest`), the knee kinematics of the start (:func:`knee_U`), the frames
-where a segment's marker block is nearly singular (:func:`weak_segments`), and the
-fingerprint and exact comparison of the bytes the start is cached under.
+a trial through :class:`solver.solve._TrialStart`, used when :data:`solver.jit.ENABLED`):
+per frame and segment the weighted least-squares rigid fit of the markers
+(:func:`fit_segments`), the nearest-frame fill (:func:`fill_nearest`), the frames where a
+segment's marker block is nearly singular (:func:`weak_segments`), and the fingerprint of
+the bytes the start is cached under (:func:`fingerprint`). U of the start is the
+kinematics' own (:mod:`solver.kinematics_numba`).
 
 The rotation of a fit is Horn's (1987) quaternion method: the eigenvector of the largest
-eigenvalue of a symmetric 4x4 matrix (cyclic Jacobi), the rotation maximising
-tr(R^T H) over proper rotations, the same one the Kabsch/SVD fit and the polar factor with
-its reflection removed give (:func:`solver.kinematics.rigid_fit`, the numpy reference the
-tests compare with). Its accuracy depends on the gap between the two largest eigenvalues,
-``2 (s2 + det-signed s3)`` of H's singular values, exactly as the problem's own
-conditioning; where that gap is tiny (collinear or two markers: the turn about their line
-is free) the fit is flagged as ambiguous and the caller takes the reference's choice.
+eigenvalue of a symmetric 4x4 matrix, the rotation maximising tr(R^T H) over proper
+rotations, the same one the Kabsch/SVD fit and the polar factor with its reflection removed
+give (:func:`solver.kinematics.rigid_fit`, the numpy reference the tests compare with). Its
+accuracy depends on the gap between the two largest eigenvalues, ``2 (s2 + det-signed
+s3)`` of H's singular values, exactly as the problem's own conditioning; where that gap is
+tiny (collinear or two markers: the turn about their line is free) the fit is flagged as
+ambiguous and the caller takes the reference's choice.
 
-Arrays in, arrays out: no model objects here.
+Arrays in, arrays out: no model objects here. Imported only when first used (numba's
+load); ``KNEEMKO_JIT=0`` keeps the numpy code.
 """
 
 from __future__ import annotations
@@ -342,62 +344,6 @@ def fill_nearest(Q, good):
 
 
 @numba.njit(**_JIT)
-def knee_U(x, linear_map, scale):
-    """Knee kinematics U (F, 6) of poses x (F, 24), NaN where x is not finite.
-
-    The value part of :meth:`KneeKinematics.U_and_jacobian`: the seven vectors
-    (femur X, Y, Z, tibia X, Y, Z, p) are ``linear_map`` (7, 8) times x's eight 3-vectors;
-    ``scale`` (6,) is the units times the side's signs."""
-    F = x.shape[0]
-    U = np.full((F, 6), np.nan)
-    Vv = np.empty((7, 3))
-    for f in range(F):
-        finite = True
-        for i in range(24):
-            if not np.isfinite(x[f, i]):
-                finite = False
-        if not finite:
-            continue
-        for r in range(7):
-            for c in range(3):
-                acc = 0.0
-                for k in range(8):
-                    acc += linear_map[r, k] * x[f, 3 * k + c]
-                Vv[r, c] = acc
-        f0, f1, f2, t0, t1, t2, p = Vv[0], Vv[1], Vv[2], Vv[3], Vv[4], Vv[5], Vv[6]
-        R01 = f0[0] * t1[0] + f0[1] * t1[1] + f0[2] * t1[2]
-        R11 = f1[0] * t1[0] + f1[1] * t1[1] + f1[2] * t1[2]
-        R21 = f2[0] * t1[0] + f2[1] * t1[1] + f2[2] * t1[2]
-        R20 = f2[0] * t0[0] + f2[1] * t0[1] + f2[2] * t0[2]
-        R22 = f2[0] * t2[0] + f2[1] * t2[1] + f2[2] * t2[2]
-        th1 = math.atan2(-R01, R11)
-        th2 = math.asin(min(max(R21, -1.0), 1.0))
-        th3 = math.atan2(-R20, R22)
-        a, b = f2, t1  # e1 (femur Z), e3 (tibia Y)
-        c0 = b[1] * a[2] - b[2] * a[1]  # c = b x a (e2 unnormalised)
-        c1 = b[2] * a[0] - b[0] * a[2]
-        c2 = b[0] * a[1] - b[1] * a[0]
-        cn = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-        axc0 = a[1] * c2 - a[2] * c1
-        axc1 = a[2] * c0 - a[0] * c2
-        axc2 = a[0] * c1 - a[1] * c0
-        cxb0 = c1 * b[2] - c2 * b[1]
-        cxb1 = c2 * b[0] - c0 * b[2]
-        cxb2 = c0 * b[1] - c1 * b[0]
-        den = axc0 * b[0] + axc1 * b[1] + axc2 * b[2]
-        N1 = cxb0 * p[0] + cxb1 * p[1] + cxb2 * p[2]
-        N3 = axc0 * p[0] + axc1 * p[1] + axc2 * p[2]
-        N2 = c0 * p[0] + c1 * p[1] + c2 * p[2]
-        U[f, 0] = th1 * scale[0]
-        U[f, 1] = th2 * scale[1]
-        U[f, 2] = th3 * scale[2]
-        U[f, 3] = N1 / den * scale[3]
-        U[f, 4] = N2 * cn / den * scale[4]
-        U[f, 5] = N3 / den * scale[5]
-    return U
-
-
-@numba.njit(**_JIT)
 def _det4(A):
     """Determinant of a 4x4 matrix (destroyed) by LU with partial pivoting, as LAPACK."""
     det = 1.0
@@ -464,7 +410,7 @@ def weak_segments(markers, weights, amark_outer, ratio):
 @numba.njit(**_JIT)
 def fingerprint(words):
     """A 64-bit fingerprint of an array's bytes seen as uint64 words (not a secure hash:
-    the cache compares the bytes of a hit, :func:`same_words`)."""
+    the cache compares the bytes of a hit)."""
     mul = np.uint64(0x9E3779B97F4A7C15)
     h0, h1 = np.uint64(0x243F6A8885A308D3), np.uint64(0x13198A2E03707344)
     h2, h3 = np.uint64(0xA4093822299F31D0), np.uint64(0x082EFA98EC4E6C89)
@@ -481,41 +427,3 @@ def fingerprint(words):
         ^ (h2 << np.uint64(33)) ^ (h3 >> np.uint64(43)) ^ (h3 << np.uint64(21)) ^ np.uint64(n)
     h = (h ^ (h >> np.uint64(29))) * mul
     return h ^ (h >> np.uint64(32))
-
-
-@numba.njit(**_JIT)
-def same_words(a, b):
-    """Whether two uint64 word arrays hold the same bytes (stops at the first difference)."""
-    if a.size != b.size:
-        return False
-    for i in range(a.size):
-        if a[i] != b[i]:
-            return False
-    return True
-
-
-def load():
-    """Load every kernel of this module (from numba's on-disk cache, compiling any not
-    cached yet) by calling each on a tiny input, so that the first solve does not pay it.
-
-    About 0.3 s in a fresh process with a warm cache (numba's code generator started,
-    then a few ms a kernel), most of it outside the GIL: a GUI can call it in a
-    background thread while its window is built. Safe to call from any thread, any
-    number of times.
-    """
-    markers = np.zeros((2, 2, 3))
-    segment = np.array([0, 1], np.int64)
-    Q, ok, _, _ = fit_segments(markers, segment, np.zeros((2, 3)), np.ones(2),
-                               np.zeros((2, 3, 3)))
-    x = fill_nearest(Q, ok)
-    x.flags.writeable = False  # as the shared start's (read only)
-    knee_U(x, np.zeros((7, 8)), np.ones(6))
-    amark_outer = np.zeros((2, 64))
-    amark_outer.flags.writeable = False  # as the solver structure's
-    weak_segments(markers, np.ones(2), amark_outer, 1e-8)
-    words = markers.reshape(-1).view(np.uint64)
-    frozen = words.copy()
-    frozen.flags.writeable = False  # a caller's read-only markers (numba types them apart)
-    for w in (words, frozen):
-        fingerprint(w)
-        same_words(words, w)

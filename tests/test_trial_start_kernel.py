@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import solver.solve as S
-from solver import kinematics
+from solver import jit, kinematics
 from solver import trial_start_kernel as K
 from solver.synthetic import make_trial
 
@@ -41,9 +41,9 @@ def _check_trial(mb, markers, atol=1e-12, x_ref=None):
     x = S.initial_guess(mb, markers, compiled=True)
     np.testing.assert_array_equal(np.isnan(x), np.isnan(x_ref))
     np.testing.assert_allclose(x, x_ref, rtol=0, atol=atol)
-    entry = S._TrialStart(mb, np.array(markers, float))
-    # U of the start: the kernel's formulas against the kinematics' on the same poses.
-    np.testing.assert_allclose(entry.U, _U_reference(mb, entry.x), rtol=0, atol=1e-10)
+    entry = S._TrialStart(mb, np.array(markers, float), compiled=True)
+    np.testing.assert_array_equal(entry.x, x)
+    np.testing.assert_allclose(entry.U, _U_reference(mb, x), rtol=0, atol=1e-10)
     weak, amo = _weak_reference(mb, markers)
     np.testing.assert_array_equal(entry.weak(amo), weak)
     return x
@@ -57,7 +57,8 @@ def _fit_one(local, measured, weights=None):
     seg = np.array([0] * k + [1], np.int64)
     loc = np.vstack([local, np.zeros((1, 3))])
     w = np.ones(k + 1) if weights is None else np.append(weights, 1.0)
-    Q, ok, seen, amb = K.fit_segments(markers, seg, loc, w, np.stack([np.eye(3)] * 2))
+    Q, ok, seen, amb = K.fit_segments(*(S._read_only(v) for v in (
+        markers, seg, loc, w, np.stack([np.eye(3)] * 2))))
     Q = Q[:, 0]
     R = np.stack([Q[:, 0:3], Q[:, 3:6] - Q[:, 6:9], Q[:, 9:12]], axis=-1)
     return R, Q[:, 3:6], ok[:, 0], seen[:, 0], amb[:, 0]
@@ -270,8 +271,8 @@ def test_weak_frames_near_the_threshold():
     near = (ratio > 1e-9) & (ratio < 1e-7)
     assert near.sum() > 50  # many blocks within a decade of the threshold
     for r in (1e-8, 1e-7):
-        np.testing.assert_array_equal(K.weak_segments(markers, weights, amo, r),
-                                      S._weak_segments(M, r))
+        weak = K.weak_segments(*(S._read_only(v) for v in (markers, weights, amo)), r)
+        np.testing.assert_array_equal(weak, S._weak_segments(M, r))
 
 
 def test_weak_ratio_is_the_references():
@@ -324,7 +325,7 @@ def test_fingerprint_collision_still_gets_its_own_start(monkeypatch):
     equal, two trials still get their own starts (fails with the fingerprint alone)."""
     S.clear_trial_starts()
     tr = make_trial("none", 20, seed=14, noise_mm=1.0)
-    monkeypatch.setattr(K, "fingerprint", lambda words: 42)
+    monkeypatch.setitem(jit._LOADED, ("trial_start_kernel", "fingerprint"), lambda words: 42)
     a = S._trial_start(tr.model, tr.markers)
     other = tr.markers + 1e-3
     b = S._trial_start(tr.model, other)
@@ -334,22 +335,22 @@ def test_fingerprint_collision_still_gets_its_own_start(monkeypatch):
     S.clear_trial_starts()
 
 
-def test_fingerprint_and_byte_comparison():
-    """The fingerprint follows every word (and the length); the comparison every byte
-    (NaN payloads and -0.0 included, as the hash before)."""
+def test_fingerprint_follows_every_word():
+    """The fingerprint changes with any word (one ulp) and with the length; -0.0 is not
+    0.0 (the bytes are keyed, as the hash before)."""
     rng = np.random.default_rng(15)
     a = rng.normal(size=(37, 5, 3))
-    wa = a.reshape(-1).view(np.uint64)
+    wa = S._read_only(a.reshape(-1).view(np.uint64))
     f = K.fingerprint(wa)
     for i in (0, 1, 2, 3, len(wa) - 1, len(wa) // 2):
         b = a.copy()
         b.reshape(-1)[i] = np.nextafter(b.reshape(-1)[i], np.inf)
-        wb = b.reshape(-1).view(np.uint64)
-        assert K.fingerprint(wb) != f and not K.same_words(wa, wb)
-    assert K.fingerprint(wa[:-1]) != f and not K.same_words(wa, wa[:-1])
-    assert K.same_words(wa, a.copy().reshape(-1).view(np.uint64))
+        assert K.fingerprint(S._read_only(b.reshape(-1).view(np.uint64))) != f
+    assert K.fingerprint(wa[:-1]) != f
+    assert K.fingerprint(S._read_only(a.copy().reshape(-1).view(np.uint64))) == f
     z = np.zeros(4)
-    assert not K.same_words(z.view(np.uint64), (-z).view(np.uint64))
+    assert K.fingerprint(S._read_only(z.view(np.uint64))) != K.fingerprint(
+        S._read_only((-z).view(np.uint64)))
 
 
 def test_strided_markers_share_the_start_of_their_copy():
@@ -363,35 +364,42 @@ def test_strided_markers_share_the_start_of_their_copy():
     S.clear_trial_starts()
 
 
-def test_U_of_degenerate_poses_is_the_references():
-    """Random and degenerate poses (all zero: the JCS axes undefined, divisions by zero):
-    the kinematics' values, NaN and inf as numpy gives them, never an exception (numba's
-    default error model raises ZeroDivisionError)."""
-    tr = make_trial("hinge", 10, seed=18, side="left")
-    kin = tr.model.kinematics
-    rng = np.random.default_rng(18)
-    x = np.vstack([tr.x_true, rng.normal(size=(5, 24)), np.zeros((1, 24))])
-    scale = np.array([kinematics.RAD2DEG] * 3 + [kinematics.M2MM] * 3) * kin.signs
-    with np.errstate(all="ignore"):
-        ref = kin.U(x)
-    U = K.knee_U(x, np.ascontiguousarray(kin.linear_map), scale)
-    assert np.isnan(ref[-1]).any()
-    np.testing.assert_allclose(U, ref, rtol=1e-12, atol=1e-10)
+def test_numpy_path_has_its_own_start(monkeypatch):
+    """With the kernels off (KNEEMKO_JIT=0, the GUI's start) the shared start is numpy's,
+    bit for bit, and is not served to compiled solves (nor theirs to it)."""
+    S.clear_trial_starts()
+    tr = make_trial("hinge", 30, seed=20, noise_mm=1.0)
+    monkeypatch.setattr(jit, "ENABLED", False)
+    off = S._trial_start(tr.model, tr.markers)
+    assert not off.compiled
+    np.testing.assert_array_equal(off.x, S.initial_guess(tr.model, tr.markers))
+    weak, amo = _weak_reference(tr.model, tr.markers)
+    np.testing.assert_array_equal(off.weak(amo), weak)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    on = S._trial_start(tr.model, tr.markers)
+    assert on is not off and on.compiled
+    np.testing.assert_array_equal(on.x, S.initial_guess(tr.model, tr.markers, compiled=True))
+    monkeypatch.setattr(jit, "ENABLED", False)
+    assert S._trial_start(tr.model, tr.markers) is off
+    S.clear_trial_starts()
 
 
-def test_load_leaves_nothing_for_a_solve_to_compile():
-    """After load(), solves (writable and read-only markers, gaps, a warm re-solve) use only
-    kernel specialisations load() made: the first solve compiles nothing."""
-    K.load()
-    kernels = [getattr(K, n) for n in ("fit_segments", "fill_nearest", "knee_U",
-                                       "weak_segments", "fingerprint", "same_words")]
-    before = [len(k.signatures) for k in kernels]
+def test_one_kernel_variant_whatever_the_markers():
+    """Writable or read-only markers, gaps, a two-marker segment, a warm re-solve: every
+    call passes the kernels the same argument types (read-only views), so a solve never
+    compiles a variant jit.warm_up did not."""
     S.clear_trial_starts()
     tr = make_trial("hinge", 30, seed=19, noise_mm=1.0)
+    S.solve(tr.model, tr.joint, tr.markers)
+    kernels = [getattr(K, n) for n in ("fit_segments", "fill_nearest", "weak_segments",
+                                       "fingerprint")]
+    before = [len(k.signatures) for k in kernels]
+    assert all(before)
     frozen = tr.markers.copy()
     frozen[3:5, :2] = np.nan
+    frozen[:, tr.model.segment_markers(1)[2:]] = np.nan
     frozen.flags.writeable = False
-    for markers in (tr.markers, frozen, frozen):
-        assert S.solve(tr.model, tr.joint, markers).converged.sum() >= 28
+    for markers in (frozen, frozen, tr.markers[::2]):
+        S.solve(tr.model, tr.joint, markers)
     assert [len(k.signatures) for k in kernels] == before
     S.clear_trial_starts()
