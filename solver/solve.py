@@ -214,8 +214,10 @@ def initial_guess(mb, markers, compiled=False):
         about 0.7 against 7 us a frame) instead of numpy, the reference they are tested
         against: equal to 1e-12 but where the reference's polar factor loses digits (nearly
         coplanar clusters: up to 6e-7 on Walking_Hybrid_1_1.c3d), the SVD fit's to 1e-12
-        everywhere. The first call in a process imports numba and loads the kernels from
-        their cache (0.4-0.5 s), which one-off callers (the 3D view's camera) need not pay.
+        everywhere. The first call in a process loads the kernels from numba's cache
+        (20-35 ms once numba has started; its start, about 0.3 s, is shared with the
+        solver's other kernels), which one-off callers (the 3D view's camera) need not pay.
+        The solver's shared start is compiled when :data:`solver.jit.ENABLED`.
 
     Returns
     -------

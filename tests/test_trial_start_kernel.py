@@ -325,6 +325,7 @@ def test_fingerprint_collision_still_gets_its_own_start(monkeypatch):
     equal, two trials still get their own starts (fails with the fingerprint alone)."""
     S.clear_trial_starts()
     tr = make_trial("none", 20, seed=14, noise_mm=1.0)
+    monkeypatch.setattr(jit, "ENABLED", True)
     monkeypatch.setitem(jit._LOADED, ("trial_start_kernel", "fingerprint"), lambda words: 42)
     a = S._trial_start(tr.model, tr.markers)
     other = tr.markers + 1e-3
@@ -384,10 +385,11 @@ def test_numpy_path_has_its_own_start(monkeypatch):
     S.clear_trial_starts()
 
 
-def test_one_kernel_variant_whatever_the_markers():
+def test_one_kernel_variant_whatever_the_markers(monkeypatch):
     """Writable or read-only markers, gaps, a two-marker segment, a warm re-solve: every
     call passes the kernels the same argument types (read-only views), so a solve never
     compiles a variant jit.warm_up did not."""
+    monkeypatch.setattr(jit, "ENABLED", True)
     S.clear_trial_starts()
     tr = make_trial("hinge", 30, seed=19, noise_mm=1.0)
     S.solve(tr.model, tr.joint, tr.markers)
