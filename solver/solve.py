@@ -440,9 +440,9 @@ def clear_trial_starts():
 def _trial_start(mb, markers):
     """The :class:`_TrialStart` of markers (F, m, 3) with the multi-body model mb, shared
     by the solves of the same trial (a study solves every knee model on the same markers,
-    an edit of w solves them again): the start (key, fit, U, weak frames) takes 0.12-0.2 ms
-    on the shared ISB trials compiled, 0.9-1.2 ms in numpy (CPU time,
-    benchmarks/trial_start_speed.py); a hit 15 us.
+    an edit of w solves them again): the start (key, fit, U, weak frames) takes 0.14-0.18
+    ms on the shared ISB trials compiled, 0.85-1.1 ms in numpy (CPU time,
+    benchmarks/trial_start_speed.py); a hit 15-18 us.
 
     Keyed safely: by a hash (BLAKE2b) of the exact bytes of everything the model part of
     the start depends on (the markers' segments, local coordinates and weights, the
