@@ -52,7 +52,7 @@ from types import SimpleNamespace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import jit, kkt_kernel
+from . import jit, kkt_kernel, sigma_min
 from .joint_models.base import KneeModel
 from .kinematics import rigid_fit
 from .natural_coordinates import Q_from_frame
@@ -663,49 +663,42 @@ def _scaled_kkt(G, At, Winv):
 #: Rank threshold of the dense path: a scaled KKT matrix is singular when its smallest
 #: singular value is at most this fraction of its largest.
 RANK_TOL = 1e-11
+#: A certificate accepts a scaled KKT matrix only where it proves sigma_min above this
+#: multiple of RANK_TOL ||Ks||_F: far beyond the SVD's own error (see
+#: :func:`_certified_nonsingular`).
+CERT_MARGIN = 1e3
 
 
 def _svd_singular(s):
     return s[:, -1] <= RANK_TOL * s[:, 0]
 
 
-def _cholesky_ok(B):
-    """Mask of the matrices of B (P, n, n) whose Cholesky factorisation completes.
-
-    numpy's batched Cholesky raises when any matrix fails and does not say which: the
-    batch is halved until the failures are isolated (O(P log k) work for k failures).
-    """
-    try:
-        np.linalg.cholesky(B)
-        return np.ones(B.shape[0], bool)
-    except np.linalg.LinAlgError:
-        if B.shape[0] == 1:
-            return np.zeros(1, bool)
-    h = B.shape[0] // 2
-    return np.concatenate([_cholesky_ok(B[:h]), _cholesky_ok(B[h:])])
-
-
-def _certified_nonsingular(Ks):
+def _certified_nonsingular(Ks, need=None):
     """Problems whose scaled KKT matrix provably passes the rank test (is not singular).
 
-    Certificate: the Cholesky factorisation of ``Ks Ks - t I`` completes, with
-    ``t = tau ||Ks||_F^2``. It costs one batched matmul and one Cholesky (12-17 us
-    for a 41x41 matrix, measured, against 70-110 us for its singular values).
+    Certified where a proven lower bound on ``sigma_min(Ks)`` exceeds ``need``, by default
+    ``CERT_MARGIN RANK_TOL ||Ks||_F``; (the segment certificate asks more of each block:
+    :func:`_certified_by_segment`). Two bounds, cheapest first (:mod:`.sigma_min`, whose
+    proofs are there): the Cholesky of ``Ks Ks - t I`` (12-17 us for a 41x41 matrix),
+    which proves ``sigma_min >= 7e-7 ||Ks||_F`` where it completes, then, on the
+    matrices it leaves undecided, an approximate inverse by LU and its residual
+    ``I - X Ks`` (about 50 us, against 70-110 us for the singular values), which does not
+    square the condition number and proves ``sigma_min >= (1 - eps) / ||X||_F``. The
+    second decides the parallel mechanism's KKT matrices, whose five rows are nearly
+    dependent (``sigma_min`` from 1.3e-6 to 2e-5 ``sigma_max`` on the bench's
+    near-coplanar trial, measured): 288 of its 1000 converged frames reached the SVD
+    with the first alone.
 
-    Proof that a certified matrix is not flagged by the SVD test. Ks is symmetric, so
-    ``Ks Ks = Ks^T Ks`` and ``lambda_min(Ks Ks) = sigma_min(Ks)^2``; and
-    ``sigma_max(Ks) <= f = ||Ks||_F``. In floating point (unit roundoff u, n rows) the
-    computed product is ``Ks Ks + E1`` with ``||E1||_2 <= gamma_n f^2`` (gamma_n ~ n u),
-    the shift adds at most ``u (f^2 + t)``, and a Cholesky that completes on the computed
-    ``B`` factors ``B + E2`` exactly with ``||E2||_2 <= n gamma_(n+1) ||B||_2`` (Higham,
-    Accuracy and Stability of Numerical Algorithms, Thm 10.3 and the remark after it).
-    ``R^T R = B + E2`` is positive semi-definite, hence
-    ``sigma_min^2 >= t - (n + 1)^2 u f^2 (1 + o(1))``. With ``tau = 5 (n + 1)^2 u``
-    (9.7e-13 for the 41 rows of a hinge) that is ``sigma_min >= 0.88 sqrt(tau) f``, over
-    7e-7 sigma_max: five orders of magnitude above :data:`RANK_TOL`, which the SVD's
-    own error (a small multiple of n u sigma_max) cannot bridge. A frame the
-    certificate does not decide (worse conditioned, about ``sigma_min < 1e-6 f``, or not
-    finite) goes to the SVD as before, so every decision is the SVD test's.
+    Proof that a certified matrix is not flagged by the SVD test. ``sigma_max <= ||Ks||_F``
+    and the computed norm is within ``gamma_(n^2+1)`` of it, so a certified matrix has
+    ``sigma_min > CERT_MARGIN RANK_TOL sigma_max (1 - gamma_(n^2+1))``. The computed
+    singular values are those of ``Ks + dK`` with ``||dK||_2 <= p(n) u sigma_max`` (a
+    backward stable SVD; p(n) a modest multiple of n), so each is within
+    ``p(n) u sigma_max`` of the exact one (Weyl): the test could flag the matrix only if
+    ``p(n) u`` exceeded about ``(CERT_MARGIN - 1) RANK_TOL``, i.e. p(n) over 9e7 for
+    n <= 42. A frame neither bound decides (``sigma_min`` under about
+    ``1e-8 ||Ks||_F / sqrt(n)``, or not finite) goes to the SVD as before, so every
+    decision is the SVD test's.
 
     Why not the block certificate (the 8x8 block G and the Schur complement
     ``A G^-1 A^T + C`` positive definite): at converged frames of weak segments G is
@@ -713,24 +706,24 @@ def _certified_nonsingular(Ks):
     C3D clusters and Plug-in Gait segments, measured), precisely because the markers
     leave a direction to the constraints; it certified none of 4,792 such frames (7 models).
     """
-    P, n = Ks.shape[:2]
-    tau = 5.0 * (n + 1) ** 2 * (np.finfo(float).eps / 2)
-    B = Ks @ Ks
-    diag = B.reshape(P, n * n)[:, ::n + 1]  # a view of the diagonals
-    f2 = np.sum(diag, axis=1)  # trace(Ks Ks) = ||Ks||_F^2 (to within gamma_n)
-    diag -= (tau * f2)[:, None]
-    ok = np.isfinite(f2) & (f2 > 0)
-    out = np.zeros(P, bool)
-    if ok.any():
-        out[ok] = _cholesky_ok(B[ok] if not ok.all() else B)
-    return out
+    bound, f = sigma_min.cholesky_bound(Ks)
+    if need is None:
+        need = CERT_MARGIN * RANK_TOL * f
+    # The Cholesky's bound is at least 4e-8 f > need, whatever n: only its failures go on.
+    rest = ~(bound > need)
+    if rest.any():
+        bound[rest] = np.maximum(bound[rest], sigma_min.inverse_bound(Ks[rest]))
+    return bound > need
 
 
-def _kkt_singular(G, At, Winv):
+def _kkt_singular(G, At, Winv, Ks=None):
     """Problems whose KKT matrix is numerically singular (the rank test of
     :func:`_dense_step`), from singular values alone: 3-4x cheaper than the full SVD.
-    Only the frames :func:`_certified_nonsingular` could not decide come here."""
-    return _svd_singular(np.linalg.svd(_scaled_kkt(G, At, Winv)[0], compute_uv=False))
+    Only the frames :func:`_certified_nonsingular` could not decide come here; ``Ks``,
+    their scaled KKT matrices if already built."""
+    if Ks is None:
+        Ks = _scaled_kkt(G, At, Winv)[0]
+    return _svd_singular(np.linalg.svd(Ks, compute_uv=False))
 
 
 def _certified_by_segment(G, At):
@@ -740,50 +733,41 @@ def _certified_by_segment(G, At):
     The scaled KKT matrix is then block diagonal (each row's maximum lies in its own
     block), with blocks of 12 coordinates + 6 rigid rows: a certificate of each costs a
     quarter of one of the 36 x 36 matrix. Its singular values are the union of the
-    blocks', so with ``f_b = ||K_b||_F`` and the certificate's bound
-    ``sigma_min(K_b) >= 0.88 sqrt(tau_b) f_b`` (:func:`_certified_nonsingular`), the
-    matrix passes the rank test when ``min_b 0.88 sqrt(tau_b) f_b`` exceeds
-    ``RANK_TOL sqrt(f_1^2 + f_2^2) >= RANK_TOL sigma_max``; a margin of 1e4 is kept, as
-    the single-matrix certificate keeps one of 1e5. Problems not certified so go to the
-    full matrix's test.
+    blocks', and ``sigma_max <= sqrt(f_1^2 + f_2^2)`` with ``f_b = ||K_b||_F``: so each
+    block is asked to prove ``sigma_min(K_b) > CERT_MARGIN RANK_TOL sqrt(f_1^2 + f_2^2)``
+    (:func:`_certified_nonsingular`), the full matrix's requirement. Problems not
+    certified so go to the full matrix's test.
     """
-    P = G.shape[0]
-    ok = np.ones(P, bool)
-    bound, f2 = np.full(P, np.inf), np.zeros(P)
-    for seg in (0, 1):
-        Ks, _ = _scaled_kkt(G[:, 4 * seg:4 * seg + 4, 4 * seg:4 * seg + 4],
-                            At[:, 12 * seg:12 * seg + 12, 6 * seg:6 * seg + 6], None)
-        n = Ks.shape[1]
-        tau = 5.0 * (n + 1) ** 2 * (np.finfo(float).eps / 2)
-        f = np.sqrt(np.sum(Ks * Ks, axis=(1, 2)))
-        ok &= _certified_nonsingular(Ks)
-        bound = np.minimum(bound, 0.88 * np.sqrt(tau) * f)
-        f2 += f * f
-    return ok & (bound > 1e4 * RANK_TOL * np.sqrt(f2))
+    blocks = [_scaled_kkt(G[:, 4 * seg:4 * seg + 4, 4 * seg:4 * seg + 4],
+                          At[:, 12 * seg:12 * seg + 12, 6 * seg:6 * seg + 6], None)[0]
+              for seg in (0, 1)]
+    need = CERT_MARGIN * RANK_TOL * np.sqrt(sum(sigma_min.frobenius(K) ** 2 for K in blocks))
+    ok = _certified_nonsingular(blocks[0], need)
+    if ok.any():
+        ok[ok] = _certified_nonsingular(blocks[1][ok], need[ok])
+    return ok
 
 
 def _rank_check(G, At, Winv, block=64, separable=False):
-    """The rank test at the solution: the certificate first, the SVD on the rest.
+    """The rank test at the solution: the certificates first, the SVD on the rest.
 
     Blocks of 64 problems keep the matrices in cache (the certificate took 17 instead
-    of 24 us per 36x36 matrix, measured)."""
+    of 24 us per 36x36 matrix, measured); the matrices left undecided go to the SVD as
+    they were built."""
     P = G.shape[0]
-    rest = np.ones(P, bool)
-    for i in range(0, P, block):
-        j = slice(i, i + block)
-        if separable:
-            rest[j] = ~_certified_by_segment(G[j], At[j])
-            if not rest[j].any():
-                continue
-            k = np.arange(P)[j][rest[j]]
-            Ks, _ = _scaled_kkt(G[k], At[k], None)
-            rest[k] = ~_certified_nonsingular(Ks)
-            continue
-        Ks, _ = _scaled_kkt(G[j], At[j], None if Winv is None else Winv[j])
-        rest[j] = ~_certified_nonsingular(Ks)
     sing = np.zeros(P, bool)
-    if rest.any():
-        sing[rest] = _kkt_singular(G[rest], At[rest], None if Winv is None else Winv[rest])
+    for i in range(0, P, block):
+        j = slice(i, min(i + block, P))
+        if separable:
+            j = np.arange(P)[j][~_certified_by_segment(G[j], At[j])]
+            if not j.size:
+                continue
+        W = None if Winv is None else Winv[j]
+        Ks, _ = _scaled_kkt(G[j], At[j], W)
+        rest = ~_certified_nonsingular(Ks)
+        if rest.any():
+            k = np.arange(P)[j][rest]
+            sing[k] = _kkt_singular(G[k], At[k], None if Winv is None else Winv[k], Ks[rest])
     return sing
 
 
@@ -792,7 +776,7 @@ def _dense_step(G, g, At, Winv, r):
 
     ``C`` is zero for hard rows and ``W^-1`` for the trailing soft rows. Returns dx, nu
     and a mask of problems whose KKT matrix is numerically singular. A matrix the
-    certificate proves well conditioned is solved by LU (its SVD solution truncates
+    certificates prove well conditioned is solved by LU (its SVD solution truncates
     nothing, so the two agree to rounding; about 20 us against 460 us for a 41x41
     SVD); the others by SVD, with the rank test and a truncated pseudo-inverse.
     """

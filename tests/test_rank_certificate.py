@@ -1,9 +1,10 @@
-"""The Cholesky certificate in front of the KKT rank test (solver/solve.py).
+"""The certificates in front of the KKT rank test (solver/solve.py, solver/sigma_min.py).
 
 The rank test flags a frame SINGULAR when the scaled KKT matrix has
-sigma_min <= 1e-11 sigma_max (SVD). The certificate must never accept a matrix that
-test flags, must accept the well-conditioned ones (else it saves nothing), and a trial
-with a near-coplanar 4-marker cluster must not send every frame to the SVD.
+sigma_min <= 1e-11 sigma_max (SVD). The certificates (a Cholesky of Ks Ks - t I, then an
+inverse-based bound on what it leaves undecided) must never accept a matrix that test
+flags, must accept the well-conditioned ones (else they save nothing), and a trial with a
+near-coplanar 4-marker cluster must not send any frame to the SVD (issue 12, "no cliffs").
 """
 
 import numpy as np
@@ -89,33 +90,45 @@ def test_well_posed_kkt_is_certified_and_agrees_with_the_svd(code):
     tr = make_trial(code, 40, seed=5, noise_mm=1.0)
     G, At, Winv = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers)
     Ks, _ = S._scaled_kkt(G, At, Winv)
-    cert = S._certified_nonsingular(Ks)
     assert not np.any(S._kkt_singular(G, At, Winv))
     assert not np.any(S._rank_check(G, At, Winv))
-    # The mechanism's five rows are nearly dependent (sigma_min / sigma_max about 1e-6):
-    # part of its frames stay with the SVD; every other model is certified throughout.
-    assert np.mean(cert) >= (0.3 if code == "parallel" else 1.0)
+    # Every frame, the parallel mechanism's too (its five rows are nearly dependent:
+    # sigma_min / sigma_max about 1e-6, where the Cholesky alone left part of its frames).
+    assert np.all(S._certified_nonsingular(Ks))
+
+
+def conditioned(rng, ratios, n=41, signs=True):
+    """Symmetric matrices (len(ratios), n, n), indefinite where ``signs``, with
+    sigma_min / sigma_max = ratios (0: exactly singular, up to rounding)."""
+    P = len(ratios)
+    Q = np.linalg.qr(rng.standard_normal((P, n, n)))[0]
+    s = np.exp(np.linspace(0, 1, n))[None, :] * np.ones((P, 1))
+    s[:, 0] = ratios * s[:, -1]  # the smallest singular value
+    sign = rng.choice([-1.0, 1.0], (P, n)) if signs else np.ones((P, n))
+    Ks = np.einsum("pij,pj,pkj->pik", Q, sign * s, Q)
+    return 0.5 * (Ks + np.swapaxes(Ks, 1, 2))
 
 
 def test_certificate_matches_the_svd_on_matrices_of_every_conditioning():
-    """Symmetric indefinite matrices with sigma_min / sigma_max from 1e-16 to 1e-2: a
-    certified one is never flagged by the SVD test, and every one with a ratio over
-    1e-5 is certified (the reach the proof gives is about 1e-6 ||Ks||_F)."""
+    """Symmetric indefinite matrices with condition numbers from 1e0 to 1e16 (the band
+    1e6..1e10 included), and exactly singular ones: a certified one is never flagged by
+    the SVD test, every one with a ratio over 1e-7 is certified, and the Cholesky alone
+    (the certificate before the inverse bound) leaves the band 1e-7..1e-6 undecided."""
     rng = np.random.default_rng(7)
-    n, P = 41, 400
-    Q = np.linalg.qr(rng.standard_normal((P, n, n)))[0]
-    ratio = 10.0 ** rng.uniform(-16, -2, P)
-    s = np.exp(np.linspace(0, 1, n))[None, :] * np.ones((P, 1))
-    s[:, 0] = ratio * s[:, -1]  # the smallest singular value
-    sign = rng.choice([-1.0, 1.0], (P, n))
-    Ks = np.einsum("pij,pj,pkj->pik", Q, sign * s, Q)
-    Ks = 0.5 * (Ks + np.swapaxes(Ks, 1, 2))
+    ratio = np.concatenate([10.0 ** rng.uniform(-16, 0, 400), 10.0 ** rng.uniform(-10, -6, 200),
+                            np.zeros(20)])
+    Ks = conditioned(rng, ratio)
+    Ks[-10:, :, 0] = Ks[-10:, :, 1]  # two equal columns: singular whatever the rounding
+    Ks[-10:, 0, :] = Ks[-10:, 1, :]
     sv = np.linalg.svd(Ks, compute_uv=False)
     flagged = S._svd_singular(sv)
     cert = S._certified_nonsingular(Ks)
-    assert flagged.any() and cert.any()
+    chol = S.sigma_min.cholesky_bound(Ks)[0] > 0
+    assert flagged[-20:].all() and not cert[-20:].any()
     assert not np.any(cert & flagged)
-    assert np.all(cert[sv[:, -1] / sv[:, 0] > 1e-5])
+    assert np.all(cert[sv[:, -1] / sv[:, 0] > 1e-7])
+    band = (sv[:, -1] / sv[:, 0] > 1e-7) & (sv[:, -1] / sv[:, 0] < 1e-6)
+    assert band.sum() > 20 and not chol[band].any()
 
 
 @pytest.mark.parametrize("code", ["hinge", "elastic", "none"])
@@ -135,8 +148,9 @@ def test_singular_frames_are_still_flagged_in_a_solve(code):
 
 
 def counting(monkeypatch):
-    """Count the frames that reach the SVD (rank test at the solution, dense steps)."""
-    seen = {"rank_svd": 0, "step_svd": 0, "dense_steps": 0}
+    """Count the frames that reach the SVD (rank test at the solution, dense steps), and
+    the KKT-sized matrices (not the 3x3 of the rigid fits) given to numpy's SVD."""
+    seen = {"rank_svd": 0, "step_svd": 0, "dense_steps": 0, "np_svd": 0}
     kkt, svd, dense = S._kkt_singular, S._svd_solve, S._dense_step
 
     def k(G, *a):
@@ -151,10 +165,22 @@ def counting(monkeypatch):
         seen["dense_steps"] += G.shape[0]
         return dense(G, *a)
 
+    def n(a, *args, **kw):
+        if np.shape(a)[-1] >= 12:
+            seen["np_svd"] += int(np.prod(np.shape(a)[:-2]))
+        return np_svd(a, *args, **kw)
+
+    np_svd = np.linalg.svd
     monkeypatch.setattr(S, "_kkt_singular", k)
     monkeypatch.setattr(S, "_svd_solve", s)
     monkeypatch.setattr(S, "_dense_step", d)
+    monkeypatch.setattr(np.linalg, "svd", n)
     return seen
+
+
+def svd_only(Ks, need=None):
+    """The certificates switched off: every rank test and dense step through the SVD."""
+    return np.zeros(Ks.shape[0], bool)
 
 
 @pytest.mark.parametrize("code", MODELS)
@@ -167,12 +193,11 @@ def test_near_coplanar_cluster_does_not_take_the_svd_per_frame(code, monkeypatch
         0.0, 1e-3, (F, len(mb.marker_names), 3))
     seen = counting(monkeypatch)
     new = S.solve(mb, tr.joint, markers)
-    svd_frames = seen["rank_svd"] + seen["step_svd"]
-    # The parallel mechanism's KKT matrices are near the certificate's reach (see
-    # test_well_posed_kkt_is_certified_and_agrees_with_the_svd): some frames stay.
-    assert svd_frames <= (0.4 * F if code == "parallel" else 0)
-    # The old path: every frame through the SVD; the same statuses, iterations and U.
-    monkeypatch.setattr(S, "_certified_nonsingular", lambda Ks: np.zeros(Ks.shape[0], bool))
+    # No frame reaches the SVD: the parallel mechanism's KKT matrices (sigma_min about
+    # 1e-6 sigma_max, beyond the Cholesky's reach) are decided by the inverse bound.
+    assert seen["rank_svd"] + seen["step_svd"] + seen["np_svd"] == 0
+    # The SVD-only path: every frame through the SVD; the same statuses, iterations and U.
+    monkeypatch.setattr(S, "_certified_nonsingular", svd_only)
     for key in seen:
         seen[key] = 0
     old = S.solve(mb, tr.joint, markers)
@@ -180,7 +205,7 @@ def test_near_coplanar_cluster_does_not_take_the_svd_per_frame(code, monkeypatch
     np.testing.assert_array_equal(new.status, old.status)
     np.testing.assert_array_equal(new.iterations, old.iterations)
     assert np.all(new.converged)
-    np.testing.assert_allclose(new.U, old.U, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(new.U, old.U, rtol=0, atol=1e-12)
 
 
 # ------------------------------------- model None: a certificate per segment (issue 12)
