@@ -7,8 +7,9 @@ matrix, a number that ``sigma_min`` provably exceeds, every rounding error of it
 computation included, or 0 where it proves nothing (never a wrong bound: a poor one at
 worst). Two, cheapest first:
 
-- :func:`cholesky_bound` (symmetric matrices): one product and one Cholesky; it squares
-  the condition number, so it proves at most ``sigma_min >~ 1e-6 ||K||_F``.
+- :func:`cholesky_bound` (nearly symmetric matrices): one product and one Cholesky; it
+  squares the condition number, so it decides only ``sigma_min >~ 2e-7 ||K||_F`` (41
+  rows).
 - :func:`inverse_bound`: an approximate inverse by LU and its residual; the condition
   number is not squared, it proves ``sigma_min`` within a factor of about
   ``sqrt(n)`` up to condition numbers of about ``1e13``, for about three times the cost.
@@ -75,39 +76,55 @@ def frobenius(K):
 
 
 def cholesky_bound(K):
-    """Lower bounds on ``sigma_min`` of symmetric K (P, n, n): ``0.88 sqrt(tau) f`` where the
-    Cholesky factorisation of ``K K - t I`` completes, else 0 (``f^2 = trace(K K)``,
-    ``t = tau f^2``, ``tau = 5 (n + 1)^2 u``). Returns the bounds and f.
+    """Lower bounds on ``sigma_min`` of (nearly) symmetric K (P, n, n) from the Cholesky
+    factorisation of ``K K - t I`` where it completes, else 0 (``t = tau f^2``,
+    ``f = ||K||_F``, ``tau = 5 (n + 1) u``). Returns the bounds and f.
 
     Cost: one batched product and one Cholesky (12-17 us for a 41x41 matrix, measured,
-    against 70-110 us for its singular values).
+    against 70-110 us for its singular values). It squares the condition number: it
+    decides ``sigma_min >~ 2e-7 f`` for 41 rows, and proves ``sigma_min >~ 1e-7 f``.
 
-    Proof. K is symmetric, so ``K K = K^T K`` and ``lambda_min(K K) = sigma_min(K)^2``;
-    and ``sigma_max(K) <= ||K||_F``, with ``f`` within ``gamma_n`` of it. In floating
-    point the computed product is ``K K + E1`` with ``||E1||_2 <= gamma_n f^2``, the shift
-    adds at most ``u (f^2 + t)``, and a Cholesky that completes on the computed ``B``
-    factors ``B + E2`` exactly with ``||E2||_2 <= n gamma_(n+1) ||B||_2`` (Higham, Thm 10.3
-    and the remark after it). ``R^T R = B + E2`` is positive semi-definite, hence
-    ``sigma_min^2 >= t - (n + 1)^2 u f^2 (1 + o(1))``. With ``tau = 5 (n + 1)^2 u``
-    (9.7e-13 for 41 rows) that is ``sigma_min >= 0.88 sqrt(tau) f``: 7e-7 ``f`` for 41
-    rows. A worse conditioned matrix (about ``sigma_min < 1e-6 f``) makes the Cholesky
-    fail, since the product squares its condition number: its bound is 0.
+    Proof. Let ``N = K - K^T`` (0 for a symmetric K; the scaled KKT matrix's two
+    off-diagonal blocks are scaled in different orders, so it may not quite be).
+    ``sigma_min(K)^2 = lambda_min(K^T K)`` and ``K K = K^T K + N K``. The computed product
+    is ``K K + E1`` with ``|E1| <= gamma_n |K| |K|``, so ``||E1||_2 <= gamma_n f^2``
+    (Higham, Accuracy and Stability of Numerical Algorithms, 2nd ed., Sec. 3.5); the
+    Cholesky reads one triangle of it, shifted: the symmetric matrix it factors is
+    ``Bl = K^T K - t I + Z + E3``, with Z that triangle of ``N K + E1`` mirrored
+    (``||Z||_2 <= sqrt(2) (||N||_F f + gamma_n f^2)``) and E3 the shift's rounding
+    (diagonal, ``|E3_ii| <= u ((1 + gamma_n) f^2 + t)``). A Cholesky that completes gives
+    R with ``R^T R = Bl + E2``, ``|E2| <= gamma_(n+1) |R^T| |R|`` (Thm 10.3, any order of
+    the sums), so ``||E2||_2 <= gamma_(n+1) ||R||_F^2``, measured on the R computed. As
+    ``R^T R`` is positive semi-definite,
+    ``sigma_min^2 >= t - sqrt(2) (||N||_F f + gamma_n f^2) - u ((1 + gamma_n) f^2 + t)
+    - gamma_(n+1) ||R||_F^2``, about ``t - 2.4 (n + 1) u f^2`` (``||R||_F^2`` is about
+    ``f^2``). The norms are computed within ``rho = 1 / (1 - gamma_(n^2 + 1))`` of the
+    exact ones, and the bound's own operations are covered by ``1 + gamma_8`` and
+    ``1 - gamma_3``. A NaN or an infinity anywhere (a non-finite K, an overflow, a failed
+    factorisation) gives 0.
     """
     P, n = K.shape[:2]
-    tau = 5.0 * (n + 1) ** 2 * U
-    with np.errstate(all="ignore"):  # a non-finite K proves nothing (below)
-        B = K @ K
-        diag = B.reshape(P, n * n)[:, ::n + 1]  # a view of the diagonals
-        f2 = np.sum(diag, axis=1)  # trace(K K) = ||K||_F^2 (to within gamma_n)
-        diag -= (tau * f2)[:, None]
-    ok = np.isfinite(f2) & (f2 > 0)
+    tau = 5.0 * (n + 1) * U
     bound = np.zeros(P)
-    if ok.any():
+    with np.errstate(all="ignore"):  # a non-finite K proves nothing (below)
+        f = frobenius(K)
+        nu = frobenius(K - np.swapaxes(K, 1, 2))
+        t = tau * f * f
+        B = K @ K
+        B.reshape(P, n * n)[:, ::n + 1] -= t[:, None]  # a view of the diagonals
+        ok = np.isfinite(t) & (t > 0) & np.isfinite(nu)
+        if not ok.any():
+            return bound, f
         L = batched("cholesky", B if ok.all() else B[ok])
-        # A factorisation that completes on finite B is finite; a failed one is NaN.
-        done = np.all(np.isfinite(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-        bound[ok] = np.where(done, 0.88 * np.sqrt(tau * f2[ok]), 0.0)
-    return bound, np.sqrt(f2)
+        rho = 1.0 / (1.0 - gamma(n * n + 1))
+        fr, tk = f[ok] * rho, t[ok]
+        err = (np.sqrt(2.0) * (nu[ok] * rho * fr + gamma(n) * fr * fr)
+               + U * ((1.0 + gamma(n)) * fr * fr + tk)
+               + gamma(n + 1) * rho * rho * np.einsum("pij,pij->p", L, L)) * (1.0 + gamma(8))
+        low = (tk - err) * (1.0 - gamma(3))
+        # NaN (a failed factorisation) fails the comparison: 0.
+        bound[ok] = np.where(low > 0, np.sqrt(np.where(low > 0, low, 0.0)), 0.0)
+    return bound, f
 
 
 def inverse_bound(K):

@@ -52,7 +52,7 @@ from types import SimpleNamespace
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import jit, kkt_kernel, sigma_min
+from . import jit, kkt_kernel, rank_kernel, sigma_min
 from .joint_models.base import KneeModel
 from .kinematics import rigid_fit
 from .natural_coordinates import Q_from_frame
@@ -628,6 +628,17 @@ def _scaled_kkt(G, At, Winv):
     """The KKT matrix [[G (x) I3, A^T], [A, -C]] scaled by rows and columns (so that a
     rank test does not depend on units), and the scale d.
 
+    In one compiled loop (:mod:`.rank_kernel`, the same numbers bit for bit; 6-7 us a
+    frame with numpy, mostly dispatch, against 2), else :func:`_scaled_kkt_numpy`.
+    """
+    if rank_kernel.ENABLED:
+        return rank_kernel.scaled_kkt(G, At, Winv)
+    return _scaled_kkt_numpy(G, At, Winv)
+
+
+def _scaled_kkt_numpy(G, At, Winv):
+    """:func:`_scaled_kkt` with numpy: the reference of the compiled loop.
+
     Built block by block, the row maxima from the blocks and the scaling in place:
     the same numbers as scaling the assembled matrix, with fewer passes over P n^2
     values (this runs on every converged frame of a weak segment).
@@ -677,17 +688,22 @@ def _certified_nonsingular(Ks, need=None):
     """Problems whose scaled KKT matrix provably passes the rank test (is not singular).
 
     Certified where a proven lower bound on ``sigma_min(Ks)`` exceeds ``need``, by default
-    ``CERT_MARGIN RANK_TOL ||Ks||_F``; (the segment certificate asks more of each block:
-    :func:`_certified_by_segment`). Two bounds, cheapest first (:mod:`.sigma_min`, whose
-    proofs are there): the Cholesky of ``Ks Ks - t I`` (12-17 us for a 41x41 matrix),
-    which proves ``sigma_min >= 7e-7 ||Ks||_F`` where it completes, then, on the
-    matrices it leaves undecided, an approximate inverse by LU and its residual
-    ``I - X Ks`` (about 50 us, against 70-110 us for the singular values), which does not
-    square the condition number and proves ``sigma_min >= (1 - eps) / ||X||_F``. The
-    second decides the parallel mechanism's KKT matrices, whose five rows are nearly
-    dependent (``sigma_min`` from 1.3e-6 to 2e-5 ``sigma_max`` on the bench's
-    near-coplanar trial, measured): 288 of its 1000 converged frames reached the SVD
-    with the first alone.
+    ``CERT_MARGIN RANK_TOL ||Ks||_F`` (the segment certificate asks each block for the
+    whole matrix's: :func:`_certified_by_segment`). Two bounds, cheapest first
+    (:mod:`.sigma_min`, whose proofs are there):
+
+    - the Cholesky of ``Ks Ks - t I`` (12-17 us for a 41x41 matrix), with its rounding
+      bounded a posteriori (the computed factor's norm, not the worst case ``n`` times
+      larger): it decides ``sigma_min >~ 2e-7 ||Ks||_F``. The certificate before it used
+      the a priori bound, a shift 42 times larger and a reach of about ``1e-6 ||Ks||_F``,
+      short of part of the parallel mechanism's KKT matrices, whose five rows are nearly
+      dependent: on the bench's near-coplanar trial 288 of its 1000 converged frames
+      went to the SVD (``sigma_min`` from 3.8e-7 to 1e-6 ``||Ks||_F``, measured); this
+      one certifies all 1000.
+    - on the matrices it leaves undecided, an approximate inverse by LU and its residual
+      ``I - X Ks`` (about 50 us, against 70-110 us for the singular values), which does
+      not square the condition number: ``sigma_min >= (1 - eps) / ||X||_F``, so it
+      decides down to about ``need`` itself (condition numbers up to about 1e7-1e8).
 
     Proof that a certified matrix is not flagged by the SVD test. ``sigma_max <= ||Ks||_F``
     and the computed norm is within ``gamma_(n^2+1)`` of it, so a certified matrix has
@@ -709,8 +725,7 @@ def _certified_nonsingular(Ks, need=None):
     bound, f = sigma_min.cholesky_bound(Ks)
     if need is None:
         need = CERT_MARGIN * RANK_TOL * f
-    # The Cholesky's bound is at least 4e-8 f > need, whatever n: only its failures go on.
-    rest = ~(bound > need)
+    rest = ~(bound > need)  # about 1e-7 f where the Cholesky completes: few go on
     if rest.any():
         bound[rest] = np.maximum(bound[rest], sigma_min.inverse_bound(Ks[rest]))
     return bound > need

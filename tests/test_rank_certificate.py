@@ -113,7 +113,9 @@ def test_certificate_matches_the_svd_on_matrices_of_every_conditioning():
     """Symmetric indefinite matrices with condition numbers from 1e0 to 1e16 (the band
     1e6..1e10 included), and exactly singular ones: a certified one is never flagged by
     the SVD test, every one with a ratio over 1e-7 is certified, and the Cholesky alone
-    (the certificate before the inverse bound) leaves the band 1e-7..1e-6 undecided."""
+    (which squares the condition number) leaves the band 1e-7..5e-7 to the inverse bound
+    (the Cholesky of the certificate before it, whose shift was 42 times larger, left
+    everything under about 4e-6 for 41 rows)."""
     rng = np.random.default_rng(7)
     ratio = np.concatenate([10.0 ** rng.uniform(-16, 0, 400), 10.0 ** rng.uniform(-10, -6, 200),
                             np.zeros(20)])
@@ -127,7 +129,7 @@ def test_certificate_matches_the_svd_on_matrices_of_every_conditioning():
     assert flagged[-20:].all() and not cert[-20:].any()
     assert not np.any(cert & flagged)
     assert np.all(cert[sv[:, -1] / sv[:, 0] > 1e-7])
-    band = (sv[:, -1] / sv[:, 0] > 1e-7) & (sv[:, -1] / sv[:, 0] < 1e-6)
+    band = (sv[:, -1] / sv[:, 0] > 1e-7) & (sv[:, -1] / sv[:, 0] < 5e-7)
     assert band.sum() > 20 and not chol[band].any()
 
 

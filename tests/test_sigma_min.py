@@ -37,12 +37,26 @@ def test_bounds_never_exceed_the_smallest_singular_value(n):
     assert (chol > 0).sum() > 50 and (inv > 0).sum() > (chol > 0).sum() + 50
 
 
+@pytest.mark.parametrize("skew", [1e-16, 1e-9, 1e-3])
+def test_cholesky_bound_holds_for_nearly_symmetric_matrices(skew):
+    """K K is not K^T K when K is not quite symmetric (the scaled KKT matrix's two
+    off-diagonal blocks are rounded differently): the bound accounts for it."""
+    rng = np.random.default_rng(8)
+    K = matrices(rng, 10.0 ** rng.uniform(-9, 0, 300), 41)
+    K = K + skew * np.abs(K) * rng.standard_normal(K.shape)
+    s = np.linalg.svd(K, compute_uv=False)
+    chol, _ = SM.cholesky_bound(K)
+    assert np.all(chol <= s[:, -1] + 100 * 41 * SM.U * s[:, 0])
+    # An asymmetry well above rounding outweighs the shift: no bound, never a wrong one.
+    assert (chol > 0).any() == (skew < 1e-12)
+
+
 def test_inverse_bound_is_tight_in_the_band_the_cholesky_cannot_decide():
-    """sigma_min / sigma_max from 1e-10 to 1e-6: the Cholesky proves nothing, the inverse
+    """sigma_min / sigma_max from 1e-10 to 3e-7: the Cholesky proves nothing, the inverse
     bound is within a factor of sqrt(n) of sigma_min (||X||_F against ||X||_2)."""
     rng = np.random.default_rng(3)
     n = 41
-    K = matrices(rng, 10.0 ** rng.uniform(-10, -6.2, 200), n)
+    K = matrices(rng, 10.0 ** rng.uniform(-10, -6.5, 200), n)
     s = np.linalg.svd(K, compute_uv=False)
     assert not np.any(SM.cholesky_bound(K)[0] > 0)
     inv = SM.inverse_bound(K)
