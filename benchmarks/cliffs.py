@@ -155,16 +155,10 @@ def print_profile(label, usual, weak):
     extra = weak["solve"][0] - usual["solve"][0]
     print(f"  {label}: solve {usual['solve'][0]:.1f} -> {weak['solve'][0]:.1f} ms "
           f"(+{extra:.1f}), iterations {usual['iterations']:.2f} -> {weak['iterations']:.2f}")
-    names = [n for n, _ in PROFILED] + ["cholesky_bound", "inverse_bound"]
-    texts = dict(PROFILED) | {"cholesky_bound": "  (Cholesky)",
-                              "inverse_bound": "  (inverse bound)"}
-    seen = set()
-    for name in names:
-        text = texts[name]
-        key = (name, text)
-        if key in seen or (name not in weak and name not in usual):
+    rows = PROFILED + (("cholesky_bound", "  (Cholesky)"), ("inverse_bound", "  (inverse bound)"))
+    for name, text in rows:
+        if name not in weak and name not in usual:
             continue
-        seen.add(key)
         w_ms, w_n = weak.get(name, (0.0, 0))
         u_ms, _ = usual.get(name, (0.0, 0))
         print(f"    {text:<28} {u_ms:7.1f} -> {w_ms:7.1f} ms  [{w_n:5d} problems]")

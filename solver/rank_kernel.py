@@ -1,4 +1,4 @@
-"""The scaled KKT matrix of the rank test in one compiled loop (numba).
+"""The scaled KKT matrix of the rank test, and its asymmetry, in compiled loops (numba).
 
 Where a segment's markers alone do not fix its pose (near-coplanar or 3-marker
 clusters), every converged frame gets the rank test of :func:`solver.solve._rank_check`:
@@ -12,7 +12,9 @@ order frame by frame in one compiled call (2 us for a 41x41 matrix), so the same
 bit for bit (tests/test_rank_kernel.py checks it).
 
 The certificate itself stays with numpy: its batched product and LAPACK Cholesky (2.9 +
-7.3 us for a 41x41 matrix) beat plain compiled loops (13 + 9 us, measured).
+7.3 us for a 41x41 matrix) beat plain compiled loops (13 + 9 us, measured). Only the
+norm of its asymmetry ``||K - K^T||_F``, which the certificate's proof needs, is taken
+here (:func:`skew`: 0.7 us against 3.9 with numpy's temporary, measured).
 
 The numpy path stays the reference and the fallback: ``KNEEMKO_JIT=0`` in the
 environment selects it. The kernel is compiled once per machine and kept in numba's
@@ -58,3 +60,11 @@ def scaled_kkt(G, At, Winv):
     _kernels().scaled_kkt_frames(np.ascontiguousarray(G, dtype=float),
                                  np.ascontiguousarray(At, dtype=float), C, K, d)
     return K, d
+
+
+def skew(K):
+    """``||K - K^T||_F`` of each matrix of K (P, n, n), as :func:`solver.sigma_min.skew`
+    (one pass, no temporary; the sums in another order, as rigorous a number)."""
+    nu = np.empty(K.shape[0])
+    _kernels().skew_frames(np.ascontiguousarray(K, dtype=float), nu)
+    return nu

@@ -70,3 +70,17 @@ def scaled_kkt_frames(G, At, C, K, d):
                 v = C[p, a, b]
                 v = v if (v < 1e12 or v != v) else 1e12
                 K[p, n - ns + a, n - ns + b] = -v * d[p, n - ns + a] * d[p, n - ns + b]
+
+
+@_jit
+def skew_frames(K, nu):
+    """``||K - K^T||_F`` of every matrix of K (P, n, n) into nu, from its strict lower
+    triangle (each difference once, counted twice): one pass, no temporary."""
+    P, n = K.shape[0], K.shape[1]
+    for p in range(P):
+        s = 0.0
+        for i in range(n):
+            for j in range(i):
+                v = K[p, i, j] - K[p, j, i]
+                s += v * v
+        nu[p] = np.sqrt(2.0 * s)

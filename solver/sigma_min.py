@@ -75,56 +75,66 @@ def frobenius(K):
     return np.sqrt(np.einsum("pij,pij->p", K, K))
 
 
-def cholesky_bound(K):
+def skew(K):
+    """``||K - K^T||_F`` of each matrix of K (P, n, n), as computed (as :func:`frobenius`)."""
+    return frobenius(K - np.swapaxes(K, 1, 2))
+
+
+def cholesky_bound(K, nu=None):
     """Lower bounds on ``sigma_min`` of (nearly) symmetric K (P, n, n) from the Cholesky
-    factorisation of ``K K - t I`` where it completes, else 0 (``t = tau f^2``,
-    ``f = ||K||_F``, ``tau = 5 (n + 1) u``). Returns the bounds and f.
+    factorisation of ``K K - t I`` where it completes, else 0 (``t = tau trace(K K)``,
+    ``tau = 5 (n + 1) u``). Returns the bounds and an upper bound on ``||K||_F`` (sharp to
+    about ``gamma_(2n)``). ``nu``: the computed ``||K - K^T||_F`` if known (:func:`skew`).
 
     Cost: one batched product and one Cholesky (12-17 us for a 41x41 matrix, measured,
     against 70-110 us for its singular values). It squares the condition number: it
     decides ``sigma_min >~ 2e-7 f`` for 41 rows, and proves ``sigma_min >~ 1e-7 f``.
 
     Proof. Let ``N = K - K^T`` (0 for a symmetric K; the scaled KKT matrix's two
-    off-diagonal blocks are scaled in different orders, so it may not quite be).
-    ``sigma_min(K)^2 = lambda_min(K^T K)`` and ``K K = K^T K + N K``. The computed product
-    is ``K K + E1`` with ``|E1| <= gamma_n |K| |K|``, so ``||E1||_2 <= gamma_n f^2``
-    (Higham, Accuracy and Stability of Numerical Algorithms, 2nd ed., Sec. 3.5); the
-    Cholesky reads one triangle of it, shifted: the symmetric matrix it factors is
-    ``Bl = K^T K - t I + Z + E3``, with Z that triangle of ``N K + E1`` mirrored
-    (``||Z||_2 <= sqrt(2) (||N||_F f + gamma_n f^2)``) and E3 the shift's rounding
-    (diagonal, ``|E3_ii| <= u ((1 + gamma_n) f^2 + t)``). A Cholesky that completes gives
-    R with ``R^T R = Bl + E2``, ``|E2| <= gamma_(n+1) |R^T| |R|`` (Thm 10.3, any order of
-    the sums), so ``||E2||_2 <= gamma_(n+1) ||R||_F^2``, measured on the R computed. As
-    ``R^T R`` is positive semi-definite,
+    off-diagonal blocks are scaled in different orders, so it may not quite be) and
+    ``f = ||K||_F``. ``sigma_min(K)^2 = lambda_min(K^T K)``, ``K K = K^T K + N K`` and
+    ``f^2 = trace(K K) + ||N||_F^2 / 2``. The computed product is ``K K + E1`` with
+    ``|E1| <= gamma_n |K| |K|``, so ``||E1||_2 <= gamma_n f^2`` (Higham, Accuracy and
+    Stability of Numerical Algorithms, 2nd ed., Sec. 3.5), and its trace ``T`` is within
+    ``gamma_(2n) f^2`` of ``trace(K K)``: ``f^2 <= (T + ||N||_F^2 / 2) / (1 - gamma_(2n))``.
+    The Cholesky reads one triangle of the shifted product: the symmetric matrix it
+    factors is ``Bl = K^T K - t I + Z + E3``, with Z that triangle of ``N K + E1``
+    mirrored (``||Z||_2 <= sqrt(2) (||N||_F f + gamma_n f^2)``) and E3 the shift's
+    rounding (diagonal, ``|E3_ii| <= u ((1 + gamma_n) f^2 + t)``). A Cholesky that
+    completes gives R with ``R^T R = Bl + E2``, ``|E2| <= gamma_(n+1) |R^T| |R|`` (Thm
+    10.3, any order of the sums), so ``||E2||_2 <= gamma_(n+1) ||R||_F^2``, and
+    ``||R||_F^2 = trace(Bl + E2) <= trace(Bl) / (1 - gamma_(n+1))``, Bl's diagonal being
+    the numbers the Cholesky read. As ``R^T R`` is positive semi-definite,
     ``sigma_min^2 >= t - sqrt(2) (||N||_F f + gamma_n f^2) - u ((1 + gamma_n) f^2 + t)
-    - gamma_(n+1) ||R||_F^2``, about ``t - 2.4 (n + 1) u f^2`` (``||R||_F^2`` is about
-    ``f^2``). The norms are computed within ``rho = 1 / (1 - gamma_(n^2 + 1))`` of the
-    exact ones, and the bound's own operations are covered by ``1 + gamma_8`` and
-    ``1 - gamma_3``. A NaN or an infinity anywhere (a non-finite K, an overflow, a failed
-    factorisation) gives 0.
+    - gamma_(n+1) ||R||_F^2``: about ``t - 2.4 (n + 1) u f^2``. The norms and sums are
+    computed within ``rho = 1 / (1 - gamma_(n^2 + 1))`` of the exact ones, and the
+    bound's own operations are covered by ``1 + gamma_8`` and ``1 - gamma_3``. A NaN or
+    an infinity anywhere (a non-finite K, an overflow, a failed factorisation) gives 0.
     """
     P, n = K.shape[:2]
     tau = 5.0 * (n + 1) * U
     bound = np.zeros(P)
     with np.errstate(all="ignore"):  # a non-finite K proves nothing (below)
-        f = frobenius(K)
-        nu = frobenius(K - np.swapaxes(K, 1, 2))
-        t = tau * f * f
+        nu = skew(K) if nu is None else nu
         B = K @ K
-        B.reshape(P, n * n)[:, ::n + 1] -= t[:, None]  # a view of the diagonals
-        ok = np.isfinite(t) & (t > 0) & np.isfinite(nu)
-        if not ok.any():
-            return bound, f
-        L = batched("cholesky", B if ok.all() else B[ok])
+        diag = B.reshape(P, n * n)[:, ::n + 1]  # a view of the diagonals
+        T = np.sum(diag, axis=1)
         rho = 1.0 / (1.0 - gamma(n * n + 1))
-        fr, tk = f[ok] * rho, t[ok]
-        err = (np.sqrt(2.0) * (nu[ok] * rho * fr + gamma(n) * fr * fr)
-               + U * ((1.0 + gamma(n)) * fr * fr + tk)
-               + gamma(n + 1) * rho * rho * np.einsum("pij,pij->p", L, L)) * (1.0 + gamma(8))
-        low = (tk - err) * (1.0 - gamma(3))
-        # NaN (a failed factorisation) fails the comparison: 0.
-        bound[ok] = np.where(low > 0, np.sqrt(np.where(low > 0, low, 0.0)), 0.0)
-    return bound, f
+        nr = nu * rho
+        f2 = (T + 0.5 * nr * nr) * rho / (1.0 - gamma(2 * n))  # >= ||K||_F^2
+        t = tau * T
+        diag -= t[:, None]
+        ok = np.isfinite(f2) & (t > 0) & np.isfinite(nu)
+        if ok.any():
+            L = batched("cholesky", B if ok.all() else B[ok])
+            done = np.all(np.isfinite(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+            fk, tk = f2[ok], t[ok]
+            r2 = np.sum(diag[ok], axis=1) * rho / (1.0 - gamma(n + 1))  # >= ||R||_F^2
+            err = (np.sqrt(2.0) * (nr[ok] * np.sqrt(fk) + gamma(n) * fk)
+                   + U * ((1.0 + gamma(n)) * fk + tk) + gamma(n + 1) * r2) * (1.0 + gamma(8))
+            low = (tk - err) * (1.0 - gamma(3))
+            bound[ok] = np.where(done & (low > 0), np.sqrt(np.where(low > 0, low, 0.0)), 0.0)
+    return bound, np.sqrt(f2)
 
 
 def inverse_bound(K):

@@ -722,7 +722,9 @@ def _certified_nonsingular(Ks, need=None):
     C3D clusters and Plug-in Gait segments, measured), precisely because the markers
     leave a direction to the constraints; it certified none of 4,792 such frames (7 models).
     """
-    bound, f = sigma_min.cholesky_bound(Ks)
+    # The asymmetry of Ks (rounding), which the Cholesky's bound needs: one compiled pass.
+    bound, f = sigma_min.cholesky_bound(Ks, rank_kernel.skew(Ks) if rank_kernel.ENABLED
+                                        else None)
     if need is None:
         need = CERT_MARGIN * RANK_TOL * f
     rest = ~(bound > need)  # about 1e-7 f where the Cholesky completes: few go on

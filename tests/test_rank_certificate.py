@@ -133,6 +133,35 @@ def test_certificate_matches_the_svd_on_matrices_of_every_conditioning():
     assert band.sum() > 20 and not chol[band].any()
 
 
+def test_certificate_matches_the_svd_on_scaled_kkt_matrices_of_every_conditioning():
+    """KKT matrices [[G (x) I3, A^T], [A, 0]] scaled by _scaled_kkt, G indefinite, A's
+    17 rows nearly dependent (the parallel mechanism's case) with sigma_min(A) from 1 to
+    1e-14: condition numbers of the scaled matrix from 1e1 to beyond 1e16. A certified
+    one is never flagged by the SVD test, every one under 1e7 is certified, and the band
+    the Cholesky leaves (about 1e-7..4e-7) is the inverse bound's."""
+    rng = np.random.default_rng(1)
+    P, nr = 600, 17
+    G = rng.standard_normal((P, 8, 8))
+    G = G @ np.swapaxes(G, 1, 2) - 2.0 * np.eye(8)
+    Ua = np.linalg.qr(rng.standard_normal((P, 24, 24)))[0][:, :, :nr]
+    Va = np.linalg.qr(rng.standard_normal((P, nr, nr)))[0]
+    s = np.exp(np.linspace(0, 1, nr))[None].repeat(P, 0)
+    s[:, 0] = 10.0 ** -rng.uniform(0, 14, P)
+    At = np.einsum("pij,pj,pkj->pik", Ua, s, Va)
+    Ks, _ = S._scaled_kkt(G, At, None)
+    sv = np.linalg.svd(Ks, compute_uv=False)
+    ratio = sv[:, -1] / sv[:, 0]
+    flagged = S._svd_singular(sv)
+    cert = S._certified_nonsingular(Ks)
+    assert flagged.sum() > 100 and (ratio > 1e-6).sum() > 100
+    assert not np.any(cert & flagged)
+    assert np.all(cert[ratio > 1e-7])
+    chol = S.sigma_min.cholesky_bound(Ks)[0] > S.CERT_MARGIN * S.RANK_TOL * \
+        S.sigma_min.frobenius(Ks)
+    band = (ratio > 1e-7) & (ratio < 3e-7)
+    assert band.sum() >= 3 and not chol[band].any()
+
+
 @pytest.mark.parametrize("code", ["hinge", "elastic", "none"])
 def test_singular_frames_are_still_flagged_in_a_solve(code):
     tr = make_trial(code, 30, seed=2)
@@ -198,6 +227,7 @@ def test_near_coplanar_cluster_does_not_take_the_svd_per_frame(code, monkeypatch
     # No frame reaches the SVD: the parallel mechanism's KKT matrices (sigma_min about
     # 1e-6 sigma_max, beyond the Cholesky's reach) are decided by the inverse bound.
     assert seen["rank_svd"] + seen["step_svd"] + seen["np_svd"] == 0
+    assert seen["dense_steps"] == 0  # the structured step solves every iteration
     # The SVD-only path: every frame through the SVD; the same statuses, iterations and U.
     monkeypatch.setattr(S, "_certified_nonsingular", svd_only)
     for key in seen:

@@ -1,5 +1,6 @@
-"""The compiled scaling of the rank test's KKT matrix (solver/rank_kernel.py) against the
-numpy path it replaces (solver.solve._scaled_kkt_numpy): the same numbers bit for bit."""
+"""The compiled loops of the rank test (solver/rank_kernel.py) against the numpy paths they
+replace: the scaled KKT matrix (solver.solve._scaled_kkt_numpy) bit for bit, its
+asymmetry (solver.sigma_min.skew) to rounding."""
 
 import numpy as np
 import pytest
@@ -73,3 +74,19 @@ def test_switched_off_the_numpy_path_is_used(monkeypatch):
     K, d = S._scaled_kkt(G, At, Winv)
     assert not calls
     np.testing.assert_array_equal(K, S._scaled_kkt_numpy(G, At, Winv)[0])
+
+
+def test_skew_matches_numpy():
+    rng = np.random.default_rng(9)
+    K = rng.standard_normal((50, 41, 41))
+    K[:20] = K[:20] + np.swapaxes(K[:20], 1, 2)  # symmetric: exactly 0
+    K[20:35] = K[20:35] + np.swapaxes(K[20:35], 1, 2) + 1e-15 * rng.standard_normal(
+        (15, 41, 41))  # nearly symmetric, as the scaled KKT matrices
+    nu = rank_kernel.skew(K)
+    assert np.all(nu[:20] == 0.0)
+    np.testing.assert_allclose(nu, S.sigma_min.skew(K), rtol=1e-12, atol=0)
+    tr = make_trial("parallel", 20, seed=2)
+    G, At, Winv = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers, 1e2)
+    Ks, _ = S._scaled_kkt(G, At, Winv)
+    np.testing.assert_allclose(rank_kernel.skew(Ks), S.sigma_min.skew(Ks), rtol=1e-12,
+                               atol=0)
