@@ -713,8 +713,9 @@ def _certified_nonsingular(Ks, need=None):
     ``p(n) u sigma_max`` of the exact one (Weyl): the test could flag the matrix only if
     ``p(n) u`` exceeded about ``(CERT_MARGIN - 1) RANK_TOL``, i.e. p(n) over 9e7 for
     n <= 42. A frame neither bound decides (``sigma_min`` under about
-    ``1e-8 ||Ks||_F / sqrt(n)``, or not finite) goes to the SVD as before, so every
-    decision is the SVD test's.
+    ``1e-8 ||Ks||_F``, up to ``sqrt(n)`` times more where many singular values are
+    that small, or not finite) goes to the SVD as before, so every decision is the SVD
+    test's.
 
     Why not the block certificate (the 8x8 block G and the Schur complement
     ``A G^-1 A^T + C`` positive definite): at converged frames of weak segments G is
