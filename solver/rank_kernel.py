@@ -1,4 +1,4 @@
-"""The scaled KKT matrix of the rank test, and its asymmetry, in compiled loops (numba).
+"""The rank test's scaled KKT matrix and Cholesky certificate in compiled loops (numba).
 
 Where a segment's markers alone do not fix its pose (near-coplanar or 3-marker
 clusters), every converged frame gets the rank test of :func:`solver.solve._rank_check`:
@@ -11,31 +11,30 @@ trial (issue 12, "no cliffs"). :func:`scaled_kkt` does the same operations in th
 order frame by frame in one compiled call (2 us for a 41x41 matrix), so the same matrix
 bit for bit (tests/test_rank_kernel.py checks it).
 
-The certificate itself stays with numpy: its batched product and LAPACK Cholesky (2.9 +
-7.3 us for a 41x41 matrix) beat plain compiled loops (13 + 9 us, measured). Only the
-norm of its asymmetry ``||K - K^T||_F``, which the certificate's proof needs, is taken
-here (:func:`skew`: 0.7 us against 3.9 with numpy's temporary, measured).
+:func:`cholesky_bound`: the certificate of :func:`solver.sigma_min.cholesky_bound`
+(the Cholesky of ``K K - t I``) with the batch as the innermost axis, so that each step
+of the product and of the factorisation is one vector operation over the batch: no
+pivoting, hence no per-matrix branch, and the product over the structural nonzeros of the
+scaled KKT matrix only (a third of its entries). numpy's batched product and LAPACK
+Cholesky cost 2.4 + 6.8 us for a 41x41 matrix and plain compiled loops frame by frame
+13 + 9 us; this 6-7 us, with the asymmetry ``||K - K^T||_F`` the proof needs (3.9 us
+more with numpy), measured. Its bound is computed by the same function from the same
+kind of numbers; only the order of some sums differs, which the proof allows, so a matrix
+at the very edge of the Cholesky's reach may be decided by one and not the other (it then
+goes on to the inverse bound, whose decision does not depend on it).
 
-The numpy path stays the reference and the fallback: ``KNEEMKO_JIT=0`` in the
-environment selects it. The kernel is compiled once per machine and kept in numba's
-on-disk cache; numba is imported at the first rank test, never at import of the solver.
+The numpy paths stay the reference and the fallback: ``KNEEMKO_JIT=0`` in the
+environment selects them (:mod:`solver.jit`, the one switch of the solver's kernels, whose
+``warm_up`` compiles these too: its three-marker trial takes the rank test).
 """
 
 from __future__ import annotations
 
-import os
+import threading
 
 import numpy as np
 
-#: Whether the compiled loops are used (``KNEEMKO_JIT=0`` turns them off: the numpy path).
-ENABLED = os.environ.get("KNEEMKO_JIT", "1") != "0"
-
-
-def _kernels():
-    """The compiled module: numba imported and the kernels loaded on first use."""
-    from . import rank_numba
-
-    return rank_numba
+from . import jit, sigma_min
 
 
 def scaled_kkt(G, At, Winv):
@@ -57,14 +56,36 @@ def scaled_kkt(G, At, Winv):
     C = np.zeros((P, 0, 0)) if Winv is None else np.ascontiguousarray(Winv, dtype=float)
     K = np.zeros((P, n, n))
     d = np.empty((P, n))
-    _kernels().scaled_kkt_frames(np.ascontiguousarray(G, dtype=float),
-                                 np.ascontiguousarray(At, dtype=float), C, K, d)
+    jit.kernel("rank_numba", "scaled_kkt_frames")(
+        np.ascontiguousarray(G, dtype=float), np.ascontiguousarray(At, dtype=float), C, K, d)
     return K, d
 
 
-def skew(K):
-    """``||K - K^T||_F`` of each matrix of K (P, n, n), as :func:`solver.sigma_min.skew`
-    (one pass, no temporary; the sums in another order, as rigorous a number)."""
-    nu = np.empty(K.shape[0])
-    _kernels().skew_frames(np.ascontiguousarray(K, dtype=float), nu)
-    return nu
+def _work(size):
+    """Two work arrays of at least ``size`` values, kept per thread (solves run in threads).
+
+    Fresh arrays of this size (0.2-1.7 MB) cost more than the kernel itself: the C
+    allocator returns such blocks to the system when they are freed and faults them in
+    again, zeroed, at the next call (12.0 against 6.3 us a 41x41 matrix, measured)."""
+    w = getattr(_local, "work", None)
+    if w is None or w.shape[1] < size:
+        w = _local.work = np.empty((2, size))
+    return w[0, :size], w[1, :size]
+
+
+_local = threading.local()
+
+
+def cholesky_bound(K):
+    """:func:`solver.sigma_min.cholesky_bound` of each matrix of K (P, n, n), with the
+    asymmetry, the product and the Cholesky in one compiled call over the batch (the
+    batch the innermost axis: one vector operation per element of the algorithm)."""
+    P, n = K.shape[:2]
+    T, S, nu = np.empty(P), np.empty(P), np.empty(P)
+    done = np.empty(P, np.bool_)
+    a, b = _work(n * n * P)
+    Kt, B = a.reshape(n, n, P), b.reshape(n, n, P)
+    np.copyto(Kt, np.transpose(K, (1, 2, 0)))
+    jit.kernel("rank_numba", "cholesky_frames")(Kt, B, sigma_min.cholesky_shift(n), T, S, nu,
+                                                done)
+    return sigma_min.bound_from_cholesky(n, T, S, nu, done)

@@ -73,14 +73,82 @@ def scaled_kkt_frames(G, At, C, K, d):
 
 
 @_jit
-def skew_frames(K, nu):
-    """``||K - K^T||_F`` of every matrix of K (P, n, n) into nu, from its strict lower
-    triangle (each difference once, counted twice): one pass, no temporary."""
-    P, n = K.shape[0], K.shape[1]
+def cholesky_frames(Kt, B, tau, T, S, nu, done):
+    """What :func:`solver.sigma_min.bound_from_cholesky` needs, for every matrix of Kt
+    (n, n, P: the batch last, so that each operation below is one vector operation over
+    the batch, as in a SIMD register): ``T = trace(K K)``, ``S`` the trace of
+    ``K K - t I`` (``t = tau T``), ``nu = ||K - K^T||_F`` and whether the Cholesky of
+    ``K K - t I`` completes.
+
+    The product's lower triangle skips the structural zeros of K (entries zero in every
+    matrix of the batch: most of the scaled KKT matrix); the Cholesky is the standard
+    right-looking one (each element by its usual formula: a division, a square root), as
+    Higham's Theorem 10.3 assumes. A failed matrix goes on with NaN, harmlessly. B (n, n,
+    P): work space, overwritten.
+    """
+    n, P = Kt.shape[0], Kt.shape[2]
+    # Structural nonzeros: a sum of absolute values is 0 only if every term is (NaN and
+    # infinity count as nonzero), and the sum vectorises where a test-and-break does not.
+    nz = np.zeros((n, n), np.bool_)
+    for i in range(n):
+        for k in range(n):
+            a = 0.0
+            for p in range(P):
+                a += abs(Kt[i, k, p])
+            nz[i, k] = not a == 0.0
+    # Row k's nonzero columns, in order (the product's inner loop runs over them only).
+    cols = np.empty((n, n), np.int64)
+    count = np.zeros(n, np.int64)
+    for k in range(n):
+        for j in range(n):
+            if nz[k, j]:
+                cols[k, count[k]] = j
+                count[k] += 1
     for p in range(P):
-        s = 0.0
-        for i in range(n):
-            for j in range(i):
-                v = K[p, i, j] - K[p, j, i]
-                s += v * v
-        nu[p] = np.sqrt(2.0 * s)
+        nu[p] = 0.0
+    for i in range(n):
+        for j in range(i):
+            if nz[i, j] or nz[j, i]:
+                for p in range(P):
+                    v = Kt[i, j, p] - Kt[j, i, p]
+                    nu[p] += v * v
+    for p in range(P):
+        nu[p] = np.sqrt(2.0 * nu[p])
+    for i in range(n):
+        for j in range(i + 1):
+            for p in range(P):
+                B[i, j, p] = 0.0
+    for i in range(n):
+        for k in range(n):
+            if nz[i, k]:
+                for c in range(count[k]):
+                    j = cols[k, c]
+                    if j > i:
+                        break
+                    for p in range(P):
+                        B[i, j, p] += Kt[i, k, p] * Kt[k, j, p]
+    for p in range(P):
+        T[p] = 0.0
+        done[p] = True
+    for i in range(n):
+        for p in range(P):
+            T[p] += B[i, i, p]
+    for p in range(P):
+        S[p] = 0.0
+    for i in range(n):
+        for p in range(P):
+            B[i, i, p] -= tau * T[p]
+            S[p] += B[i, i, p]
+    for j in range(n):
+        for p in range(P):
+            d = B[j, j, p]
+            if not d > 0.0:
+                done[p] = False
+            B[j, j, p] = np.sqrt(d)
+        for i in range(j + 1, n):
+            for p in range(P):
+                B[i, j, p] = B[i, j, p] / B[j, j, p]
+        for k in range(j + 1, n):
+            for i in range(k, n):
+                for p in range(P):
+                    B[i, k, p] -= B[i, j, p] * B[k, j, p]

@@ -112,28 +112,46 @@ def cholesky_bound(K, nu=None):
     an infinity anywhere (a non-finite K, an overflow, a failed factorisation) gives 0.
     """
     P, n = K.shape[:2]
-    tau = 5.0 * (n + 1) * U
-    bound = np.zeros(P)
     with np.errstate(all="ignore"):  # a non-finite K proves nothing (below)
         nu = skew(K) if nu is None else nu
         B = K @ K
         diag = B.reshape(P, n * n)[:, ::n + 1]  # a view of the diagonals
         T = np.sum(diag, axis=1)
+        diag -= (cholesky_shift(n) * T)[:, None]
+        S = np.sum(diag, axis=1)
+        done = np.zeros(P, bool)
+        ok = np.isfinite(T) & (T > 0)
+        if ok.any():
+            L = batched("cholesky", B if ok.all() else B[ok])
+            # A factorisation that completes on finite numbers is finite; a failed one NaN.
+            done[ok] = np.all(np.isfinite(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+    return bound_from_cholesky(n, T, S, nu, done)
+
+
+def cholesky_shift(n):
+    """``tau`` of :func:`cholesky_bound` for n rows: ``5 (n + 1) u``."""
+    return 5.0 * (n + 1) * U
+
+
+def bound_from_cholesky(n, T, S, nu, done):
+    """The bounds of :func:`cholesky_bound` from what its factorisation of ``K K - t I``
+    gave, however computed (any ordering of the standard algorithm): ``T``, the trace of
+    the computed ``K K``; ``S``, the trace of the shifted matrix the Cholesky read (``t =
+    cholesky_shift(n) T``); ``nu``, the computed ``||K - K^T||_F``; ``done``, whether it
+    completed. Returns the bounds (0 where it proves nothing) and an upper bound on
+    ``||K||_F``."""
+    with np.errstate(all="ignore"):
+        t = cholesky_shift(n) * T
         rho = 1.0 / (1.0 - gamma(n * n + 1))
         nr = nu * rho
         f2 = (T + 0.5 * nr * nr) * rho / (1.0 - gamma(2 * n))  # >= ||K||_F^2
-        t = tau * T
-        diag -= t[:, None]
-        ok = np.isfinite(f2) & (t > 0) & np.isfinite(nu)
-        if ok.any():
-            L = batched("cholesky", B if ok.all() else B[ok])
-            done = np.all(np.isfinite(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-            fk, tk = f2[ok], t[ok]
-            r2 = np.sum(diag[ok], axis=1) * rho / (1.0 - gamma(n + 1))  # >= ||R||_F^2
-            err = (np.sqrt(2.0) * (nr[ok] * np.sqrt(fk) + gamma(n) * fk)
-                   + U * ((1.0 + gamma(n)) * fk + tk) + gamma(n + 1) * r2) * (1.0 + gamma(8))
-            low = (tk - err) * (1.0 - gamma(3))
-            bound[ok] = np.where(done & (low > 0), np.sqrt(np.where(low > 0, low, 0.0)), 0.0)
+        r2 = S * rho / (1.0 - gamma(n + 1))  # >= ||R||_F^2
+        err = (np.sqrt(2.0) * (nr * np.sqrt(f2) + gamma(n) * f2)
+               + U * ((1.0 + gamma(n)) * f2 + t) + gamma(n + 1) * r2) * (1.0 + gamma(8))
+        low = (t - err) * (1.0 - gamma(3))
+        # NaN anywhere fails the comparisons: 0.
+        good = done & (low > 0) & np.isfinite(f2) & (t > 0)
+        bound = np.where(good, np.sqrt(np.where(good, low, 0.0)), 0.0)
     return bound, np.sqrt(f2)
 
 

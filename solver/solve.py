@@ -631,7 +631,7 @@ def _scaled_kkt(G, At, Winv):
     In one compiled loop (:mod:`.rank_kernel`, the same numbers bit for bit; 6-7 us a
     frame with numpy, mostly dispatch, against 2), else :func:`_scaled_kkt_numpy`.
     """
-    if rank_kernel.ENABLED:
+    if jit.ENABLED:
         return rank_kernel.scaled_kkt(G, At, Winv)
     return _scaled_kkt_numpy(G, At, Winv)
 
@@ -723,9 +723,7 @@ def _certified_nonsingular(Ks, need=None):
     C3D clusters and Plug-in Gait segments, measured), precisely because the markers
     leave a direction to the constraints; it certified none of 4,792 such frames (7 models).
     """
-    # The asymmetry of Ks (rounding), which the Cholesky's bound needs: one compiled pass.
-    bound, f = sigma_min.cholesky_bound(Ks, rank_kernel.skew(Ks) if rank_kernel.ENABLED
-                                        else None)
+    bound, f = (rank_kernel if jit.ENABLED else sigma_min).cholesky_bound(Ks)
     if need is None:
         need = CERT_MARGIN * RANK_TOL * f
     rest = ~(bound > need)  # about 1e-7 f where the Cholesky completes: few go on
@@ -756,23 +754,25 @@ def _certified_by_segment(G, At):
     (:func:`_certified_nonsingular`), the full matrix's requirement. Problems not
     certified so go to the full matrix's test.
     """
-    blocks = [_scaled_kkt(G[:, 4 * seg:4 * seg + 4, 4 * seg:4 * seg + 4],
-                          At[:, 12 * seg:12 * seg + 12, 6 * seg:6 * seg + 6], None)[0]
-              for seg in (0, 1)]
-    need = CERT_MARGIN * RANK_TOL * np.sqrt(sum(sigma_min.frobenius(K) ** 2 for K in blocks))
-    ok = _certified_nonsingular(blocks[0], need)
-    if ok.any():
-        ok[ok] = _certified_nonsingular(blocks[1][ok], need[ok])
-    return ok
+    P = G.shape[0]
+    # Both segments' blocks (18 x 18 each) in one batch: half the calls.
+    K, _ = _scaled_kkt(np.concatenate([G[:, :4, :4], G[:, 4:, 4:]]),
+                       np.concatenate([At[:, :12, :6], At[:, 12:, 6:]]), None)
+    f2 = sigma_min.frobenius(K) ** 2
+    need = CERT_MARGIN * RANK_TOL * np.sqrt(f2[:P] + f2[P:])
+    ok = _certified_nonsingular(K, np.concatenate([need, need]))
+    return ok[:P] & ok[P:]
 
 
-def _rank_check(G, At, Winv, block=64, separable=False):
+def _rank_check(G, At, Winv, block=None, separable=False):
     """The rank test at the solution: the certificates first, the SVD on the rest.
 
     Blocks of 64 problems keep the matrices in cache (the certificate took 17 instead
-    of 24 us per 36x36 matrix, measured); the matrices left undecided go to the SVD as
-    they were built."""
+    of 24 us per 36x36 matrix, measured), 128 for the segment blocks (18 x 18: 11.6
+    against 12.6 ms for the 1000 near-coplanar frames of model None, measured); the
+    matrices left undecided go to the SVD as they were built."""
     P = G.shape[0]
+    block = block or (128 if separable else 64)
     sing = np.zeros(P, bool)
     for i in range(0, P, block):
         j = slice(i, min(i + block, P))

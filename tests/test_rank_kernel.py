@@ -1,12 +1,12 @@
 """The compiled loops of the rank test (solver/rank_kernel.py) against the numpy paths they
-replace: the scaled KKT matrix (solver.solve._scaled_kkt_numpy) bit for bit, its
-asymmetry (solver.sigma_min.skew) to rounding."""
+replace: the scaled KKT matrix (solver.solve._scaled_kkt_numpy) bit for bit, the Cholesky
+certificate (solver.sigma_min.cholesky_bound) to rounding."""
 
 import numpy as np
 import pytest
 
 import solver.solve as S
-from solver import rank_kernel
+from solver import jit, rank_kernel
 from solver.model import MultibodyModel
 from solver.synthetic.poses import make_trial
 
@@ -70,23 +70,37 @@ def test_switched_off_the_numpy_path_is_used(monkeypatch):
     G, At, Winv = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers)
     calls = []
     monkeypatch.setattr(rank_kernel, "scaled_kkt", lambda *a: calls.append(1))
-    monkeypatch.setattr(rank_kernel, "ENABLED", False)
+    monkeypatch.setattr(jit, "ENABLED", False)
     K, d = S._scaled_kkt(G, At, Winv)
     assert not calls
     np.testing.assert_array_equal(K, S._scaled_kkt_numpy(G, At, Winv)[0])
 
 
-def test_skew_matches_numpy():
+def test_cholesky_certificate_matches_numpy():
+    """The compiled certificate (the batch innermost, the product over structural
+    nonzeros) against sigma_min.cholesky_bound: the same bounds to rounding, the same
+    decisions away from the edge of the Cholesky's reach, never a bound above the
+    smallest singular value; NaN and infinity prove nothing."""
     rng = np.random.default_rng(9)
-    K = rng.standard_normal((50, 41, 41))
-    K[:20] = K[:20] + np.swapaxes(K[:20], 1, 2)  # symmetric: exactly 0
-    K[20:35] = K[20:35] + np.swapaxes(K[20:35], 1, 2) + 1e-15 * rng.standard_normal(
-        (15, 41, 41))  # nearly symmetric, as the scaled KKT matrices
-    nu = rank_kernel.skew(K)
-    assert np.all(nu[:20] == 0.0)
-    np.testing.assert_allclose(nu, S.sigma_min.skew(K), rtol=1e-12, atol=0)
-    tr = make_trial("parallel", 20, seed=2)
-    G, At, Winv = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers, 1e2)
+    tr = make_trial("hinge", 120, seed=2)
+    G, At, Winv = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers, 1.0)
     Ks, _ = S._scaled_kkt(G, At, Winv)
-    np.testing.assert_allclose(rank_kernel.skew(Ks), S.sigma_min.skew(Ks), rtol=1e-12,
-                               atol=0)
+    n = Ks.shape[1]
+    # Conditioning pushed from 1e0 to 1e12 by scaling one eigen-direction of each.
+    w, V = np.linalg.eigh(0.5 * (Ks + np.swapaxes(Ks, 1, 2)))
+    w[:, 0] = np.sign(w[:, 0]) * np.abs(w[:, -1]) * 10.0 ** rng.uniform(-12, 0, len(w))
+    K = np.einsum("pij,pj,pkj->pik", V, w, V)
+    K = np.concatenate([Ks, K])
+    K[-1, 3, 4], K[-2, 0, 0] = np.nan, np.inf
+    b1, f1 = rank_kernel.cholesky_bound(K)
+    b0, f0 = S.sigma_min.cholesky_bound(K)
+    s = np.linalg.svd(np.nan_to_num(K[:-2]), compute_uv=False)
+    assert np.all(b1[-2:] == 0) and np.all(b0[-2:] == 0)
+    np.testing.assert_allclose(f1[:-2], f0[:-2], rtol=1e-13)
+    both = (b1 > 0) & (b0 > 0)
+    np.testing.assert_allclose(b1[both], b0[both], rtol=1e-12)
+    edge = np.abs(np.log(s[:, -1] / (np.sqrt(S.sigma_min.cholesky_shift(n)) * f0[:-2])))
+    away = np.r_[edge > 0.1, False, False]
+    np.testing.assert_array_equal(b1[away] > 0, b0[away] > 0)
+    assert 0 < (b1 > 0).sum() < len(K) - 2
+    assert np.all(b1[:-2] <= s[:, -1] + 100 * n * S.sigma_min.U * s[:, 0])
