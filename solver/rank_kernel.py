@@ -17,11 +17,12 @@ of the product and of the factorisation is one vector operation over the batch: 
 pivoting, hence no per-matrix branch, and the product over the structural nonzeros of the
 scaled KKT matrix only (a third of its entries). numpy's batched product and LAPACK
 Cholesky cost 2.4 + 6.8 us for a 41x41 matrix and plain compiled loops frame by frame
-13 + 9 us; this 6-7 us, with the asymmetry ``||K - K^T||_F`` the proof needs (3.9 us
-more with numpy), measured. Its bound is computed by the same function from the same
-kind of numbers; only the order of some sums differs, which the proof allows, so a matrix
-at the very edge of the Cholesky's reach may be decided by one and not the other (it then
-goes on to the inverse bound, whose decision does not depend on it).
+13 + 9 us; this 5-8 us, the asymmetry ``||K - K^T||_F`` the proof needs included (3.9 us
+more with numpy), measured; 1 us for an 18x18 segment block against 2.3-2.7. Its bound
+is computed by the same function from the same kind of numbers; only the order of some
+sums differs, which the proof allows, so a matrix at the very edge of the Cholesky's
+reach may be decided by one and not the other (it then goes on to the inverse bound,
+whose decision does not depend on it).
 
 The numpy paths stay the reference and the fallback: ``KNEEMKO_JIT=0`` in the
 environment selects them (:mod:`solver.jit`, the one switch of the solver's kernels, whose

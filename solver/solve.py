@@ -692,7 +692,8 @@ def _certified_nonsingular(Ks, need=None):
     whole matrix's: :func:`_certified_by_segment`). Two bounds, cheapest first
     (:mod:`.sigma_min`, whose proofs are there):
 
-    - the Cholesky of ``Ks Ks - t I`` (12-17 us for a 41x41 matrix), with its rounding
+    - the Cholesky of ``Ks Ks - t I`` (5-8 us for a 41x41 matrix compiled,
+      :mod:`.rank_kernel`; 12-17 us with numpy), with its rounding
       bounded a posteriori (the computed factor's norm, not the worst case ``n`` times
       larger): it decides ``sigma_min >~ 2e-7 ||Ks||_F``. The certificate before it used
       the a priori bound, a shift 42 times larger and a reach of about ``1e-6 ||Ks||_F``,
