@@ -87,8 +87,9 @@ def cholesky_bound(K, nu=None):
     about ``gamma_(2n)``). ``nu``: the computed ``||K - K^T||_F`` if known (:func:`skew`).
 
     Cost: one batched product and one Cholesky (12-17 us for a 41x41 matrix, measured,
-    against 70-110 us for its singular values). It squares the condition number: it
-    decides ``sigma_min >~ 2e-7 f`` for 41 rows, and proves ``sigma_min >~ 1e-7 f``.
+    against 70-110 us for its singular values; :mod:`solver.rank_kernel` has a compiled
+    one). It squares the condition number: it decides ``sigma_min >~ 2e-7 f`` for 41
+    rows, and proves ``sigma_min >~ 1e-7 f``.
 
     Proof. Let ``N = K - K^T`` (0 for a symmetric K; the scaled KKT matrix's two
     off-diagonal blocks are scaled in different orders, so it may not quite be) and
@@ -107,9 +108,12 @@ def cholesky_bound(K, nu=None):
     the numbers the Cholesky read. As ``R^T R`` is positive semi-definite,
     ``sigma_min^2 >= t - sqrt(2) (||N||_F f + gamma_n f^2) - u ((1 + gamma_n) f^2 + t)
     - gamma_(n+1) ||R||_F^2``: about ``t - 2.4 (n + 1) u f^2``. The norms and sums are
-    computed within ``rho = 1 / (1 - gamma_(n^2 + 1))`` of the exact ones, and the
-    bound's own operations are covered by ``1 + gamma_8`` and ``1 - gamma_3``. A NaN or
-    an infinity anywhere (a non-finite K, an overflow, a failed factorisation) gives 0.
+    computed within ``rho = 1 / (1 - gamma_(n^2 + 1))`` of the exact ones, the bound's
+    own operations (at most 16 roundings deep) are covered by ``1 + gamma_16`` on the
+    error terms and ``1 - gamma_6`` on what is left of t (and its square root); a shift
+    fused into a multiply-add moves the diagonal by at most ``u t`` more, which the
+    first factor covers. A NaN or an infinity anywhere (a non-finite K, an overflow, a
+    failed factorisation) gives 0.
     """
     P, n = K.shape[:2]
     with np.errstate(all="ignore"):  # a non-finite K proves nothing (below)
@@ -147,8 +151,8 @@ def bound_from_cholesky(n, T, S, nu, done):
         f2 = (T + 0.5 * nr * nr) * rho / (1.0 - gamma(2 * n))  # >= ||K||_F^2
         r2 = S * rho / (1.0 - gamma(n + 1))  # >= ||R||_F^2
         err = (np.sqrt(2.0) * (nr * np.sqrt(f2) + gamma(n) * f2)
-               + U * ((1.0 + gamma(n)) * f2 + t) + gamma(n + 1) * r2) * (1.0 + gamma(8))
-        low = (t - err) * (1.0 - gamma(3))
+               + U * ((1.0 + gamma(n)) * f2 + t) + gamma(n + 1) * r2) * (1.0 + gamma(16))
+        low = (t - err) * (1.0 - gamma(6))
         # NaN anywhere fails the comparisons: 0.
         good = done & (low > 0) & np.isfinite(f2) & (t > 0)
         bound = np.where(good, np.sqrt(np.where(good, low, 0.0)), 0.0)
