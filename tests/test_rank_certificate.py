@@ -109,6 +109,17 @@ def conditioned(rng, ratios, n=41, signs=True):
     return 0.5 * (Ks + np.swapaxes(Ks, 1, 2))
 
 
+def certificate_before(Ks):
+    """The certificate before issue 12's second stage: the Cholesky of Ks Ks - t I with
+    the a priori rounding bound, t = 5 (n + 1)^2 u ||Ks||_F^2 (as it was in solve.py)."""
+    P, n = Ks.shape[:2]
+    B = Ks @ Ks
+    diag = B.reshape(P, n * n)[:, ::n + 1]
+    diag -= (5.0 * (n + 1) ** 2 * S.sigma_min.U * np.sum(diag, axis=1))[:, None]
+    return np.all(np.isfinite(np.diagonal(S.sigma_min.batched("cholesky", B),
+                                          axis1=1, axis2=2)), axis=1)
+
+
 def test_certificate_matches_the_svd_on_matrices_of_every_conditioning():
     """Symmetric indefinite matrices with condition numbers from 1e0 to 1e16 (the band
     1e6..1e10 included), and exactly singular ones: a certified one is never flagged by
@@ -131,6 +142,11 @@ def test_certificate_matches_the_svd_on_matrices_of_every_conditioning():
     assert np.all(cert[sv[:, -1] / sv[:, 0] > 1e-7])
     band = (sv[:, -1] / sv[:, 0] > 1e-7) & (sv[:, -1] / sv[:, 0] < 5e-7)
     assert band.sum() > 20 and not chol[band].any()
+    # Everything the certificate before certified, and the band 1e-7..4e-6 it could not.
+    before = certificate_before(Ks)
+    assert np.all(cert[before])
+    wider = (sv[:, -1] / sv[:, 0] > 1e-7) & (sv[:, -1] / sv[:, 0] < 3e-6)
+    assert wider.sum() > 50 and not before[wider].any() and cert[wider].all()
 
 
 def test_certificate_matches_the_svd_on_scaled_kkt_matrices_of_every_conditioning():
