@@ -80,7 +80,19 @@ _local = threading.local()
 def cholesky_bound(K):
     """:func:`solver.sigma_min.cholesky_bound` of each matrix of K (P, n, n), with the
     asymmetry, the product and the Cholesky in one compiled call over the batch (the
-    batch the innermost axis: one vector operation per element of the algorithm)."""
+    batch the innermost axis: one vector operation per element of the algorithm).
+
+    Parameters
+    ----------
+    K : (P, n, n) float array
+
+    Returns
+    -------
+    bound : (P,) float array
+        Proven lower bounds on each ``sigma_min(K)`` (0: nothing proven).
+    f : (P,) float array
+        Upper bounds on each ``||K||_F``.
+    """
     P, n = K.shape[:2]
     T, S, nu = np.empty(P), np.empty(P), np.empty(P)
     done = np.empty(P, np.bool_)

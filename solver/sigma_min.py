@@ -35,7 +35,17 @@ U = np.finfo(float).eps / 2
 
 
 def gamma(k):
-    """Higham's ``gamma_k = k u / (1 - k u)``: the bound of ``k`` compounded roundings."""
+    """Higham's ``gamma_k = k u / (1 - k u)``: the bound of ``k`` compounded roundings.
+
+    Parameters
+    ----------
+    k : int
+        Number of roundings (``k u < 1``).
+
+    Returns
+    -------
+    float
+    """
     return k * U / (1.0 - k * U)
 
 
@@ -48,6 +58,16 @@ def batched(name, B):
     the error state), so they are called directly with errors ignored: one pass however
     many fail. Without them the batch is halved until the failures are isolated
     (O(P log k) work for k failures).
+
+    Parameters
+    ----------
+    name : {"cholesky", "inv"}
+    B : (P, n, n) float array
+
+    Returns
+    -------
+    (P, n, n) float array
+        The lower Cholesky factors or the inverses; NaN-filled where one fails.
     """
     if _lapack is not None:
         with np.errstate(all="ignore"):
@@ -71,12 +91,30 @@ def batched(name, B):
 def frobenius(K):
     """``||K||_F`` of each matrix of K (P, n, n) as computed: within a factor
     ``1 / (1 - gamma_(n^2 + 1))`` of the exact norm either way (n^2 squares summed, one
-    square root)."""
+    square root).
+
+    Parameters
+    ----------
+    K : (P, n, n) float array
+
+    Returns
+    -------
+    (P,) float array
+    """
     return np.sqrt(np.einsum("pij,pij->p", K, K))
 
 
 def skew(K):
-    """``||K - K^T||_F`` of each matrix of K (P, n, n), as computed (as :func:`frobenius`)."""
+    """``||K - K^T||_F`` of each matrix of K (P, n, n), as computed (as :func:`frobenius`).
+
+    Parameters
+    ----------
+    K : (P, n, n) float array
+
+    Returns
+    -------
+    (P,) float array
+    """
     return frobenius(K - np.swapaxes(K, 1, 2))
 
 
@@ -114,6 +152,19 @@ def cholesky_bound(K, nu=None):
     fused into a multiply-add moves the diagonal by at most ``u t`` more, which the
     first factor covers. A NaN or an infinity anywhere (a non-finite K, an overflow, a
     failed factorisation) gives 0.
+
+    Parameters
+    ----------
+    K : (P, n, n) float array
+    nu : (P,) float array, optional
+        The computed ``||K - K^T||_F`` (computed here when not given).
+
+    Returns
+    -------
+    bound : (P,) float array
+        Proven lower bounds on each ``sigma_min(K)`` (0: nothing proven).
+    f : (P,) float array
+        Upper bounds on each ``||K||_F``.
     """
     P, n = K.shape[:2]
     with np.errstate(all="ignore"):  # a non-finite K proves nothing (below)
@@ -133,7 +184,16 @@ def cholesky_bound(K, nu=None):
 
 
 def cholesky_shift(n):
-    """``tau`` of :func:`cholesky_bound` for n rows: ``5 (n + 1) u``."""
+    """``tau`` of :func:`cholesky_bound` for n rows: ``5 (n + 1) u``.
+
+    Parameters
+    ----------
+    n : int
+
+    Returns
+    -------
+    float
+    """
     return 5.0 * (n + 1) * U
 
 
@@ -142,8 +202,22 @@ def bound_from_cholesky(n, T, S, nu, done):
     gave, however computed (any ordering of the standard algorithm): ``T``, the trace of
     the computed ``K K``; ``S``, the trace of the shifted matrix the Cholesky read (``t =
     cholesky_shift(n) T``); ``nu``, the computed ``||K - K^T||_F``; ``done``, whether it
-    completed. Returns the bounds (0 where it proves nothing) and an upper bound on
-    ``||K||_F``."""
+    completed.
+
+    Parameters
+    ----------
+    n : int
+        Rows of the matrices.
+    T, S, nu : (P,) float arrays
+    done : (P,) bool array
+
+    Returns
+    -------
+    bound : (P,) float array
+        Proven lower bounds on each ``sigma_min`` (0: nothing proven).
+    f : (P,) float array
+        Upper bounds on each ``||K||_F``.
+    """
     with np.errstate(all="ignore"):
         t = cholesky_shift(n) * T
         rho = 1.0 / (1.0 - gamma(n * n + 1))
@@ -180,6 +254,15 @@ def inverse_bound(K):
     by ``1 + gamma_8`` (up) and ``1 - gamma_4`` (down). Every quantity is nonnegative,
     so a NaN or an infinity anywhere (a singular K, an overflow) fails ``eps < 1/2``
     and gives 0.
+
+    Parameters
+    ----------
+    K : (P, n, n) float array
+
+    Returns
+    -------
+    (P,) float array
+        Proven lower bounds on each ``sigma_min(K)`` (0: nothing proven).
     """
     P, n = K.shape[:2]
     with np.errstate(all="ignore"):
