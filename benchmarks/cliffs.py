@@ -119,11 +119,13 @@ PROFILED = (("_rank_check", "rank test at the solution"), ("_scaled_kkt", "  sca
 def profile(mod, mb, joint, markers, repeats):
     """{name: (CPU ms per solve, problems per solve)} of the PROFILED functions of a solve
     module, plus the solve itself ("solve") and its mean iterations ("iterations")."""
+    import solver.rank_kernel as RK
     import solver.sigma_min as SM
 
     spent = {}
     targets = [(mod, name) for name, _ in PROFILED if hasattr(mod, name)]
-    targets += [(SM, "cholesky_bound"), (SM, "inverse_bound")]
+    # The Cholesky compiled (solver.jit on) or with numpy: one of the two runs.
+    targets += [(RK, "cholesky_bound"), (SM, "cholesky_bound"), (SM, "inverse_bound")]
     saved = [(m, name, getattr(m, name)) for m, name in targets]
 
     def wrap(key, fn):
