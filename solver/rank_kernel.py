@@ -96,9 +96,15 @@ def cholesky_bound(K):
     P, n = K.shape[:2]
     T, S, nu = np.empty(P), np.empty(P), np.empty(P)
     done = np.empty(P, np.bool_)
-    a, b = _work(n * n * P)
-    Kt, B = a.reshape(n, n, P), b.reshape(n, n, P)
-    np.copyto(Kt, np.transpose(K, (1, 2, 0)))
-    jit.kernel("rank_numba", "cholesky_frames")(Kt, B, sigma_min.cholesky_shift(n), T, S, nu,
-                                                done)
+    # Chunks that stay in cache (a dense step may bring a whole chunk of frames at once).
+    chunk = 64 if n > 24 else 256
+    kern = jit.kernel("rank_numba", "cholesky_frames")
+    tau = sigma_min.cholesky_shift(n)
+    for i in range(0, P, chunk):
+        j = slice(i, min(i + chunk, P))
+        m = j.stop - i
+        a, b = _work(n * n * m)
+        Kt, B = a.reshape(n, n, m), b.reshape(n, n, m)
+        np.copyto(Kt, np.transpose(K[j], (1, 2, 0)))
+        kern(Kt, B, tau, T[j], S[j], nu[j], done[j])
     return sigma_min.bound_from_cholesky(n, T, S, nu, done)

@@ -104,3 +104,19 @@ def test_cholesky_certificate_matches_numpy():
     np.testing.assert_array_equal(b1[away] > 0, b0[away] > 0)
     assert 0 < (b1 > 0).sum() < len(K) - 2
     assert np.all(b1[:-2] <= s[:, -1] + 100 * n * S.sigma_min.U * s[:, 0])
+
+
+def test_cholesky_certificate_does_not_depend_on_the_batch():
+    """Each matrix's bound is the same bit for bit whatever it is batched with (the
+    skipped structural zeros add exact zeros) and however the batch is chunked."""
+    tr = make_trial("hinge", 150, seed=4)
+    G, At, Winv = kkt_at(tr.model, tr.joint, tr.x_true, tr.markers, 1.0)
+    Ks, _ = S._scaled_kkt(G, At, Winv)
+    noise = 1e-3 * np.random.default_rng(2).standard_normal(Ks[:20].shape)
+    dense = Ks[:20] + noise + np.swapaxes(noise, 1, 2)  # symmetric, no zero left
+    K = np.concatenate([Ks, dense])  # 170 matrices: three chunks, mixed sparsity
+    b, f = rank_kernel.cholesky_bound(K)
+    alone = [rank_kernel.cholesky_bound(K[i:i + 1]) for i in range(len(K))]
+    np.testing.assert_array_equal(b, [a[0][0] for a in alone])
+    np.testing.assert_array_equal(f, [a[1][0] for a in alone])
+    assert (b > 0).all()
