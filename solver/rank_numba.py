@@ -1,7 +1,8 @@
 """The compiled loops of :mod:`solver.rank_kernel` (numba): imported only when first used.
 
-Plain loops over each frame's small matrices; see :mod:`solver.rank_kernel` for what is
-computed and why.
+Plain loops over each frame's small matrices (the scaling), or over a batch of them with
+the batch innermost (the Cholesky certificate); see :mod:`solver.rank_kernel` for what
+is computed and why.
 """
 
 import numpy as np
@@ -10,6 +11,7 @@ from numba import njit
 #: Cached on disk (compiled once per machine), no GIL held (solves run in threads),
 #: numpy's division semantics (x/0 is inf or nan, never an exception).
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+
 
 @_jit
 def _nanmax(m, v):
