@@ -240,8 +240,8 @@ def test_near_coplanar_cluster_does_not_take_the_svd_per_frame(code, monkeypatch
         0.0, 1e-3, (F, len(mb.marker_names), 3))
     seen = counting(monkeypatch)
     new = S.solve(mb, tr.joint, markers)
-    # No frame reaches the SVD: the parallel mechanism's KKT matrices (sigma_min about
-    # 1e-6 sigma_max, beyond the Cholesky's reach) are decided by the inverse bound.
+    # No frame reaches the SVD, the parallel mechanism's neither (sigma_min about 1e-6
+    # sigma_max: a quarter of its frames were beyond the reach of the certificate before).
     assert seen["rank_svd"] + seen["step_svd"] + seen["np_svd"] == 0
     assert seen["dense_steps"] == 0  # the structured step solves every iteration
     # The SVD-only path: every frame through the SVD; the same statuses, iterations and U.
