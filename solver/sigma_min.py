@@ -1,8 +1,9 @@
 """Proven lower bounds on the smallest singular value of a batch of matrices.
 
-The solver's rank test (:func:`solver.solve._certified_nonsingular`) flags a scaled KKT
-matrix singular when its SVD gives ``sigma_min <= RANK_TOL sigma_max``. The bounds here
-let it skip the SVD wherever they prove ``sigma_min`` far above that. Each returns, per
+The solver's rank test (:func:`solver.solve._rank_check`) flags a scaled KKT matrix
+singular when its SVD gives ``sigma_min <= RANK_TOL sigma_max``. The bounds here let its
+certificate (:func:`solver.solve._certified_nonsingular`) skip the SVD wherever they
+prove ``sigma_min`` far above that. Each returns, per
 matrix, a number that ``sigma_min`` provably exceeds, every rounding error of its own
 computation included, or 0 where it proves nothing (never a wrong bound: a poor one at
 worst). Two, cheapest first:
