@@ -181,3 +181,40 @@ def test_curvature_kernel_equals_numpy(side, monkeypatch):
     assert not np.allclose(want[0], want[1])  # the weight matters
     for a, b in zip(got, want):
         np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-13 * np.abs(b).max())
+
+
+_WARM_UP_CHECK = """
+import importlib, pathlib, sys
+from numba.core.registry import CPUDispatcher
+from solver import jit
+jit.warm_up()
+root = pathlib.Path(jit.__file__).parent
+kernels, missing = [], []
+for path in sorted(root.rglob("*.py")):
+    if "numba" not in path.read_text():
+        continue
+    module = importlib.import_module(
+        "solver." + ".".join(path.relative_to(root).with_suffix("").parts))
+    for name, f in vars(module).items():
+        if (isinstance(f, CPUDispatcher) and not name.startswith("_")
+                and f.__module__ == module.__name__):
+            kernels.append(name)
+            if not f.signatures:
+                missing.append(f"{module.__name__}.{name}")
+print(len(kernels), " ".join(missing))
+"""
+
+
+def test_warm_up_loads_every_kernel():
+    """``python -m solver.jit`` (run by .ci/install) compiles every public kernel of every
+    module that uses numba, in a fresh process (no other test's calls), so a user's first
+    solve never compiles one."""
+    import subprocess
+    import sys
+
+    if not jit.ENABLED:
+        pytest.skip("kernels switched off")
+    out = subprocess.run([sys.executable, "-c", _WARM_UP_CHECK], capture_output=True,
+                         text=True, timeout=600, check=True).stdout.split()
+    assert int(out[0]) >= 11
+    assert out[1:] == [], f"kernels warm_up does not reach: {out[1:]}"
