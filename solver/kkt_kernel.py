@@ -19,13 +19,10 @@ the same verification, frame by frame in one compiled call:
   dense path. Unlike numpy's batched ``inv``, an exactly singular G flags its own frame,
   not the whole batch.
 
-The two agree to rounding (tests/test_kkt_kernel.py compares them). The numpy path stays
+The two agree to rounding (tests/test_jit_kernels.py compares them). The numpy path stays
 the reference and the fallback: ``KNEEMKO_JIT=0`` in the environment selects it
-(:mod:`solver.jit`).
-
-The kernel is compiled once per machine and kept in numba's on-disk cache (beside this
-file, or numba's user cache directory when that is not writable); a fresh process then
-loads it in about 0.15 s (measured), at the first solve, never at import of the solver.
+(:mod:`solver.jit`, which also says where numba caches the compiled code and what happens
+when it cannot).
 """
 
 from __future__ import annotations

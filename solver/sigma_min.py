@@ -28,7 +28,9 @@ import numpy as np
 
 try:  # the batched LAPACK gufuncs behind np.linalg (NaN where a factorisation fails)
     from numpy.linalg import _umath_linalg as _lapack
-except ImportError:  # pragma: no cover - another numpy layout: the public functions
+
+    _lapack.cholesky_lo, _lapack.inv  # noqa: B018 - both present, or the fallback
+except (ImportError, AttributeError):  # pragma: no cover - another numpy: public functions
     _lapack = None
 
 #: Unit roundoff of float64.

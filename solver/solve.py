@@ -768,10 +768,10 @@ def _certified_by_segment(G, At):
 def _rank_check(G, At, Winv, block=None, separable=False):
     """The rank test at the solution: the certificates first, the SVD on the rest.
 
-    Blocks of 64 problems keep the matrices in cache (the certificate took 17 instead
-    of 24 us per 36x36 matrix, measured), 128 for the segment blocks (18 x 18: 11.6
-    against 12.6 ms for the 1000 near-coplanar frames of model None, measured); the
-    matrices left undecided go to the SVD as they were built."""
+    Blocks of 64 problems keep the matrices in cache (numpy's certificate took 17 instead
+    of 24 us per 36x36 matrix, measured; the compiled one 5-8 us), 128 for the segment
+    blocks (18 x 18: 11.6 against 12.6 ms for the 1000 near-coplanar frames of model
+    None, measured); the matrices left undecided go to the SVD as they were built."""
     P = G.shape[0]
     block = block or (128 if separable else 64)
     sing = np.zeros(P, bool)
@@ -1331,7 +1331,12 @@ def solve(mb, joint, markers, x0=None, options=None, progress=None, cancel=None)
     -------
     SolveResult
     """
-    return _solve(mb, joint, markers, x0, options, progress, cancel)
+    try:
+        return _solve(mb, joint, markers, x0, options, progress, cancel)
+    except jit.KernelFailed:
+        # numba could not load or run a compiled kernel: the kernels are off now (one
+        # warning), the numpy paths compute the same solution.
+        return _solve(mb, joint, markers, x0, options, progress, cancel)
 
 
 def pin_blas_threads():

@@ -8,6 +8,21 @@ from solver import jit, kkt_kernel
 from solver.synthetic import make_trial
 
 
+@pytest.fixture(autouse=True)
+def kernels_on(monkeypatch):
+    """The kernel side of every comparison really compiled, also under KNEEMKO_JIT=0 (the
+    tests switch the numpy side on themselves)."""
+    pytest.importorskip("numba")
+    monkeypatch.setattr(jit, "ENABLED", True)
+    monkeypatch.setattr(jit, "_FAILED", False)
+
+
+def _child_env():
+    import os
+
+    return {k: v for k, v in os.environ.items() if k != "KNEEMKO_JIT"}
+
+
 def _problems(P, nr, ns, seed, indefinite=False):
     """Random KKT problems shaped as the solver's: G symmetric (8x8), At (24, nr) with
     the rigid rows' zero pattern in part, Winv (ns x ns) SPD."""
@@ -212,9 +227,98 @@ def test_warm_up_loads_every_kernel():
     import subprocess
     import sys
 
-    if not jit.ENABLED:
-        pytest.skip("kernels switched off")
     out = subprocess.run([sys.executable, "-c", _WARM_UP_CHECK], capture_output=True,
-                         text=True, timeout=600, check=True).stdout.split()
+                         text=True, timeout=600, check=True, env=_child_env()).stdout.split()
     assert int(out[0]) >= 11
     assert out[1:] == [], f"kernels warm_up does not reach: {out[1:]}"
+
+
+_BROKEN_NUMBA = """
+import sys, warnings
+import numpy as np
+
+
+class Block:  # llvmlite cannot be imported: numba is found but broken
+    def find_spec(self, name, path=None, target=None):
+        if name == "llvmlite" or name.startswith("llvmlite."):
+            raise ImportError("llvmlite blocked by the test")
+
+
+sys.meta_path.insert(0, Block())
+from solver import jit
+from solver.solve import solve
+from solver.synthetic import make_trial
+
+assert jit.ENABLED
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    trial = make_trial("elastic", 30, seed=2, noise_mm=1.0)  # U(x): the first kernel
+    res = solve(trial.model, trial.joint, trial.markers)
+    again = solve(trial.model, trial.joint, trial.markers)
+print(jit.ENABLED, int(res.converged.sum()), int(again.converged.sum()),
+      sum("compiled solver kernels are off" in str(w.message) for w in caught))
+np.save(sys.argv[1], res.U)
+"""
+
+
+def test_a_broken_numba_falls_back_to_numpy(tmp_path):
+    """numba found but unusable (llvmlite missing): solves still work, on the numpy paths,
+    with one warning, and give the numpy paths' answer."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _BROKEN_NUMBA, str(tmp_path / "U.npy")],
+                         capture_output=True, text=True, timeout=600, env=_child_env())
+    assert out.returncode == 0, out.stderr
+    enabled, n1, n2, warned = out.stdout.split()
+    assert enabled == "False" and n1 == n2 == "30" and warned == "1"
+    trial = make_trial("elastic", 30, seed=2, noise_mm=1.0)
+    enabled = jit.ENABLED
+    try:
+        jit.ENABLED = False
+        U = S.solve(trial.model, trial.joint, trial.markers).U
+    finally:
+        jit.ENABLED = enabled
+    np.testing.assert_array_equal(np.load(tmp_path / "U.npy"), U)
+
+
+def test_a_kernel_that_numba_cannot_run_falls_back(monkeypatch):
+    """A kernel whose call fails in numba's machinery (a damaged cache file, say) turns the
+    kernels off with one warning; the solve redoes its work on the numpy paths; resume()
+    keeps them off."""
+    import pickle
+
+    trial = make_trial("hinge", 40, seed=3, noise_mm=1.0)
+    want = S.solve(trial.model, trial.joint, trial.markers)
+
+    def damaged(*args):
+        raise pickle.UnpicklingError("pickle data was truncated")
+
+    monkeypatch.setattr(jit, "_FAILED", False)
+    monkeypatch.setitem(jit._LOADED, ("kkt_numba", "kkt_frames"), jit._guarded(damaged))
+    with pytest.warns(RuntimeWarning, match="compiled solver kernels are off"):
+        got = S.solve(trial.model, trial.joint, trial.markers)
+    assert jit.ENABLED is False
+    assert np.array_equal(got.status, want.status)
+    assert np.abs(got.U[got.converged] - want.U[want.converged]).max() < 1e-9
+    jit.resume()
+    assert jit.ENABLED is False  # numba failed: the kernels stay off
+    monkeypatch.setattr(jit, "_FAILED", False)
+    jit.resume()
+    assert jit.ENABLED is True
+
+
+def test_cache_folder_when_nothing_is_writable(monkeypatch, tmp_path):
+    """Neither the solver's folder nor the user's cache folder writable: numba is given a
+    folder under the temporary folder (numba refuses cache=True otherwise)."""
+    import os
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(os, "access", lambda path, mode: False)
+    jit._cache_folder()
+    assert "kneemko-numba" in os.environ["NUMBA_CACHE_DIR"]
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
+    monkeypatch.setattr(os, "access", lambda path, mode: str(path) == str(tmp_path))
+    jit._cache_folder()  # the user's cache folder's nearest existing parent is writable
+    assert "NUMBA_CACHE_DIR" not in os.environ

@@ -88,10 +88,10 @@ def poses(side, seed, n, noise):
 
 
 def assert_equal_to_reference(U, J, U_ref, J_ref):
-    # 1e-12 relative: to each entry for U (and 1e-12 deg or mm absolute, for entries near
+    # 1e-12 relative: to each entry for U (and 1e-13 deg or mm absolute, for entries near
     # zero: the compiled kernel sums in another order), to the largest entry of the row
     # for dU/dx.
-    np.testing.assert_allclose(U, U_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(U, U_ref, rtol=1e-12, atol=1e-13)
     scale = np.max(np.abs(J_ref), axis=-1, keepdims=True)
     assert np.max(np.abs(J - J_ref) / scale) < 1e-12
 

@@ -48,8 +48,8 @@ def kinematics_curvature(kinematics, x, m, ef_weight=None):
     m : array (P, 6)
     ef_weight : callable, optional
         ``ef_weight(EF)`` (P,) is added to the weight of EF, given EF at x (degrees): a
-        weight that depends on the flexion (the coupling curves' slopes), without
-        computing U for it.
+        weight that depends on the flexion (the coupling curves' slopes); the numpy path
+        takes EF from the dot products it computes anyway, the compiled one from U.
 
     Returns
     -------
@@ -68,14 +68,17 @@ def dot_coefficients(kinematics, x, m, ef_weight=None):
     L = kinematics.linear_map
     if jit.ENABLED:
         # Compiled frame by frame (curvature_numba.py); the flexion weight from U's EF,
-        # the same atan2 as below.
-        m = np.array(m, float)
+        # the same atan2 as below; m broadcast to (P, 6) as numpy would.
+        mk = np.array(np.broadcast_to(np.asarray(m, float), (P, 6)))
         if ef_weight is not None:
-            m[:, 0] += ef_weight(kinematics.U(x)[:, 0])
+            mk[:, 0] += ef_weight(kinematics.U(x)[:, 0])
         c = np.empty((P, len(DOT_PAIRS)))
-        jit.kernel("joint_models.curvature_numba", "dot_coefficients_frames")(
-            np.ascontiguousarray(x), L, m, kinematics.signs * _UNITS, c)
-        return c
+        try:
+            jit.kernel("joint_models.curvature_numba", "dot_coefficients_frames")(
+                np.ascontiguousarray(x), L, mk, kinematics.signs * _UNITS, c)
+            return c
+        except jit.KernelFailed:
+            pass  # numba cannot run it: the numpy code below (the kernels are off now)
     W = L @ x.reshape(P, 8, 3)  # f0 f1 f2 t0 t1 t2 p
     gram = W @ np.swapaxes(W, 1, 2)  # every dot product, one batched product
     R01, R11 = gram[:, 0, 4], gram[:, 1, 4]

@@ -513,11 +513,16 @@ class ParallelMechanismSoft(ParallelMechanism):
             return None
         A = np.array(_ligament_vectors(kinematics, g, names))  # (r, 8)
         l0 = np.array([self.lengths[k] for k in names])
+        done = False
         if jit.ENABLED:
             e, Jac = np.empty((x.shape[0], len(names))), np.empty((x.shape[0], len(names), 24))
-            jit.kernel("joint_models.ligaments_numba", "ligament_rows_frames")(
-                np.ascontiguousarray(x), A, l0, e, Jac)
-        else:
+            try:
+                jit.kernel("joint_models.ligaments_numba", "ligament_rows_frames")(
+                    np.ascontiguousarray(x), A, l0, e, Jac)
+                done = True
+            except jit.KernelFailed:
+                pass  # numba cannot run it: the numpy code below (the kernels are off now)
+        if not done:
             X = x.reshape(x.shape[:-1] + (8, 3))
             d = np.einsum("ka,pad->pkd", A, X)
             l = np.linalg.norm(d, axis=-1)
