@@ -152,12 +152,11 @@ def _numpy_solves_while_preparing(state):
     """
     from solver import jit
 
-    if not jit.ENABLED:  # KNEEMKO_JIT=0: numpy's paths throughout
+    if not jit.suspend():  # off already (KNEEMKO_JIT=0, no numba): nothing to give back
         return
-    jit.ENABLED = False  # read by the solver at each call
 
     def release():
-        jit.ENABLED = True
+        jit.resume()  # unless numba failed meanwhile
         state.runner.sig_idle.disconnect(release)
 
     state.runner.sig_idle.connect(release)

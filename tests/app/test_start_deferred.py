@@ -198,3 +198,23 @@ def test_kernels_switched_off_by_the_user_stay_off(qtbot, tmp_path, demo_path, j
     qtbot.wait(50)
     assert jit_on.ENABLED is False
     _stop(win)
+
+
+def test_kernels_that_failed_during_the_start_stay_off(qtbot, tmp_path, demo_path, jit_on,
+                                                       monkeypatch):
+    import app.state
+
+    monkeypatch.setattr(jit_on, "_FAILED", False)  # restored after the test
+    prepare = app.state.prepare
+
+    def failing(study):
+        jit_on._FAILED = True  # as solver.jit does when numba breaks in this process
+        return prepare(study)
+
+    monkeypatch.setattr(app.state, "prepare", failing)
+    win = _start(qtbot, tmp_path, demo_path)
+    with qtbot.waitSignal(win.state.sig_study_loaded, timeout=60000):
+        pass
+    qtbot.wait(50)
+    assert jit_on.ENABLED is False  # the start's hold did not switch them back on
+    _stop(win)
