@@ -26,6 +26,8 @@ def _parser():
     b.add_argument("--no-study", action="store_true",
                    help="skip the study and sensitivity lines (real trial)")
     b.add_argument("--no-gui", action="store_true", help="skip the GUI timings")
+    b.add_argument("--gui-load", type=int, default=0, metavar="N",
+                   help="N busy processes beside the GUI timings (a loaded machine)")
     b.add_argument("--no-real", action="store_true",
                    help="skip the models on the shared ISB trials (../shared/data/isb_sta)")
     i = sub.add_parser("inspect", help="print what a trial file contains")
@@ -655,13 +657,17 @@ def main(argv=None):
             print(f"kneemko bench: unknown model(s) {', '.join(unknown)}; expected "
                   f"{', '.join(MODELS)}", file=sys.stderr)
             return 2
+        if args.gui_load < 0 or args.gui_load > 16:
+            print("kneemko bench: --gui-load must be from 0 to 16", file=sys.stderr)
+            return 2
         if min(args.frames, args.baseline_frames, args.repeats) < 1:
             print("kneemko bench: --frames, --baseline-frames and --repeats must be >= 1",
                   file=sys.stderr)
             return 2
         run_bench(models, as_json=args.json, frames=args.frames,
                   baseline_frames=min(args.baseline_frames, args.frames), repeats=args.repeats,
-                  study=not args.no_study, gui=not args.no_gui, real=not args.no_real)
+                  study=not args.no_study, gui=not args.no_gui, real=not args.no_real,
+                  gui_load=args.gui_load)
         return 0
     if args.command == "inspect":
         return _inspect(args)

@@ -198,8 +198,9 @@ def bench_study(path=None):
             "sensitivity_goal_s": 10.0, "sensitivity_meets_goal": bool(t_sens < 10.0)}
 
 
-def bench_gui():
-    """GUI timings from ``python -m app.bench_gui`` in a fresh, headless process."""
+def bench_gui(load=0):
+    """GUI timings from ``python -m app.bench_gui`` in a fresh, headless process; ``load``
+    busy processes run beside it (``--load``: issue 12's "loaded 2-core machine")."""
     import os
     import subprocess
     import sys
@@ -207,8 +208,8 @@ def bench_gui():
     env = dict(os.environ)
     if not env.get("DISPLAY"):
         env.setdefault("QT_QPA_PLATFORM", "offscreen")
-    proc = subprocess.run([sys.executable, "-m", "app.bench_gui"], capture_output=True,
-                          text=True, env=env, timeout=600)
+    cmd = [sys.executable, "-m", "app.bench_gui"] + (["--load", str(load)] if load else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1200)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
     if proc.returncode != 0 or not lines:
         return {"skipped": f"GUI bench failed: {proc.stderr.strip()[-300:]}"}
@@ -216,11 +217,12 @@ def bench_gui():
 
 
 def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frames=50,
-              repeats=5, study=True, gui=True, real=True):
+              repeats=5, study=True, gui=True, real=True, gui_load=0):
     """Run the benchmark and print a table (or one JSON object).
 
     ``real``: also time every model on the shared ISB trials (:func:`bench_real`; the
-    JSON's top-level list "real", with a per-model "real_summary").
+    JSON's top-level list "real", with a per-model "real_summary"). ``gui_load``: busy
+    processes beside the GUI timings (:func:`bench_gui`).
     """
     models = list(models or MODELS)
     rows = []
@@ -272,7 +274,7 @@ def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frame
                     f"{'ok' if st['sensitivity_meets_goal'] else 'MISSES GOAL'}; converged "
                     f"{100 * st['sensitivity_converged_share']:.1f}%)")
     if gui:
-        g = bench_gui()
+        g = bench_gui(gui_load)
         result["gui"] = g
         if not as_json:
             if "skipped" in g:
@@ -287,6 +289,13 @@ def run_bench(models=None, as_json=False, out=print, frames=1000, baseline_frame
                     f"during a sensitivity run {g['cancel_to_gui_idle_s'] * 1e3:.0f} ms (GUI), "
                     f"{g['cancel_to_worker_stopped_s'] * 1e3:.0f} ms (worker stopped; goal "
                     "< 0.5 s)")
+                view = g.get("elastic_resolve_redraw_view_ms")
+                if view is not None:
+                    out(f"GUI: elastic re-solve + redraw with the 3D view and the curves in "
+                        f"front {view:.0f} ms")
+                load = g.get("load_average") or {}
+                out(f"GUI: {gui_load} busy processes beside it; load average before "
+                    f"{load.get('before')}, after {load.get('after')}")
     if as_json:
         out(json.dumps(result, indent=1))
     return result

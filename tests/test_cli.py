@@ -116,3 +116,25 @@ def test_inspect_exits_non_zero_when_a_segment_cannot_be_solved(shared_data, tmp
     assert main(["inspect", str(out)]) == 1
     cap = capsys.readouterr()
     assert "shank marker(s) R_SHANK_1, R_SHANK_2 have no data" in cap.err
+
+
+def test_bench_gui_load_reaches_the_gui_bench(monkeypatch, capsys):
+    """``--gui-load N`` runs the GUI bench with N busy processes (app.bench_gui --load N);
+    a count out of range is refused without a traceback."""
+    import subprocess
+
+    import solver.bench as B
+
+    seen = []
+
+    def fake_run(cmd, **kwargs):
+        seen.append(cmd)
+        return subprocess.CompletedProcess(cmd, 1, "", "no display here")
+
+    monkeypatch.setattr(subprocess, "run", fake_run)
+    assert B.bench_gui(2)["skipped"].startswith("GUI bench failed")
+    assert seen[-1][-3:] == ["app.bench_gui", "--load", "2"]
+    B.bench_gui()
+    assert seen[-1][-1] == "app.bench_gui"
+    assert main(["bench", "--gui-load", "-1", "--no-real", "--no-study"]) == 2
+    assert "--gui-load must be from 0 to 16" in capsys.readouterr().err
