@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.polynomial import polynomial as P
 
+from .. import jit
 from ..kinematics import U_TO_SI
 from .base import FREE, IMPOSED, KneeModel
 from .curvature import kinematics_curvature
@@ -62,6 +63,9 @@ def _coefficients(curves, sign):
 # array operations instead of 4 polyval calls (issue 12).
 _SECONDARY = _coefficients(WALKER, 1.0)
 _SLOPES = _coefficients(_DERIV, -1.0)  # d/d(theta1) = -d/d(-theta1)
+_SI = np.ascontiguousarray(U_TO_SI[1:])
+for _a in (_SECONDARY, _SLOPES, _SI):
+    _a.flags.writeable = False
 
 
 def _horner(th, C):
@@ -161,6 +165,18 @@ class CouplingCurves(KneeModel):
         given and J None, only the values (the Jacobian entry is None)."""
         if U is None:
             U, J = kinematics.U_and_jacobian(x)
+        if jit.ENABLED and J is not None:
+            # Compiled frame by frame (coupling_numba.py), the same operations.
+            P = U.shape[0]
+            val, jac = np.empty((P, 5)), np.empty((P, 5, 24))
+            off = np.zeros(5) if self.offset is None else np.asarray(self.offset, float)
+            try:
+                jit.kernel("joint_models.coupling_numba", "coupling_rows_frames")(
+                    np.ascontiguousarray(U), np.ascontiguousarray(J), _SECONDARY, _SLOPES,
+                    off, _SI, val, jac)
+                return val, jac
+            except jit.KernelFailed:
+                pass  # numba cannot run it: the numpy code below (the kernels are off now)
         val = (U[:, 1:] - self.secondary(U[:, 0])) * U_TO_SI[1:]
         if J is None:
             return val, None
