@@ -3,6 +3,7 @@
 The kernels (:mod:`solver.kkt_kernel` with :mod:`solver.kkt_numba`,
 :mod:`solver.rows_numba`, :mod:`solver.kinematics_numba`,
 :mod:`solver.joint_models.curvature_numba`, :mod:`solver.joint_models.ligaments_numba`,
+:mod:`solver.joint_models.coupling_numba`,
 :mod:`solver.trial_start_kernel`, :mod:`solver.rank_kernel` with :mod:`solver.rank_numba`)
 compute what the numpy code beside them computes, frame by frame in one compiled loop;
 the numpy code is the reference the tests compare them with. ``KNEEMKO_JIT=0`` in the
