@@ -240,6 +240,8 @@ def test_pooled_cells_hold_pooled_statistics_inputs_and_name_each_point(qtbot, w
 def test_cancel_stops_run_many(qtbot, window, tmp_path, monkeypatch):
     """The toolbar's Cancel reaches run_many: it raises SolveCancelled in the first trial
     and the later trials never start."""
+    import time
+
     import solver.study.multi_trial as mt
     from solver.solve import SolveCancelled
 
@@ -247,8 +249,15 @@ def test_cancel_stops_run_many(qtbot, window, tmp_path, monkeypatch):
     real = mt.run_many
 
     def spy(entries, progress=None, **kw):
+        def slowed(f, m):
+            # The run made slow enough to be seen running: with the compiled solver a
+            # demo trial can go from pending to finished between two of the list's updates.
+            seen.append(m)
+            time.sleep(0.02)
+            progress(f, m)
+
         try:
-            return real(entries, progress=lambda f, m: (seen.append(m), progress(f, m)), **kw)
+            return real(entries, progress=slowed, **kw)
         except SolveCancelled:
             outcome.append("cancelled")
             raise
