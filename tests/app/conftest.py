@@ -9,6 +9,27 @@ os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = os.environ.get("VTK_DEFAULT_OPENGL_WIN
                                                          "vtkOSOpenGLRenderWindow")
 
 
+@pytest.fixture(autouse=True)
+def _garbage_collected_between_tests():
+    """What a GUI test left is collected at its end, after qtbot has closed its widgets,
+    with nothing of Qt's running. Left to a later automatic collection, a window of an
+    earlier test (freed by the cycle collector, not by reference counts) may be destroyed
+    inside PySide's signal disconnect, which deadlocks on Qt's own mutex: seen once in a
+    full run (gc_collect_main -> ~QMenu -> QBasicMutex::lockInternal inside
+    QObject::disconnect, from qtbot.waitSignal). Worker threads never collect
+    (app.workers._GuiThreadGC)."""
+    yield
+    import gc
+
+    from PySide6.QtCore import QEvent
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance()
+    if app is not None:
+        app.sendPostedEvents(None, QEvent.DeferredDelete)
+    gc.collect()
+
+
 @pytest.fixture
 def demo_path():
     from app.environment import demo_study_path
