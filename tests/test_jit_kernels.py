@@ -322,3 +322,16 @@ def test_cache_folder_when_nothing_is_writable(monkeypatch, tmp_path):
     monkeypatch.setattr(os, "access", lambda path, mode: str(path) == str(tmp_path))
     jit._cache_folder()  # the user's cache folder's nearest existing parent is writable
     assert "NUMBA_CACHE_DIR" not in os.environ
+
+
+def test_ligament_curvature_kernel_equals_numpy(monkeypatch):
+    """parallel_soft's soft curvature (sum_k mu_k / l_k A_k A_k^T), compiled and numpy."""
+    trial = make_trial("parallel_soft", 30, seed=8, noise_mm=1.0)
+    kin = trial.model.kinematics
+    x = S.solve(trial.model, trial.joint, trial.markers).x
+    mu = np.random.default_rng(9).normal(size=(len(x), trial.joint.soft_count))
+    got = trial.joint.soft_curvature(kin, x, mu)
+    monkeypatch.setattr(jit, "ENABLED", False)
+    want = trial.joint.soft_curvature(kin, x, mu)
+    assert np.abs(want).max() > 0
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14 * np.abs(want).max())

@@ -1,4 +1,5 @@
-"""The soft ligament rows of the parallel mechanism (R2017) frame by frame, compiled.
+"""The soft ligament rows of the parallel mechanism (R2017) and the Kronecker part of their
+curvature, frame by frame, compiled.
 
 What :meth:`.parallel.ParallelMechanismSoft.soft_rows` computes with numpy: for each
 ligament k with 8-vector A_k (its insertion points' difference in the eight 3-vectors
@@ -33,3 +34,26 @@ def ligament_rows_frames(x, A, l0, e, Jac):
                 Jac[p, k, 3 * a] = w * u0
                 Jac[p, k, 3 * a + 1] = w * u1
                 Jac[p, k, 3 * a + 2] = w * u2
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def ligament_curvature_frames(x, A, mu, out):
+    """out (P, 8, 8) = sum_k mu_k / l_k A_k A_k^T in place (the Kronecker part of the soft
+    ligaments' curvature, :meth:`.parallel.ParallelMechanismSoft.soft_curvature`)."""
+    P, r = x.shape[0], A.shape[0]
+    for p in range(P):
+        for a in range(8):
+            for b in range(8):
+                out[p, a, b] = 0.0
+        for k in range(r):
+            d0 = d1 = d2 = 0.0
+            for a in range(8):
+                w = A[k, a]
+                d0 += w * x[p, 3 * a]
+                d1 += w * x[p, 3 * a + 1]
+                d2 += w * x[p, 3 * a + 2]
+            s = mu[p, k] / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            for a in range(8):
+                f = s * A[k, a]
+                for b in range(8):
+                    out[p, a, b] += f * A[k, b]

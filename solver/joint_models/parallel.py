@@ -559,6 +559,14 @@ class ParallelMechanismSoft(ParallelMechanism):
         length's Hessian (along the ligament) is not Kronecker and is left out."""
         names = [k for k in LIGAMENTS if self.weights.get(k, 0.0) > 0.0]
         A = np.array(_ligament_vectors(kinematics, self._geometry(kinematics), names))
+        if jit.ENABLED:
+            out = np.empty((x.shape[0], 8, 8))
+            try:
+                jit.kernel("joint_models.ligaments_numba", "ligament_curvature_frames")(
+                    np.ascontiguousarray(x), A, np.ascontiguousarray(mu, dtype=float), out)
+                return out
+            except jit.KernelFailed:
+                pass  # numba cannot run it: the numpy code below (the kernels are off now)
         X = x.reshape(x.shape[:-1] + (8, 3))
         l = np.linalg.norm(np.einsum("ka,pad->pkd", A, X), axis=-1)
         return np.einsum("pk,ka,kb->pab", mu / l, A, A)
