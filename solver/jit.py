@@ -131,6 +131,26 @@ def kernel(module, name):
     return f
 
 
+def run(module, name, *args):
+    """Run the kernel ``name`` of ``solver.<module>`` on ``args`` (its outputs among them).
+
+    Returns
+    -------
+    bool
+        True if it ran; False if the kernels are off or numba could not load or run it
+        (they are off from then on): the caller then computes the same with numpy. For
+        the code that is also called outside :func:`solver.solve.solve`, which redoes a
+        whole solve instead.
+    """
+    if not ENABLED:
+        return False
+    try:
+        kernel(module, name)(*args)
+    except KernelFailed:
+        return False
+    return True
+
+
 def warm_up():
     """Compile (on this machine's first use) or load every kernel the solver uses.
 

@@ -219,13 +219,10 @@ class KneeKinematics:
             # The same formulas frame by frame, compiled (solver/kinematics_numba.py).
             U = np.empty((n, 6))
             J = np.empty((n, 6, 24) if jacobian else (0, 6, 24))
-            try:
-                kernel = jit.kernel("kinematics_numba", "u_and_jacobian_frames")
-                kernel(np.ascontiguousarray(x.reshape(n, 24)), self.linear_map,
-                       _SCALE * self.signs, U, J, jacobian)
+            if jit.run("kinematics_numba", "u_and_jacobian_frames",
+                       np.ascontiguousarray(x.reshape(n, 24)), self.linear_map,
+                       _SCALE * self.signs, U, J, jacobian):
                 return U.reshape(lead + (6,)), J.reshape(lead + (6, 24)) if jacobian else None
-            except jit.KernelFailed:
-                pass  # numba cannot run it: the numpy code below (the kernels are off now)
         # The seven vectors as component planes (7, 3, n): every product below is on
         # contiguous rows of n numbers, and the Jacobian's map back to x is one matmul.
         V = (self.linear_map @ x.reshape(n, 8, 3).transpose(1, 2, 0).reshape(8, 3 * n)).reshape(

@@ -418,9 +418,6 @@ class _TrialStart:
         return self._weak
 
 
-#: The ratio of :func:`_weak_segments` (its default), for the compiled weak frames.
-_WEAK_RATIO = 1e-8
-
 #: Recent trials' starts (:func:`_trial_start`), by the bytes they are computed from.
 _STARTS = OrderedDict()
 _STARTS_LOCK = threading.Lock()
@@ -824,7 +821,12 @@ def _svd_solve(Ks, rhs):
     return y, _svd_singular(s)
 
 
-def _weak_segments(M, ratio=1e-8):
+#: A segment's marker block is weak where det / (trace / 4)^4 is at most this
+#: (:func:`_weak_segments`, and the compiled weak frames of the trial start).
+_WEAK_RATIO = 1e-8
+
+
+def _weak_segments(M, ratio=_WEAK_RATIO):
     """Problems where a segment's marker block of M (4x4, PSD) is (nearly) singular.
 
     det / (trace / 4)^4 is the product of the eigenvalues over the fourth power of

@@ -170,13 +170,10 @@ class CouplingCurves(KneeModel):
             P = U.shape[0]
             val, jac = np.empty((P, 5)), np.empty((P, 5, 24))
             off = np.zeros(5) if self.offset is None else np.asarray(self.offset, float)
-            try:
-                jit.kernel("joint_models.coupling_numba", "coupling_rows_frames")(
-                    np.ascontiguousarray(U), np.ascontiguousarray(J), _SECONDARY, _SLOPES,
-                    off, _SI, val, jac)
+            if jit.run("joint_models.coupling_numba", "coupling_rows_frames",
+                       np.ascontiguousarray(U), np.ascontiguousarray(J), _SECONDARY, _SLOPES,
+                       off, _SI, val, jac):
                 return val, jac
-            except jit.KernelFailed:
-                pass  # numba cannot run it: the numpy code below (the kernels are off now)
         val = (U[:, 1:] - self.secondary(U[:, 0])) * U_TO_SI[1:]
         if J is None:
             return val, None

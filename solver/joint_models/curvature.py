@@ -73,12 +73,9 @@ def dot_coefficients(kinematics, x, m, ef_weight=None):
         if ef_weight is not None:
             mk[:, 0] += ef_weight(kinematics.U(x)[:, 0])
         c = np.empty((P, len(DOT_PAIRS)))
-        try:
-            jit.kernel("joint_models.curvature_numba", "dot_coefficients_frames")(
-                np.ascontiguousarray(x), L, mk, kinematics.signs * _UNITS, c)
+        if jit.run("joint_models.curvature_numba", "dot_coefficients_frames",
+                   np.ascontiguousarray(x), L, mk, kinematics.signs * _UNITS, c):
             return c
-        except jit.KernelFailed:
-            pass  # numba cannot run it: the numpy code below (the kernels are off now)
     W = L @ x.reshape(P, 8, 3)  # f0 f1 f2 t0 t1 t2 p
     gram = W @ np.swapaxes(W, 1, 2)  # every dot product, one batched product
     R01, R11 = gram[:, 0, 4], gram[:, 1, 4]

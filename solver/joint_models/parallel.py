@@ -513,16 +513,9 @@ class ParallelMechanismSoft(ParallelMechanism):
             return None
         A = np.array(_ligament_vectors(kinematics, g, names))  # (r, 8)
         l0 = np.array([self.lengths[k] for k in names])
-        done = False
-        if jit.ENABLED:
-            e, Jac = np.empty((x.shape[0], len(names))), np.empty((x.shape[0], len(names), 24))
-            try:
-                jit.kernel("joint_models.ligaments_numba", "ligament_rows_frames")(
-                    np.ascontiguousarray(x), A, l0, e, Jac)
-                done = True
-            except jit.KernelFailed:
-                pass  # numba cannot run it: the numpy code below (the kernels are off now)
-        if not done:
+        e, Jac = np.empty((x.shape[0], len(names))), np.empty((x.shape[0], len(names), 24))
+        if not jit.run("joint_models.ligaments_numba", "ligament_rows_frames",
+                       np.ascontiguousarray(x), A, l0, e, Jac):
             X = x.reshape(x.shape[:-1] + (8, 3))
             d = np.einsum("ka,pad->pkd", A, X)
             l = np.linalg.norm(d, axis=-1)
@@ -559,14 +552,10 @@ class ParallelMechanismSoft(ParallelMechanism):
         length's Hessian (along the ligament) is not Kronecker and is left out."""
         names = [k for k in LIGAMENTS if self.weights.get(k, 0.0) > 0.0]
         A = np.array(_ligament_vectors(kinematics, self._geometry(kinematics), names))
-        if jit.ENABLED:
-            out = np.empty((x.shape[0], 8, 8))
-            try:
-                jit.kernel("joint_models.ligaments_numba", "ligament_curvature_frames")(
-                    np.ascontiguousarray(x), A, np.ascontiguousarray(mu, dtype=float), out)
-                return out
-            except jit.KernelFailed:
-                pass  # numba cannot run it: the numpy code below (the kernels are off now)
+        out = np.empty((x.shape[0], 8, 8))
+        if jit.run("joint_models.ligaments_numba", "ligament_curvature_frames",
+                   np.ascontiguousarray(x), A, np.ascontiguousarray(mu, dtype=float), out):
+            return out
         X = x.reshape(x.shape[:-1] + (8, 3))
         l = np.linalg.norm(np.einsum("ka,pad->pkd", A, X), axis=-1)
         return np.einsum("pk,ka,kb->pab", mu / l, A, A)
